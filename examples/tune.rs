@@ -1,0 +1,89 @@
+//! Random search over a scenario's controller parameters, scored on every
+//! dropout pair of the paper's table with seeds that `aic table` does not use.
+//! This is how the presets were found: `cargo run --release --example tune -- simo 400`.
+
+use aic_cosim::rng::uniform;
+use aic_cosim::scenario::{ControllerOverrides, RunSpec};
+use aic_cosim::sim::simulate;
+use aic_cosim::table::PAPER_PAIRS;
+use rand::{RngCore, SeedableRng};
+
+fn log_uniform(rng: &mut rand_chacha::ChaCha8Rng, lo: f64, hi: f64) -> f64 {
+    (lo.ln() + uniform(rng.next_u64()) * (hi.ln() - lo.ln())).exp()
+}
+
+fn score(scenario: &str, o: &ControllerOverrides, seeds: std::ops::Range<u64>) -> (f64, String) {
+    let mut total = 0.0;
+    let mut worst = String::new();
+    let mut n = 0.0;
+    let pairs: Vec<(f64, f64)> = if scenario == "vsm" { vec![(1.0, 1.0), (0.8, 0.7)] } else { PAPER_PAIRS.to_vec() };
+    for &(gs, gc) in pairs.iter() {
+        for seed in seeds.clone() {
+            let mut spec = RunSpec::new(scenario, gs, gc, seed);
+            spec.controller = Some(o.clone());
+            let r = simulate(&spec.resolve().unwrap()).unwrap();
+            let m = r.metrics.tracking;
+            let s = if r.outcome.name() != "finished" || !m.ote.nrmse.is_finite() {
+                10.0
+            } else if scenario == "vsm" {
+                let v = aic_cosim::table::VsmCase::of(&r, 50.0);
+                v.final_dev_hz * 10.0 + v.max_dev_hz / 5.0 + v.settle_s.unwrap_or(20.0) / 5.0
+            } else {
+                m.ote.nrmse + 3.0 * m.pcte.nrmse + m.settle_s.unwrap_or(40.0) / 20.0 + (1.0 - m.pcte.pcc) * 3.0
+            };
+            if s > 5.0 {
+                worst = format!("{gs}/{gc} seed {seed}");
+            }
+            total += s;
+            n += 1.0;
+        }
+    }
+    (total / n, worst)
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let scenario = args.get(1).cloned().unwrap_or("simo".into());
+    let trials: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(200);
+    let base: ControllerOverrides = args.get(3).map(|s| serde_json::from_str(s).unwrap()).unwrap_or_default();
+    let results = std::sync::Mutex::new(Vec::new());
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    std::thread::scope(|s| {
+        for _ in 0..2 {
+            s.spawn(|| loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                if i >= trials {
+                    break;
+                }
+                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(i as u64 + 1000);
+                let mut o = base.clone();
+                if i > 0 {
+                    let ea = log_uniform(&mut rng, 1.0, 2000.0);
+                    o.eta_actor_w = Some(ea);
+                    o.eta_actor_v = Some(ea * log_uniform(&mut rng, 0.01, 1.0));
+                    o.eta_identifier_w = Some(log_uniform(&mut rng, 1.0, 1000.0));
+                    o.eta_identifier_v = Some(log_uniform(&mut rng, 0.1, 1000.0));
+                    o.init_identifier_v = Some(log_uniform(&mut rng, 0.05, 2.0));
+                    o.init_identifier_w = Some(log_uniform(&mut rng, 0.05, 2.0));
+                    o.init_actor_w = Some(log_uniform(&mut rng, 0.01, 1.0));
+                    o.init_actor_v = Some(log_uniform(&mut rng, 0.05, 2.0));
+                    let c = log_uniform(&mut rng, 0.002, 2.0);
+                    o.init_critic_diag = Some(vec![c * log_uniform(&mut rng, 0.2, 5.0), c]);
+                    let a = log_uniform(&mut rng, 0.5, 20.0);
+                    o.a_c = Some(vec![-a, -a]);
+                    o.rho = Some(log_uniform(&mut rng, 1e-5, 1e-1));
+                    let (lo, hi): (f64, f64) = std::env::var("UMAX").ok().and_then(|s| serde_json::from_str(&s).ok()).unwrap_or((3.0, 50.0));
+                    o.u_max = Some(log_uniform(&mut rng, lo, hi));
+                }
+                let (sc, worst) = score(&scenario, &o, 100..102);
+                eprintln!("{i} {sc:.4} {worst}");
+                results.lock().unwrap().push((sc, i, o));
+            });
+        }
+    });
+    let mut r = results.into_inner().unwrap();
+    r.sort_by(|a, b| a.0.partial_cmp(&b.0).unwrap());
+    for (sc, i, o) in r.iter().take(5) {
+        println!("{sc:.4} #{i} {}", serde_json::to_string(o).unwrap());
+    }
+}

@@ -1,0 +1,547 @@
+//! The Actor-Identifier-Critic controller of the paper (section III), in
+//! discrete time with the signs made explicit (DESIGN §2).
+//!
+//! The controller is model-free: [`Controller::step`] receives the time and
+//! what crossed the sensor link (`Some(x)` or `None` for a dropped sample) and
+//! returns the command. It never sees the plant's `f` or `g`; the only thing it
+//! knows of the plant is its dimensions and the reference it must track.
+//!
+//! One step `k` at `t = kΔt`:
+//! 1. if the sample `x_k` arrived, the identifier learns from
+//!    `x̃ = x_k − x̂_k` (the expected prediction made at `k−1`);
+//!    `x_s = x_k`, else `x_s = x̂_k`;
+//! 2. `ê = x_s − x_d(t)`;
+//! 3. actor `û = Ŵ_a σ(V̂_a ê)`;
+//! 4. identifier, for `u ∈ {û, 0}`: `x̂⁺(u) = x_s + Δt(A_c x_s + Ŵ_i σ(V̂_i [x_s; u]))`,
+//!    `ê⁺(u) = x̂⁺(u) − x_d(t+Δt)`;
+//! 5. critic TD error of the Bernoulli HJB
+//!    `δ = (êᵀQê + ûᵀRû)Δt + γ̄_c V̂(ê⁺(û)) + (1−γ̄_c) V̂(ê⁺(0)) − V̂(ê)` and the
+//!    semi-gradient step `Ŵ_c += η_c δ Ψ(ê)`;
+//! 6. actor: gradient descent on `J_a = (êᵀQê + ûᵀRû)Δt + γ̄_c V̂(ê⁺(û)) + (1−γ̄_c) V̂(ê⁺(0))`
+//!    through critic → identifier → actor;
+//! 7. keep `x̂_{k+1} = γ̄_c x̂⁺(û) + (1−γ̄_c) x̂⁺(0)`.
+//!
+//! The identifier step is the stable rule of Talebi et al. with e-modification:
+//! `ΔŴ_i = η_i1 (−A_c⁻¹x̃) σ̄ᵀ − ρ‖x̃‖Ŵ_i`, and `ΔV̂_i` likewise through the hidden
+//! layer, where `σ̄` is the expectation of the hidden activations over the
+//! actuator dropout. Written as a loss, `ΔŴ_i = −η_i1 ∂L/∂Ŵ_i − ρ‖x̃‖Ŵ_i` with
+//! `L = ½ x̃ᵀ diag(−1/(a_j Δt)) x̃`, which is what the gradient tests check.
+
+pub mod critic;
+pub mod mlp;
+
+use nalgebra::{DMatrix, DVector};
+use rand::RngCore;
+use serde::{Deserialize, Serialize};
+
+use crate::reference::ReferenceSpec;
+use crate::rng::{uniform, StreamRng};
+pub use critic::QuadraticCritic;
+pub use mlp::{bipolar_sigmoid, MlpPass, SigmoidMlp};
+
+/// Everything the controller is configured with. Learning rates are per second
+/// of simulated time where the update is a time derivative in the paper, so a
+/// scenario keeps its behaviour when `dt_s` changes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AicConfig {
+    pub n_x: usize,
+    pub n_u: usize,
+    pub actor_hidden: usize,
+    pub identifier_hidden: usize,
+    pub dt_s: f64,
+    /// Diagonal of the Hurwitz matrix `A_c` (all entries < 0).
+    pub a_c: Vec<f64>,
+    /// Diagonal of the state-error weight `Q`.
+    pub q: Vec<f64>,
+    /// Diagonal of the command weight `R`.
+    pub r: Vec<f64>,
+    /// Reliability of the sensor link the controller assumes (`γ̄_s`).
+    pub gamma_s: f64,
+    /// Reliability of the actuator link the controller assumes (`γ̄_c`).
+    pub gamma_c: f64,
+    pub eta_actor_w: f64,
+    pub eta_actor_v: f64,
+    pub eta_identifier_w: f64,
+    pub eta_identifier_v: f64,
+    pub eta_critic: f64,
+    /// e-modification gain `ρ` of the identifier update.
+    pub rho: f64,
+    /// Initial weights are drawn uniformly from `±scale`.
+    pub init_actor_w: f64,
+    pub init_actor_v: f64,
+    pub init_identifier_w: f64,
+    pub init_identifier_v: f64,
+    /// Initial critic `V̂(e) = Σ p_j e_j²`: one `p_j` per state.
+    pub init_critic_diag: Vec<f64>,
+    /// Append a constant 1 to the actor's input (a hidden-layer bias), so the
+    /// actor can hold a nonzero command at zero error (feedforward).
+    #[serde(default)]
+    pub actor_bias: bool,
+    /// Append a constant 1 to the identifier's input `[x_s; u]`.
+    #[serde(default)]
+    pub identifier_bias: bool,
+    /// Bound on each command component, applied after the actor (`None`: no bound).
+    #[serde(default)]
+    pub u_max: Option<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConfigError {
+    #[error("controller field `{field}`: {reason}")]
+    Invalid { field: &'static str, reason: String },
+}
+
+fn invalid(field: &'static str, reason: impl Into<String>) -> ConfigError {
+    ConfigError::Invalid {
+        field,
+        reason: reason.into(),
+    }
+}
+
+impl AicConfig {
+    /// Checks every field; the error names the first one that is wrong.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if self.n_x == 0 || self.n_x > 64 {
+            return Err(invalid("n_x", "must be in 1..=64"));
+        }
+        if self.n_u == 0 || self.n_u > 64 {
+            return Err(invalid("n_u", "must be in 1..=64"));
+        }
+        if self.actor_hidden == 0 || self.actor_hidden > 4096 {
+            return Err(invalid("actor_hidden", "must be in 1..=4096"));
+        }
+        if self.identifier_hidden == 0 || self.identifier_hidden > 4096 {
+            return Err(invalid("identifier_hidden", "must be in 1..=4096"));
+        }
+        if !(self.dt_s.is_finite() && self.dt_s > 0.0) {
+            return Err(invalid("dt_s", "must be a finite number > 0"));
+        }
+        let diag = |field: &'static str, v: &[f64], n: usize| -> Result<(), ConfigError> {
+            if v.len() != n {
+                return Err(invalid(field, format!("needs {n} entries, got {}", v.len())));
+            }
+            if v.iter().any(|x| !x.is_finite()) {
+                return Err(invalid(field, "entries must be finite"));
+            }
+            Ok(())
+        };
+        diag("a_c", &self.a_c, self.n_x)?;
+        if self.a_c.iter().any(|a| *a >= 0.0) {
+            return Err(invalid("a_c", "A_c must be Hurwitz: every diagonal entry < 0"));
+        }
+        diag("q", &self.q, self.n_x)?;
+        diag("r", &self.r, self.n_u)?;
+        diag("init_critic_diag", &self.init_critic_diag, self.n_x)?;
+        if self.q.iter().any(|x| *x < 0.0) {
+            return Err(invalid("q", "entries must be ≥ 0"));
+        }
+        if self.r.iter().any(|x| *x < 0.0) {
+            return Err(invalid("r", "entries must be ≥ 0"));
+        }
+        for (field, p) in [("gamma_s", self.gamma_s), ("gamma_c", self.gamma_c)] {
+            if !(0.0..=1.0).contains(&p) {
+                return Err(invalid(field, "must be in [0, 1]"));
+            }
+        }
+        for (field, v) in [
+            ("eta_actor_w", self.eta_actor_w),
+            ("eta_actor_v", self.eta_actor_v),
+            ("eta_identifier_w", self.eta_identifier_w),
+            ("eta_identifier_v", self.eta_identifier_v),
+            ("eta_critic", self.eta_critic),
+            ("rho", self.rho),
+            ("init_actor_w", self.init_actor_w),
+            ("init_actor_v", self.init_actor_v),
+            ("init_identifier_w", self.init_identifier_w),
+            ("init_identifier_v", self.init_identifier_v),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(invalid(field, "must be a finite number ≥ 0"));
+            }
+        }
+        if let Some(u) = self.u_max {
+            if !(u.is_finite() && u > 0.0) {
+                return Err(invalid("u_max", "must be a finite number > 0"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The controller's internals after a step, for telemetry and plots.
+#[derive(Debug, Clone, Copy)]
+pub struct Telemetry<'a> {
+    /// The state the controller acted on (measured, or estimated when the sample was lost).
+    pub x_s: &'a [f64],
+    pub x_d: &'a [f64],
+    /// `ê = x_s − x_d`.
+    pub e: &'a [f64],
+    pub u: &'a [f64],
+    /// Whether `x_s` is an estimate because the sensor sample was lost.
+    pub estimated: bool,
+    /// Critic TD error `δ`.
+    pub td_error: f64,
+    /// Critic value `V̂(ê)`.
+    pub value: f64,
+    /// Actor objective `J_a` (the "actor error").
+    pub actor_objective: f64,
+    /// Mean of the actor weight gradients (`∂J_a/∂Ŵ_a` and `∂J_a/∂V̂_a`).
+    pub actor_gradient_mean: f64,
+    /// `x̃ = x_k − x̂_k` of the last identifier update (zeros when none happened).
+    pub identifier_error: &'a [f64],
+    /// Whether the identifier learned at this step.
+    pub identifier_updated: bool,
+    pub critic_weights: &'a [f64],
+    /// `ĝ = ∂F̂/∂u` at `(x_s, û)`, row-major `n_x × n_u`.
+    pub g_hat: &'a [f64],
+    /// The expected next state `x̂_{k+1}`.
+    pub x_hat_next: &'a [f64],
+}
+
+/// Scratch and caches of one step; sized once at construction.
+#[derive(Debug, Clone)]
+struct Workspace {
+    x_s: DVector<f64>,
+    x_d: DVector<f64>,
+    x_d_next: DVector<f64>,
+    e: DVector<f64>,
+    /// The actor's input: `ê`, with a trailing 1 when the actor has a bias.
+    actor_in: DVector<f64>,
+    u: DVector<f64>,
+    actor_pass: MlpPass,
+    /// Identifier inputs `[x_s; û]` and `[x_s; 0]` with their passes.
+    xbar_u: DVector<f64>,
+    xbar_0: DVector<f64>,
+    id_pass_u: MlpPass,
+    id_pass_0: MlpPass,
+    x_hat_u: DVector<f64>,
+    x_hat_0: DVector<f64>,
+    e_next_u: DVector<f64>,
+    e_next_0: DVector<f64>,
+    x_hat_next: DVector<f64>,
+    g_hat: DMatrix<f64>,
+    dv_de: DVector<f64>,
+    dj_du: DVector<f64>,
+    grad_actor_w: DMatrix<f64>,
+    grad_actor_v: DMatrix<f64>,
+    actor_dz: DVector<f64>,
+    id_hidden_scratch: DVector<f64>,
+    id_dz: DVector<f64>,
+    id_m: DVector<f64>,
+    grad_id_w: DMatrix<f64>,
+    grad_id_v: DMatrix<f64>,
+    x_tilde: DVector<f64>,
+    psi: DVector<f64>,
+    g_hat_row_major: Vec<f64>,
+}
+
+impl Workspace {
+    fn new(c: &AicConfig) -> Self {
+        let (nx, nu, na, ni) = (c.n_x, c.n_u, c.actor_hidden, c.identifier_hidden);
+        Self {
+            x_s: DVector::zeros(nx),
+            x_d: DVector::zeros(nx),
+            x_d_next: DVector::zeros(nx),
+            e: DVector::zeros(nx),
+            actor_in: DVector::from_element(nx + c.actor_bias as usize, 1.0),
+            u: DVector::zeros(nu),
+            actor_pass: MlpPass::new(na, nu),
+            xbar_u: DVector::from_element(nx + nu + c.identifier_bias as usize, 1.0),
+            xbar_0: DVector::from_element(nx + nu + c.identifier_bias as usize, 1.0),
+            id_pass_u: MlpPass::new(ni, nx),
+            id_pass_0: MlpPass::new(ni, nx),
+            x_hat_u: DVector::zeros(nx),
+            x_hat_0: DVector::zeros(nx),
+            e_next_u: DVector::zeros(nx),
+            e_next_0: DVector::zeros(nx),
+            x_hat_next: DVector::zeros(nx),
+            g_hat: DMatrix::zeros(nx, nu),
+            dv_de: DVector::zeros(nx),
+            dj_du: DVector::zeros(nu),
+            grad_actor_w: DMatrix::zeros(nu, na),
+            grad_actor_v: DMatrix::zeros(na, nx + c.actor_bias as usize),
+            actor_dz: DVector::zeros(na),
+            id_hidden_scratch: DVector::zeros(ni),
+            id_dz: DVector::zeros(ni),
+            id_m: DVector::zeros(nx),
+            grad_id_w: DMatrix::zeros(nx, ni),
+            grad_id_v: DMatrix::zeros(ni, nx + nu + c.identifier_bias as usize),
+            x_tilde: DVector::zeros(nx),
+            psi: DVector::zeros(critic::basis_len(nx)),
+            g_hat_row_major: vec![0.0; nx * nu],
+        }
+    }
+}
+
+/// The AIC controller: one instance per run.
+#[derive(Debug, Clone)]
+pub struct Controller {
+    config: AicConfig,
+    reference: ReferenceSpec,
+    pub actor: SigmoidMlp,
+    pub identifier: SigmoidMlp,
+    pub critic: QuadraticCritic,
+    ws: Workspace,
+    /// Whether `ws.x_hat_next` and the identifier caches hold a prediction.
+    has_prediction: bool,
+    estimated: bool,
+    identifier_updated: bool,
+    td_error: f64,
+    value: f64,
+    actor_objective: f64,
+    actor_gradient_mean: f64,
+}
+
+impl Controller {
+    /// Builds a controller whose initial weights are drawn from `weight_rng`.
+    pub fn new(
+        config: AicConfig,
+        reference: ReferenceSpec,
+        weight_rng: &mut StreamRng,
+    ) -> Result<Self, ConfigError> {
+        config.validate()?;
+        if reference.n_x() != config.n_x {
+            return Err(invalid(
+                "reference",
+                format!("has {} states, the controller {}", reference.n_x(), config.n_x),
+            ));
+        }
+        if !reference.is_finite() {
+            return Err(invalid("reference", "entries must be finite"));
+        }
+        let (nx, nu, na, ni) = (config.n_x, config.n_u, config.actor_hidden, config.identifier_hidden);
+        let mut actor = SigmoidMlp::zeros(nx + config.actor_bias as usize, na, nu);
+        let mut identifier = SigmoidMlp::zeros(nx + nu + config.identifier_bias as usize, ni, nx);
+        fill_uniform(&mut actor.v, config.init_actor_v, weight_rng);
+        fill_uniform(&mut actor.w, config.init_actor_w, weight_rng);
+        fill_uniform(&mut identifier.v, config.init_identifier_v, weight_rng);
+        fill_uniform(&mut identifier.w, config.init_identifier_w, weight_rng);
+        let critic = QuadraticCritic::diagonal(&config.init_critic_diag);
+        let ws = Workspace::new(&config);
+        Ok(Self {
+            config,
+            reference,
+            actor,
+            identifier,
+            critic,
+            ws,
+            has_prediction: false,
+            estimated: false,
+            identifier_updated: false,
+            td_error: 0.0,
+            value: 0.0,
+            actor_objective: 0.0,
+            actor_gradient_mean: 0.0,
+        })
+    }
+
+    pub fn config(&self) -> &AicConfig {
+        &self.config
+    }
+
+    pub fn reference(&self) -> &ReferenceSpec {
+        &self.reference
+    }
+
+    /// One control step at time `t_s` with what the sensor link delivered.
+    /// Returns the command `û` to send. Allocation-free.
+    ///
+    /// A sample of the wrong length is treated as lost (the caller validates
+    /// frames; the controller must not panic on them).
+    pub fn step(&mut self, t_s: f64, sample: Option<&[f64]>) -> &[f64] {
+        let sample = sample.filter(|x| x.len() == self.config.n_x && x.iter().all(|v| v.is_finite()));
+        self.identifier_updated = false;
+        if let Some(x) = sample {
+            if self.has_prediction {
+                for j in 0..self.config.n_x {
+                    self.ws.x_tilde[j] = x[j] - self.ws.x_hat_next[j];
+                }
+                self.identifier_gradient();
+                self.apply_identifier_update();
+                self.identifier_updated = true;
+            }
+            self.ws.x_s.as_mut_slice().copy_from_slice(x);
+            self.estimated = false;
+        } else {
+            self.estimated = true;
+            if self.has_prediction {
+                self.ws.x_s.copy_from(&self.ws.x_hat_next);
+            } else {
+                // Nothing is known yet: act as if on the reference, which commands zero.
+                self.reference.value_into(t_s, self.ws.x_s.as_mut_slice());
+            }
+        }
+        if !self.identifier_updated {
+            self.ws.x_tilde.fill(0.0);
+        }
+
+        self.forward(t_s);
+        self.actor_gradient();
+        let (eta_w, eta_v) = (self.config.eta_actor_w, self.config.eta_actor_v);
+        axpy(&mut self.actor.w, -eta_w, &self.ws.grad_actor_w, 1.0);
+        axpy(&mut self.actor.v, -eta_v, &self.ws.grad_actor_v, 1.0);
+        let n_grad = (self.ws.grad_actor_w.len() + self.ws.grad_actor_v.len()) as f64;
+        self.actor_gradient_mean = (self.ws.grad_actor_w.sum() + self.ws.grad_actor_v.sum()) / n_grad;
+
+        // Critic: semi-gradient TD step, Ŵ_c += η_c δ Ψ(ê).
+        critic::basis(&self.ws.e, &mut self.ws.psi);
+        self.critic
+            .w
+            .axpy(self.config.eta_critic * self.td_error, &self.ws.psi, 1.0);
+
+        let g = self.config.gamma_c;
+        self.ws.x_hat_next.copy_from(&self.ws.x_hat_u);
+        self.ws.x_hat_next.axpy(1.0 - g, &self.ws.x_hat_0, g);
+        self.has_prediction = true;
+        self.ws.u.as_slice()
+    }
+
+    /// Steps 2–5 without learning: observation error, actor, identifier for
+    /// both branches, critic values and the TD error.
+    fn forward(&mut self, t_s: f64) {
+        let c = &self.config;
+        let ws = &mut self.ws;
+        let nx = c.n_x;
+        self.reference.value_into(t_s, ws.x_d.as_mut_slice());
+        self.reference.value_into(t_s + c.dt_s, ws.x_d_next.as_mut_slice());
+        ws.e.copy_from(&ws.x_s);
+        ws.e -= &ws.x_d;
+        for j in 0..nx {
+            ws.actor_in[j] = ws.e[j];
+        }
+
+        self.actor.forward(&ws.actor_in, &mut ws.actor_pass);
+        ws.u.copy_from(&ws.actor_pass.output);
+        if let Some(u_max) = c.u_max {
+            ws.u.apply(|u| *u = u.clamp(-u_max, u_max));
+        }
+
+        for j in 0..nx {
+            ws.xbar_u[j] = ws.x_s[j];
+            ws.xbar_0[j] = ws.x_s[j];
+        }
+        for i in 0..c.n_u {
+            ws.xbar_u[nx + i] = ws.u[i];
+            ws.xbar_0[nx + i] = 0.0;
+        }
+        self.identifier.forward(&ws.xbar_u, &mut ws.id_pass_u);
+        self.identifier.forward(&ws.xbar_0, &mut ws.id_pass_0);
+        for j in 0..nx {
+            let drift = c.a_c[j] * ws.x_s[j];
+            ws.x_hat_u[j] = ws.x_s[j] + c.dt_s * (drift + ws.id_pass_u.output[j]);
+            ws.x_hat_0[j] = ws.x_s[j] + c.dt_s * (drift + ws.id_pass_0.output[j]);
+            ws.e_next_u[j] = ws.x_hat_u[j] - ws.x_d_next[j];
+            ws.e_next_0[j] = ws.x_hat_0[j] - ws.x_d_next[j];
+        }
+        self.identifier
+            .input_jacobian(&ws.id_pass_u, nx, &mut ws.g_hat, &mut ws.id_hidden_scratch);
+
+        let stage = (quad(&c.q, &ws.e) + quad(&c.r, &ws.u)) * c.dt_s;
+        let g = c.gamma_c;
+        let v_u = self.critic.value(&ws.e_next_u);
+        let v_0 = self.critic.value(&ws.e_next_0);
+        self.value = self.critic.value(&ws.e);
+        self.actor_objective = stage + g * v_u + (1.0 - g) * v_0;
+        self.td_error = self.actor_objective - self.value;
+    }
+
+    /// ∂J_a/∂Ŵ_a and ∂J_a/∂V̂_a into the workspace (step 6, eqs. actor_update_1/2
+    /// with the descent sign and the critic path weighted by γ̄_c).
+    fn actor_gradient(&mut self) {
+        let c = &self.config;
+        let ws = &mut self.ws;
+        self.critic.gradient(&ws.e_next_u, &mut ws.dv_de);
+        // ∂J_a/∂û = 2Rû Δt + γ̄_c Δt ĝᵀ ∇V̂(ê⁺(û)).
+        ws.dj_du.gemv_tr(c.gamma_c * c.dt_s, &ws.g_hat, &ws.dv_de, 0.0);
+        for i in 0..c.n_u {
+            ws.dj_du[i] += 2.0 * c.r[i] * ws.u[i] * c.dt_s;
+        }
+        if let Some(u_max) = c.u_max {
+            // The clamp has zero slope where it is active.
+            for i in 0..c.n_u {
+                if ws.actor_pass.output[i].abs() > u_max {
+                    ws.dj_du[i] = 0.0;
+                }
+            }
+        }
+        ws.grad_actor_w.ger(1.0, &ws.dj_du, &ws.actor_pass.hidden, 0.0);
+        self.actor.hidden_gradient(&ws.actor_pass, &ws.dj_du, &mut ws.actor_dz);
+        ws.grad_actor_v.ger(1.0, &ws.actor_dz, &ws.actor_in, 0.0);
+    }
+
+    /// ∂L/∂Ŵ_i and ∂L/∂V̂_i for `L = ½ x̃ᵀ diag(−1/(a_j Δt)) x̃` with the expected
+    /// prediction `x̂ = γ̄_c x̂⁺(û) + (1−γ̄_c) x̂⁺(0)` cached from the previous step.
+    fn identifier_gradient(&mut self) {
+        let c = &self.config;
+        let ws = &mut self.ws;
+        // ∂L/∂x̂ = −diag(−1/(a Δt)) x̃; ∂x̂/∂F = Δt; so ∂L/∂F = −m with m = −A_c⁻¹ x̃.
+        for j in 0..c.n_x {
+            ws.id_m[j] = -ws.x_tilde[j] / c.a_c[j];
+        }
+        let g = c.gamma_c;
+        ws.grad_id_w.ger(-g, &ws.id_m, &ws.id_pass_u.hidden, 0.0);
+        ws.grad_id_w.ger(-(1.0 - g), &ws.id_m, &ws.id_pass_0.hidden, 1.0);
+        self.identifier.hidden_gradient(&ws.id_pass_u, &ws.id_m, &mut ws.id_dz);
+        ws.grad_id_v.ger(-g, &ws.id_dz, &ws.xbar_u, 0.0);
+        self.identifier.hidden_gradient(&ws.id_pass_0, &ws.id_m, &mut ws.id_dz);
+        ws.grad_id_v.ger(-(1.0 - g), &ws.id_dz, &ws.xbar_0, 1.0);
+    }
+
+    fn apply_identifier_update(&mut self) {
+        let c = &self.config;
+        let leak = 1.0 - c.rho * self.ws.x_tilde.norm();
+        axpy(&mut self.identifier.w, -c.eta_identifier_w, &self.ws.grad_id_w, leak);
+        axpy(&mut self.identifier.v, -c.eta_identifier_v, &self.ws.grad_id_v, leak);
+    }
+
+    /// The internals after the last [`step`](Self::step).
+    pub fn telemetry(&mut self) -> Telemetry<'_> {
+        let (nx, nu) = (self.config.n_x, self.config.n_u);
+        for r in 0..nx {
+            for col in 0..nu {
+                self.ws.g_hat_row_major[r * nu + col] = self.ws.g_hat[(r, col)];
+            }
+        }
+        Telemetry {
+            x_s: self.ws.x_s.as_slice(),
+            x_d: self.ws.x_d.as_slice(),
+            e: self.ws.e.as_slice(),
+            u: self.ws.u.as_slice(),
+            estimated: self.estimated,
+            td_error: self.td_error,
+            value: self.value,
+            actor_objective: self.actor_objective,
+            actor_gradient_mean: self.actor_gradient_mean,
+            identifier_error: self.ws.x_tilde.as_slice(),
+            identifier_updated: self.identifier_updated,
+            critic_weights: self.critic.w.as_slice(),
+            g_hat: &self.ws.g_hat_row_major,
+            x_hat_next: self.ws.x_hat_next.as_slice(),
+        }
+    }
+
+    /// `ĝ = ∂F̂/∂u` at `(x_s, û)` after the last step (`n_x × n_u`).
+    pub fn g_hat(&self) -> &DMatrix<f64> {
+        &self.ws.g_hat
+    }
+}
+
+/// `y ← a x + b y` for matrices of the same shape.
+fn axpy(y: &mut DMatrix<f64>, a: f64, x: &DMatrix<f64>, b: f64) {
+    for (yi, xi) in y.as_mut_slice().iter_mut().zip(x.as_slice()) {
+        *yi = a * xi + b * *yi;
+    }
+}
+
+fn quad(diag: &[f64], v: &DVector<f64>) -> f64 {
+    diag.iter().zip(v.iter()).map(|(d, x)| d * x * x).sum()
+}
+
+fn fill_uniform(m: &mut DMatrix<f64>, scale: f64, rng: &mut StreamRng) {
+    for w in m.iter_mut() {
+        *w = scale * (2.0 * uniform(rng.next_u64()) - 1.0);
+    }
+}
+
+#[cfg(test)]
+mod tests;

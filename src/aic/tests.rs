@@ -1,0 +1,230 @@
+//! Finite-difference checks of every gradient the controller follows, and the
+//! model-free property.
+
+use super::*;
+use crate::reference::SignalSpec;
+use crate::rng::{stream, Stream};
+
+fn config(n_x: usize, n_u: usize) -> AicConfig {
+    AicConfig {
+        n_x,
+        n_u,
+        actor_hidden: 5,
+        identifier_hidden: 4,
+        dt_s: 0.05,
+        a_c: (0..n_x).map(|j| -1.0 - 0.5 * j as f64).collect(),
+        q: (0..n_x).map(|j| 0.5 + j as f64).collect(),
+        r: (0..n_u).map(|i| 0.1 + 0.2 * i as f64).collect(),
+        gamma_s: 0.9,
+        gamma_c: 0.7,
+        eta_actor_w: 1.0,
+        eta_actor_v: 1.0,
+        eta_identifier_w: 1.0,
+        eta_identifier_v: 1.0,
+        eta_critic: 1.0,
+        rho: 0.01,
+        init_actor_w: 0.8,
+        init_actor_v: 0.9,
+        init_identifier_w: 0.8,
+        init_identifier_v: 0.9,
+        init_critic_diag: (0..n_x).map(|j| 1.0 + j as f64).collect(),
+        actor_bias: true,
+        identifier_bias: true,
+        u_max: None,
+    }
+}
+
+fn controller(n_x: usize, n_u: usize) -> Controller {
+    let reference = ReferenceSpec::new((0..n_x).map(|j| SignalSpec::sin(1.0, 1.0 + j as f64, 0.3)).collect());
+    let mut c = Controller::new(config(n_x, n_u), reference, &mut stream(11, Stream::ControllerWeights)).unwrap();
+    // A critic with cross terms, so that every path of ∇V̂ is exercised.
+    for (k, w) in c.critic.w.iter_mut().enumerate() {
+        *w += 0.3 * k as f64 - 0.2;
+    }
+    c
+}
+
+fn set_state(c: &mut Controller, x: &[f64]) {
+    c.ws.x_s.as_mut_slice().copy_from_slice(x);
+}
+
+const H: f64 = 1e-6;
+
+fn assert_close(fd: f64, an: f64, what: &str) {
+    let tol = 1e-7 * (1.0 + an.abs());
+    assert!((fd - an).abs() < tol, "{what}: finite difference {fd} vs analytic {an}");
+}
+
+/// ∂J_a/∂Ŵ_a and ∂J_a/∂V̂_a against central differences of the actor objective.
+#[test]
+fn actor_gradient_matches_finite_difference() {
+    for (n_x, n_u) in [(2, 1), (2, 2), (3, 2)] {
+        let mut c = controller(n_x, n_u);
+        let x: Vec<f64> = (0..n_x).map(|j| 0.4 - 0.3 * j as f64).collect();
+        let t = 0.37;
+        set_state(&mut c, &x);
+        c.forward(t);
+        c.actor_gradient();
+        let (gw, gv) = (c.ws.grad_actor_w.clone(), c.ws.grad_actor_v.clone());
+        let objective = |c: &Controller| {
+            let mut c = c.clone();
+            c.forward(t);
+            c.actor_objective
+        };
+        for idx in 0..gw.len() {
+            let (mut p, mut m) = (c.clone(), c.clone());
+            p.actor.w[idx] += H;
+            m.actor.w[idx] -= H;
+            assert_close((objective(&p) - objective(&m)) / (2.0 * H), gw[idx], "∂J/∂W_a");
+        }
+        for idx in 0..gv.len() {
+            let (mut p, mut m) = (c.clone(), c.clone());
+            p.actor.v[idx] += H;
+            m.actor.v[idx] -= H;
+            assert_close((objective(&p) - objective(&m)) / (2.0 * H), gv[idx], "∂J/∂V_a");
+        }
+    }
+}
+
+/// `ĝ = ∂F̂/∂u` against central differences of the identifier output.
+#[test]
+fn identifier_input_gradient_matches_finite_difference() {
+    let mut c = controller(3, 2);
+    set_state(&mut c, &[0.2, -0.5, 0.9]);
+    c.forward(0.1);
+    let g_hat = c.ws.g_hat.clone();
+    let xbar = c.ws.xbar_u.clone();
+    for i in 0..2 {
+        let (mut p, mut m) = (xbar.clone(), xbar.clone());
+        p[3 + i] += H;
+        m[3 + i] -= H;
+        let (mut pp, mut pm) = (MlpPass::new(4, 3), MlpPass::new(4, 3));
+        c.identifier.forward(&p, &mut pp);
+        c.identifier.forward(&m, &mut pm);
+        for j in 0..3 {
+            assert_close((pp.output[j] - pm.output[j]) / (2.0 * H), g_hat[(j, i)], "ĝ");
+        }
+    }
+}
+
+/// The identifier loss `L = ½ x̃ᵀ diag(−1/(a Δt)) x̃` of the expected
+/// prediction, and its gradient with respect to `Ŵ_i`, `V̂_i`.
+#[test]
+fn identifier_gradient_matches_finite_difference() {
+    let mut c = controller(2, 2);
+    let t = 0.2;
+    set_state(&mut c, &[0.3, -0.6]);
+    c.forward(t);
+    let x_next = [0.35, -0.52];
+    let loss = |c: &Controller| {
+        let mut c = c.clone();
+        c.forward(t);
+        let g = c.config.gamma_c;
+        (0..2)
+            .map(|j| {
+                let x_hat = g * c.ws.x_hat_u[j] + (1.0 - g) * c.ws.x_hat_0[j];
+                let x_tilde = x_next[j] - x_hat;
+                0.5 * x_tilde * x_tilde * (-1.0 / (c.config.a_c[j] * c.config.dt_s))
+            })
+            .sum::<f64>()
+    };
+    let g = c.config.gamma_c;
+    for j in 0..2 {
+        c.ws.x_tilde[j] = x_next[j] - (g * c.ws.x_hat_u[j] + (1.0 - g) * c.ws.x_hat_0[j]);
+    }
+    c.identifier_gradient();
+    let (gw, gv) = (c.ws.grad_id_w.clone(), c.ws.grad_id_v.clone());
+    for idx in 0..gw.len() {
+        let (mut p, mut m) = (c.clone(), c.clone());
+        p.identifier.w[idx] += H;
+        m.identifier.w[idx] -= H;
+        assert_close((loss(&p) - loss(&m)) / (2.0 * H), gw[idx], "∂L/∂W_i");
+    }
+    // The u-columns of V̂_i move û's branch only through its input; the
+    // x-columns move both branches.
+    for idx in 0..gv.len() {
+        let (mut p, mut m) = (c.clone(), c.clone());
+        p.identifier.v[idx] += H;
+        m.identifier.v[idx] -= H;
+        assert_close((loss(&p) - loss(&m)) / (2.0 * H), gv[idx], "∂L/∂V_i");
+    }
+}
+
+/// The critic's TD step is the semi-gradient of ½δ²: `−δ ∂V̂(ê)/∂Ŵ_c = −δ Ψ(ê)`.
+#[test]
+fn critic_step_is_the_td_semi_gradient() {
+    let mut c = controller(2, 1);
+    set_state(&mut c, &[0.7, -0.1]);
+    c.forward(0.5);
+    let delta = c.td_error;
+    let before = c.critic.w.clone();
+    let e = c.ws.e.clone();
+    // Finite difference of V̂(ê) in the weights, the term the semi-gradient keeps.
+    let mut fd = DVector::zeros(3);
+    for k in 0..3 {
+        let (mut p, mut m) = (c.critic.clone(), c.critic.clone());
+        p.w[k] += H;
+        m.w[k] -= H;
+        fd[k] = (p.value(&e) - m.value(&e)) / (2.0 * H);
+    }
+    // Run the actual update through `step`'s code path.
+    critic::basis(&c.ws.e, &mut c.ws.psi);
+    c.critic.w.axpy(c.config.eta_critic * delta, &c.ws.psi, 1.0);
+    let moved = &c.critic.w - &before;
+    for k in 0..3 {
+        assert_close(moved[k], c.config.eta_critic * delta * fd[k], "ΔŴ_c");
+    }
+}
+
+/// A step that descends J_a lowers it (the signs are those of descent).
+#[test]
+fn actor_step_descends_its_objective() {
+    let mut c = controller(2, 1);
+    set_state(&mut c, &[1.0, -0.4]);
+    c.forward(0.0);
+    let before = c.actor_objective;
+    c.actor_gradient();
+    let eta = 1e-2;
+    axpy(&mut c.actor.w, -eta, &c.ws.grad_actor_w, 1.0);
+    axpy(&mut c.actor.v, -eta, &c.ws.grad_actor_v, 1.0);
+    c.forward(0.0);
+    assert!(c.actor_objective < before, "{} ≥ {before}", c.actor_objective);
+}
+
+#[test]
+fn lost_samples_use_the_prediction_and_do_not_train_the_identifier() {
+    let mut c = controller(2, 1);
+    c.step(0.0, Some(&[0.1, 0.2]));
+    let predicted = c.ws.x_hat_next.clone();
+    let id_before = c.identifier.clone();
+    c.step(0.05, None);
+    let tel = c.telemetry();
+    assert!(tel.estimated && !tel.identifier_updated);
+    assert_eq!(tel.x_s, predicted.as_slice());
+    assert_eq!(c.identifier, id_before);
+    c.step(0.1, Some(&[0.1, 0.3]));
+    assert!(c.telemetry().identifier_updated);
+    assert_ne!(c.identifier, id_before);
+}
+
+#[test]
+fn malformed_samples_count_as_lost() {
+    let mut c = controller(2, 1);
+    c.step(0.0, Some(&[0.1, 0.2, 0.3]));
+    assert!(c.telemetry().estimated);
+    c.step(0.05, Some(&[f64::NAN, 0.2]));
+    assert!(c.telemetry().estimated);
+}
+
+#[test]
+fn config_errors_name_the_field() {
+    let mut cfg = config(2, 1);
+    cfg.a_c = vec![-1.0, 0.0];
+    assert!(matches!(cfg.validate(), Err(ConfigError::Invalid { field: "a_c", .. })));
+    let mut cfg = config(2, 1);
+    cfg.r = vec![];
+    assert!(matches!(cfg.validate(), Err(ConfigError::Invalid { field: "r", .. })));
+    let mut cfg = config(2, 1);
+    cfg.gamma_c = 1.1;
+    assert!(matches!(cfg.validate(), Err(ConfigError::Invalid { field: "gamma_c", .. })));
+}

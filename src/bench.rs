@@ -1,0 +1,102 @@
+//! The timing harness behind `aic bench` and `cargo bench`: the controller's
+//! step on a real trajectory, and whole in-process runs. Figures are medians
+//! of repeated measurements taken in one process, so ratios between them are
+//! meaningful on a busy machine.
+
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use crate::aic::Controller;
+use crate::rng::{stream, Stream};
+use crate::scenario::{RunSpec, SpecError};
+use crate::sim::{simulate, SimError};
+
+/// The median of `samples` (sorted in place).
+pub fn median(samples: &mut [f64]) -> f64 {
+    samples.sort_by(f64::total_cmp);
+    let n = samples.len();
+    if n == 0 {
+        return f64::NAN;
+    }
+    if n % 2 == 1 {
+        samples[n / 2]
+    } else {
+        0.5 * (samples[n / 2 - 1] + samples[n / 2])
+    }
+}
+
+/// Per-scenario figures.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ScenarioBench {
+    /// Median nanoseconds per controller step over a whole run's samples.
+    pub step_ns: f64,
+    /// Median wall milliseconds of a whole in-process run (plant, links, controller, metrics).
+    pub run_ms: f64,
+    pub steps: usize,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    #[error(transparent)]
+    Spec(#[from] SpecError),
+    #[error(transparent)]
+    Sim(#[from] SimError),
+}
+
+/// Times the controller of `scenario` on the sensor samples of a real run at
+/// (γ̄_s, γ̄_c) = (0.8, 0.7): the same sequence of measured and lost samples
+/// the controller meets in the table, replayed `repeats` times from the same
+/// initial weights.
+pub fn bench_scenario(scenario: &str, repeats: usize) -> Result<ScenarioBench, BenchError> {
+    let spec = RunSpec::new(scenario, 0.8, 0.7, 0);
+    let run = spec.resolve()?;
+    let reference_run = simulate(&run)?;
+    let tr = &reference_run.trajectory;
+    let n_x = tr.n_x;
+    let samples: Vec<Option<&[f64]>> = (0..tr.steps())
+        .map(|k| (!tr.sensor_dropped[k]).then(|| &tr.x[k * n_x..(k + 1) * n_x]))
+        .collect();
+    let fresh = Controller::new(
+        run.controller.clone(),
+        run.scenario.reference.clone(),
+        &mut stream(spec.seed, Stream::ControllerWeights),
+    )
+    .map_err(SimError::from)?;
+
+    let mut step_ns = Vec::with_capacity(repeats);
+    let mut sink = 0.0;
+    for _ in 0..repeats.max(1) {
+        let mut c = fresh.clone();
+        let started = Instant::now();
+        for (k, sample) in samples.iter().enumerate() {
+            sink += c.step(tr.t_s[k], *sample)[0];
+        }
+        step_ns.push(started.elapsed().as_nanos() as f64 / samples.len() as f64);
+    }
+    std::hint::black_box(sink);
+
+    let mut run_ms = Vec::with_capacity(repeats);
+    for _ in 0..repeats.max(1) {
+        let started = Instant::now();
+        std::hint::black_box(simulate(&run)?);
+        run_ms.push(started.elapsed().as_secs_f64() * 1e3);
+    }
+    Ok(ScenarioBench {
+        step_ns: median(&mut step_ns),
+        run_ms: median(&mut run_ms),
+        steps: samples.len(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn median_of_odd_and_even_samples() {
+        assert_eq!(median(&mut [3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&mut [4.0, 1.0, 3.0, 2.0]), 2.5);
+        assert!(median(&mut []).is_nan());
+    }
+}

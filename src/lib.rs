@@ -1,0 +1,29 @@
+//! aic-cosim: the Actor-Identifier-Critic controller against nonlinear plants
+//! over lossy links.
+//!
+//! # Layout
+//! - [`aic`]: the controller core (actor, identifier, critic, one `step`); pure.
+//! - [`plants`]: SIMO, MIMO and VSM plants with RK4 integration; pure.
+//! - [`link`]: seeded packet-loss models of the sensor and actuator links; pure.
+//! - [`metrics`]: NRMSE, PCC, settle time, OTE/PCTE, identifier alignment,
+//!   statistics over repetitions; pure.
+//! - [`sim`]: the in-process lockstep loop (plant, links, controller); pure.
+//! - [`reference`]: reference trajectories as serialisable specs.
+//! - [`scenario`]: the presets (plant + controller + run parameters) and the run spec.
+//! - [`table`]: the paper's Table "tab:eval1" and the VSM case, run in parallel.
+//! - [`bench`]: the timing harness behind `aic bench` and `cargo bench`.
+//! - [`rng`]: seeded random streams derived from one run seed.
+//!
+//! The core never reads a plant's `f` or `g` from the controller side: the
+//! controller is driven only by (possibly missing) state samples.
+
+pub mod aic;
+pub mod bench;
+pub mod link;
+pub mod metrics;
+pub mod plants;
+pub mod reference;
+pub mod rng;
+pub mod scenario;
+pub mod sim;
+pub mod table;

@@ -1,0 +1,433 @@
+//! Scenario presets and the run spec.
+//!
+//! A scenario is everything one system needs: the plant, its reference, the
+//! initial state, the step and the horizon, and one controller preset that
+//! serves every dropout pair (no per-cell tuning). A [`RunSpec`] names a
+//! scenario and says what to change for one run; [`RunSpec::resolve`] checks
+//! it and yields the exact parameters the run uses.
+//!
+//! Why each preset value was chosen is in the README ("Scenario presets").
+
+use serde::{Deserialize, Serialize};
+
+use crate::aic::{AicConfig, ConfigError};
+use crate::plants::{Plant, PlantModel, VsmParams};
+use crate::reference::{ReferenceSpec, SignalSpec};
+
+/// Longest run a spec may ask for, in steps (bounds memory and wall time).
+pub const MAX_STEPS: usize = 10_000_000;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Scenario {
+    pub name: String,
+    pub description: String,
+    pub plant: PlantModel,
+    pub reference: ReferenceSpec,
+    pub x0: Vec<f64>,
+    pub dt_s: f64,
+    pub duration_s: f64,
+    /// A run whose state norm exceeds this has diverged.
+    pub state_bound: f64,
+    /// Sensor and actuator reliabilities in `controller` are overwritten per run.
+    pub controller: AicConfig,
+}
+
+pub const SCENARIO_NAMES: [&str; 3] = ["simo", "mimo", "vsm"];
+
+/// The preset of a scenario by name.
+pub fn scenario(name: &str) -> Option<Scenario> {
+    match name {
+        "simo" => Some(simo()),
+        "mimo" => Some(mimo()),
+        "vsm" => Some(vsm()),
+        _ => None,
+    }
+}
+
+pub fn all_scenarios() -> Vec<Scenario> {
+    SCENARIO_NAMES.iter().filter_map(|n| scenario(n)).collect()
+}
+
+const HALF_PI: f64 = std::f64::consts::FRAC_PI_2;
+
+fn simo() -> Scenario {
+    let dt_s = 0.001;
+    Scenario {
+        name: "simo".into(),
+        description: "Nonlinear SIMO benchmark (paper IV-A): 2 states, 1 input".into(),
+        plant: PlantModel::Simo,
+        // x_d = [sin t, cos t + sin t]
+        reference: ReferenceSpec::new(vec![
+            SignalSpec::sin(1.0, 1.0, 0.0),
+            SignalSpec::sin(1.0, 1.0, 0.0).plus_sin(1.0, 1.0, HALF_PI),
+        ]),
+        x0: vec![0.5, 0.5],
+        dt_s,
+        duration_s: 20.0,
+        state_bound: 1e3,
+        controller: AicConfig {
+            n_x: 2,
+            n_u: 1,
+            actor_hidden: 8,
+            identifier_hidden: 8,
+            dt_s,
+            a_c: vec![-1.0, -1.0],
+            q: vec![0.5, 1.0],
+            r: vec![5e-4],
+            gamma_s: 1.0,
+            gamma_c: 1.0,
+            eta_actor_w: 100.0,
+            eta_actor_v: 100.0,
+            eta_identifier_w: 20.0,
+            eta_identifier_v: 20.0,
+            eta_critic: 1e-9,
+            rho: 1e-3,
+            init_actor_w: 0.5,
+            init_actor_v: 0.5,
+            init_identifier_w: 0.5,
+            init_identifier_v: 0.5,
+            init_critic_diag: vec![5.0, 10.0],
+            actor_bias: true,
+            identifier_bias: true,
+            u_max: Some(20.0),
+        },
+    }
+}
+
+fn mimo() -> Scenario {
+    let dt_s = 0.001;
+    Scenario {
+        name: "mimo".into(),
+        description: "Nonlinear MIMO benchmark (paper IV-B): 2 states, 2 inputs".into(),
+        plant: PlantModel::Mimo,
+        // x_d = [sin t, cos t]
+        reference: ReferenceSpec::new(vec![SignalSpec::sin(1.0, 1.0, 0.0), SignalSpec::sin(1.0, 1.0, HALF_PI)]),
+        x0: vec![0.5, 0.5],
+        dt_s,
+        duration_s: 30.0,
+        state_bound: 1e3,
+        controller: AicConfig {
+            n_x: 2,
+            n_u: 2,
+            actor_hidden: 64,
+            identifier_hidden: 2,
+            dt_s,
+            a_c: vec![-1.0, -1.0],
+            q: vec![0.5, 1.0],
+            r: vec![5e-3, 5e-3],
+            gamma_s: 1.0,
+            gamma_c: 1.0,
+            eta_actor_w: 10.0,
+            eta_actor_v: 10.0,
+            eta_identifier_w: 20.0,
+            eta_identifier_v: 20.0,
+            eta_critic: 1e-3,
+            rho: 1e-3,
+            init_actor_w: 0.2,
+            init_actor_v: 0.5,
+            init_identifier_w: 0.5,
+            init_identifier_v: 0.5,
+            init_critic_diag: vec![5.0, 10.0],
+            actor_bias: true,
+            identifier_bias: true,
+            u_max: Some(20.0),
+        },
+    }
+}
+
+/// The VSM preset's machine.
+pub fn vsm_params() -> VsmParams {
+    VsmParams::default()
+}
+
+fn vsm() -> Scenario {
+    let dt_s = 0.001;
+    let params = vsm_params();
+    let op = params.operating_point();
+    Scenario {
+        name: "vsm".into(),
+        description: "Virtual synchronous machine, power step beyond P_max at t = 0 (paper IV-D)".into(),
+        plant: PlantModel::Vsm(params),
+        reference: ReferenceSpec::new(vec![SignalSpec::constant(op[0]), SignalSpec::constant(op[1])]),
+        x0: op.to_vec(),
+        dt_s,
+        duration_s: 10.0,
+        state_bound: 1e4,
+        controller: AicConfig {
+            n_x: 2,
+            n_u: 1,
+            actor_hidden: 8,
+            identifier_hidden: 8,
+            dt_s,
+            a_c: vec![-1.0, -1.0],
+            q: vec![1.0, 1.0],
+            r: vec![1e-3],
+            gamma_s: 1.0,
+            gamma_c: 1.0,
+            eta_actor_w: 100.0,
+            eta_actor_v: 100.0,
+            eta_identifier_w: 20.0,
+            eta_identifier_v: 20.0,
+            eta_critic: 0.0,
+            rho: 1e-3,
+            init_actor_w: 0.5,
+            init_actor_v: 0.5,
+            init_identifier_w: 0.5,
+            init_identifier_v: 0.5,
+            init_critic_diag: vec![5.0, 10.0],
+            actor_bias: true,
+            identifier_bias: true,
+            u_max: Some(20.0),
+        },
+    }
+}
+
+/// Lockstep (the plant waits for each command) or real time (the plant steps on the wall clock).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    #[default]
+    Lockstep,
+    Realtime,
+}
+
+/// Controller parameters a run may change; everything else comes from the preset.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerOverrides {
+    pub actor_hidden: Option<usize>,
+    pub identifier_hidden: Option<usize>,
+    pub a_c: Option<Vec<f64>>,
+    pub q: Option<Vec<f64>>,
+    pub r: Option<Vec<f64>>,
+    pub eta_actor_w: Option<f64>,
+    pub eta_actor_v: Option<f64>,
+    pub eta_identifier_w: Option<f64>,
+    pub eta_identifier_v: Option<f64>,
+    pub eta_critic: Option<f64>,
+    pub rho: Option<f64>,
+    pub init_actor_w: Option<f64>,
+    pub init_actor_v: Option<f64>,
+    pub init_identifier_w: Option<f64>,
+    pub init_identifier_v: Option<f64>,
+    pub init_critic_diag: Option<Vec<f64>>,
+    pub actor_bias: Option<bool>,
+    pub identifier_bias: Option<bool>,
+    pub u_max: Option<f64>,
+}
+
+impl ControllerOverrides {
+    fn apply(&self, c: &mut AicConfig) {
+        macro_rules! set {
+            ($($f:ident),*) => {$(if let Some(v) = &self.$f { c.$f = v.clone(); })*};
+        }
+        set!(
+            actor_hidden,
+            identifier_hidden,
+            a_c,
+            q,
+            r,
+            eta_actor_w,
+            eta_actor_v,
+            eta_identifier_w,
+            eta_identifier_v,
+            eta_critic,
+            rho,
+            init_actor_w,
+            init_actor_v,
+            init_identifier_w,
+            init_identifier_v,
+            init_critic_diag,
+            actor_bias,
+            identifier_bias
+        );
+        if let Some(u) = self.u_max {
+            c.u_max = Some(u);
+        }
+    }
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+/// What a user asks for: one run of a scenario.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunSpec {
+    pub scenario: String,
+    /// Sensor link reliability `γ̄_s` (probability a sample arrives).
+    #[serde(default = "one")]
+    pub gamma_s: f64,
+    /// Actuator link reliability `γ̄_c` (probability a command arrives).
+    #[serde(default = "one")]
+    pub gamma_c: f64,
+    #[serde(default)]
+    pub seed: u64,
+    /// Seconds; the scenario's horizon when absent.
+    #[serde(default)]
+    pub duration: Option<f64>,
+    /// Seconds; the scenario's step when absent.
+    #[serde(default)]
+    pub dt: Option<f64>,
+    #[serde(default)]
+    pub mode: Mode,
+    /// Plant service id (bus runs); any alive one when absent.
+    #[serde(default)]
+    pub plant: Option<String>,
+    /// Run the plant without a controller (the command is always zero).
+    #[serde(default)]
+    pub open_loop: bool,
+    #[serde(default)]
+    pub controller: Option<ControllerOverrides>,
+}
+
+impl RunSpec {
+    pub fn new(scenario: &str, gamma_s: f64, gamma_c: f64, seed: u64) -> Self {
+        Self {
+            scenario: scenario.into(),
+            gamma_s,
+            gamma_c,
+            seed,
+            duration: None,
+            dt: None,
+            mode: Mode::Lockstep,
+            plant: None,
+            open_loop: false,
+            controller: None,
+        }
+    }
+
+    /// Checks the spec and resolves it against its scenario preset.
+    pub fn resolve(&self) -> Result<ResolvedRun, SpecError> {
+        let mut sc = scenario(&self.scenario).ok_or_else(|| SpecError::Field {
+            field: "scenario".into(),
+            reason: format!("unknown scenario `{}` (known: {})", self.scenario, SCENARIO_NAMES.join(", ")),
+        })?;
+        for (field, p) in [("gamma_s", self.gamma_s), ("gamma_c", self.gamma_c)] {
+            if !(0.0..=1.0).contains(&p) {
+                return Err(SpecError::field(field, format!("must be in [0, 1], got {p}")));
+            }
+        }
+        if let Some(dt) = self.dt {
+            if !(dt.is_finite() && dt > 0.0) {
+                return Err(SpecError::field("dt", format!("must be a number of seconds > 0, got {dt}")));
+            }
+            if dt > 1.0 {
+                return Err(SpecError::field("dt", format!("must be ≤ 1 s, got {dt}")));
+            }
+            sc.dt_s = dt;
+        }
+        if let Some(d) = self.duration {
+            if !(d.is_finite() && d > 0.0) {
+                return Err(SpecError::field("duration", format!("must be a number of seconds > 0, got {d}")));
+            }
+            sc.duration_s = d;
+        }
+        let steps = (sc.duration_s / sc.dt_s).round();
+        if steps < 1.0 || steps > MAX_STEPS as f64 {
+            return Err(SpecError::field(
+                "duration",
+                format!("gives {steps} steps of dt = {} s; allowed 1..={MAX_STEPS}", sc.dt_s),
+            ));
+        }
+        let mut controller = sc.controller.clone();
+        controller.dt_s = sc.dt_s;
+        controller.gamma_s = self.gamma_s;
+        controller.gamma_c = self.gamma_c;
+        if let Some(o) = &self.controller {
+            o.apply(&mut controller);
+        }
+        controller.validate().map_err(|e| match e {
+            ConfigError::Invalid { field, reason } => SpecError::Field {
+                field: format!("controller.{field}"),
+                reason,
+            },
+        })?;
+        if controller.n_x != sc.plant.n_x() || controller.n_u != sc.plant.n_u() {
+            return Err(SpecError::field("controller", "dimensions do not match the plant"));
+        }
+        Ok(ResolvedRun {
+            spec: self.clone(),
+            steps: steps as usize,
+            controller,
+            scenario: sc,
+        })
+    }
+}
+
+/// A checked run: the spec, its scenario with the run's step and horizon, and
+/// the exact controller configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ResolvedRun {
+    pub spec: RunSpec,
+    pub scenario: Scenario,
+    pub controller: AicConfig,
+    pub steps: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SpecError {
+    #[error("field `{field}`: {reason}")]
+    Field { field: String, reason: String },
+}
+
+impl SpecError {
+    fn field(field: &str, reason: impl Into<String>) -> Self {
+        SpecError::Field {
+            field: field.into(),
+            reason: reason.into(),
+        }
+    }
+    /// The name of the offending field.
+    pub fn field_name(&self) -> &str {
+        match self {
+            SpecError::Field { field, .. } => field,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_are_valid_and_start_away_from_the_reference() {
+        for sc in all_scenarios() {
+            let run = RunSpec::new(&sc.name, 0.8, 0.7, 1).resolve().unwrap();
+            assert_eq!(run.steps, (sc.duration_s / sc.dt_s).round() as usize);
+            assert_eq!(run.controller.gamma_c, 0.7);
+            let xd0 = sc.reference.value(0.0);
+            let err: f64 = sc.x0.iter().zip(&xd0).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
+            if sc.name != "vsm" {
+                assert!(err >= 0.5, "{}: initial error {err}", sc.name);
+            }
+        }
+    }
+
+    #[test]
+    fn paper_network_sizes() {
+        let s = scenario("simo").unwrap().controller;
+        assert_eq!((s.actor_hidden, s.identifier_hidden, crate::aic::critic::basis_len(s.n_x)), (8, 8, 3));
+        let m = scenario("mimo").unwrap().controller;
+        assert_eq!((m.actor_hidden, m.identifier_hidden, crate::aic::critic::basis_len(m.n_x)), (64, 2, 3));
+    }
+
+    #[test]
+    fn bad_specs_name_the_field() {
+        let cases: [(&str, &str); 6] = [
+            (r#"{"scenario":"nope"}"#, "scenario"),
+            (r#"{"scenario":"simo","gamma_s":1.5}"#, "gamma_s"),
+            (r#"{"scenario":"simo","gamma_c":-0.1}"#, "gamma_c"),
+            (r#"{"scenario":"simo","dt":0}"#, "dt"),
+            (r#"{"scenario":"simo","duration":1e12}"#, "duration"),
+            (r#"{"scenario":"simo","controller":{"a_c":[1.0,-1.0]}}"#, "controller.a_c"),
+        ];
+        for (json, field) in cases {
+            let spec: RunSpec = serde_json::from_str(json).unwrap();
+            let err = spec.resolve().unwrap_err();
+            assert_eq!(err.field_name(), field, "{json}: {err}");
+        }
+        assert!(serde_json::from_str::<RunSpec>(r#"{"scenario":"simo","gama_s":1}"#).is_err());
+    }
+}

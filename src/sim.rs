@@ -1,0 +1,318 @@
+//! The in-process lockstep loop: plant, links and controller in one thread, no
+//! bus. It is the reference every other path must reproduce to the bit, and
+//! the fastest way to run an experiment.
+//!
+//! The plant side ([`PlantRunner`]) and the controller side are kept apart
+//! exactly as they are over the bus: the plant draws its links, produces a
+//! sensor frame (`None` when the sensor link dropped it), takes the command
+//! (or a lost command) and integrates. The controller only sees the frame.
+
+use crate::aic::{Controller, Telemetry};
+use crate::link::{Link, LinkModel};
+use crate::metrics::{alignment, TrackingMetrics};
+use crate::plants::{Plant, Rk4};
+use crate::rng::{stream, Stream};
+use crate::scenario::ResolvedRun;
+use serde::{Deserialize, Serialize};
+
+/// The plant side of one run: state, integrator and both links.
+pub struct PlantRunner<'p> {
+    plant: &'p dyn Plant,
+    x: Vec<f64>,
+    rk4: Rk4,
+    sensor_link: Link,
+    actuator_link: Link,
+    dt_s: f64,
+    step: usize,
+    u_applied: Vec<f64>,
+    g: Vec<f64>,
+    x_before: Vec<f64>,
+    sensor_delivered: bool,
+}
+
+/// What the plant knows of one step after applying its command.
+#[derive(Debug, Clone, Copy)]
+pub struct TruthView<'a> {
+    pub step: usize,
+    pub t_s: f64,
+    /// The state at `t_s`, before the command acted.
+    pub x: &'a [f64],
+    pub u_applied: &'a [f64],
+    pub sensor_dropped: bool,
+    pub actuator_dropped: bool,
+    /// True input matrix `g(t, x)`, row-major, for identifier alignment.
+    pub g: &'a [f64],
+}
+
+impl<'p> PlantRunner<'p> {
+    pub fn new(plant: &'p dyn Plant, x0: &[f64], dt_s: f64, sensor: LinkModel, actuator: LinkModel, seed: u64) -> Self {
+        Self {
+            plant,
+            x: x0.to_vec(),
+            rk4: Rk4::new(plant.n_x(), plant.n_u()),
+            sensor_link: Link::sensor(sensor, seed),
+            actuator_link: Link::actuator(actuator, seed),
+            dt_s,
+            step: 0,
+            u_applied: vec![0.0; plant.n_u()],
+            g: vec![0.0; plant.n_x() * plant.n_u()],
+            x_before: x0.to_vec(),
+            sensor_delivered: true,
+        }
+    }
+
+    pub fn step(&self) -> usize {
+        self.step
+    }
+    /// Time of the current step, `k Δt` (multiplied, not accumulated, so that
+    /// every side computes the same bits).
+    pub fn t_s(&self) -> f64 {
+        self.step as f64 * self.dt_s
+    }
+    pub fn x(&self) -> &[f64] {
+        &self.x
+    }
+
+    /// The sensor frame of the current step: the state, or `None` if the sensor
+    /// link lost it. Draws the sensor link once.
+    pub fn sense(&mut self) -> Option<&[f64]> {
+        self.sensor_delivered = self.sensor_link.delivers();
+        self.sensor_delivered.then_some(self.x.as_slice())
+    }
+
+    /// Applies the command of the current step (`None`: it never came), draws
+    /// the actuator link, integrates to the next step and reports the step.
+    pub fn actuate(&mut self, command: Option<&[f64]>) -> TruthView<'_> {
+        let delivered = self.actuator_link.delivers();
+        match command {
+            Some(u) if delivered && u.len() == self.u_applied.len() => self.u_applied.copy_from_slice(u),
+            // Actuator dropout applies u = 0 (paper).
+            _ => self.u_applied.fill(0.0),
+        }
+        let actuator_dropped = !(delivered && command.is_some());
+        let t_s = self.t_s();
+        self.plant.g(t_s, &self.x, &mut self.g);
+        self.x_before.copy_from_slice(&self.x);
+        self.rk4.step(self.plant, t_s, self.dt_s, &mut self.x, &self.u_applied);
+        self.step += 1;
+        TruthView {
+            step: self.step - 1,
+            t_s,
+            x: &self.x_before,
+            u_applied: &self.u_applied,
+            sensor_dropped: !self.sensor_delivered,
+            actuator_dropped,
+            g: &self.g,
+        }
+    }
+}
+
+/// Sees every step of an in-process run (the recorder hooks in here).
+pub trait StepObserver {
+    fn on_step(&mut self, truth: &TruthView<'_>, telemetry: Option<&Telemetry<'_>>);
+}
+
+/// An observer that does nothing.
+pub struct NoObserver;
+impl StepObserver for NoObserver {
+    fn on_step(&mut self, _: &TruthView<'_>, _: Option<&Telemetry<'_>>) {}
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "outcome", rename_all = "snake_case")]
+pub enum Outcome {
+    Finished,
+    /// A non-finite value or a state norm past the scenario's bound at `step`.
+    Diverged { step: usize, reason: String },
+}
+
+impl Outcome {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Outcome::Finished => "finished",
+            Outcome::Diverged { .. } => "diverged",
+        }
+    }
+}
+
+/// Every step's signals, row-major per step.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Trajectory {
+    pub n_x: usize,
+    pub n_u: usize,
+    pub t_s: Vec<f64>,
+    /// The plant state at `t_s[k]`.
+    pub x: Vec<f64>,
+    /// The reference at `t_s[k]`.
+    pub x_d: Vec<f64>,
+    /// The command the controller computed.
+    pub u: Vec<f64>,
+    /// The command the plant applied (zero after an actuator drop).
+    pub u_applied: Vec<f64>,
+    pub sensor_dropped: Vec<bool>,
+    pub actuator_dropped: Vec<bool>,
+    /// The identifier's `ĝ` (row-major `n_x × n_u` per step); empty in open loop.
+    pub g_hat: Vec<f64>,
+    /// The true `g`.
+    pub g: Vec<f64>,
+}
+
+impl Trajectory {
+    fn with_capacity(n_x: usize, n_u: usize, steps: usize) -> Self {
+        Self {
+            n_x,
+            n_u,
+            t_s: Vec::with_capacity(steps),
+            x: Vec::with_capacity(steps * n_x),
+            x_d: Vec::with_capacity(steps * n_x),
+            u: Vec::with_capacity(steps * n_u),
+            u_applied: Vec::with_capacity(steps * n_u),
+            sensor_dropped: Vec::with_capacity(steps),
+            actuator_dropped: Vec::with_capacity(steps),
+            g_hat: Vec::with_capacity(steps * n_x * n_u),
+            g: Vec::with_capacity(steps * n_x * n_u),
+        }
+    }
+    pub fn steps(&self) -> usize {
+        self.t_s.len()
+    }
+}
+
+/// The metrics of one run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RunMetrics {
+    #[serde(flatten)]
+    pub tracking: TrackingMetrics,
+    /// Mean cosine between `ĝ` and `g` (`null` in open loop).
+    pub alignment: Option<f64>,
+}
+
+impl RunMetrics {
+    pub fn of(tr: &Trajectory) -> Self {
+        let m = tr.n_x * tr.n_u;
+        Self {
+            tracking: TrackingMetrics::of(&tr.t_s, &tr.x, &tr.x_d, tr.n_x),
+            alignment: (!tr.g_hat.is_empty()).then(|| alignment(&tr.g_hat, &tr.g, m)),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunResult {
+    pub outcome: Outcome,
+    pub trajectory: Trajectory,
+    pub metrics: RunMetrics,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error(transparent)]
+    Config(#[from] crate::aic::ConfigError),
+}
+
+/// Runs a resolved spec in process.
+pub fn simulate(run: &ResolvedRun) -> Result<RunResult, SimError> {
+    simulate_observed(run, &mut NoObserver)
+}
+
+/// Runs a resolved spec in process, showing every step to `observer`.
+pub fn simulate_observed(run: &ResolvedRun, observer: &mut dyn StepObserver) -> Result<RunResult, SimError> {
+    let sc = &run.scenario;
+    let mut controller = if run.spec.open_loop {
+        None
+    } else {
+        let mut weights = stream(run.spec.seed, Stream::ControllerWeights);
+        Some(Controller::new(run.controller.clone(), sc.reference.clone(), &mut weights)?)
+    };
+    Ok(run_loop(
+        &sc.plant,
+        &sc.x0,
+        sc.dt_s,
+        run.steps,
+        LinkModel::bernoulli(run.spec.gamma_s),
+        LinkModel::bernoulli(run.spec.gamma_c),
+        run.spec.seed,
+        sc.state_bound,
+        &sc.reference,
+        controller.as_mut(),
+        observer,
+    ))
+}
+
+/// The lockstep loop over any plant; `controller: None` runs open loop.
+#[allow(clippy::too_many_arguments)]
+pub fn run_loop(
+    plant: &dyn Plant,
+    x0: &[f64],
+    dt_s: f64,
+    steps: usize,
+    sensor: LinkModel,
+    actuator: LinkModel,
+    seed: u64,
+    state_bound: f64,
+    reference: &crate::reference::ReferenceSpec,
+    mut controller: Option<&mut Controller>,
+    observer: &mut dyn StepObserver,
+) -> RunResult {
+    let (n_x, n_u) = (plant.n_x(), plant.n_u());
+    let mut runner = PlantRunner::new(plant, x0, dt_s, sensor, actuator, seed);
+    let mut tr = Trajectory::with_capacity(n_x, n_u, steps);
+    let mut sample = vec![0.0; n_x];
+    let mut command = vec![0.0; n_u];
+    let mut x_d = vec![0.0; n_x];
+    let mut outcome = Outcome::Finished;
+    for _ in 0..steps {
+        let t_s = runner.t_s();
+        let delivered = match runner.sense() {
+            Some(x) => {
+                sample.copy_from_slice(x);
+                true
+            }
+            None => false,
+        };
+        if let Some(c) = controller.as_deref_mut() {
+            command.copy_from_slice(c.step(t_s, delivered.then_some(sample.as_slice())));
+        }
+        let truth = runner.actuate(Some(&command));
+        reference.value_into(t_s, &mut x_d);
+        tr.t_s.push(t_s);
+        tr.x.extend_from_slice(truth.x);
+        tr.x_d.extend_from_slice(&x_d);
+        tr.u.extend_from_slice(&command);
+        tr.u_applied.extend_from_slice(truth.u_applied);
+        tr.sensor_dropped.push(truth.sensor_dropped);
+        tr.actuator_dropped.push(truth.actuator_dropped);
+        tr.g.extend_from_slice(truth.g);
+        match controller.as_deref_mut() {
+            Some(c) => {
+                let tel = c.telemetry();
+                tr.g_hat.extend_from_slice(tel.g_hat);
+                observer.on_step(&truth, Some(&tel));
+            }
+            None => observer.on_step(&truth, None),
+        }
+        let step = truth.step;
+        if let Some(reason) = divergence(runner.x(), &command, state_bound) {
+            outcome = Outcome::Diverged { step, reason };
+            break;
+        }
+    }
+    let metrics = RunMetrics::of(&tr);
+    RunResult {
+        outcome,
+        trajectory: tr,
+        metrics,
+    }
+}
+
+fn divergence(x_next: &[f64], u: &[f64], bound: f64) -> Option<String> {
+    if u.iter().any(|v| !v.is_finite()) {
+        return Some("non-finite command".into());
+    }
+    if x_next.iter().any(|v| !v.is_finite()) {
+        return Some("non-finite state".into());
+    }
+    let norm = x_next.iter().map(|v| v * v).sum::<f64>().sqrt();
+    (norm > bound).then(|| format!("state norm {norm:.3e} exceeds the bound {bound:.3e}"))
+}

@@ -1,0 +1,371 @@
+//! The paper's Table "tab:eval1" (five dropout pairs × repetitions × SIMO and
+//! MIMO, MAX/MEAN/STD of NRMSE and PCC for OTE and PCTE, mean settle time),
+//! the paper's own numbers to print beside ours, and the VSM case (no control
+//! vs AIC). Runs are independent, so they are spread over threads; the result
+//! does not depend on the number of threads.
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use crate::metrics::{settle_time, Stat};
+use crate::scenario::{RunSpec, SpecError};
+use crate::sim::{simulate, RunResult, SimError};
+
+/// The paper's five dropout pairs `(γ̄_s, γ̄_c)`.
+pub const PAPER_PAIRS: [(f64, f64); 5] = [(1.0, 1.0), (1.0, 0.8), (0.8, 1.0), (0.9, 0.9), (0.8, 0.7)];
+
+/// The VSM case's dropout pair.
+pub const VSM_PAIR: (f64, f64) = (0.8, 0.7);
+
+/// ω must return within this band of 50 Hz and stay there.
+pub const VSM_BAND_HZ: f64 = 0.05;
+
+/// One cell of the paper's table: MAX, MEAN, STD of NRMSE and PCC.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AccuracyStats {
+    pub nrmse: Stat,
+    pub pcc: Stat,
+}
+
+/// One column (dropout pair) of the table for one system.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TableRow {
+    pub gamma_s: f64,
+    pub gamma_c: f64,
+    pub ote: AccuracyStats,
+    pub pcte: AccuracyStats,
+    /// Over repetitions; a run that never settled counts with the full run time.
+    pub settle_s: Stat,
+    /// Repetitions that never settled.
+    pub unsettled: usize,
+    /// Repetitions that diverged.
+    pub diverged: usize,
+}
+
+/// The paper's published numbers for one column.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PaperRow {
+    pub gamma_s: f64,
+    pub gamma_c: f64,
+    pub ote: AccuracyStats,
+    pub pcte: AccuracyStats,
+    pub settle_s: f64,
+}
+
+const fn st(max: f64, mean: f64, std: f64) -> Stat {
+    Stat { max, mean, std }
+}
+
+const fn acc(nrmse: Stat, pcc: Stat) -> AccuracyStats {
+    AccuracyStats { nrmse, pcc }
+}
+
+/// Table "tab:eval1", SIMO rows, transcribed from the paper.
+pub const PAPER_SIMO: [PaperRow; 5] = [
+    PaperRow {
+        gamma_s: 1.0,
+        gamma_c: 1.0,
+        ote: acc(st(0.2442, 0.1611, 0.0453), st(0.9868, 0.9725, 0.0127)),
+        pcte: acc(st(0.0737, 0.0389, 0.0200), st(0.9999, 0.9988, 0.0009)),
+        settle_s: 2.224,
+    },
+    PaperRow {
+        gamma_s: 1.0,
+        gamma_c: 0.8,
+        ote: acc(st(0.2152, 0.1458, 0.0438), st(0.9917, 0.9756, 0.0108)),
+        pcte: acc(st(0.0684, 0.0297, 0.0178), st(0.9997, 0.9993, 0.0006)),
+        settle_s: 2.124,
+    },
+    PaperRow {
+        gamma_s: 0.8,
+        gamma_c: 1.0,
+        ote: acc(st(0.1233, 0.0998, 0.0191), st(0.9945, 0.9885, 0.0036)),
+        pcte: acc(st(0.0455, 0.0207, 0.0114), st(0.9999, 0.9998, 0.0001)),
+        settle_s: 1.792,
+    },
+    PaperRow {
+        gamma_s: 0.9,
+        gamma_c: 0.9,
+        ote: acc(st(0.1715, 0.1239, 0.0302), st(0.9927, 0.9815, 0.0080)),
+        pcte: acc(st(0.0287, 0.0237, 0.0042), st(0.9998, 0.9996, 0.0001)),
+        settle_s: 1.937,
+    },
+    PaperRow {
+        gamma_s: 0.8,
+        gamma_c: 0.7,
+        ote: acc(st(0.1931, 0.1248, 0.0456), st(0.9916, 0.9799, 0.0124)),
+        pcte: acc(st(0.0340, 0.0281, 0.0047), st(0.9997, 0.9995, 0.0001)),
+        settle_s: 1.871,
+    },
+];
+
+/// Table "tab:eval1", MIMO rows, transcribed from the paper.
+pub const PAPER_MIMO: [PaperRow; 5] = [
+    PaperRow {
+        gamma_s: 1.0,
+        gamma_c: 1.0,
+        ote: acc(st(0.1404, 0.1125, 0.0183), st(0.9759, 0.9625, 0.0092)),
+        pcte: acc(st(0.0599, 0.0449, 0.0075), st(0.9975, 0.9965, 0.0013)),
+        settle_s: 5.796,
+    },
+    PaperRow {
+        gamma_s: 1.0,
+        gamma_c: 0.8,
+        ote: acc(st(0.2447, 0.1745, 0.0629), st(0.9655, 0.9153, 0.0390)),
+        pcte: acc(st(0.0695, 0.0551, 0.0135), st(0.9984, 0.9943, 0.0021)),
+        settle_s: 6.231,
+    },
+    PaperRow {
+        gamma_s: 0.8,
+        gamma_c: 1.0,
+        ote: acc(st(0.1895, 0.1729, 0.0162), st(0.9556, 0.9404, 0.0085)),
+        pcte: acc(st(0.0823, 0.0666, 0.0144), st(0.9963, 0.9937, 0.0022)),
+        settle_s: 6.424,
+    },
+    PaperRow {
+        gamma_s: 0.9,
+        gamma_c: 0.9,
+        ote: acc(st(0.2651, 0.1935, 0.0383), st(0.9506, 0.9231, 0.0280)),
+        pcte: acc(st(0.0766, 0.0512, 0.0198), st(0.9993, 0.9946, 0.0027)),
+        settle_s: 5.037,
+    },
+    PaperRow {
+        gamma_s: 0.8,
+        gamma_c: 0.7,
+        ote: acc(st(0.2837, 0.2301, 0.0300), st(0.9253, 0.8979, 0.0237)),
+        pcte: acc(st(0.0774, 0.0670, 0.0101), st(0.9952, 0.9926, 0.0014)),
+        settle_s: 5.278,
+    },
+];
+
+/// The paper's rows of a system.
+pub fn paper_rows(system: &str) -> Option<&'static [PaperRow; 5]> {
+    match system {
+        "simo" => Some(&PAPER_SIMO),
+        "mimo" => Some(&PAPER_MIMO),
+        _ => None,
+    }
+}
+
+/// Frequency behaviour of one VSM run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct VsmCase {
+    /// max |ω − 50 Hz| over the run.
+    pub max_dev_hz: f64,
+    /// max |ω − 50 Hz| over the last quarter of the run.
+    pub final_dev_hz: f64,
+    /// Earliest time after which |ω − 50 Hz| stays within 0.05 Hz; `null` if never.
+    pub settle_s: Option<f64>,
+}
+
+impl VsmCase {
+    /// Reads the frequency (state 1) of a VSM run.
+    pub fn of(run: &RunResult, omega_nom_hz: f64) -> Self {
+        let tr = &run.trajectory;
+        let omega: Vec<f64> = tr.x.iter().skip(1).step_by(tr.n_x).copied().collect();
+        let nominal = vec![omega_nom_hz; omega.len()];
+        let dev = |w: &[f64]| w.iter().map(|v| (v - omega_nom_hz).abs()).fold(0.0, f64::max);
+        let last_quarter = omega.len() - omega.len() / 4;
+        let mut case = Self {
+            max_dev_hz: dev(&omega),
+            final_dev_hz: dev(&omega[last_quarter..]),
+            settle_s: settle_time(&tr.t_s, &omega, &nominal, 1, 0.0, VSM_BAND_HZ),
+        };
+        if run.outcome.name() != "finished" {
+            // A run that ended early never settled, whatever its last samples say.
+            case.settle_s = None;
+        }
+        case
+    }
+}
+
+/// The VSM case: the machine without control and with AIC.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct VsmTable {
+    pub no_control: VsmCase,
+    /// The worst over the repetitions (largest deviations, latest settle).
+    pub aic: VsmCase,
+    pub gamma_s: f64,
+    pub gamma_c: f64,
+}
+
+/// Everything `aic table` prints.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Table {
+    pub systems: std::collections::BTreeMap<String, Vec<TableRow>>,
+    pub vsm: VsmTable,
+    pub reps: usize,
+    /// Seeds `first_seed .. first_seed + reps`.
+    pub first_seed: u64,
+    pub wall_s: f64,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum TableError {
+    #[error(transparent)]
+    Spec(#[from] SpecError),
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    #[error("reps must be ≥ 1")]
+    NoReps,
+}
+
+/// Runs `f` on every item over `threads` threads, keeping the items' order;
+/// `progress(done, total)` is called after each item.
+pub fn parallel_map<T: Sync, R: Send>(
+    items: &[T],
+    threads: usize,
+    f: impl Fn(&T) -> R + Sync,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Vec<R> {
+    let next = AtomicUsize::new(0);
+    let done = AtomicUsize::new(0);
+    let results: Mutex<Vec<Option<R>>> = Mutex::new((0..items.len()).map(|_| None).collect());
+    std::thread::scope(|s| {
+        for _ in 0..threads.max(1).min(items.len().max(1)) {
+            s.spawn(|| loop {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                if i >= items.len() {
+                    break;
+                }
+                let r = f(&items[i]);
+                results.lock().unwrap_or_else(|p| p.into_inner())[i] = Some(r);
+                progress(done.fetch_add(1, Ordering::Relaxed) + 1, items.len());
+            });
+        }
+    });
+    results
+        .into_inner()
+        .unwrap_or_else(|p| p.into_inner())
+        .into_iter()
+        .map(|r| r.expect("every item was run"))
+        .collect()
+}
+
+/// Aggregates the repetitions of one dropout pair.
+pub fn aggregate(gamma_s: f64, gamma_c: f64, runs: &[&RunResult], duration_s: f64) -> TableRow {
+    let pick = |f: &dyn Fn(&RunResult) -> f64| Stat::of(&runs.iter().map(|r| f(r)).collect::<Vec<_>>());
+    TableRow {
+        gamma_s,
+        gamma_c,
+        ote: AccuracyStats {
+            nrmse: pick(&|r| r.metrics.tracking.ote.nrmse),
+            pcc: pick(&|r| r.metrics.tracking.ote.pcc),
+        },
+        pcte: AccuracyStats {
+            nrmse: pick(&|r| r.metrics.tracking.pcte.nrmse),
+            pcc: pick(&|r| r.metrics.tracking.pcte.pcc),
+        },
+        settle_s: pick(&|r| r.metrics.tracking.settle_s.unwrap_or(duration_s)),
+        unsettled: runs.iter().filter(|r| !r.metrics.tracking.settled).count(),
+        diverged: runs.iter().filter(|r| r.outcome.name() != "finished").count(),
+    }
+}
+
+/// Runs the whole table: SIMO and MIMO over the paper's pairs × `reps` seeds,
+/// and the VSM case.
+pub fn run_table(
+    reps: usize,
+    first_seed: u64,
+    threads: usize,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Table, TableError> {
+    if reps == 0 {
+        return Err(TableError::NoReps);
+    }
+    let started = Instant::now();
+    let systems = ["simo", "mimo"];
+    let mut specs = Vec::new();
+    for sys in systems {
+        for &(gs, gc) in &PAPER_PAIRS {
+            for rep in 0..reps as u64 {
+                specs.push(RunSpec::new(sys, gs, gc, first_seed + rep));
+            }
+        }
+    }
+    let mut open_loop = RunSpec::new("vsm", 1.0, 1.0, first_seed);
+    open_loop.open_loop = true;
+    specs.push(open_loop);
+    for rep in 0..reps as u64 {
+        specs.push(RunSpec::new("vsm", VSM_PAIR.0, VSM_PAIR.1, first_seed + rep));
+    }
+    let resolved = specs.iter().map(RunSpec::resolve).collect::<Result<Vec<_>, _>>()?;
+    // The longest runs first, so that no thread is left with a long tail.
+    let mut order: Vec<usize> = (0..resolved.len()).collect();
+    order.sort_by_key(|&i| std::cmp::Reverse(resolved[i].steps * resolved[i].controller.actor_hidden));
+    let ordered: Vec<_> = order.iter().map(|&i| &resolved[i]).collect();
+    let results = parallel_map(&ordered, threads, |r| simulate(r), progress);
+    let mut by_index: Vec<Option<RunResult>> = (0..resolved.len()).map(|_| None).collect();
+    for (slot, r) in order.into_iter().zip(results) {
+        by_index[slot] = Some(r?);
+    }
+    let results: Vec<RunResult> = by_index.into_iter().map(|r| r.expect("every run ran")).collect();
+
+    let mut table_systems = std::collections::BTreeMap::new();
+    let mut at = 0;
+    for sys in systems {
+        let mut rows = Vec::new();
+        for &(gs, gc) in &PAPER_PAIRS {
+            let runs: Vec<&RunResult> = results[at..at + reps].iter().collect();
+            rows.push(aggregate(gs, gc, &runs, resolved[at].scenario.duration_s));
+            at += reps;
+        }
+        table_systems.insert(sys.to_string(), rows);
+    }
+    let omega_nom = match &resolved[at].scenario.plant {
+        crate::plants::PlantModel::Vsm(p) => p.omega_nom_hz,
+        _ => 50.0,
+    };
+    let no_control = VsmCase::of(&results[at], omega_nom);
+    let aic_cases: Vec<VsmCase> = results[at + 1..].iter().map(|r| VsmCase::of(r, omega_nom)).collect();
+    let worst = VsmCase {
+        max_dev_hz: aic_cases.iter().map(|c| c.max_dev_hz).fold(0.0, f64::max),
+        final_dev_hz: aic_cases.iter().map(|c| c.final_dev_hz).fold(0.0, f64::max),
+        settle_s: aic_cases
+            .iter()
+            .map(|c| c.settle_s)
+            .try_fold(0.0f64, |acc, s| s.map(|s| acc.max(s))),
+    };
+    Ok(Table {
+        systems: table_systems,
+        vsm: VsmTable {
+            no_control,
+            aic: worst,
+            gamma_s: VSM_PAIR.0,
+            gamma_c: VSM_PAIR.1,
+        },
+        reps,
+        first_seed,
+        wall_s: started.elapsed().as_secs_f64(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parallel_map_keeps_order_and_reports_progress() {
+        let items: Vec<u64> = (0..50).collect();
+        let calls = AtomicUsize::new(0);
+        let out = parallel_map(&items, 3, |x| x * x, &|_, total| {
+            assert_eq!(total, 50);
+            calls.fetch_add(1, Ordering::Relaxed);
+        });
+        assert_eq!(out, items.iter().map(|x| x * x).collect::<Vec<_>>());
+        assert_eq!(calls.load(Ordering::Relaxed), 50);
+    }
+
+    #[test]
+    fn paper_rows_follow_the_pairs() {
+        for rows in [&PAPER_SIMO, &PAPER_MIMO] {
+            for (row, pair) in rows.iter().zip(PAPER_PAIRS) {
+                assert_eq!((row.gamma_s, row.gamma_c), pair);
+                assert!(row.ote.nrmse.mean <= row.ote.nrmse.max);
+            }
+        }
+    }
+}
