@@ -16,20 +16,30 @@ fn score(scenario: &str, o: &ControllerOverrides, seeds: std::ops::Range<u64>) -
     let mut total = 0.0;
     let mut worst = String::new();
     let mut n = 0.0;
-    let pairs: Vec<(f64, f64)> = if scenario == "vsm" { vec![(1.0, 1.0), (0.8, 0.7)] } else { PAPER_PAIRS.to_vec() };
+    let pairs: Vec<(f64, f64)> = if scenario == "vsm" {
+        vec![(1.0, 1.0), (0.8, 0.7)]
+    } else {
+        PAPER_PAIRS.to_vec()
+    };
     for &(gs, gc) in pairs.iter() {
         for seed in seeds.clone() {
             let mut spec = RunSpec::new(scenario, gs, gc, seed);
             spec.controller = Some(o.clone());
             let r = simulate(&spec.resolve().unwrap()).unwrap();
             let m = r.metrics.tracking;
-            let s = if r.outcome.name() != "finished" || !m.ote.nrmse.is_finite() {
+            let s = if r.outcome.name() != "finished"
+                || !m.ote.nrmse.is_finite()
+                || !m.pcte.pcc.is_finite()
+            {
                 10.0
             } else if scenario == "vsm" {
                 let v = aic_cosim::table::VsmCase::of(&r, 50.0);
                 v.final_dev_hz * 10.0 + v.max_dev_hz / 5.0 + v.settle_s.unwrap_or(20.0) / 5.0
             } else {
-                m.ote.nrmse + 3.0 * m.pcte.nrmse + m.settle_s.unwrap_or(40.0) / 20.0 + (1.0 - m.pcte.pcc) * 3.0
+                m.ote.nrmse
+                    + 3.0 * m.pcte.nrmse
+                    + m.settle_s.unwrap_or(40.0) / 20.0
+                    + (1.0 - m.pcte.pcc) * 3.0
             };
             if s > 5.0 {
                 worst = format!("{gs}/{gc} seed {seed}");
@@ -45,7 +55,10 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     let scenario = args.get(1).cloned().unwrap_or("simo".into());
     let trials: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(200);
-    let base: ControllerOverrides = args.get(3).map(|s| serde_json::from_str(s).unwrap()).unwrap_or_default();
+    let base: ControllerOverrides = args
+        .get(3)
+        .map(|s| serde_json::from_str(s).unwrap())
+        .unwrap_or_default();
     let results = std::sync::Mutex::new(Vec::new());
     let next = std::sync::atomic::AtomicUsize::new(0);
     std::thread::scope(|s| {
@@ -57,8 +70,52 @@ fn main() {
                 }
                 let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(i as u64 + 1000);
                 let mut o = base.clone();
-                if i > 0 {
-                    let ea = log_uniform(&mut rng, 1.0, 2000.0);
+                if i > 0 && std::env::var("LOCAL").is_ok() {
+                    // Multiplicative steps around the preset (plus the given overrides).
+                    let c = RunSpec::new(&scenario, 1.0, 1.0, 0)
+                        .resolve()
+                        .unwrap()
+                        .controller;
+                    let spread: f64 = std::env::var("LOCAL").unwrap().parse().unwrap_or(0.5);
+                    let mut f = |v: f64| v * (spread * (2.0 * uniform(rng.next_u64()) - 1.0)).exp();
+                    let pick = |o: Option<f64>, d: f64| o.unwrap_or(d);
+                    o.eta_actor_w = Some(f(pick(base.eta_actor_w, c.eta_actor_w)));
+                    o.eta_actor_v = Some(f(pick(base.eta_actor_v, c.eta_actor_v)));
+                    o.eta_identifier_w = Some(f(pick(base.eta_identifier_w, c.eta_identifier_w)));
+                    o.eta_identifier_v = Some(f(pick(base.eta_identifier_v, c.eta_identifier_v)));
+                    o.init_identifier_v =
+                        Some(f(pick(base.init_identifier_v, c.init_identifier_v)));
+                    o.init_identifier_w =
+                        Some(f(pick(base.init_identifier_w, c.init_identifier_w)));
+                    o.init_actor_w = Some(f(pick(base.init_actor_w, c.init_actor_w)));
+                    o.init_actor_v = Some(f(pick(base.init_actor_v, c.init_actor_v)));
+                    let cd = base
+                        .init_critic_diag
+                        .clone()
+                        .unwrap_or(c.init_critic_diag.clone());
+                    o.init_critic_diag = Some(cd.iter().map(|v| f(*v)).collect());
+                    let a = f(-base.a_c.clone().unwrap_or(c.a_c.clone())[0]);
+                    o.a_c = Some(vec![-a; c.n_x]);
+                    o.rho = Some(f(pick(base.rho, c.rho)));
+                    o.u_max = Some(f(pick(base.u_max, c.u_max.unwrap_or(10.0))));
+                    if let Some(scale) = base.identifier_u_scale.or(c.identifier_u_scale) {
+                        o.identifier_u_scale = Some(f(scale));
+                    }
+                } else if i > 0 {
+                    let normalized = base
+                        .actor_normalized
+                        .unwrap_or(uniform(rng.next_u64()) < 0.5);
+                    o.actor_normalized = Some(normalized);
+                    let default_range = if normalized {
+                        (0.3, 300.0)
+                    } else {
+                        (1.0, 2000.0)
+                    };
+                    let (alo, ahi): (f64, f64) = std::env::var("ACTOR")
+                        .ok()
+                        .and_then(|s| serde_json::from_str(&s).ok())
+                        .unwrap_or(default_range);
+                    let ea = log_uniform(&mut rng, alo, ahi);
                     o.eta_actor_w = Some(ea);
                     o.eta_actor_v = Some(ea * log_uniform(&mut rng, 0.01, 1.0));
                     o.eta_identifier_w = Some(log_uniform(&mut rng, 1.0, 1000.0));
@@ -67,22 +124,36 @@ fn main() {
                     o.init_identifier_w = Some(log_uniform(&mut rng, 0.05, 2.0));
                     o.init_actor_w = Some(log_uniform(&mut rng, 0.01, 1.0));
                     o.init_actor_v = Some(log_uniform(&mut rng, 0.05, 2.0));
-                    let c = log_uniform(&mut rng, 0.002, 2.0);
+                    let (clo, chi): (f64, f64) = std::env::var("CRIT")
+                        .ok()
+                        .and_then(|s| serde_json::from_str(&s).ok())
+                        .unwrap_or((0.002, 2.0));
+                    let c = log_uniform(&mut rng, clo, chi);
                     o.init_critic_diag = Some(vec![c * log_uniform(&mut rng, 0.2, 5.0), c]);
                     let a = log_uniform(&mut rng, 0.5, 20.0);
                     o.a_c = Some(vec![-a, -a]);
                     o.rho = Some(log_uniform(&mut rng, 1e-5, 1e-1));
-                    let (lo, hi): (f64, f64) = std::env::var("UMAX").ok().and_then(|s| serde_json::from_str(&s).ok()).unwrap_or((3.0, 50.0));
+                    let (lo, hi): (f64, f64) = std::env::var("UMAX")
+                        .ok()
+                        .and_then(|s| serde_json::from_str(&s).ok())
+                        .unwrap_or((3.0, 50.0));
                     o.u_max = Some(log_uniform(&mut rng, lo, hi));
+                    if base.identifier_u_scale.is_none() && uniform(rng.next_u64()) < 0.5 {
+                        o.identifier_u_scale = o.u_max;
+                    }
                 }
-                let (sc, worst) = score(&scenario, &o, 100..102);
+                let nseeds: u64 = std::env::var("SEEDS")
+                    .ok()
+                    .and_then(|s| s.parse().ok())
+                    .unwrap_or(2);
+                let (sc, worst) = score(&scenario, &o, 100..100 + nseeds);
                 eprintln!("{i} {sc:.4} {worst}");
                 results.lock().unwrap().push((sc, i, o));
             });
         }
     });
     let mut r = results.into_inner().unwrap();
-    r.sort_by(|a, b| a.0.partial_cmp(&b.0).unwrap());
+    r.sort_by(|a, b| a.0.total_cmp(&b.0));
     for (sc, i, o) in r.iter().take(5) {
         println!("{sc:.4} #{i} {}", serde_json::to_string(o).unwrap());
     }

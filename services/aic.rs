@@ -14,7 +14,11 @@ use aic_cosim::sim::{simulate, RunResult};
 use aic_cosim::table::{paper_rows, run_table, Table, TableRow};
 
 #[derive(Parser)]
-#[command(name = "aic", version, about = "Actor-Identifier-Critic control over lossy networks")]
+#[command(
+    name = "aic",
+    version,
+    about = "Actor-Identifier-Critic control over lossy networks"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -125,8 +129,10 @@ fn run_json(spec: &RunSpec, steps: usize, r: &RunResult) -> Value {
 fn cmd_simulate(a: SimulateArgs) -> Result<()> {
     let spec = match &a.spec {
         Some(path) => {
-            let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-            serde_json::from_str::<RunSpec>(&text).with_context(|| format!("parsing the run spec {}", path.display()))?
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            serde_json::from_str::<RunSpec>(&text)
+                .with_context(|| format!("parsing the run spec {}", path.display()))?
         }
         None => {
             let mut spec = RunSpec::new(&a.scenario, a.gamma_s, a.gamma_c, a.seed);
@@ -134,8 +140,10 @@ fn cmd_simulate(a: SimulateArgs) -> Result<()> {
             spec.dt = a.dt;
             spec.open_loop = a.open_loop;
             if let Some(c) = &a.controller {
-                spec.controller =
-                    Some(serde_json::from_str::<ControllerOverrides>(c).context("parsing --controller")?);
+                spec.controller = Some(
+                    serde_json::from_str::<ControllerOverrides>(c)
+                        .context("parsing --controller")?,
+                );
             }
             spec
         }
@@ -188,7 +196,11 @@ fn write_csv(path: &std::path::Path, r: &RunResult) -> Result<()> {
         row.extend(tr.x[k * nx..(k + 1) * nx].iter().map(f64::to_string));
         row.extend(tr.x_d[k * nx..(k + 1) * nx].iter().map(f64::to_string));
         row.extend(tr.u[k * nu..(k + 1) * nu].iter().map(f64::to_string));
-        row.extend(tr.u_applied[k * nu..(k + 1) * nu].iter().map(f64::to_string));
+        row.extend(
+            tr.u_applied[k * nu..(k + 1) * nu]
+                .iter()
+                .map(f64::to_string),
+        );
         row.push((tr.sensor_dropped[k] as u8).to_string());
         row.push((tr.actuator_dropped[k] as u8).to_string());
         writeln!(w, "{}", row.join(","))?;
@@ -198,9 +210,11 @@ fn write_csv(path: &std::path::Path, r: &RunResult) -> Result<()> {
 }
 
 fn cmd_table(a: TableArgs) -> Result<()> {
-    let threads = a
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+    let threads = a.threads.unwrap_or_else(|| {
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+    });
     if threads == 0 {
         bail!("--threads must be ≥ 1");
     }
@@ -221,7 +235,11 @@ fn cmd_table(a: TableArgs) -> Result<()> {
 fn print_table(t: &Table) {
     for (sys, rows) in &t.systems {
         let paper = paper_rows(sys);
-        println!("\n{} — {} seeds per pair (ours | paper)", sys.to_uppercase(), t.reps);
+        println!(
+            "\n{} — {} seeds per pair (ours | paper)",
+            sys.to_uppercase(),
+            t.reps
+        );
         println!(
             "{:<12} {:>4} {:>22} {:>22} {:>22} {:>22} {:>16}",
             "γ̄_s/γ̄_c", "", "OTE NRMSE", "OTE PCC", "PCTE NRMSE", "PCTE PCC", "settle s (mean)"
@@ -300,9 +318,18 @@ fn cmd_bench(a: BenchArgs) -> Result<()> {
     if a.json {
         return print_json(&doc);
     }
-    println!("controller step (median of {} replays of a whole run):", a.repeats);
-    println!("  simo  {:8.1} ns/step  ({} steps)", simo.step_ns, simo.steps);
-    println!("  mimo  {:8.1} ns/step  ({} steps)", mimo.step_ns, mimo.steps);
+    println!(
+        "controller step (median of {} replays of a whole run):",
+        a.repeats
+    );
+    println!(
+        "  simo  {:8.1} ns/step  ({} steps)",
+        simo.step_ns, simo.steps
+    );
+    println!(
+        "  mimo  {:8.1} ns/step  ({} steps)",
+        mimo.step_ns, mimo.steps
+    );
     println!("whole in-process run (plant + links + controller + metrics):");
     println!("  simo  {:8.2} ms", simo.run_ms);
     println!("  mimo  {:8.2} ms", mimo.run_ms);

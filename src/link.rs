@@ -83,7 +83,10 @@ mod tests {
         let drops = seq.iter().filter(|d| !**d).count() as f64;
         let pairs = seq.windows(2).filter(|w| !w[0] && !w[1]).count() as f64;
         let conditional = pairs / drops;
-        assert!((conditional - 0.3).abs() < 0.01, "P(drop|drop) = {conditional}");
+        assert!(
+            (conditional - 0.3).abs() < 0.01,
+            "P(drop|drop) = {conditional}"
+        );
     }
 
     #[test]

@@ -28,7 +28,10 @@ pub fn pcc(y: &[f64], y_hat: &[f64], n: usize) -> f64 {
     for j in 0..n {
         let col = |s: &[f64]| s.iter().skip(j).step_by(n).copied().collect::<Vec<f64>>();
         let (a, b) = (col(y), col(y_hat));
-        let (ma, mb) = (a.iter().sum::<f64>() / samples, b.iter().sum::<f64>() / samples);
+        let (ma, mb) = (
+            a.iter().sum::<f64>() / samples,
+            b.iter().sum::<f64>() / samples,
+        );
         let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
         for (x, z) in a.iter().zip(&b) {
             sab += (x - ma) * (z - mb);
@@ -59,8 +62,17 @@ fn range(y: &[f64], n: usize, j: usize) -> f64 {
 /// The earliest sample time after which every state's `|y_j − ŷ_j|` stays
 /// within `band` × (range of `ŷ_j` over the run); `None` if never.
 /// A state whose reference is constant gets the band of `band_floor`.
-pub fn settle_time(t: &[f64], y: &[f64], y_hat: &[f64], n: usize, band: f64, band_floor: f64) -> Option<f64> {
-    let tol: Vec<f64> = (0..n).map(|j| (band * range(y_hat, n, j)).max(band_floor)).collect();
+pub fn settle_time(
+    t: &[f64],
+    y: &[f64],
+    y_hat: &[f64],
+    n: usize,
+    band: f64,
+    band_floor: f64,
+) -> Option<f64> {
+    let tol: Vec<f64> = (0..n)
+        .map(|j| (band * range(y_hat, n, j)).max(band_floor))
+        .collect();
     let mut first_inside: Option<usize> = None;
     for i in 0..t.len() {
         let inside = (0..n).all(|j| (y[i * n + j] - y_hat[i * n + j]).abs() <= tol[j]);
@@ -187,7 +199,11 @@ mod tests {
         let r = pcc(&[1.0, 2.0, 3.0, 4.0], &[1.0, 3.0, 2.0, 4.0], 1);
         assert!((r - 0.8).abs() < 1e-15, "{r}");
         // A constant state is skipped.
-        let r = pcc(&[1.0, 5.0, 2.0, 5.0, 3.0, 5.0], &[1.0, 5.0, 3.0, 5.0, 2.0, 5.0], 2);
+        let r = pcc(
+            &[1.0, 5.0, 2.0, 5.0, 3.0, 5.0],
+            &[1.0, 5.0, 3.0, 5.0, 2.0, 5.0],
+            2,
+        );
         assert!((r - 0.5).abs() < 1e-15, "{r}");
     }
 

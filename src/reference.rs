@@ -66,10 +66,9 @@ impl SignalSpec {
 
     fn is_finite(&self) -> bool {
         self.constant.is_finite()
-            && self
-                .sinusoids
-                .iter()
-                .all(|s| s.amplitude.is_finite() && s.omega_rad_s.is_finite() && s.phase_rad.is_finite())
+            && self.sinusoids.iter().all(|s| {
+                s.amplitude.is_finite() && s.omega_rad_s.is_finite() && s.phase_rad.is_finite()
+            })
     }
 }
 

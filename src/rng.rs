@@ -43,7 +43,9 @@ mod tests {
 
     #[test]
     fn streams_repeat_per_seed_and_differ_between_purposes() {
-        let a: Vec<u64> = (0..4).map(|_| stream(7, Stream::SensorLink).next_u64()).collect();
+        let a: Vec<u64> = (0..4)
+            .map(|_| stream(7, Stream::SensorLink).next_u64())
+            .collect();
         assert!(a.windows(2).all(|w| w[0] == w[1]));
         let mut s = stream(7, Stream::SensorLink);
         let mut c = stream(7, Stream::ActuatorLink);

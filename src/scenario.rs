@@ -71,25 +71,28 @@ fn simo() -> Scenario {
             actor_hidden: 8,
             identifier_hidden: 8,
             dt_s,
-            a_c: vec![-1.0, -1.0],
+            a_c: vec![-0.536, -0.536],
             q: vec![0.5, 1.0],
             r: vec![5e-4],
             gamma_s: 1.0,
             gamma_c: 1.0,
-            eta_actor_w: 100.0,
-            eta_actor_v: 100.0,
-            eta_identifier_w: 20.0,
-            eta_identifier_v: 20.0,
+            eta_actor_w: 172.0,
+            eta_actor_v: 52.3,
+            eta_identifier_w: 2.68,
+            eta_identifier_v: 0.407,
             eta_critic: 1e-9,
-            rho: 1e-3,
-            init_actor_w: 0.5,
-            init_actor_v: 0.5,
-            init_identifier_w: 0.5,
-            init_identifier_v: 0.5,
-            init_critic_diag: vec![5.0, 10.0],
+            rho: 0.00524,
+            init_actor_w: 0.27,
+            init_actor_v: 0.533,
+            init_identifier_w: 0.634,
+            init_identifier_v: 0.339,
+            init_critic_diag: vec![3.41, 1.74],
+            actor_normalized: false,
+            identifier_origin: vec![],
+            identifier_u_scale: None,
             actor_bias: true,
             identifier_bias: true,
-            u_max: Some(20.0),
+            u_max: Some(15.7),
         },
     }
 }
@@ -101,7 +104,10 @@ fn mimo() -> Scenario {
         description: "Nonlinear MIMO benchmark (paper IV-B): 2 states, 2 inputs".into(),
         plant: PlantModel::Mimo,
         // x_d = [sin t, cos t]
-        reference: ReferenceSpec::new(vec![SignalSpec::sin(1.0, 1.0, 0.0), SignalSpec::sin(1.0, 1.0, HALF_PI)]),
+        reference: ReferenceSpec::new(vec![
+            SignalSpec::sin(1.0, 1.0, 0.0),
+            SignalSpec::sin(1.0, 1.0, HALF_PI),
+        ]),
         x0: vec![0.5, 0.5],
         dt_s,
         duration_s: 30.0,
@@ -112,25 +118,28 @@ fn mimo() -> Scenario {
             actor_hidden: 64,
             identifier_hidden: 2,
             dt_s,
-            a_c: vec![-1.0, -1.0],
+            a_c: vec![-2.11, -2.11],
             q: vec![0.5, 1.0],
             r: vec![5e-3, 5e-3],
             gamma_s: 1.0,
             gamma_c: 1.0,
-            eta_actor_w: 10.0,
-            eta_actor_v: 10.0,
-            eta_identifier_w: 20.0,
-            eta_identifier_v: 20.0,
+            eta_actor_w: 95.0,
+            eta_actor_v: 1.07,
+            eta_identifier_w: 45.9,
+            eta_identifier_v: 0.0842,
             eta_critic: 1e-3,
-            rho: 1e-3,
-            init_actor_w: 0.2,
-            init_actor_v: 0.5,
-            init_identifier_w: 0.5,
-            init_identifier_v: 0.5,
-            init_critic_diag: vec![5.0, 10.0],
+            rho: 0.0642,
+            init_actor_w: 0.188,
+            init_actor_v: 1.06,
+            init_identifier_w: 0.0342,
+            init_identifier_v: 1.06,
+            init_critic_diag: vec![14.8, 38.4],
+            actor_normalized: true,
+            identifier_origin: vec![],
+            identifier_u_scale: None,
             actor_bias: true,
             identifier_bias: true,
-            u_max: Some(20.0),
+            u_max: Some(517.0),
         },
     }
 }
@@ -146,9 +155,13 @@ fn vsm() -> Scenario {
     let op = params.operating_point();
     Scenario {
         name: "vsm".into(),
-        description: "Virtual synchronous machine, power step beyond P_max at t = 0 (paper IV-D)".into(),
+        description: "Virtual synchronous machine, power step beyond P_max at t = 0 (paper IV-D)"
+            .into(),
         plant: PlantModel::Vsm(params),
-        reference: ReferenceSpec::new(vec![SignalSpec::constant(op[0]), SignalSpec::constant(op[1])]),
+        reference: ReferenceSpec::new(vec![
+            SignalSpec::constant(op[0]),
+            SignalSpec::constant(op[1]),
+        ]),
         x0: op.to_vec(),
         dt_s,
         duration_s: 10.0,
@@ -159,25 +172,28 @@ fn vsm() -> Scenario {
             actor_hidden: 8,
             identifier_hidden: 8,
             dt_s,
-            a_c: vec![-1.0, -1.0],
+            a_c: vec![-0.603, -0.603],
             q: vec![1.0, 1.0],
             r: vec![1e-3],
             gamma_s: 1.0,
             gamma_c: 1.0,
-            eta_actor_w: 100.0,
-            eta_actor_v: 100.0,
-            eta_identifier_w: 20.0,
-            eta_identifier_v: 20.0,
+            eta_actor_w: 1720.0,
+            eta_actor_v: 136.0,
+            eta_identifier_w: 15.0,
+            eta_identifier_v: 0.823,
             eta_critic: 0.0,
-            rho: 1e-3,
-            init_actor_w: 0.5,
-            init_actor_v: 0.5,
-            init_identifier_w: 0.5,
-            init_identifier_v: 0.5,
-            init_critic_diag: vec![5.0, 10.0],
+            rho: 0.00209,
+            init_actor_w: 0.0921,
+            init_actor_v: 0.195,
+            init_identifier_w: 0.334,
+            init_identifier_v: 0.239,
+            init_critic_diag: vec![0.0864, 0.405],
+            actor_normalized: false,
+            identifier_origin: vec![0.0, op[1]],
+            identifier_u_scale: None,
             actor_bias: true,
             identifier_bias: true,
-            u_max: Some(20.0),
+            u_max: Some(38.1),
         },
     }
 }
@@ -211,6 +227,9 @@ pub struct ControllerOverrides {
     pub init_identifier_w: Option<f64>,
     pub init_identifier_v: Option<f64>,
     pub init_critic_diag: Option<Vec<f64>>,
+    pub identifier_origin: Option<Vec<f64>>,
+    pub actor_normalized: Option<bool>,
+    pub identifier_u_scale: Option<f64>,
     pub actor_bias: Option<bool>,
     pub identifier_bias: Option<bool>,
     pub u_max: Option<f64>,
@@ -238,11 +257,16 @@ impl ControllerOverrides {
             init_identifier_w,
             init_identifier_v,
             init_critic_diag,
+            identifier_origin,
+            actor_normalized,
             actor_bias,
             identifier_bias
         );
         if let Some(u) = self.u_max {
             c.u_max = Some(u);
+        }
+        if let Some(u) = self.identifier_u_scale {
+            c.identifier_u_scale = Some(u);
         }
     }
 }
@@ -302,16 +326,26 @@ impl RunSpec {
     pub fn resolve(&self) -> Result<ResolvedRun, SpecError> {
         let mut sc = scenario(&self.scenario).ok_or_else(|| SpecError::Field {
             field: "scenario".into(),
-            reason: format!("unknown scenario `{}` (known: {})", self.scenario, SCENARIO_NAMES.join(", ")),
+            reason: format!(
+                "unknown scenario `{}` (known: {})",
+                self.scenario,
+                SCENARIO_NAMES.join(", ")
+            ),
         })?;
         for (field, p) in [("gamma_s", self.gamma_s), ("gamma_c", self.gamma_c)] {
             if !(0.0..=1.0).contains(&p) {
-                return Err(SpecError::field(field, format!("must be in [0, 1], got {p}")));
+                return Err(SpecError::field(
+                    field,
+                    format!("must be in [0, 1], got {p}"),
+                ));
             }
         }
         if let Some(dt) = self.dt {
             if !(dt.is_finite() && dt > 0.0) {
-                return Err(SpecError::field("dt", format!("must be a number of seconds > 0, got {dt}")));
+                return Err(SpecError::field(
+                    "dt",
+                    format!("must be a number of seconds > 0, got {dt}"),
+                ));
             }
             if dt > 1.0 {
                 return Err(SpecError::field("dt", format!("must be ≤ 1 s, got {dt}")));
@@ -320,7 +354,10 @@ impl RunSpec {
         }
         if let Some(d) = self.duration {
             if !(d.is_finite() && d > 0.0) {
-                return Err(SpecError::field("duration", format!("must be a number of seconds > 0, got {d}")));
+                return Err(SpecError::field(
+                    "duration",
+                    format!("must be a number of seconds > 0, got {d}"),
+                ));
             }
             sc.duration_s = d;
         }
@@ -328,7 +365,10 @@ impl RunSpec {
         if steps < 1.0 || steps > MAX_STEPS as f64 {
             return Err(SpecError::field(
                 "duration",
-                format!("gives {steps} steps of dt = {} s; allowed 1..={MAX_STEPS}", sc.dt_s),
+                format!(
+                    "gives {steps} steps of dt = {} s; allowed 1..={MAX_STEPS}",
+                    sc.dt_s
+                ),
             ));
         }
         let mut controller = sc.controller.clone();
@@ -345,7 +385,10 @@ impl RunSpec {
             },
         })?;
         if controller.n_x != sc.plant.n_x() || controller.n_u != sc.plant.n_u() {
-            return Err(SpecError::field("controller", "dimensions do not match the plant"));
+            return Err(SpecError::field(
+                "controller",
+                "dimensions do not match the plant",
+            ));
         }
         Ok(ResolvedRun {
             spec: self.clone(),
@@ -398,7 +441,13 @@ mod tests {
             assert_eq!(run.steps, (sc.duration_s / sc.dt_s).round() as usize);
             assert_eq!(run.controller.gamma_c, 0.7);
             let xd0 = sc.reference.value(0.0);
-            let err: f64 = sc.x0.iter().zip(&xd0).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
+            let err: f64 = sc
+                .x0
+                .iter()
+                .zip(&xd0)
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum::<f64>()
+                .sqrt();
             if sc.name != "vsm" {
                 assert!(err >= 0.5, "{}: initial error {err}", sc.name);
             }
@@ -408,9 +457,23 @@ mod tests {
     #[test]
     fn paper_network_sizes() {
         let s = scenario("simo").unwrap().controller;
-        assert_eq!((s.actor_hidden, s.identifier_hidden, crate::aic::critic::basis_len(s.n_x)), (8, 8, 3));
+        assert_eq!(
+            (
+                s.actor_hidden,
+                s.identifier_hidden,
+                crate::aic::critic::basis_len(s.n_x)
+            ),
+            (8, 8, 3)
+        );
         let m = scenario("mimo").unwrap().controller;
-        assert_eq!((m.actor_hidden, m.identifier_hidden, crate::aic::critic::basis_len(m.n_x)), (64, 2, 3));
+        assert_eq!(
+            (
+                m.actor_hidden,
+                m.identifier_hidden,
+                crate::aic::critic::basis_len(m.n_x)
+            ),
+            (64, 2, 3)
+        );
     }
 
     #[test]
@@ -421,7 +484,10 @@ mod tests {
             (r#"{"scenario":"simo","gamma_c":-0.1}"#, "gamma_c"),
             (r#"{"scenario":"simo","dt":0}"#, "dt"),
             (r#"{"scenario":"simo","duration":1e12}"#, "duration"),
-            (r#"{"scenario":"simo","controller":{"a_c":[1.0,-1.0]}}"#, "controller.a_c"),
+            (
+                r#"{"scenario":"simo","controller":{"a_c":[1.0,-1.0]}}"#,
+                "controller.a_c",
+            ),
         ];
         for (json, field) in cases {
             let spec: RunSpec = serde_json::from_str(json).unwrap();

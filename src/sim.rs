@@ -45,7 +45,14 @@ pub struct TruthView<'a> {
 }
 
 impl<'p> PlantRunner<'p> {
-    pub fn new(plant: &'p dyn Plant, x0: &[f64], dt_s: f64, sensor: LinkModel, actuator: LinkModel, seed: u64) -> Self {
+    pub fn new(
+        plant: &'p dyn Plant,
+        x0: &[f64],
+        dt_s: f64,
+        sensor: LinkModel,
+        actuator: LinkModel,
+        seed: u64,
+    ) -> Self {
         Self {
             plant,
             x: x0.to_vec(),
@@ -85,7 +92,9 @@ impl<'p> PlantRunner<'p> {
     pub fn actuate(&mut self, command: Option<&[f64]>) -> TruthView<'_> {
         let delivered = self.actuator_link.delivers();
         match command {
-            Some(u) if delivered && u.len() == self.u_applied.len() => self.u_applied.copy_from_slice(u),
+            Some(u) if delivered && u.len() == self.u_applied.len() => {
+                self.u_applied.copy_from_slice(u)
+            }
             // Actuator dropout applies u = 0 (paper).
             _ => self.u_applied.fill(0.0),
         }
@@ -93,7 +102,8 @@ impl<'p> PlantRunner<'p> {
         let t_s = self.t_s();
         self.plant.g(t_s, &self.x, &mut self.g);
         self.x_before.copy_from_slice(&self.x);
-        self.rk4.step(self.plant, t_s, self.dt_s, &mut self.x, &self.u_applied);
+        self.rk4
+            .step(self.plant, t_s, self.dt_s, &mut self.x, &self.u_applied);
         self.step += 1;
         TruthView {
             step: self.step - 1,
@@ -124,7 +134,10 @@ impl StepObserver for NoObserver {
 pub enum Outcome {
     Finished,
     /// A non-finite value or a state norm past the scenario's bound at `step`.
-    Diverged { step: usize, reason: String },
+    Diverged {
+        step: usize,
+        reason: String,
+    },
 }
 
 impl Outcome {
@@ -217,13 +230,20 @@ pub fn simulate(run: &ResolvedRun) -> Result<RunResult, SimError> {
 }
 
 /// Runs a resolved spec in process, showing every step to `observer`.
-pub fn simulate_observed(run: &ResolvedRun, observer: &mut dyn StepObserver) -> Result<RunResult, SimError> {
+pub fn simulate_observed(
+    run: &ResolvedRun,
+    observer: &mut dyn StepObserver,
+) -> Result<RunResult, SimError> {
     let sc = &run.scenario;
     let mut controller = if run.spec.open_loop {
         None
     } else {
         let mut weights = stream(run.spec.seed, Stream::ControllerWeights);
-        Some(Controller::new(run.controller.clone(), sc.reference.clone(), &mut weights)?)
+        Some(Controller::new(
+            run.controller.clone(),
+            sc.reference.clone(),
+            &mut weights,
+        )?)
     };
     Ok(run_loop(
         &sc.plant,

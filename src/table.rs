@@ -15,7 +15,8 @@ use crate::scenario::{RunSpec, SpecError};
 use crate::sim::{simulate, RunResult, SimError};
 
 /// The paper's five dropout pairs `(γ̄_s, γ̄_c)`.
-pub const PAPER_PAIRS: [(f64, f64); 5] = [(1.0, 1.0), (1.0, 0.8), (0.8, 1.0), (0.9, 0.9), (0.8, 0.7)];
+pub const PAPER_PAIRS: [(f64, f64); 5] =
+    [(1.0, 1.0), (1.0, 0.8), (0.8, 1.0), (0.9, 0.9), (0.8, 0.7)];
 
 /// The VSM case's dropout pair.
 pub const VSM_PAIR: (f64, f64) = (0.8, 0.7);
@@ -167,7 +168,11 @@ impl VsmCase {
         let tr = &run.trajectory;
         let omega: Vec<f64> = tr.x.iter().skip(1).step_by(tr.n_x).copied().collect();
         let nominal = vec![omega_nom_hz; omega.len()];
-        let dev = |w: &[f64]| w.iter().map(|v| (v - omega_nom_hz).abs()).fold(0.0, f64::max);
+        let dev = |w: &[f64]| {
+            w.iter()
+                .map(|v| (v - omega_nom_hz).abs())
+                .fold(0.0, f64::max)
+        };
         let last_quarter = omega.len() - omega.len() / 4;
         let mut case = Self {
             max_dev_hz: dev(&omega),
@@ -247,7 +252,8 @@ pub fn parallel_map<T: Sync, R: Send>(
 
 /// Aggregates the repetitions of one dropout pair.
 pub fn aggregate(gamma_s: f64, gamma_c: f64, runs: &[&RunResult], duration_s: f64) -> TableRow {
-    let pick = |f: &dyn Fn(&RunResult) -> f64| Stat::of(&runs.iter().map(|r| f(r)).collect::<Vec<_>>());
+    let pick =
+        |f: &dyn Fn(&RunResult) -> f64| Stat::of(&runs.iter().map(|r| f(r)).collect::<Vec<_>>());
     TableRow {
         gamma_s,
         gamma_c,
@@ -261,7 +267,10 @@ pub fn aggregate(gamma_s: f64, gamma_c: f64, runs: &[&RunResult], duration_s: f6
         },
         settle_s: pick(&|r| r.metrics.tracking.settle_s.unwrap_or(duration_s)),
         unsettled: runs.iter().filter(|r| !r.metrics.tracking.settled).count(),
-        diverged: runs.iter().filter(|r| r.outcome.name() != "finished").count(),
+        diverged: runs
+            .iter()
+            .filter(|r| r.outcome.name() != "finished")
+            .count(),
     }
 }
 
@@ -290,19 +299,32 @@ pub fn run_table(
     open_loop.open_loop = true;
     specs.push(open_loop);
     for rep in 0..reps as u64 {
-        specs.push(RunSpec::new("vsm", VSM_PAIR.0, VSM_PAIR.1, first_seed + rep));
+        specs.push(RunSpec::new(
+            "vsm",
+            VSM_PAIR.0,
+            VSM_PAIR.1,
+            first_seed + rep,
+        ));
     }
-    let resolved = specs.iter().map(RunSpec::resolve).collect::<Result<Vec<_>, _>>()?;
+    let resolved = specs
+        .iter()
+        .map(RunSpec::resolve)
+        .collect::<Result<Vec<_>, _>>()?;
     // The longest runs first, so that no thread is left with a long tail.
     let mut order: Vec<usize> = (0..resolved.len()).collect();
-    order.sort_by_key(|&i| std::cmp::Reverse(resolved[i].steps * resolved[i].controller.actor_hidden));
+    order.sort_by_key(|&i| {
+        std::cmp::Reverse(resolved[i].steps * resolved[i].controller.actor_hidden)
+    });
     let ordered: Vec<_> = order.iter().map(|&i| &resolved[i]).collect();
     let results = parallel_map(&ordered, threads, |r| simulate(r), progress);
     let mut by_index: Vec<Option<RunResult>> = (0..resolved.len()).map(|_| None).collect();
     for (slot, r) in order.into_iter().zip(results) {
         by_index[slot] = Some(r?);
     }
-    let results: Vec<RunResult> = by_index.into_iter().map(|r| r.expect("every run ran")).collect();
+    let results: Vec<RunResult> = by_index
+        .into_iter()
+        .map(|r| r.expect("every run ran"))
+        .collect();
 
     let mut table_systems = std::collections::BTreeMap::new();
     let mut at = 0;
@@ -320,7 +342,10 @@ pub fn run_table(
         _ => 50.0,
     };
     let no_control = VsmCase::of(&results[at], omega_nom);
-    let aic_cases: Vec<VsmCase> = results[at + 1..].iter().map(|r| VsmCase::of(r, omega_nom)).collect();
+    let aic_cases: Vec<VsmCase> = results[at + 1..]
+        .iter()
+        .map(|r| VsmCase::of(r, omega_nom))
+        .collect();
     let worst = VsmCase {
         max_dev_hz: aic_cases.iter().map(|c| c.max_dev_hz).fold(0.0, f64::max),
         final_dev_hz: aic_cases.iter().map(|c| c.final_dev_hz).fold(0.0, f64::max),

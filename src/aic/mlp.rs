@@ -138,7 +138,11 @@ mod tests {
             mlp.forward(&xm, &mut pm);
             for r in 0..3 {
                 let fd = (pp.output[r] - pm.output[r]) / (2.0 * h);
-                assert!((fd - jac[(r, c)]).abs() < 1e-8, "({r},{c}) fd {fd} vs {}", jac[(r, c)]);
+                assert!(
+                    (fd - jac[(r, c)]).abs() < 1e-8,
+                    "({r},{c}) fd {fd} vs {}",
+                    jac[(r, c)]
+                );
             }
         }
     }

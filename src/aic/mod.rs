@@ -12,7 +12,8 @@
 //!    `x_s = x_k`, else `x_s = x̂_k`;
 //! 2. `ê = x_s − x_d(t)`;
 //! 3. actor `û = Ŵ_a σ(V̂_a ê)`;
-//! 4. identifier, for `u ∈ {û, 0}`: `x̂⁺(u) = x_s + Δt(A_c x_s + Ŵ_i σ(V̂_i [x_s; u]))`,
+//! 4. identifier, for `u ∈ {û, 0}`: `x̂⁺(u) = x_s + Δt(A_c x_s + Ŵ_i σ(V̂_i [x_s; u]))`
+//!    (`x_s` taken relative to the configured operating point),
 //!    `ê⁺(u) = x̂⁺(u) − x_d(t+Δt)`;
 //! 5. critic TD error of the Bernoulli HJB
 //!    `δ = (êᵀQê + ûᵀRû)Δt + γ̄_c V̂(ê⁺(û)) + (1−γ̄_c) V̂(ê⁺(0)) − V̂(ê)` and the
@@ -73,6 +74,22 @@ pub struct AicConfig {
     pub init_identifier_v: f64,
     /// Initial critic `V̂(e) = Σ p_j e_j²`: one `p_j` per state.
     pub init_critic_diag: Vec<f64>,
+    /// Scale the actor's step by the curvature of `J_a` in `û` (a Gauss-Newton
+    /// step size: `∂J_a/∂û_i / (2R_iΔt + 2γ̄_cΔt² V̂(ĝ_i))`) and by `1 + ‖σ‖²`, so that
+    /// `eta_actor_*` is the fraction per second of the way to the one-step optimum
+    /// whatever the input gain. The direction is the gradient's.
+    #[serde(default)]
+    pub actor_normalized: bool,
+    /// Operating point the identifier models the dynamics around: it sees
+    /// `x_s − identifier_origin` and its drift is `A_c (x_s − identifier_origin)`.
+    /// Zeros when empty. A choice of coordinates (e.g. 50 Hz for a machine's
+    /// frequency), not plant knowledge.
+    #[serde(default)]
+    pub identifier_origin: Vec<f64>,
+    /// The identifier sees the command divided by this (`None`: 1), so that the
+    /// commands a plant needs do not saturate its hidden layer (ĝ would read zero).
+    #[serde(default)]
+    pub identifier_u_scale: Option<f64>,
     /// Append a constant 1 to the actor's input (a hidden-layer bias), so the
     /// actor can hold a nonzero command at zero error (feedforward).
     #[serde(default)]
@@ -118,7 +135,10 @@ impl AicConfig {
         }
         let diag = |field: &'static str, v: &[f64], n: usize| -> Result<(), ConfigError> {
             if v.len() != n {
-                return Err(invalid(field, format!("needs {n} entries, got {}", v.len())));
+                return Err(invalid(
+                    field,
+                    format!("needs {n} entries, got {}", v.len()),
+                ));
             }
             if v.iter().any(|x| !x.is_finite()) {
                 return Err(invalid(field, "entries must be finite"));
@@ -127,7 +147,13 @@ impl AicConfig {
         };
         diag("a_c", &self.a_c, self.n_x)?;
         if self.a_c.iter().any(|a| *a >= 0.0) {
-            return Err(invalid("a_c", "A_c must be Hurwitz: every diagonal entry < 0"));
+            return Err(invalid(
+                "a_c",
+                "A_c must be Hurwitz: every diagonal entry < 0",
+            ));
+        }
+        if !self.identifier_origin.is_empty() {
+            diag("identifier_origin", &self.identifier_origin, self.n_x)?;
         }
         diag("q", &self.q, self.n_x)?;
         diag("r", &self.r, self.n_u)?;
@@ -159,9 +185,14 @@ impl AicConfig {
                 return Err(invalid(field, "must be a finite number ≥ 0"));
             }
         }
-        if let Some(u) = self.u_max {
-            if !(u.is_finite() && u > 0.0) {
-                return Err(invalid("u_max", "must be a finite number > 0"));
+        for (field, v) in [
+            ("u_max", self.u_max),
+            ("identifier_u_scale", self.identifier_u_scale),
+        ] {
+            if let Some(u) = v {
+                if !(u.is_finite() && u > 0.0) {
+                    return Err(invalid(field, "must be a finite number > 0"));
+                }
             }
         }
         Ok(())
@@ -303,13 +334,22 @@ impl Controller {
         if reference.n_x() != config.n_x {
             return Err(invalid(
                 "reference",
-                format!("has {} states, the controller {}", reference.n_x(), config.n_x),
+                format!(
+                    "has {} states, the controller {}",
+                    reference.n_x(),
+                    config.n_x
+                ),
             ));
         }
         if !reference.is_finite() {
             return Err(invalid("reference", "entries must be finite"));
         }
-        let (nx, nu, na, ni) = (config.n_x, config.n_u, config.actor_hidden, config.identifier_hidden);
+        let (nx, nu, na, ni) = (
+            config.n_x,
+            config.n_u,
+            config.actor_hidden,
+            config.identifier_hidden,
+        );
         let mut actor = SigmoidMlp::zeros(nx + config.actor_bias as usize, na, nu);
         let mut identifier = SigmoidMlp::zeros(nx + nu + config.identifier_bias as usize, ni, nx);
         fill_uniform(&mut actor.v, config.init_actor_v, weight_rng);
@@ -349,7 +389,8 @@ impl Controller {
     /// A sample of the wrong length is treated as lost (the caller validates
     /// frames; the controller must not panic on them).
     pub fn step(&mut self, t_s: f64, sample: Option<&[f64]>) -> &[f64] {
-        let sample = sample.filter(|x| x.len() == self.config.n_x && x.iter().all(|v| v.is_finite()));
+        let sample =
+            sample.filter(|x| x.len() == self.config.n_x && x.iter().all(|v| v.is_finite()));
         self.identifier_updated = false;
         if let Some(x) = sample {
             if self.has_prediction {
@@ -377,11 +418,17 @@ impl Controller {
 
         self.forward(t_s);
         self.actor_gradient();
-        let (eta_w, eta_v) = (self.config.eta_actor_w, self.config.eta_actor_v);
+        let n_grad = (self.ws.grad_actor_w.len() + self.ws.grad_actor_v.len()) as f64;
+        self.actor_gradient_mean =
+            (self.ws.grad_actor_w.sum() + self.ws.grad_actor_v.sum()) / n_grad;
+        let (mut eta_w, mut eta_v) = (self.config.eta_actor_w, self.config.eta_actor_v);
+        if self.config.actor_normalized {
+            self.normalize_actor_step();
+            eta_w *= self.config.dt_s;
+            eta_v *= self.config.dt_s;
+        }
         axpy(&mut self.actor.w, -eta_w, &self.ws.grad_actor_w, 1.0);
         axpy(&mut self.actor.v, -eta_v, &self.ws.grad_actor_v, 1.0);
-        let n_grad = (self.ws.grad_actor_w.len() + self.ws.grad_actor_v.len()) as f64;
-        self.actor_gradient_mean = (self.ws.grad_actor_w.sum() + self.ws.grad_actor_v.sum()) / n_grad;
 
         // Critic: semi-gradient TD step, Ŵ_c += η_c δ Ψ(ê).
         critic::basis(&self.ws.e, &mut self.ws.psi);
@@ -403,7 +450,8 @@ impl Controller {
         let ws = &mut self.ws;
         let nx = c.n_x;
         self.reference.value_into(t_s, ws.x_d.as_mut_slice());
-        self.reference.value_into(t_s + c.dt_s, ws.x_d_next.as_mut_slice());
+        self.reference
+            .value_into(t_s + c.dt_s, ws.x_d_next.as_mut_slice());
         ws.e.copy_from(&ws.x_s);
         ws.e -= &ws.x_d;
         for j in 0..nx {
@@ -417,17 +465,19 @@ impl Controller {
         }
 
         for j in 0..nx {
-            ws.xbar_u[j] = ws.x_s[j];
-            ws.xbar_0[j] = ws.x_s[j];
+            let shifted = ws.x_s[j] - c.identifier_origin.get(j).copied().unwrap_or(0.0);
+            ws.xbar_u[j] = shifted;
+            ws.xbar_0[j] = shifted;
         }
+        let u_scale = c.identifier_u_scale.unwrap_or(1.0);
         for i in 0..c.n_u {
-            ws.xbar_u[nx + i] = ws.u[i];
+            ws.xbar_u[nx + i] = ws.u[i] / u_scale;
             ws.xbar_0[nx + i] = 0.0;
         }
         self.identifier.forward(&ws.xbar_u, &mut ws.id_pass_u);
         self.identifier.forward(&ws.xbar_0, &mut ws.id_pass_0);
         for j in 0..nx {
-            let drift = c.a_c[j] * ws.x_s[j];
+            let drift = c.a_c[j] * ws.xbar_u[j];
             ws.x_hat_u[j] = ws.x_s[j] + c.dt_s * (drift + ws.id_pass_u.output[j]);
             ws.x_hat_0[j] = ws.x_s[j] + c.dt_s * (drift + ws.id_pass_0.output[j]);
             ws.e_next_u[j] = ws.x_hat_u[j] - ws.x_d_next[j];
@@ -435,6 +485,7 @@ impl Controller {
         }
         self.identifier
             .input_jacobian(&ws.id_pass_u, nx, &mut ws.g_hat, &mut ws.id_hidden_scratch);
+        ws.g_hat /= u_scale;
 
         let stage = (quad(&c.q, &ws.e) + quad(&c.r, &ws.u)) * c.dt_s;
         let g = c.gamma_c;
@@ -452,7 +503,8 @@ impl Controller {
         let ws = &mut self.ws;
         self.critic.gradient(&ws.e_next_u, &mut ws.dv_de);
         // ∂J_a/∂û = 2Rû Δt + γ̄_c Δt ĝᵀ ∇V̂(ê⁺(û)).
-        ws.dj_du.gemv_tr(c.gamma_c * c.dt_s, &ws.g_hat, &ws.dv_de, 0.0);
+        ws.dj_du
+            .gemv_tr(c.gamma_c * c.dt_s, &ws.g_hat, &ws.dv_de, 0.0);
         for i in 0..c.n_u {
             ws.dj_du[i] += 2.0 * c.r[i] * ws.u[i] * c.dt_s;
         }
@@ -464,8 +516,40 @@ impl Controller {
                 }
             }
         }
-        ws.grad_actor_w.ger(1.0, &ws.dj_du, &ws.actor_pass.hidden, 0.0);
-        self.actor.hidden_gradient(&ws.actor_pass, &ws.dj_du, &mut ws.actor_dz);
+        ws.grad_actor_w
+            .ger(1.0, &ws.dj_du, &ws.actor_pass.hidden, 0.0);
+        self.actor
+            .hidden_gradient(&ws.actor_pass, &ws.dj_du, &mut ws.actor_dz);
+        ws.grad_actor_v.ger(1.0, &ws.actor_dz, &ws.actor_in, 0.0);
+    }
+
+    /// Rescales the actor gradient in the workspace into the normalised step of
+    /// [`AicConfig::actor_normalized`]: each output's component is divided by the
+    /// curvature of `J_a` in that output, the whole by `1 + ‖σ(V̂_a ê)‖²`.
+    fn normalize_actor_step(&mut self) {
+        let c = &self.config;
+        let ws = &mut self.ws;
+        let norm = 1.0 + ws.actor_pass.hidden.norm_squared();
+        for i in 0..c.n_u {
+            let g_col = ws.g_hat.column(i);
+            let mut quad_form = 0.0;
+            let mut k = 0;
+            for a in 0..c.n_x {
+                for b in a..c.n_x {
+                    quad_form += self.critic.w[k] * g_col[a] * g_col[b];
+                    k += 1;
+                }
+            }
+            let floor = 2.0 * c.r[i] * c.dt_s;
+            let curvature = (floor + 2.0 * c.gamma_c * c.dt_s * c.dt_s * quad_form)
+                .max(floor)
+                .max(1e-12);
+            ws.dj_du[i] /= curvature * norm;
+        }
+        ws.grad_actor_w
+            .ger(1.0, &ws.dj_du, &ws.actor_pass.hidden, 0.0);
+        self.actor
+            .hidden_gradient(&ws.actor_pass, &ws.dj_du, &mut ws.actor_dz);
         ws.grad_actor_v.ger(1.0, &ws.actor_dz, &ws.actor_in, 0.0);
     }
 
@@ -480,18 +564,31 @@ impl Controller {
         }
         let g = c.gamma_c;
         ws.grad_id_w.ger(-g, &ws.id_m, &ws.id_pass_u.hidden, 0.0);
-        ws.grad_id_w.ger(-(1.0 - g), &ws.id_m, &ws.id_pass_0.hidden, 1.0);
-        self.identifier.hidden_gradient(&ws.id_pass_u, &ws.id_m, &mut ws.id_dz);
+        ws.grad_id_w
+            .ger(-(1.0 - g), &ws.id_m, &ws.id_pass_0.hidden, 1.0);
+        self.identifier
+            .hidden_gradient(&ws.id_pass_u, &ws.id_m, &mut ws.id_dz);
         ws.grad_id_v.ger(-g, &ws.id_dz, &ws.xbar_u, 0.0);
-        self.identifier.hidden_gradient(&ws.id_pass_0, &ws.id_m, &mut ws.id_dz);
+        self.identifier
+            .hidden_gradient(&ws.id_pass_0, &ws.id_m, &mut ws.id_dz);
         ws.grad_id_v.ger(-(1.0 - g), &ws.id_dz, &ws.xbar_0, 1.0);
     }
 
     fn apply_identifier_update(&mut self) {
         let c = &self.config;
         let leak = 1.0 - c.rho * self.ws.x_tilde.norm();
-        axpy(&mut self.identifier.w, -c.eta_identifier_w, &self.ws.grad_id_w, leak);
-        axpy(&mut self.identifier.v, -c.eta_identifier_v, &self.ws.grad_id_v, leak);
+        axpy(
+            &mut self.identifier.w,
+            -c.eta_identifier_w,
+            &self.ws.grad_id_w,
+            leak,
+        );
+        axpy(
+            &mut self.identifier.v,
+            -c.eta_identifier_v,
+            &self.ws.grad_id_v,
+            leak,
+        );
     }
 
     /// The internals after the last [`step`](Self::step).

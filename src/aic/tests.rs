@@ -28,15 +28,27 @@ fn config(n_x: usize, n_u: usize) -> AicConfig {
         init_identifier_w: 0.8,
         init_identifier_v: 0.9,
         init_critic_diag: (0..n_x).map(|j| 1.0 + j as f64).collect(),
+        actor_normalized: false,
+        identifier_origin: (0..n_x).map(|j| 0.1 * j as f64).collect(),
         actor_bias: true,
         identifier_bias: true,
-        u_max: None,
+        u_max: Some(50.0),
+        identifier_u_scale: Some(7.0),
     }
 }
 
 fn controller(n_x: usize, n_u: usize) -> Controller {
-    let reference = ReferenceSpec::new((0..n_x).map(|j| SignalSpec::sin(1.0, 1.0 + j as f64, 0.3)).collect());
-    let mut c = Controller::new(config(n_x, n_u), reference, &mut stream(11, Stream::ControllerWeights)).unwrap();
+    let reference = ReferenceSpec::new(
+        (0..n_x)
+            .map(|j| SignalSpec::sin(1.0, 1.0 + j as f64, 0.3))
+            .collect(),
+    );
+    let mut c = Controller::new(
+        config(n_x, n_u),
+        reference,
+        &mut stream(11, Stream::ControllerWeights),
+    )
+    .unwrap();
     // A critic with cross terms, so that every path of ∇V̂ is exercised.
     for (k, w) in c.critic.w.iter_mut().enumerate() {
         *w += 0.3 * k as f64 - 0.2;
@@ -52,7 +64,10 @@ const H: f64 = 1e-6;
 
 fn assert_close(fd: f64, an: f64, what: &str) {
     let tol = 1e-7 * (1.0 + an.abs());
-    assert!((fd - an).abs() < tol, "{what}: finite difference {fd} vs analytic {an}");
+    assert!(
+        (fd - an).abs() < tol,
+        "{what}: finite difference {fd} vs analytic {an}"
+    );
 }
 
 /// ∂J_a/∂Ŵ_a and ∂J_a/∂V̂_a against central differences of the actor objective.
@@ -75,13 +90,21 @@ fn actor_gradient_matches_finite_difference() {
             let (mut p, mut m) = (c.clone(), c.clone());
             p.actor.w[idx] += H;
             m.actor.w[idx] -= H;
-            assert_close((objective(&p) - objective(&m)) / (2.0 * H), gw[idx], "∂J/∂W_a");
+            assert_close(
+                (objective(&p) - objective(&m)) / (2.0 * H),
+                gw[idx],
+                "∂J/∂W_a",
+            );
         }
         for idx in 0..gv.len() {
             let (mut p, mut m) = (c.clone(), c.clone());
             p.actor.v[idx] += H;
             m.actor.v[idx] -= H;
-            assert_close((objective(&p) - objective(&m)) / (2.0 * H), gv[idx], "∂J/∂V_a");
+            assert_close(
+                (objective(&p) - objective(&m)) / (2.0 * H),
+                gv[idx],
+                "∂J/∂V_a",
+            );
         }
     }
 }
@@ -94,15 +117,21 @@ fn identifier_input_gradient_matches_finite_difference() {
     c.forward(0.1);
     let g_hat = c.ws.g_hat.clone();
     let xbar = c.ws.xbar_u.clone();
+    let u_scale = c.config.identifier_u_scale.unwrap();
     for i in 0..2 {
+        // One step of H in u is H / u_scale in the identifier's input.
         let (mut p, mut m) = (xbar.clone(), xbar.clone());
-        p[3 + i] += H;
-        m[3 + i] -= H;
+        p[3 + i] += H / u_scale;
+        m[3 + i] -= H / u_scale;
         let (mut pp, mut pm) = (MlpPass::new(4, 3), MlpPass::new(4, 3));
         c.identifier.forward(&p, &mut pp);
         c.identifier.forward(&m, &mut pm);
         for j in 0..3 {
-            assert_close((pp.output[j] - pm.output[j]) / (2.0 * H), g_hat[(j, i)], "ĝ");
+            assert_close(
+                (pp.output[j] - pm.output[j]) / (2.0 * H),
+                g_hat[(j, i)],
+                "ĝ",
+            );
         }
     }
 }
@@ -188,7 +217,11 @@ fn actor_step_descends_its_objective() {
     axpy(&mut c.actor.w, -eta, &c.ws.grad_actor_w, 1.0);
     axpy(&mut c.actor.v, -eta, &c.ws.grad_actor_v, 1.0);
     c.forward(0.0);
-    assert!(c.actor_objective < before, "{} ≥ {before}", c.actor_objective);
+    assert!(
+        c.actor_objective < before,
+        "{} ≥ {before}",
+        c.actor_objective
+    );
 }
 
 #[test]
@@ -220,11 +253,23 @@ fn malformed_samples_count_as_lost() {
 fn config_errors_name_the_field() {
     let mut cfg = config(2, 1);
     cfg.a_c = vec![-1.0, 0.0];
-    assert!(matches!(cfg.validate(), Err(ConfigError::Invalid { field: "a_c", .. })));
+    assert!(matches!(
+        cfg.validate(),
+        Err(ConfigError::Invalid { field: "a_c", .. })
+    ));
     let mut cfg = config(2, 1);
     cfg.r = vec![];
-    assert!(matches!(cfg.validate(), Err(ConfigError::Invalid { field: "r", .. })));
+    assert!(matches!(
+        cfg.validate(),
+        Err(ConfigError::Invalid { field: "r", .. })
+    ));
     let mut cfg = config(2, 1);
     cfg.gamma_c = 1.1;
-    assert!(matches!(cfg.validate(), Err(ConfigError::Invalid { field: "gamma_c", .. })));
+    assert!(matches!(
+        cfg.validate(),
+        Err(ConfigError::Invalid {
+            field: "gamma_c",
+            ..
+        })
+    ));
 }

@@ -105,7 +105,8 @@ impl Rk4 {
         }
         self.rate(plant, t_s + dt_s, 3, u);
         for (j, xj) in x.iter_mut().enumerate() {
-            *xj += dt_s / 6.0 * (self.k[0][j] + 2.0 * self.k[1][j] + 2.0 * self.k[2][j] + self.k[3][j]);
+            *xj += dt_s / 6.0
+                * (self.k[0][j] + 2.0 * self.k[1][j] + 2.0 * self.k[2][j] + self.k[3][j]);
         }
     }
 }

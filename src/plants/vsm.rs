@@ -119,6 +119,10 @@ mod tests {
             max_dev = max_dev.max((x[1] - 50.0).abs());
         }
         assert!(max_dev > 0.5, "ω stayed within {max_dev} Hz of 50");
-        assert!(x[0] > std::f64::consts::PI, "δ = {} rad: no pole slip", x[0]);
+        assert!(
+            x[0] > std::f64::consts::PI,
+            "δ = {} rad: no pole slip",
+            x[0]
+        );
     }
 }
