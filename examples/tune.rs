@@ -59,6 +59,25 @@ fn main() {
         .get(3)
         .map(|s| serde_json::from_str(s).unwrap())
         .unwrap_or_default();
+    if let Ok(path) = std::env::var("EVAL") {
+        // Re-score the configurations of an earlier search on other seeds.
+        let first: u64 = std::env::var("SEEDBASE")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(200);
+        let nseeds: u64 = std::env::var("SEEDS")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(5);
+        let text = std::fs::read_to_string(path).unwrap();
+        for line in text.lines() {
+            let json = line.splitn(3, ' ').nth(2).unwrap();
+            let o: ControllerOverrides = serde_json::from_str(json).unwrap();
+            let (sc, _) = score(&scenario, &o, first..first + nseeds);
+            println!("{sc:.4} {}", &line[..line.find('{').unwrap()]);
+        }
+        return;
+    }
     let results = std::sync::Mutex::new(Vec::new());
     let next = std::sync::atomic::AtomicUsize::new(0);
     std::thread::scope(|s| {
@@ -146,7 +165,11 @@ fn main() {
                     .ok()
                     .and_then(|s| s.parse().ok())
                     .unwrap_or(2);
-                let (sc, worst) = score(&scenario, &o, 100..100 + nseeds);
+                let first: u64 = std::env::var("SEEDBASE")
+                    .ok()
+                    .and_then(|s| s.parse().ok())
+                    .unwrap_or(100);
+                let (sc, worst) = score(&scenario, &o, first..first + nseeds);
                 eprintln!("{i} {sc:.4} {worst}");
                 results.lock().unwrap().push((sc, i, o));
             });
@@ -154,7 +177,7 @@ fn main() {
     });
     let mut r = results.into_inner().unwrap();
     r.sort_by(|a, b| a.0.total_cmp(&b.0));
-    for (sc, i, o) in r.iter().take(5) {
+    for (sc, i, o) in r.iter().take(8) {
         println!("{sc:.4} #{i} {}", serde_json::to_string(o).unwrap());
     }
 }

@@ -32,6 +32,8 @@ enum Command {
     Table(TableArgs),
     /// Speed of the controller step and of whole in-process runs.
     Bench(BenchArgs),
+    /// Every scenario preset with all its parameters, as JSON.
+    Scenarios,
 }
 
 #[derive(clap::Args)]
@@ -99,10 +101,20 @@ fn main() {
         Command::Simulate(a) => cmd_simulate(a),
         Command::Table(a) => cmd_table(a),
         Command::Bench(a) => cmd_bench(a),
+        Command::Scenarios => print_json(
+            &serde_json::to_value(aic_cosim::scenario::all_scenarios()).unwrap_or_default(),
+        ),
     };
     if let Err(e) = result {
-        eprintln!("error: {e:#}");
-        std::process::exit(1);
+        // A closed pipe (`aic table | head`) is the reader's choice, not a failure.
+        let broken_pipe = e.chain().any(|c| {
+            c.downcast_ref::<std::io::Error>()
+                .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+        });
+        if !broken_pipe {
+            eprintln!("error: {e:#}");
+            std::process::exit(1);
+        }
     }
 }
 
@@ -157,7 +169,9 @@ fn cmd_simulate(a: SimulateArgs) -> Result<()> {
         return print_json(&run_json(&spec, run.steps, &result));
     }
     let m = &result.metrics.tracking;
-    println!(
+    let mut out = std::io::stdout().lock();
+    writeln!(
+        out,
         "{} γ̄_s={} γ̄_c={} seed={}: {} after {} of {} steps",
         spec.scenario,
         spec.gamma_s,
@@ -166,15 +180,23 @@ fn cmd_simulate(a: SimulateArgs) -> Result<()> {
         result.outcome.name(),
         result.trajectory.steps(),
         run.steps
-    );
-    println!("  OTE   NRMSE {:.4}  PCC {:.4}", m.ote.nrmse, m.ote.pcc);
-    println!("  PCTE  NRMSE {:.4}  PCC {:.4}", m.pcte.nrmse, m.pcte.pcc);
+    )?;
+    writeln!(
+        out,
+        "  OTE   NRMSE {:.4}  PCC {:.4}",
+        m.ote.nrmse, m.ote.pcc
+    )?;
+    writeln!(
+        out,
+        "  PCTE  NRMSE {:.4}  PCC {:.4}",
+        m.pcte.nrmse, m.pcte.pcc
+    )?;
     match m.settle_s {
-        Some(s) => println!("  settle time {s:.3} s"),
-        None => println!("  never settled (PCTE over the last half)"),
+        Some(s) => writeln!(out, "  settle time {s:.3} s")?,
+        None => writeln!(out, "  never settled (PCTE over the last half)")?,
     }
     if let Some(al) = result.metrics.alignment {
-        println!("  identifier alignment cos(ĝ, g) {al:.3}");
+        writeln!(out, "  identifier alignment cos(ĝ, g) {al:.3}")?;
     }
     Ok(())
 }
@@ -219,6 +241,9 @@ fn cmd_table(a: TableArgs) -> Result<()> {
         bail!("--threads must be ≥ 1");
     }
     let progress = |done: usize, total: usize| {
+        if done != total && done % (total / 20).max(1) != 0 {
+            return;
+        }
         eprint!("\r[table] {done}/{total} runs");
         if done == total {
             eprintln!();
@@ -228,22 +253,23 @@ fn cmd_table(a: TableArgs) -> Result<()> {
     if a.json {
         return print_json(&serde_json::to_value(&table)?);
     }
-    print_table(&table);
-    Ok(())
+    print_table(&mut std::io::stdout().lock(), &table)
 }
 
-fn print_table(t: &Table) {
+fn print_table(out: &mut impl Write, t: &Table) -> Result<()> {
     for (sys, rows) in &t.systems {
         let paper = paper_rows(sys);
-        println!(
+        writeln!(
+            out,
             "\n{} — {} seeds per pair (ours | paper)",
             sys.to_uppercase(),
             t.reps
-        );
-        println!(
+        )?;
+        writeln!(
+            out,
             "{:<12} {:>4} {:>22} {:>22} {:>22} {:>22} {:>16}",
             "γ̄_s/γ̄_c", "", "OTE NRMSE", "OTE PCC", "PCTE NRMSE", "PCTE PCC", "settle s (mean)"
-        );
+        )?;
         for (i, row) in rows.iter().enumerate() {
             let p = paper.map(|p| p[i]);
             let label = format!("{}/{}", row.gamma_s, row.gamma_c);
@@ -262,7 +288,8 @@ fn print_table(t: &Table) {
                 } else {
                     String::new()
                 };
-                println!(
+                writeln!(
+                    out,
                     "{:<12} {:>4} {:>22} {:>22} {:>22} {:>22} {:>16}",
                     if stat == "max" { label.as_str() } else { "" },
                     name,
@@ -271,21 +298,25 @@ fn print_table(t: &Table) {
                     cell(pick(&row.pcte.nrmse), p.map(|p| pick(&p.pcte.nrmse))),
                     cell(pick(&row.pcte.pcc), p.map(|p| pick(&p.pcte.pcc))),
                     settle
-                );
+                )?;
             }
-            warn_row(row);
+            warn_row(out, row)?;
         }
     }
     let v = &t.vsm;
-    println!("\nVSM — power step beyond P_max at t = 0; band 50 ± 0.05 Hz");
+    writeln!(
+        out,
+        "\nVSM — power step beyond P_max at t = 0; band 50 ± 0.05 Hz"
+    )?;
     let settle = |s: Option<f64>| s.map_or("never".to_string(), |s| format!("{s:.3} s"));
-    println!(
+    writeln!(
+        out,
         "  no control:        max |ω−50| {:.3} Hz, last quarter {:.3} Hz, settles {}",
         v.no_control.max_dev_hz,
         v.no_control.final_dev_hz,
         settle(v.no_control.settle_s)
-    );
-    println!(
+    )?;
+    writeln!(out,
         "  AIC γ̄_s {} γ̄_c {}: max |ω−50| {:.3} Hz, last quarter {:.4} Hz, settles {} (worst of {} seeds)",
         v.gamma_s,
         v.gamma_c,
@@ -293,17 +324,20 @@ fn print_table(t: &Table) {
         v.aic.final_dev_hz,
         settle(v.aic.settle_s),
         t.reps
-    );
-    println!("\n{:.2} s wall", t.wall_s);
+    )?;
+    writeln!(out, "\n{:.2} s wall", t.wall_s)?;
+    Ok(())
 }
 
-fn warn_row(row: &TableRow) {
+fn warn_row(out: &mut impl Write, row: &TableRow) -> Result<()> {
     if row.diverged > 0 || row.unsettled > 0 {
-        println!(
+        writeln!(
+            out,
             "{:<12} {} diverged, {} never settled (counted with the full run time)",
             "", row.diverged, row.unsettled
-        );
+        )?;
     }
+    Ok(())
 }
 
 fn cmd_bench(a: BenchArgs) -> Result<()> {
@@ -318,20 +352,27 @@ fn cmd_bench(a: BenchArgs) -> Result<()> {
     if a.json {
         return print_json(&doc);
     }
-    println!(
+    let mut out = std::io::stdout().lock();
+    writeln!(
+        out,
         "controller step (median of {} replays of a whole run):",
         a.repeats
-    );
-    println!(
+    )?;
+    writeln!(
+        out,
         "  simo  {:8.1} ns/step  ({} steps)",
         simo.step_ns, simo.steps
-    );
-    println!(
+    )?;
+    writeln!(
+        out,
         "  mimo  {:8.1} ns/step  ({} steps)",
         mimo.step_ns, mimo.steps
-    );
-    println!("whole in-process run (plant + links + controller + metrics):");
-    println!("  simo  {:8.2} ms", simo.run_ms);
-    println!("  mimo  {:8.2} ms", mimo.run_ms);
+    )?;
+    writeln!(
+        out,
+        "whole in-process run (plant + links + controller + metrics):"
+    )?;
+    writeln!(out, "  simo  {:8.2} ms", simo.run_ms)?;
+    writeln!(out, "  mimo  {:8.2} ms", mimo.run_ms)?;
     Ok(())
 }

@@ -17,6 +17,9 @@
 //! The core never reads a plant's `f` or `g` from the controller side: the
 //! controller is driven only by (possibly missing) state samples.
 
+// Index loops mirror the subscripts of the equations they implement.
+#![allow(clippy::needless_range_loop)]
+
 pub mod aic;
 pub mod bench;
 pub mod link;

@@ -37,14 +37,14 @@ pub struct VsmParams {
 impl Default for VsmParams {
     fn default() -> Self {
         Self {
-            h: 0.2,
+            h: 0.5,
             d_p: 1.0,
             e: 1.0,
             v_c: 1.0,
             x_eq: 0.5,
             omega_nom_hz: 50.0,
             p_m_before: 1.0,
-            p_m_after: 2.4,
+            p_m_after: 2.2,
             step_time_s: 0.0,
         }
     }
