@@ -117,9 +117,6 @@ fn main() {
                     o.a_c = Some(vec![-a; c.n_x]);
                     o.rho = Some(f(pick(base.rho, c.rho)));
                     o.u_max = Some(f(pick(base.u_max, c.u_max.unwrap_or(10.0))));
-                    if let Some(scale) = base.identifier_u_scale.or(c.identifier_u_scale) {
-                        o.identifier_u_scale = Some(f(scale));
-                    }
                 } else if i > 0 {
                     let normalized = base
                         .actor_normalized
@@ -157,9 +154,6 @@ fn main() {
                         .and_then(|s| serde_json::from_str(&s).ok())
                         .unwrap_or((3.0, 50.0));
                     o.u_max = Some(log_uniform(&mut rng, lo, hi));
-                    if base.identifier_u_scale.is_none() && uniform(rng.next_u64()) < 0.5 {
-                        o.identifier_u_scale = o.u_max;
-                    }
                 }
                 let nseeds: u64 = std::env::var("SEEDS")
                     .ok()

@@ -89,7 +89,6 @@ fn simo() -> Scenario {
             init_critic_diag: vec![3.41, 1.74],
             actor_normalized: false,
             identifier_origin: vec![],
-            identifier_u_scale: None,
             actor_bias: true,
             identifier_bias: true,
             u_max: Some(15.7),
@@ -136,7 +135,6 @@ fn mimo() -> Scenario {
             init_critic_diag: vec![15.6, 52.3],
             actor_normalized: true,
             identifier_origin: vec![],
-            identifier_u_scale: None,
             actor_bias: true,
             identifier_bias: true,
             u_max: Some(421.0),
@@ -182,7 +180,7 @@ fn vsm() -> Scenario {
             eta_identifier_w: 16.5,
             eta_identifier_v: 5.48,
             eta_critic: 0.0,
-            rho: 5.760000e-4,
+            rho: 5.76e-4,
             init_actor_w: 0.0391,
             init_actor_v: 0.0584,
             init_identifier_w: 0.146,
@@ -190,7 +188,6 @@ fn vsm() -> Scenario {
             init_critic_diag: vec![3.31, 4.53],
             actor_normalized: true,
             identifier_origin: vec![0.0, op[1]],
-            identifier_u_scale: None,
             actor_bias: true,
             identifier_bias: true,
             u_max: Some(17.4),
@@ -229,7 +226,6 @@ pub struct ControllerOverrides {
     pub init_critic_diag: Option<Vec<f64>>,
     pub identifier_origin: Option<Vec<f64>>,
     pub actor_normalized: Option<bool>,
-    pub identifier_u_scale: Option<f64>,
     pub actor_bias: Option<bool>,
     pub identifier_bias: Option<bool>,
     pub u_max: Option<f64>,
@@ -264,9 +260,6 @@ impl ControllerOverrides {
         );
         if let Some(u) = self.u_max {
             c.u_max = Some(u);
-        }
-        if let Some(u) = self.identifier_u_scale {
-            c.identifier_u_scale = Some(u);
         }
     }
 }

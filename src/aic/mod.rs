@@ -86,10 +86,6 @@ pub struct AicConfig {
     /// frequency), not plant knowledge.
     #[serde(default)]
     pub identifier_origin: Vec<f64>,
-    /// The identifier sees the command divided by this (`None`: 1), so that the
-    /// commands a plant needs do not saturate its hidden layer (ĝ would read zero).
-    #[serde(default)]
-    pub identifier_u_scale: Option<f64>,
     /// Append a constant 1 to the actor's input (a hidden-layer bias), so the
     /// actor can hold a nonzero command at zero error (feedforward).
     #[serde(default)]
@@ -185,14 +181,9 @@ impl AicConfig {
                 return Err(invalid(field, "must be a finite number ≥ 0"));
             }
         }
-        for (field, v) in [
-            ("u_max", self.u_max),
-            ("identifier_u_scale", self.identifier_u_scale),
-        ] {
-            if let Some(u) = v {
-                if !(u.is_finite() && u > 0.0) {
-                    return Err(invalid(field, "must be a finite number > 0"));
-                }
+        if let Some(u) = self.u_max {
+            if !(u.is_finite() && u > 0.0) {
+                return Err(invalid("u_max", "must be a finite number > 0"));
             }
         }
         Ok(())
@@ -469,9 +460,8 @@ impl Controller {
             ws.xbar_u[j] = shifted;
             ws.xbar_0[j] = shifted;
         }
-        let u_scale = c.identifier_u_scale.unwrap_or(1.0);
         for i in 0..c.n_u {
-            ws.xbar_u[nx + i] = ws.u[i] / u_scale;
+            ws.xbar_u[nx + i] = ws.u[i];
             ws.xbar_0[nx + i] = 0.0;
         }
         self.identifier.forward(&ws.xbar_u, &mut ws.id_pass_u);
@@ -485,7 +475,6 @@ impl Controller {
         }
         self.identifier
             .input_jacobian(&ws.id_pass_u, nx, &mut ws.g_hat, &mut ws.id_hidden_scratch);
-        ws.g_hat /= u_scale;
 
         let stage = (quad(&c.q, &ws.e) + quad(&c.r, &ws.u)) * c.dt_s;
         let g = c.gamma_c;

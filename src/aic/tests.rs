@@ -33,7 +33,6 @@ fn config(n_x: usize, n_u: usize) -> AicConfig {
         actor_bias: true,
         identifier_bias: true,
         u_max: Some(50.0),
-        identifier_u_scale: Some(7.0),
     }
 }
 
@@ -117,12 +116,10 @@ fn identifier_input_gradient_matches_finite_difference() {
     c.forward(0.1);
     let g_hat = c.ws.g_hat.clone();
     let xbar = c.ws.xbar_u.clone();
-    let u_scale = c.config.identifier_u_scale.unwrap();
     for i in 0..2 {
-        // One step of H in u is H / u_scale in the identifier's input.
         let (mut p, mut m) = (xbar.clone(), xbar.clone());
-        p[3 + i] += H / u_scale;
-        m[3 + i] -= H / u_scale;
+        p[3 + i] += H;
+        m[3 + i] -= H;
         let (mut pp, mut pm) = (MlpPass::new(4, 3), MlpPass::new(4, 3));
         c.identifier.forward(&p, &mut pp);
         c.identifier.forward(&m, &mut pm);
