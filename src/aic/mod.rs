@@ -243,6 +243,7 @@ struct Workspace {
     x_hat_next: DVector<f64>,
     g_hat: DMatrix<f64>,
     dv_de: DVector<f64>,
+    g_col: DVector<f64>,
     dj_du: DVector<f64>,
     grad_actor_w: DMatrix<f64>,
     grad_actor_v: DMatrix<f64>,
@@ -279,6 +280,7 @@ impl Workspace {
             x_hat_next: DVector::zeros(nx),
             g_hat: DMatrix::zeros(nx, nu),
             dv_de: DVector::zeros(nx),
+            g_col: DVector::zeros(nx),
             dj_du: DVector::zeros(nu),
             grad_actor_w: DMatrix::zeros(nu, na),
             grad_actor_v: DMatrix::zeros(na, nx + c.actor_bias as usize),
@@ -505,6 +507,12 @@ impl Controller {
                 }
             }
         }
+        self.backpropagate_actor();
+    }
+
+    /// The actor's weight gradients from `∂/∂û` in `ws.dj_du`.
+    fn backpropagate_actor(&mut self) {
+        let ws = &mut self.ws;
         ws.grad_actor_w
             .ger(1.0, &ws.dj_du, &ws.actor_pass.hidden, 0.0);
         self.actor
@@ -520,26 +528,16 @@ impl Controller {
         let ws = &mut self.ws;
         let norm = 1.0 + ws.actor_pass.hidden.norm_squared();
         for i in 0..c.n_u {
-            let g_col = ws.g_hat.column(i);
-            let mut quad_form = 0.0;
-            let mut k = 0;
-            for a in 0..c.n_x {
-                for b in a..c.n_x {
-                    quad_form += self.critic.w[k] * g_col[a] * g_col[b];
-                    k += 1;
-                }
-            }
+            // ĝ_iᵀ ∇²V̂ ĝ_i = 2 V̂(ĝ_i) for a quadratic V̂.
+            ws.g_col.copy_from(&ws.g_hat.column(i));
+            let quad_form = self.critic.value(&ws.g_col);
             let floor = 2.0 * c.r[i] * c.dt_s;
             let curvature = (floor + 2.0 * c.gamma_c * c.dt_s * c.dt_s * quad_form)
                 .max(floor)
                 .max(1e-12);
             ws.dj_du[i] /= curvature * norm;
         }
-        ws.grad_actor_w
-            .ger(1.0, &ws.dj_du, &ws.actor_pass.hidden, 0.0);
-        self.actor
-            .hidden_gradient(&ws.actor_pass, &ws.dj_du, &mut ws.actor_dz);
-        ws.grad_actor_v.ger(1.0, &ws.actor_dz, &ws.actor_in, 0.0);
+        self.backpropagate_actor();
     }
 
     /// ∂L/∂Ŵ_i and ∂L/∂V̂_i for `L = ½ x̃ᵀ diag(−1/(a_j Δt)) x̃` with the expected
