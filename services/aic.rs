@@ -8,7 +8,14 @@ use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use serde_json::{json, Value};
 
+use std::time::Duration;
+
 use aic_cosim::bench::bench_scenario;
+use aic_cosim::bus::controller::{ControllerService, RunReport};
+use aic_cosim::bus::messages::RunState;
+use aic_cosim::bus::plant::{serve_plant, PlantOptions};
+use aic_cosim::bus::{BusConfig, KeySpace};
+use aic_cosim::scenario::SCENARIO_NAMES;
 use aic_cosim::scenario::{ControllerOverrides, RunSpec};
 use aic_cosim::sim::{simulate, RunResult};
 use aic_cosim::table::{paper_rows, run_table, Table, TableRow};
@@ -34,6 +41,108 @@ enum Command {
     Bench(BenchArgs),
     /// Every scenario preset with all its parameters, as JSON.
     Scenarios,
+    /// The embedded default: zenoh, plant and controller services in one process;
+    /// runs each scenario once over the bus and checks it against `aic simulate`.
+    Demo(DemoArgs),
+    /// The plant and controller services in one process, kept running.
+    Up(UpArgs),
+    /// The plant service alone.
+    Plant(PlantArgs),
+    /// The controller service alone; with `--run`, runs those specs and exits.
+    Controller(ControllerArgs),
+    /// Writes the JSON Schema of every bus message and of RunSpec into a folder.
+    Schemas {
+        #[arg(long, default_value = "schemas")]
+        out: PathBuf,
+    },
+}
+
+#[derive(clap::Args, Clone)]
+struct BusArgs {
+    /// Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable).
+    #[arg(long)]
+    listen: Vec<String>,
+    /// Zenoh endpoint to connect to (repeatable).
+    #[arg(long)]
+    connect: Vec<String>,
+    /// A zenoh JSON5 config file; --listen/--connect apply on top.
+    #[arg(long)]
+    zenoh_config: Option<PathBuf>,
+    /// Enable multicast scouting (off by default).
+    #[arg(long)]
+    scouting: bool,
+    /// Key prefix of every key.
+    #[arg(long, default_value = aic_cosim::bus::keys::DEFAULT_PREFIX)]
+    prefix: String,
+}
+
+impl BusArgs {
+    fn config(&self) -> BusConfig {
+        BusConfig {
+            listen: self.listen.clone(),
+            connect: self.connect.clone(),
+            multicast_scouting: self.scouting,
+            config_file: self.zenoh_config.clone(),
+        }
+    }
+    fn keys(&self) -> Result<KeySpace> {
+        Ok(KeySpace::new(&self.prefix)?)
+    }
+}
+
+#[derive(clap::Args)]
+struct DemoArgs {
+    #[arg(long, default_value_t = 0.8)]
+    gamma_s: f64,
+    #[arg(long, default_value_t = 0.7)]
+    gamma_c: f64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(clap::Args)]
+struct UpArgs {
+    #[command(flatten)]
+    bus: BusArgs,
+    #[arg(long, default_value = "plant-1")]
+    plant_id: String,
+    #[arg(long, default_value = "controller-1")]
+    controller_id: String,
+}
+
+#[derive(clap::Args)]
+struct PlantArgs {
+    #[command(flatten)]
+    bus: BusArgs,
+    #[arg(long, default_value = "plant-1")]
+    id: String,
+    /// Lockstep: milliseconds to wait for a command before counting it lost.
+    #[arg(long, default_value_t = 500)]
+    command_timeout_ms: u64,
+    /// Fail a run after this many consecutive lost commands.
+    #[arg(long, default_value_t = 3)]
+    max_missing: u64,
+    /// Also answer `aic bench --bus` pings.
+    #[arg(long, hide = true)]
+    pong: bool,
+}
+
+#[derive(clap::Args)]
+struct ControllerArgs {
+    #[command(flatten)]
+    bus: BusArgs,
+    #[arg(long, default_value = "controller-1")]
+    id: String,
+    /// A run spec (JSON file) to run; repeatable; all run concurrently.
+    #[arg(long)]
+    run: Vec<PathBuf>,
+    /// Seconds to wait for a plant service to appear.
+    #[arg(long, default_value_t = 10.0)]
+    wait_plant_s: f64,
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(clap::Args)]
@@ -91,6 +200,9 @@ struct BenchArgs {
     /// Repetitions per figure (the median is reported).
     #[arg(long, default_value_t = 11)]
     repeats: usize,
+    /// Measure the bus instead: lockstep over two processes, zenoh ping-pong, 16 concurrent runs.
+    #[arg(long)]
+    bus: bool,
     #[arg(long)]
     json: bool,
 }
@@ -101,6 +213,11 @@ fn main() {
         Command::Simulate(a) => cmd_simulate(a),
         Command::Table(a) => cmd_table(a),
         Command::Bench(a) => cmd_bench(a),
+        Command::Demo(a) => runtime().and_then(|rt| rt.block_on(cmd_demo(a))),
+        Command::Up(a) => runtime().and_then(|rt| rt.block_on(cmd_up(a))),
+        Command::Plant(a) => runtime().and_then(|rt| rt.block_on(cmd_plant(a))),
+        Command::Controller(a) => runtime().and_then(|rt| rt.block_on(cmd_controller(a))),
+        Command::Schemas { out } => write_schemas(&out),
         Command::Scenarios => print_json(
             &serde_json::to_value(aic_cosim::scenario::all_scenarios()).unwrap_or_default(),
         ),
@@ -116,6 +233,318 @@ fn main() {
             std::process::exit(1);
         }
     }
+}
+
+/// Zenoh needs a multi-thread runtime.
+fn runtime() -> Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the tokio runtime")
+}
+
+fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
+async fn ctrl_c() {
+    let _ = tokio::signal::ctrl_c().await;
+}
+
+/// One bus run as the `--json` outputs show it.
+fn report_json(spec: &RunSpec, report: &RunReport) -> Value {
+    json!({
+        "scenario": spec.scenario,
+        "gamma_s": spec.gamma_s,
+        "gamma_c": spec.gamma_c,
+        "seed": spec.seed,
+        "run": report.run,
+        "plant": report.plant,
+        "outcome": outcome_name(&report.state),
+        "reason": report.reason,
+        "steps": report.steps,
+        "metrics": report.metrics,
+        "stats": report.plant_stats,
+        "digest": report.trajectory.digest(),
+    })
+}
+
+fn outcome_name(state: &RunState) -> &'static str {
+    match state {
+        RunState::Started => "started",
+        RunState::Finished => "finished",
+        RunState::Failed => "failed",
+        RunState::Stopped => "stopped",
+        RunState::Diverged => "diverged",
+    }
+}
+
+async fn cmd_demo(a: DemoArgs) -> Result<()> {
+    init_logging();
+    // One session carries both services: the embedded default needs no network.
+    let session = BusConfig::default().open().await?;
+    let keys = KeySpace::default();
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let plant = tokio::spawn(serve_plant(
+        session.clone(),
+        keys.clone(),
+        "plant-1".into(),
+        PlantOptions::default(),
+        Default::default(),
+        async {
+            let _ = stop_rx.await;
+        },
+    ));
+    let controller = ControllerService::start(session.clone(), keys, "controller-1".into()).await?;
+    controller.wait_for_plant(Duration::from_secs(5)).await?;
+    let mut runs = Vec::new();
+    let mut mismatches = Vec::new();
+    for scenario in SCENARIO_NAMES {
+        let spec = RunSpec::new(scenario, a.gamma_s, a.gamma_c, a.seed);
+        let started = std::time::Instant::now();
+        let report = controller.start_run(spec.clone(), None).await?.wait().await;
+        let wall = started.elapsed();
+        let reference = simulate(&spec.resolve()?)?;
+        let same = reference.trajectory.digest() == report.trajectory.digest();
+        if !same {
+            mismatches.push(scenario);
+        }
+        if !a.json {
+            let m = report.metrics.map(|m| m.tracking);
+            eprintln!(
+                "{scenario}: {} after {} steps in {:.2} s over the bus; OTE NRMSE {:.4}, PCTE NRMSE {:.4}, settle {}; {} `aic simulate`",
+                outcome_name(&report.state),
+                report.steps,
+                wall.as_secs_f64(),
+                m.map_or(f64::NAN, |m| m.ote.nrmse),
+                m.map_or(f64::NAN, |m| m.pcte.nrmse),
+                m.and_then(|m| m.settle_s).map_or("never".into(), |s| format!("{s:.3} s")),
+                if same { "identical to" } else { "DIFFERENT from" },
+            );
+        }
+        let mut doc = report_json(&spec, &report);
+        doc["matches_simulate"] = json!(same);
+        runs.push(doc);
+    }
+    let _ = stop_tx.send(());
+    plant.await.context("plant service task")??;
+    if a.json {
+        print_json(&json!({ "runs": runs }))?;
+    }
+    if !mismatches.is_empty() {
+        bail!(
+            "bus runs differ from the in-process runs: {}",
+            mismatches.join(", ")
+        );
+    }
+    Ok(())
+}
+
+async fn cmd_up(a: UpArgs) -> Result<()> {
+    init_logging();
+    let session = a.bus.config().open().await?;
+    let keys = a.bus.keys()?;
+    let controller =
+        ControllerService::start(session.clone(), keys.clone(), a.controller_id).await?;
+    tracing::info!(
+        controller = controller.id(),
+        "controller service up (REST comes with the API issue)"
+    );
+    serve_plant(
+        session,
+        keys,
+        a.plant_id,
+        PlantOptions::default(),
+        Default::default(),
+        ctrl_c(),
+    )
+    .await?;
+    Ok(())
+}
+
+async fn cmd_plant(a: PlantArgs) -> Result<()> {
+    init_logging();
+    let session = a.bus.config().open().await?;
+    let options = PlantOptions {
+        command_timeout: Duration::from_millis(a.command_timeout_ms),
+        max_consecutive_missing: a.max_missing.max(1),
+    };
+    let counters = std::sync::Arc::new(aic_cosim::bus::plant::PlantCounters::default());
+    let keys = a.bus.keys()?;
+    if a.pong {
+        tokio::spawn(aic_cosim::bus::bench::serve_pong(
+            session.clone(),
+            keys.clone(),
+            std::future::pending(),
+        ));
+    }
+    serve_plant(session, keys, a.id, options, counters.clone(), ctrl_c()).await?;
+    tracing::info!(
+        bad_payloads = counters
+            .bad_payloads
+            .load(std::sync::atomic::Ordering::Relaxed),
+        "plant counters"
+    );
+    Ok(())
+}
+
+async fn cmd_controller(a: ControllerArgs) -> Result<()> {
+    init_logging();
+    let session = a.bus.config().open().await?;
+    let controller = ControllerService::start(session, a.bus.keys()?, a.id).await?;
+    if a.run.is_empty() {
+        tracing::info!(
+            controller = controller.id(),
+            "controller service up (REST comes with the API issue)"
+        );
+        ctrl_c().await;
+        return Ok(());
+    }
+    let alive = controller
+        .wait_for_plant(Duration::from_secs_f64(a.wait_plant_s))
+        .await?;
+    if alive.is_empty() {
+        bail!("no plant service appeared within {} s", a.wait_plant_s);
+    }
+    let mut specs = Vec::new();
+    for path in &a.run {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        specs.push(
+            serde_json::from_str::<RunSpec>(&text)
+                .with_context(|| format!("parsing {}", path.display()))?,
+        );
+    }
+    let mut handles = Vec::new();
+    for spec in &specs {
+        handles.push(controller.start_run(spec.clone(), None).await?);
+    }
+    let mut runs = Vec::new();
+    for (spec, handle) in specs.iter().zip(handles) {
+        let report = handle.wait().await;
+        runs.push(report_json(spec, &report));
+    }
+    if a.json {
+        print_json(&json!({ "runs": runs }))?;
+    } else {
+        for r in &runs {
+            println!("{}", serde_json::to_string(r)?);
+        }
+    }
+    Ok(())
+}
+
+/// Kills a child process when dropped.
+struct ChildGuard(std::process::Child);
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+async fn bench_bus(as_json: bool) -> Result<()> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let prefix = format!("bench-{}", std::process::id());
+    let exe = std::env::current_exe().context("locating the aic binary")?;
+    let _plant = ChildGuard(
+        std::process::Command::new(exe)
+            .args([
+                "plant",
+                "--pong",
+                "--id",
+                "bench-plant",
+                "--prefix",
+                &prefix,
+            ])
+            .args(["--listen", &format!("tcp/127.0.0.1:{port}")])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .context("starting the plant process")?,
+    );
+    let session = BusConfig::loopback(None, Some(format!("tcp/127.0.0.1:{port}")))
+        .open()
+        .await?;
+    let keys = KeySpace::new(&prefix)?;
+    let controller =
+        ControllerService::start(session.clone(), keys.clone(), "bench-controller".into()).await?;
+    if controller
+        .wait_for_plant(Duration::from_secs(10))
+        .await?
+        .is_empty()
+    {
+        bail!("the plant process did not come up");
+    }
+    let pingpong = aic_cosim::bus::bench::pingpong_per_s(&session, &keys, 5000).await?;
+    eprintln!("ping-pong: {pingpong:.0} round trips/s");
+
+    let single = RunSpec::new("simo", 0.8, 0.7, 0);
+    let started = std::time::Instant::now();
+    let report = controller.start_run(single, None).await?.wait().await;
+    let lockstep = report.steps as f64 / started.elapsed().as_secs_f64();
+    if report.state != RunState::Finished {
+        bail!(
+            "the lockstep run ended {:?}: {:?}",
+            report.state,
+            report.reason
+        );
+    }
+    eprintln!(
+        "lockstep: {lockstep:.0} steps/s (one SIMO run, {} steps)",
+        report.steps
+    );
+
+    let concurrent_runs = 16;
+    let started = std::time::Instant::now();
+    let mut handles = Vec::new();
+    for i in 0..concurrent_runs {
+        let mut spec = RunSpec::new("simo", 0.8, 0.7, i as u64);
+        spec.duration = Some(5.0);
+        handles.push(controller.start_run(spec, None).await?);
+    }
+    let mut steps = 0;
+    for h in handles {
+        let r = h.wait().await;
+        if r.state != RunState::Finished {
+            bail!("a concurrent run ended {:?}: {:?}", r.state, r.reason);
+        }
+        steps += r.steps;
+    }
+    let concurrent = steps as f64 / started.elapsed().as_secs_f64();
+    eprintln!("{concurrent_runs} concurrent runs: {concurrent:.0} steps/s in all");
+    let doc = json!({"bus": {
+        "lockstep_steps_per_s": lockstep,
+        "pingpong_per_s": pingpong,
+        "lockstep_over_pingpong": lockstep / pingpong,
+        "concurrent_runs": concurrent_runs,
+        "concurrent_steps_per_s": concurrent,
+        "concurrent_over_single": concurrent / lockstep,
+    }});
+    if as_json {
+        print_json(&doc)?;
+    } else {
+        println!("{}", serde_json::to_string_pretty(&doc)?);
+    }
+    Ok(())
+}
+
+fn write_schemas(out: &std::path::Path) -> Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    for (name, text) in aic_cosim::bus::messages::schema_files() {
+        let path = out.join(name);
+        std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
+        eprintln!("wrote {}", path.display());
+    }
+    Ok(())
 }
 
 fn print_json(v: &Value) -> Result<()> {
@@ -135,6 +564,7 @@ fn run_json(spec: &RunSpec, steps: usize, r: &RunResult) -> Value {
         "steps": steps,
         "outcome": r.outcome.name(),
         "metrics": r.metrics,
+        "digest": r.trajectory.digest(),
     })
 }
 
@@ -341,6 +771,9 @@ fn warn_row(out: &mut impl Write, row: &TableRow) -> Result<()> {
 }
 
 fn cmd_bench(a: BenchArgs) -> Result<()> {
+    if a.bus {
+        return runtime()?.block_on(bench_bus(a.json));
+    }
     let simo = bench_scenario("simo", a.repeats)?;
     let mimo = bench_scenario("mimo", a.repeats)?;
     let doc = json!({

@@ -13,6 +13,8 @@
 //! - [`table`]: the paper's Table "tab:eval1" and the VSM case, run in parallel.
 //! - [`bench`]: the timing harness behind `aic bench` and `cargo bench`.
 //! - [`rng`]: seeded random streams derived from one run seed.
+//! - [`bus`]: the Zenoh key space, the message types and codec, session
+//!   config, and the plant and controller services (thin async adapters).
 //!
 //! The core never reads a plant's `f` or `g` from the controller side: the
 //! controller is driven only by (possibly missing) state samples.
@@ -22,6 +24,7 @@
 
 pub mod aic;
 pub mod bench;
+pub mod bus;
 pub mod link;
 pub mod metrics;
 pub mod plants;

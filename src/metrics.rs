@@ -86,7 +86,7 @@ pub fn settle_time(
 }
 
 /// NRMSE and PCC over one window.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Accuracy {
     pub nrmse: f64,
     pub pcc: f64,
@@ -102,7 +102,7 @@ impl Accuracy {
 }
 
 /// The paper's tracking metrics of one run.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct TrackingMetrics {
     /// Overall tracking error: the whole run.
     pub ote: Accuracy,

@@ -5,7 +5,7 @@
 use serde::{Deserialize, Serialize};
 
 /// `amplitude · sin(omega_rad_s · t + phase_rad)`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Sinusoid {
     pub amplitude: f64,
     pub omega_rad_s: f64,
@@ -14,7 +14,7 @@ pub struct Sinusoid {
 }
 
 /// One state's reference: `constant + Σ sinusoids`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default, schemars::JsonSchema)]
 pub struct SignalSpec {
     #[serde(default)]
     pub constant: f64,
@@ -73,7 +73,7 @@ impl SignalSpec {
 }
 
 /// The reference of every state.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default, schemars::JsonSchema)]
 #[serde(transparent)]
 pub struct ReferenceSpec {
     pub states: Vec<SignalSpec>,

@@ -196,7 +196,9 @@ fn vsm() -> Scenario {
 }
 
 /// Lockstep (the plant waits for each command) or real time (the plant steps on the wall clock).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum Mode {
     #[default]
@@ -205,7 +207,7 @@ pub enum Mode {
 }
 
 /// Controller parameters a run may change; everything else comes from the preset.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ControllerOverrides {
     pub actor_hidden: Option<usize>,
@@ -269,7 +271,7 @@ fn one() -> f64 {
 }
 
 /// What a user asks for: one run of a scenario.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RunSpec {
     pub scenario: String,

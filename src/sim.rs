@@ -172,7 +172,7 @@ pub struct Trajectory {
 }
 
 impl Trajectory {
-    fn with_capacity(n_x: usize, n_u: usize, steps: usize) -> Self {
+    pub fn with_capacity(n_x: usize, n_u: usize, steps: usize) -> Self {
         Self {
             n_x,
             n_u,
@@ -190,10 +190,23 @@ impl Trajectory {
     pub fn steps(&self) -> usize {
         self.t_s.len()
     }
+
+    /// FNV-1a over the bits of every state and command: two runs with the
+    /// same digest went through the same numbers.
+    pub fn digest(&self) -> String {
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        for v in self.x.iter().chain(&self.u).chain(&self.u_applied) {
+            for b in v.to_bits().to_le_bytes() {
+                h ^= b as u64;
+                h = h.wrapping_mul(0x0000_0100_0000_01b3);
+            }
+        }
+        format!("{h:016x}")
+    }
 }
 
 /// The metrics of one run.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct RunMetrics {
     #[serde(flatten)]
     pub tracking: TrackingMetrics,
@@ -326,7 +339,8 @@ pub fn run_loop(
     }
 }
 
-fn divergence(x_next: &[f64], u: &[f64], bound: f64) -> Option<String> {
+/// Why a run must stop, if it must: a non-finite value or a state norm past `bound`.
+pub fn divergence(x_next: &[f64], u: &[f64], bound: f64) -> Option<String> {
     if u.iter().any(|v| !v.is_finite()) {
         return Some("non-finite command".into());
     }

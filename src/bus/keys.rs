@@ -1,0 +1,143 @@
+//! The key space of the bus (DESIGN §5), under a configurable prefix
+//! (default `aic`). Every key is built here, so a prefix or a layout change is
+//! one edit.
+
+use thiserror::Error;
+
+pub const DEFAULT_PREFIX: &str = "aic";
+
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+#[error("`{value}` is not a valid {what}: {reason}")]
+pub struct KeyError {
+    pub what: &'static str,
+    pub value: String,
+    pub reason: &'static str,
+}
+
+/// Checks one chunk of a key: non-empty, and none of the characters that
+/// zenoh key expressions reserve (`/ * $ ? #`) or whitespace.
+pub fn check_chunk(what: &'static str, value: &str) -> Result<(), KeyError> {
+    let err = |reason| KeyError {
+        what,
+        value: value.to_string(),
+        reason,
+    };
+    if value.is_empty() {
+        return Err(err("empty"));
+    }
+    if value.len() > 128 {
+        return Err(err("longer than 128 characters"));
+    }
+    if value
+        .chars()
+        .any(|c| matches!(c, '/' | '*' | '$' | '?' | '#') || c.is_whitespace())
+    {
+        return Err(err("contains one of / * $ ? # or whitespace"));
+    }
+    Ok(())
+}
+
+/// Builds every key of one deployment.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct KeySpace {
+    prefix: String,
+}
+
+impl Default for KeySpace {
+    fn default() -> Self {
+        Self {
+            prefix: DEFAULT_PREFIX.to_string(),
+        }
+    }
+}
+
+impl KeySpace {
+    /// A prefix is one or more `/`-separated chunks, e.g. `aic` or `lab/test-7`.
+    pub fn new(prefix: &str) -> Result<Self, KeyError> {
+        for chunk in prefix.split('/') {
+            check_chunk("key prefix", chunk)?;
+        }
+        Ok(Self {
+            prefix: prefix.to_string(),
+        })
+    }
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+    pub fn models(&self, plant_id: &str) -> String {
+        format!("{}/plants/{plant_id}/models", self.prefix)
+    }
+    pub fn runs(&self, plant_id: &str) -> String {
+        format!("{}/plants/{plant_id}/runs", self.prefix)
+    }
+    pub fn sensor(&self, run: &str) -> String {
+        format!("{}/runs/{run}/sensor", self.prefix)
+    }
+    pub fn command(&self, run: &str) -> String {
+        format!("{}/runs/{run}/command", self.prefix)
+    }
+    pub fn truth(&self, run: &str) -> String {
+        format!("{}/runs/{run}/truth", self.prefix)
+    }
+    pub fn telemetry(&self, run: &str) -> String {
+        format!("{}/runs/{run}/telemetry", self.prefix)
+    }
+    pub fn control(&self, run: &str) -> String {
+        format!("{}/runs/{run}/control", self.prefix)
+    }
+    pub fn status(&self, run: &str) -> String {
+        format!("{}/runs/{run}/status", self.prefix)
+    }
+    pub fn alive_plant(&self, id: &str) -> String {
+        format!("{}/alive/plant/{id}", self.prefix)
+    }
+    pub fn alive_controller(&self, id: &str) -> String {
+        format!("{}/alive/controller/{id}", self.prefix)
+    }
+    /// Every plant's liveliness token.
+    pub fn alive_plants(&self) -> String {
+        format!("{}/alive/plant/*", self.prefix)
+    }
+    /// The plant id of a liveliness key, if it is one of this key space.
+    pub fn plant_of_alive_key(&self, key: &str) -> Option<String> {
+        key.strip_prefix(&format!("{}/alive/plant/", self.prefix))
+            .filter(|id| !id.contains('/'))
+            .map(str::to_string)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keys_follow_the_contract() {
+        let k = KeySpace::default();
+        assert_eq!(k.models("p1"), "aic/plants/p1/models");
+        assert_eq!(k.runs("p1"), "aic/plants/p1/runs");
+        assert_eq!(k.sensor("r7"), "aic/runs/r7/sensor");
+        assert_eq!(k.command("r7"), "aic/runs/r7/command");
+        assert_eq!(k.truth("r7"), "aic/runs/r7/truth");
+        assert_eq!(k.telemetry("r7"), "aic/runs/r7/telemetry");
+        assert_eq!(k.control("r7"), "aic/runs/r7/control");
+        assert_eq!(k.status("r7"), "aic/runs/r7/status");
+        assert_eq!(k.alive_plant("p1"), "aic/alive/plant/p1");
+        assert_eq!(k.alive_controller("c"), "aic/alive/controller/c");
+        assert_eq!(
+            k.plant_of_alive_key("aic/alive/plant/p1").as_deref(),
+            Some("p1")
+        );
+        assert_eq!(k.plant_of_alive_key("aic/alive/controller/p1"), None);
+        let k = KeySpace::new("lab/t-1").unwrap();
+        assert_eq!(k.sensor("r"), "lab/t-1/runs/r/sensor");
+    }
+
+    #[test]
+    fn bad_chunks_are_named() {
+        assert!(KeySpace::new("").is_err());
+        assert!(KeySpace::new("a//b").is_err());
+        let e = check_chunk("run id", "a*b").unwrap_err();
+        assert_eq!(e.what, "run id");
+        assert!(check_chunk("run id", "ok-1_2.3").is_ok());
+    }
+}

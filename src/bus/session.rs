@@ -1,0 +1,105 @@
+//! Opening a Zenoh session from command-line style settings or a JSON5 file.
+//! Multicast scouting is off unless asked for, so that nothing leaves the
+//! endpoints a user named.
+
+use std::path::PathBuf;
+
+use zenoh::{Config, Session};
+
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    #[error("zenoh config: {0}")]
+    Config(String),
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    #[error("{0}")]
+    Protocol(String),
+}
+
+impl BusError {
+    pub fn zenoh(e: impl std::fmt::Display) -> Self {
+        BusError::Zenoh(e.to_string())
+    }
+}
+
+/// Where a session listens and connects.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct BusConfig {
+    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447`.
+    pub listen: Vec<String>,
+    /// Endpoints to connect to.
+    pub connect: Vec<String>,
+    /// Multicast scouting (off by default).
+    pub multicast_scouting: bool,
+    /// A zenoh JSON5 config file; the fields above are applied on top of it.
+    pub config_file: Option<PathBuf>,
+}
+
+fn json_list(items: &[String]) -> String {
+    serde_json::to_string(items).expect("strings serialise")
+}
+
+impl BusConfig {
+    /// A session that only talks to endpoints on this list (tests, the demo).
+    pub fn loopback(listen: Option<String>, connect: Option<String>) -> Self {
+        Self {
+            listen: listen.into_iter().collect(),
+            connect: connect.into_iter().collect(),
+            ..Self::default()
+        }
+    }
+
+    pub fn zenoh_config(&self) -> Result<Config, BusError> {
+        let mut config = match &self.config_file {
+            Some(path) => Config::from_file(path)
+                .map_err(|e| BusError::Config(format!("{}: {e}", path.display())))?,
+            None => Config::default(),
+        };
+        let set = |config: &mut Config, key: &str, value: String| {
+            config
+                .insert_json5(key, &value)
+                .map_err(|e| BusError::Config(format!("{key} = {value}: {e}")))
+        };
+        set(&mut config, "mode", "\"peer\"".into())?;
+        set(
+            &mut config,
+            "scouting/multicast/enabled",
+            self.multicast_scouting.to_string(),
+        )?;
+        if !self.listen.is_empty() {
+            set(&mut config, "listen/endpoints", json_list(&self.listen))?;
+        }
+        if !self.connect.is_empty() {
+            set(&mut config, "connect/endpoints", json_list(&self.connect))?;
+        }
+        Ok(config)
+    }
+
+    pub async fn open(&self) -> Result<Session, BusError> {
+        zenoh::open(self.zenoh_config()?)
+            .await
+            .map_err(BusError::zenoh)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn endpoints_and_scouting_reach_the_zenoh_config() {
+        let c = BusConfig::loopback(
+            Some("tcp/127.0.0.1:0".into()),
+            Some("tcp/127.0.0.1:7447".into()),
+        )
+        .zenoh_config()
+        .unwrap();
+        let json = format!("{c}");
+        assert!(json.contains("tcp/127.0.0.1:7447"), "{json}");
+        let bad = BusConfig {
+            config_file: Some("/nonexistent/zenoh.json5".into()),
+            ..BusConfig::default()
+        };
+        assert!(matches!(bad.zenoh_config(), Err(BusError::Config(_))));
+    }
+}

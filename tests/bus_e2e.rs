@@ -1,0 +1,192 @@
+//! End to end over the bus: the plant and the controller services as two OS
+//! processes on loopback (free ports, multicast scouting off, a unique key
+//! prefix per test, a deadline on every wait).
+
+use std::io::Read;
+use std::net::TcpListener;
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use aic_cosim::scenario::RunSpec;
+use aic_cosim::sim::simulate;
+use serde_json::Value;
+
+const AIC: &str = env!("CARGO_BIN_EXE_aic");
+
+/// Kills the process when the test ends, however it ends.
+struct Service(Child);
+
+impl Drop for Service {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn unique_prefix(test: &str) -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos();
+    format!("t{}-{test}-{nanos}", std::process::id())
+}
+
+fn start_plant(port: u16, prefix: &str, extra: &[&str]) -> Service {
+    let child = Command::new(AIC)
+        .args([
+            "plant",
+            "--id",
+            "p1",
+            "--listen",
+            &format!("tcp/127.0.0.1:{port}"),
+            "--prefix",
+            prefix,
+        ])
+        .args(extra)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start aic plant");
+    Service(child)
+}
+
+fn write_specs(dir: &std::path::Path, specs: &[RunSpec]) -> Vec<PathBuf> {
+    std::fs::create_dir_all(dir).unwrap();
+    specs
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let path = dir.join(format!("spec-{i}.json"));
+            std::fs::write(&path, serde_json::to_vec(s).unwrap()).unwrap();
+            path
+        })
+        .collect()
+}
+
+/// Runs `aic controller --run …` to the end, or fails the test at `deadline`.
+fn run_controller(port: u16, prefix: &str, specs: &[PathBuf], deadline: Duration) -> Value {
+    let mut cmd = Command::new(AIC);
+    cmd.args([
+        "controller",
+        "--json",
+        "--connect",
+        &format!("tcp/127.0.0.1:{port}"),
+        "--prefix",
+        prefix,
+    ]);
+    for s in specs {
+        cmd.arg("--run").arg(s);
+    }
+    let mut child = Service(
+        cmd.stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let started = Instant::now();
+    loop {
+        if let Some(status) = child.0.try_wait().unwrap() {
+            let mut out = String::new();
+            child
+                .0
+                .stdout
+                .take()
+                .unwrap()
+                .read_to_string(&mut out)
+                .unwrap();
+            let mut err = String::new();
+            child
+                .0
+                .stderr
+                .take()
+                .unwrap()
+                .read_to_string(&mut err)
+                .unwrap();
+            assert!(status.success(), "aic controller failed: {status}\n{err}");
+            return serde_json::from_str(&out)
+                .unwrap_or_else(|e| panic!("bad JSON ({e}): {out}\n{err}"));
+        }
+        assert!(
+            started.elapsed() < deadline,
+            "aic controller did not finish within {deadline:?}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn tmp_dir(name: &str) -> PathBuf {
+    std::env::temp_dir().join(unique_prefix(name))
+}
+
+/// Same spec and seed over the bus (two processes) as in process: the same
+/// per-step states, commands and metrics, bit for bit.
+#[test]
+fn lockstep_over_the_bus_equals_the_in_process_run() {
+    let (port, prefix) = (free_port(), unique_prefix("equal"));
+    let _plant = start_plant(port, &prefix, &[]);
+    let specs: Vec<RunSpec> = ["simo", "mimo", "vsm"]
+        .iter()
+        .map(|s| RunSpec::new(s, 0.8, 0.7, 3))
+        .collect();
+    let paths = write_specs(&tmp_dir("equal"), &specs);
+    let out = run_controller(port, &prefix, &paths, Duration::from_secs(240));
+    let runs = out["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 3);
+    for (spec, run) in specs.iter().zip(runs) {
+        let reference = simulate(&spec.resolve().unwrap()).unwrap();
+        assert_eq!(run["outcome"], "finished", "{run}");
+        assert_eq!(
+            run["steps"].as_u64().unwrap() as usize,
+            reference.trajectory.steps()
+        );
+        assert_eq!(
+            run["digest"].as_str().unwrap(),
+            reference.trajectory.digest(),
+            "{}: states differ",
+            spec.scenario
+        );
+        assert_eq!(
+            run["metrics"],
+            serde_json::to_value(reference.metrics).unwrap(),
+            "{}",
+            spec.scenario
+        );
+    }
+}
+
+/// Sixteen runs at once, each identical to its own serial in-process run.
+#[test]
+fn sixteen_concurrent_runs_each_equal_their_serial_run() {
+    let (port, prefix) = (free_port(), unique_prefix("concurrent"));
+    let _plant = start_plant(port, &prefix, &[]);
+    let specs: Vec<RunSpec> = (0..16)
+        .map(|i| {
+            let mut s = RunSpec::new(["simo", "mimo", "vsm"][i % 3], 0.8, 0.7, 100 + i as u64);
+            s.duration = Some(2.0);
+            s
+        })
+        .collect();
+    let paths = write_specs(&tmp_dir("concurrent"), &specs);
+    let out = run_controller(port, &prefix, &paths, Duration::from_secs(240));
+    let runs = out["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 16);
+    for (spec, run) in specs.iter().zip(runs) {
+        let reference = simulate(&spec.resolve().unwrap()).unwrap();
+        assert_eq!(run["outcome"], "finished", "{run}");
+        assert_eq!(
+            run["digest"].as_str().unwrap(),
+            reference.trajectory.digest(),
+            "seed {}",
+            spec.seed
+        );
+    }
+}

@@ -1,0 +1,305 @@
+//! Faults on the bus: garbage payloads, a plant process killed mid-run, a
+//! controller process killed mid-run. Real sessions on loopback, multicast
+//! scouting off, a unique prefix per test, a deadline on every wait.
+
+use std::net::TcpListener;
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use aic_cosim::bus::controller::{ControllerService, RunProgress};
+use aic_cosim::bus::messages::{decode, RunState, Side, StatusEvent};
+use aic_cosim::bus::plant::{serve_plant, PlantCounters, PlantOptions};
+use aic_cosim::bus::{BusConfig, KeySpace};
+use aic_cosim::scenario::RunSpec;
+use aic_cosim::sim::simulate;
+use tokio::time::timeout;
+
+const AIC: &str = env!("CARGO_BIN_EXE_aic");
+
+struct Service(Child);
+
+impl Drop for Service {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn unique_keys(test: &str) -> KeySpace {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos();
+    KeySpace::new(&format!("t{}-{test}-{nanos}", std::process::id())).unwrap()
+}
+
+fn endpoint(port: u16) -> String {
+    format!("tcp/127.0.0.1:{port}")
+}
+
+const WAIT: Duration = Duration::from_secs(60);
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn garbage_payloads_are_counted_and_change_nothing() {
+    let port = free_port();
+    let keys = unique_keys("garbage");
+    let plant_session = BusConfig::loopback(Some(endpoint(port)), None)
+        .open()
+        .await
+        .unwrap();
+    let counters = Arc::new(PlantCounters::default());
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let plant = tokio::spawn(serve_plant(
+        plant_session,
+        keys.clone(),
+        "p1".into(),
+        PlantOptions::default(),
+        counters.clone(),
+        async {
+            let _ = stop_rx.await;
+        },
+    ));
+    let controller_session = BusConfig::loopback(None, Some(endpoint(port)))
+        .open()
+        .await
+        .unwrap();
+    let controller = ControllerService::start(controller_session, keys.clone(), "c1".into())
+        .await
+        .unwrap();
+    assert!(!timeout(WAIT, controller.wait_for_plant(WAIT))
+        .await
+        .unwrap()
+        .unwrap()
+        .is_empty());
+
+    let spec = RunSpec::new("simo", 0.8, 0.7, 5);
+    let handle = timeout(WAIT, controller.start_run(spec.clone(), Some("g1".into())))
+        .await
+        .unwrap()
+        .unwrap();
+
+    // A third party floods the run's keys and the plant's queryable with garbage.
+    let vandal = BusConfig::loopback(None, Some(endpoint(port)))
+        .open()
+        .await
+        .unwrap();
+    let garbage: [&[u8]; 4] = [
+        b"\xff\xfe not json",
+        br#"{"v":2,"run":"g1","step":0,"u":[1]}"#,
+        br#"{"v":1}"#,
+        b"",
+    ];
+    for i in 0..1000 {
+        let payload = garbage[i % garbage.len()].to_vec();
+        vandal
+            .put(keys.command("g1"), payload.clone())
+            .await
+            .unwrap();
+        vandal.put(keys.sensor("g1"), payload).await.unwrap();
+    }
+    for i in 0..250 {
+        let replies = vandal
+            .get(keys.runs("p1"))
+            .payload(garbage[i % garbage.len()].to_vec())
+            .timeout(Duration::from_secs(5))
+            .await
+            .unwrap();
+        let _ = timeout(WAIT, replies.recv_async()).await.unwrap();
+    }
+
+    let report = timeout(WAIT, handle.wait()).await.unwrap();
+    assert_eq!(report.state, RunState::Finished, "{:?}", report.reason);
+    let reference = simulate(&spec.resolve().unwrap()).unwrap();
+    assert_eq!(
+        report.trajectory.digest(),
+        reference.trajectory.digest(),
+        "garbage changed the run"
+    );
+    let plant_bad = report.plant_stats.unwrap().bad_payloads;
+    assert!(
+        plant_bad >= 1000,
+        "the plant counted {plant_bad} bad commands of 1000"
+    );
+    assert!(
+        report.bad_payloads >= 1000,
+        "the controller counted {} bad frames of 1000",
+        report.bad_payloads
+    );
+    assert!(counters.bad_payloads.load(Ordering::Relaxed) >= 250);
+    // Still serving: a second run starts and finishes.
+    let mut short = RunSpec::new("vsm", 1.0, 1.0, 1);
+    short.duration = Some(0.5);
+    let again = timeout(WAIT, controller.start_run(short, None))
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(
+        timeout(WAIT, again.wait()).await.unwrap().state,
+        RunState::Finished
+    );
+    stop_tx.send(()).unwrap();
+    timeout(WAIT, plant).await.unwrap().unwrap().unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_killed_plant_fails_its_runs_within_two_seconds() {
+    let port = free_port();
+    let keys = unique_keys("killplant");
+    let mut plant = Service(
+        Command::new(AIC)
+            .args([
+                "plant",
+                "--id",
+                "p1",
+                "--listen",
+                &endpoint(port),
+                "--prefix",
+                keys.prefix(),
+            ])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let session = BusConfig::loopback(None, Some(endpoint(port)))
+        .open()
+        .await
+        .unwrap();
+    let controller = ControllerService::start(session, keys.clone(), "c1".into())
+        .await
+        .unwrap();
+    assert!(!timeout(WAIT, controller.wait_for_plant(WAIT))
+        .await
+        .unwrap()
+        .unwrap()
+        .is_empty());
+    let mut spec = RunSpec::new("simo", 1.0, 1.0, 0);
+    spec.duration = Some(600.0);
+    let handle = timeout(WAIT, controller.start_run(spec, None))
+        .await
+        .unwrap()
+        .unwrap();
+    let started = Instant::now();
+    while !matches!(handle.progress(), RunProgress::Running { steps, .. } if steps > 500) {
+        assert!(started.elapsed() < WAIT, "the run did not get going");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    plant.0.kill().unwrap();
+    let killed = Instant::now();
+    let report = timeout(WAIT, handle.wait()).await.unwrap();
+    let after = killed.elapsed();
+    assert_eq!(report.state, RunState::Failed);
+    assert!(
+        report
+            .reason
+            .as_deref()
+            .unwrap_or("")
+            .contains("disappeared"),
+        "{:?}",
+        report.reason
+    );
+    assert!(
+        after < Duration::from_secs(2),
+        "failed only after {after:?}"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_killed_controller_makes_the_plant_end_the_run() {
+    let port = free_port();
+    let keys = unique_keys("killctl");
+    let plant_session = BusConfig::loopback(Some(endpoint(port)), None)
+        .open()
+        .await
+        .unwrap();
+    let options = PlantOptions {
+        command_timeout: Duration::from_millis(300),
+        max_consecutive_missing: 3,
+    };
+    let watcher = plant_session
+        .declare_subscriber(format!("{}/runs/*/status", keys.prefix()))
+        .await
+        .unwrap();
+    let plant = tokio::spawn(serve_plant(
+        plant_session.clone(),
+        keys.clone(),
+        "p1".into(),
+        options,
+        Default::default(),
+        std::future::pending(),
+    ));
+    let dir = std::env::temp_dir().join(format!("{}-spec", keys.prefix()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut spec = RunSpec::new("simo", 1.0, 1.0, 0);
+    spec.duration = Some(600.0);
+    let spec_path = dir.join("long.json");
+    std::fs::write(&spec_path, serde_json::to_vec(&spec).unwrap()).unwrap();
+    let mut controller = Service(
+        Command::new(AIC)
+            .args([
+                "controller",
+                "--id",
+                "c1",
+                "--connect",
+                &endpoint(port),
+                "--prefix",
+                keys.prefix(),
+            ])
+            .arg("--run")
+            .arg(&spec_path)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    // Wait for the plant's `started`, let it run, then kill the controller.
+    loop {
+        let sample = timeout(WAIT, watcher.recv_async())
+            .await
+            .expect("no status")
+            .unwrap();
+        if let Ok(s) = decode::<StatusEvent>(&sample.payload().to_bytes()) {
+            if s.from == Side::Plant && s.state == RunState::Started {
+                break;
+            }
+        }
+    }
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    controller.0.kill().unwrap();
+    let killed = Instant::now();
+    let end = loop {
+        let sample = timeout(WAIT, watcher.recv_async())
+            .await
+            .expect("the plant never ended the run")
+            .unwrap();
+        if let Ok(s) = decode::<StatusEvent>(&sample.payload().to_bytes()) {
+            if s.from == Side::Plant && s.state != RunState::Started {
+                break s;
+            }
+        }
+    };
+    assert_eq!(end.state, RunState::Failed, "{end:?}");
+    assert!(
+        end.reason
+            .as_deref()
+            .unwrap_or("")
+            .contains("controller is gone"),
+        "{end:?}"
+    );
+    assert!(
+        killed.elapsed() < Duration::from_secs(3),
+        "took {:?}",
+        killed.elapsed()
+    );
+    plant.abort();
+}
