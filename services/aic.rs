@@ -18,7 +18,7 @@ use aic_cosim::bus::{BusConfig, KeySpace};
 use aic_cosim::scenario::SCENARIO_NAMES;
 use aic_cosim::scenario::{ControllerOverrides, RunSpec};
 use aic_cosim::sim::{simulate, RunResult};
-use aic_cosim::table::{paper_rows, run_table, Table, TableRow};
+use aic_cosim::table::{paper_rows, run_table, Table, TableRow, VsmCase};
 
 #[derive(Parser)]
 #[command(
@@ -243,9 +243,10 @@ fn runtime() -> Result<tokio::runtime::Runtime> {
         .context("starting the tokio runtime")
 }
 
-fn init_logging() {
+/// Logs to stderr; `RUST_LOG` overrides `default` (zenoh's own logs stay at warn).
+fn init_logging(default: &str) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(format!("{default},zenoh=warn")));
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
@@ -285,7 +286,7 @@ fn outcome_name(state: &RunState) -> &'static str {
 }
 
 async fn cmd_demo(a: DemoArgs) -> Result<()> {
-    init_logging();
+    init_logging("warn");
     // One session carries both services: the embedded default needs no network.
     let session = BusConfig::default().open().await?;
     let keys = KeySpace::default();
@@ -315,16 +316,37 @@ async fn cmd_demo(a: DemoArgs) -> Result<()> {
             mismatches.push(scenario);
         }
         if !a.json {
-            let m = report.metrics.map(|m| m.tracking);
-            eprintln!(
-                "{scenario}: {} after {} steps in {:.2} s over the bus; OTE NRMSE {:.4}, PCTE NRMSE {:.4}, settle {}; {} `aic simulate`",
+            let summary = if scenario == "vsm" {
+                let v = VsmCase::of_trajectory(
+                    &report.trajectory,
+                    report.state == RunState::Finished,
+                    50.0,
+                );
+                format!(
+                    "max |ω−50| {:.3} Hz, last quarter {:.4} Hz, inside 50 ± 0.05 Hz from {}",
+                    v.max_dev_hz,
+                    v.final_dev_hz,
+                    v.settle_s.map_or("never".into(), |s| format!("{s:.3} s"))
+                )
+            } else {
+                let m = report.metrics.map(|m| m.tracking);
+                format!(
+                    "OTE NRMSE {:.4}, PCTE NRMSE {:.4}, settle {}",
+                    m.map_or(f64::NAN, |m| m.ote.nrmse),
+                    m.map_or(f64::NAN, |m| m.pcte.nrmse),
+                    m.and_then(|m| m.settle_s)
+                        .map_or("never".into(), |s| format!("{s:.3} s"))
+                )
+            };
+            println!(
+                "{scenario} γ̄_s={} γ̄_c={} seed={}: {} after {} steps in {:.2} s over the bus; {summary}; {} `aic simulate`",
+                a.gamma_s,
+                a.gamma_c,
+                a.seed,
                 outcome_name(&report.state),
                 report.steps,
                 wall.as_secs_f64(),
-                m.map_or(f64::NAN, |m| m.ote.nrmse),
-                m.map_or(f64::NAN, |m| m.pcte.nrmse),
-                m.and_then(|m| m.settle_s).map_or("never".into(), |s| format!("{s:.3} s")),
-                if same { "identical to" } else { "DIFFERENT from" },
+                if same { "bit-identical to" } else { "DIFFERENT from" },
             );
         }
         let mut doc = report_json(&spec, &report);
@@ -346,7 +368,7 @@ async fn cmd_demo(a: DemoArgs) -> Result<()> {
 }
 
 async fn cmd_up(a: UpArgs) -> Result<()> {
-    init_logging();
+    init_logging("info");
     let session = a.bus.config().open().await?;
     let keys = a.bus.keys()?;
     let controller =
@@ -368,7 +390,7 @@ async fn cmd_up(a: UpArgs) -> Result<()> {
 }
 
 async fn cmd_plant(a: PlantArgs) -> Result<()> {
-    init_logging();
+    init_logging("info");
     let session = a.bus.config().open().await?;
     let options = PlantOptions {
         command_timeout: Duration::from_millis(a.command_timeout_ms),
@@ -394,7 +416,7 @@ async fn cmd_plant(a: PlantArgs) -> Result<()> {
 }
 
 async fn cmd_controller(a: ControllerArgs) -> Result<()> {
-    init_logging();
+    init_logging("info");
     let session = a.bus.config().open().await?;
     let controller = ControllerService::start(session, a.bus.keys()?, a.id).await?;
     if a.run.is_empty() {
@@ -521,6 +543,16 @@ async fn bench_bus(as_json: bool) -> Result<()> {
     }
     let concurrent = steps as f64 / started.elapsed().as_secs_f64();
     eprintln!("{concurrent_runs} concurrent runs: {concurrent:.0} steps/s in all");
+
+    let mut realtime = RunSpec::new("simo", 1.0, 1.0, 0);
+    realtime.mode = aic_cosim::scenario::Mode::Realtime;
+    realtime.duration = Some(10.0);
+    let rt = controller.start_run(realtime, None).await?.wait().await;
+    let rt_stats = rt.plant_stats.unwrap_or_default();
+    eprintln!(
+        "real time at 1 ms: {} deadline misses in {} steps, latency p50 {:?} µs, p99 {:?} µs",
+        rt_stats.deadline_misses, rt.steps, rt_stats.latency_p50_us, rt_stats.latency_p99_us
+    );
     let doc = json!({"bus": {
         "lockstep_steps_per_s": lockstep,
         "pingpong_per_s": pingpong,
@@ -528,6 +560,15 @@ async fn bench_bus(as_json: bool) -> Result<()> {
         "concurrent_runs": concurrent_runs,
         "concurrent_steps_per_s": concurrent,
         "concurrent_over_single": concurrent / lockstep,
+        "realtime": {
+            "dt_s": 0.001,
+            "steps": rt.steps,
+            "outcome": outcome_name(&rt.state),
+            "deadline_misses": rt_stats.deadline_misses,
+            "miss_ratio": rt_stats.deadline_misses as f64 / rt.steps.max(1) as f64,
+            "latency_p50_us": rt_stats.latency_p50_us,
+            "latency_p99_us": rt_stats.latency_p99_us,
+        },
     }});
     if as_json {
         print_json(&doc)?;

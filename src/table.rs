@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::metrics::{settle_time, Stat};
 use crate::scenario::{RunSpec, SpecError};
-use crate::sim::{simulate, RunResult, SimError};
+use crate::sim::{simulate, RunResult, SimError, Trajectory};
 
 /// The paper's five dropout pairs `(γ̄_s, γ̄_c)`.
 pub const PAPER_PAIRS: [(f64, f64); 5] =
@@ -165,7 +165,16 @@ pub struct VsmCase {
 impl VsmCase {
     /// Reads the frequency (state 1) of a VSM run.
     pub fn of(run: &RunResult, omega_nom_hz: f64) -> Self {
-        let tr = &run.trajectory;
+        Self::of_trajectory(
+            &run.trajectory,
+            run.outcome.name() == "finished",
+            omega_nom_hz,
+        )
+    }
+
+    /// The same from a trajectory; a run that ended early never settled,
+    /// whatever its last samples say.
+    pub fn of_trajectory(tr: &Trajectory, finished: bool, omega_nom_hz: f64) -> Self {
         let omega: Vec<f64> = tr.x.iter().skip(1).step_by(tr.n_x).copied().collect();
         let nominal = vec![omega_nom_hz; omega.len()];
         let dev = |w: &[f64]| {
@@ -174,16 +183,12 @@ impl VsmCase {
                 .fold(0.0, f64::max)
         };
         let last_quarter = omega.len() - omega.len() / 4;
-        let mut case = Self {
+        Self {
             max_dev_hz: dev(&omega),
             final_dev_hz: dev(&omega[last_quarter..]),
-            settle_s: settle_time(&tr.t_s, &omega, &nominal, 1, 0.0, VSM_BAND_HZ),
-        };
-        if run.outcome.name() != "finished" {
-            // A run that ended early never settled, whatever its last samples say.
-            case.settle_s = None;
+            settle_s: settle_time(&tr.t_s, &omega, &nominal, 1, 0.0, VSM_BAND_HZ)
+                .filter(|_| finished),
         }
-        case
     }
 }
 

@@ -15,6 +15,7 @@ use aic_cosim::bus::{BusConfig, KeySpace};
 use aic_cosim::scenario::RunSpec;
 use aic_cosim::sim::simulate;
 use tokio::time::timeout;
+use zenoh::qos::CongestionControl;
 
 const AIC: &str = env!("CARGO_BIN_EXE_aic");
 
@@ -69,10 +70,13 @@ async fn garbage_payloads_are_counted_and_change_nothing() {
             let _ = stop_rx.await;
         },
     ));
-    let controller_session = BusConfig::loopback(None, Some(endpoint(port)))
-        .open()
-        .await
-        .unwrap();
+    // The controller listens too, so that the vandal below reaches it directly.
+    let controller_port = free_port();
+    let controller_session =
+        BusConfig::loopback(Some(endpoint(controller_port)), Some(endpoint(port)))
+            .open()
+            .await
+            .unwrap();
     let controller = ControllerService::start(controller_session, keys.clone(), "c1".into())
         .await
         .unwrap();
@@ -82,17 +86,22 @@ async fn garbage_payloads_are_counted_and_change_nothing() {
         .unwrap()
         .is_empty());
 
-    let spec = RunSpec::new("simo", 0.8, 0.7, 5);
+    let mut spec = RunSpec::new("simo", 0.8, 0.7, 5);
+    spec.duration = Some(600.0);
     let handle = timeout(WAIT, controller.start_run(spec.clone(), Some("g1".into())))
         .await
         .unwrap()
         .unwrap();
 
-    // A third party floods the run's keys and the plant's queryable with garbage.
-    let vandal = BusConfig::loopback(None, Some(endpoint(port)))
-        .open()
-        .await
-        .unwrap();
+    // A third party, connected to both services, floods the run's keys and the
+    // plant's queryable with garbage.
+    let vandal = BusConfig {
+        connect: vec![endpoint(port), endpoint(controller_port)],
+        ..BusConfig::default()
+    }
+    .open()
+    .await
+    .unwrap();
     let garbage: [&[u8]; 4] = [
         b"\xff\xfe not json",
         br#"{"v":2,"run":"g1","step":0,"u":[1]}"#,
@@ -101,11 +110,13 @@ async fn garbage_payloads_are_counted_and_change_nothing() {
     ];
     for i in 0..1000 {
         let payload = garbage[i % garbage.len()].to_vec();
-        vandal
-            .put(keys.command("g1"), payload.clone())
-            .await
-            .unwrap();
-        vandal.put(keys.sensor("g1"), payload).await.unwrap();
+        for key in [keys.command("g1"), keys.sensor("g1")] {
+            vandal
+                .put(key, payload.clone())
+                .congestion_control(CongestionControl::Block)
+                .await
+                .unwrap();
+        }
     }
     for i in 0..250 {
         let replies = vandal
@@ -116,14 +127,29 @@ async fn garbage_payloads_are_counted_and_change_nothing() {
             .unwrap();
         let _ = timeout(WAIT, replies.recv_async()).await.unwrap();
     }
-
+    // Let both sides drain what was sent, then end the run.
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    timeout(WAIT, controller.stop_run("g1"))
+        .await
+        .unwrap()
+        .unwrap();
     let report = timeout(WAIT, handle.wait()).await.unwrap();
-    assert_eq!(report.state, RunState::Finished, "{:?}", report.reason);
-    let reference = simulate(&spec.resolve().unwrap()).unwrap();
+    assert_eq!(report.state, RunState::Stopped, "{:?}", report.reason);
+
+    // Every step the run made is the in-process run's step, to the bit.
+    let reference = simulate(&spec.resolve().unwrap()).unwrap().trajectory;
+    let steps = report.trajectory.steps();
+    assert!(steps > 1000, "only {steps} steps");
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
     assert_eq!(
-        report.trajectory.digest(),
-        reference.trajectory.digest(),
-        "garbage changed the run"
+        bits(&report.trajectory.x),
+        bits(&reference.x[..steps * 2]),
+        "garbage changed the states"
+    );
+    assert_eq!(
+        bits(&report.trajectory.u),
+        bits(&reference.u[..steps]),
+        "garbage changed the commands"
     );
     let plant_bad = report.plant_stats.unwrap().bad_payloads;
     assert!(
@@ -300,6 +326,75 @@ async fn a_killed_controller_makes_the_plant_end_the_run() {
         killed.elapsed() < Duration::from_secs(3),
         "took {:?}",
         killed.elapsed()
+    );
+    plant.abort();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn stopping_a_run_frees_it_on_both_sides() {
+    let port = free_port();
+    let keys = unique_keys("stop");
+    let plant_session = BusConfig::loopback(Some(endpoint(port)), None)
+        .open()
+        .await
+        .unwrap();
+    let plant = tokio::spawn(serve_plant(
+        plant_session,
+        keys.clone(),
+        "p1".into(),
+        PlantOptions::default(),
+        Default::default(),
+        std::future::pending(),
+    ));
+    let session = BusConfig::loopback(None, Some(endpoint(port)))
+        .open()
+        .await
+        .unwrap();
+    let controller = ControllerService::start(session.clone(), keys.clone(), "c1".into())
+        .await
+        .unwrap();
+    assert!(!timeout(WAIT, controller.wait_for_plant(WAIT))
+        .await
+        .unwrap()
+        .unwrap()
+        .is_empty());
+    let mut spec = RunSpec::new("mimo", 1.0, 1.0, 0);
+    spec.duration = Some(600.0);
+    let handle = timeout(WAIT, controller.start_run(spec.clone(), Some("s1".into())))
+        .await
+        .unwrap()
+        .unwrap();
+    // A second run with the same id is refused while the first one runs.
+    let other = ControllerService::start(session.clone(), keys.clone(), "c2".into())
+        .await
+        .unwrap();
+    let refused = timeout(WAIT, other.start_run(spec.clone(), Some("s1".into())))
+        .await
+        .unwrap();
+    assert!(refused.is_err(), "a duplicate run id was accepted");
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    timeout(WAIT, controller.stop_run("s1"))
+        .await
+        .unwrap()
+        .unwrap();
+    let stopped_at = Instant::now();
+    let report = timeout(WAIT, handle.wait()).await.unwrap();
+    assert_eq!(report.state, RunState::Stopped, "{:?}", report.reason);
+    assert!(stopped_at.elapsed() < Duration::from_secs(2));
+    assert!(report.steps > 0 && report.steps < report.total_steps);
+    assert!(
+        report.metrics.is_some(),
+        "a stopped run still reports metrics up to its last step"
+    );
+    // The plant freed the id: the same id starts again.
+    spec.duration = Some(0.2);
+    let again = timeout(WAIT, other.start_run(spec, Some("s1".into())))
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(
+        timeout(WAIT, again.wait()).await.unwrap().state,
+        RunState::Finished
     );
     plant.abort();
 }

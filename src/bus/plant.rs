@@ -397,7 +397,7 @@ async fn run_plant(ch: RunChannels, run: ResolvedRun, options: PlantOptions, run
         }
         if realtime {
             // A command that came before the deadline still waits for it: the plant steps on the clock.
-            sleep_until(deadline.into()).await;
+            precise_sleep_until(deadline).await;
         }
     }
     latencies_us.sort_by(f64::total_cmp);
@@ -409,6 +409,20 @@ async fn run_plant(ch: RunChannels, run: ResolvedRun, options: PlantOptions, run
         .status
         .put(encode(&status(end.0, end.1, steps, Some(stats))))
         .await;
+}
+
+/// Sleeps until `deadline` to within a few microseconds: tokio's timer has a
+/// 1 ms grain, so it sleeps to just short of the deadline and yields from there.
+async fn precise_sleep_until(deadline: Instant) {
+    const COARSE: Duration = Duration::from_micros(1200);
+    if let Some(coarse) = deadline.checked_sub(COARSE) {
+        if coarse > Instant::now() {
+            sleep_until(coarse.into()).await;
+        }
+    }
+    while Instant::now() < deadline {
+        tokio::task::yield_now().await;
+    }
 }
 
 fn truth_u(command: &Option<Vec<f64>>, n_u: usize) -> Vec<f64> {
