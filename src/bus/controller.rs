@@ -394,6 +394,9 @@ struct ControllerChannels {
 /// How long to wait for the last truth frames after the plant's final status.
 const TRUTH_GRACE: Duration = Duration::from_secs(2);
 
+/// A plant that is alive but sends nothing for this long has hung.
+pub const SENSOR_SILENCE: Duration = Duration::from_secs(10);
+
 async fn drive_run(
     ch: ControllerChannels,
     mut controller: Controller,
@@ -411,7 +414,7 @@ async fn drive_run(
     let mut plant_final: Option<StatusEvent> = None;
     let mut failure: Option<String> = None;
     let mut grace_until: Option<tokio::time::Instant> = None;
-    let far = tokio::time::Instant::now() + Duration::from_secs(365 * 24 * 3600);
+    let mut silence_until = tokio::time::Instant::now() + SENSOR_SILENCE;
     loop {
         if let Some(end) = &plant_final {
             if trajectory.steps() as u64 >= end.steps {
@@ -426,6 +429,7 @@ async fn drive_run(
                     _ => { bad += 1; counters.bad_payloads.fetch_add(1, Ordering::Relaxed); continue; }
                 };
                 next_step += 1;
+                silence_until = tokio::time::Instant::now() + SENSOR_SILENCE;
                 let u = controller.step(frame.t, frame.x.as_deref()).to_vec();
                 let command = super::messages::CommandFrame { v: VERSION, run: run.clone(), step: frame.step, u };
                 if let Err(e) = ch.command.put(encode(&command)).await {
@@ -491,8 +495,12 @@ async fn drive_run(
                     }
                 }
             }
-            _ = tokio::time::sleep_until(grace_until.unwrap_or(far)) => {
-                failure = Some("the plant's last truth frames did not arrive".into());
+            _ = tokio::time::sleep_until(grace_until.unwrap_or(silence_until)) => {
+                failure = Some(if grace_until.is_some() {
+                    "the plant's last truth frames did not arrive".into()
+                } else {
+                    format!("no sensor frame for {} s: the plant has hung", SENSOR_SILENCE.as_secs())
+                });
                 break;
             }
         }

@@ -303,6 +303,12 @@ async fn run_plant(ch: RunChannels, run: ResolvedRun, options: PlantOptions, run
             break;
         }
         let sent = Instant::now();
+        if realtime {
+            let late = sent.saturating_duration_since(started + step_period * k as u32);
+            if late > step_period / 4 {
+                tracing::debug!(run = %run_id, step = k, late_us = late.as_micros() as u64, "real-time step starts late");
+            }
+        }
         let deadline = if realtime {
             started + step_period * (k as u32 + 1)
         } else {
@@ -339,12 +345,21 @@ async fn run_plant(ch: RunChannels, run: ResolvedRun, options: PlantOptions, run
                 end = (RunState::Stopped, Some("stopped by the controller".into()));
                 break;
             }
+            // tokio's timer may fire late: a command after the deadline is a miss all the same.
+            Wait::Command(_) if realtime && Instant::now() > deadline => {
+                tracing::debug!(run = %run_id, step = k, after_us = sent.elapsed().as_micros() as u64, "command after the deadline");
+                latencies_us.push(sent.elapsed().as_secs_f64() * 1e6);
+                stats.commands_missing += 1;
+                stats.deadline_misses += 1;
+                None
+            }
             Wait::Command(u) => {
                 latencies_us.push(sent.elapsed().as_secs_f64() * 1e6);
                 consecutive_missing = 0;
                 Some(u)
             }
             Wait::Missing => {
+                tracing::debug!(run = %run_id, step = k, after_us = sent.elapsed().as_micros() as u64, "no command by the deadline");
                 stats.commands_missing += 1;
                 if realtime {
                     stats.deadline_misses += 1;
@@ -411,13 +426,18 @@ async fn run_plant(ch: RunChannels, run: ResolvedRun, options: PlantOptions, run
         .await;
 }
 
-/// Sleeps until `deadline` to within a few microseconds: tokio's timer has a
-/// 1 ms grain, so it sleeps to just short of the deadline and yields from there.
+/// Sleeps until `deadline` to within a few microseconds. tokio's timer has a
+/// 1 ms grain, too coarse for a 1 ms step, so the bulk of the wait is a
+/// thread sleep (tens of µs of slack) on the blocking pool and only the last
+/// stretch is spent yielding.
 async fn precise_sleep_until(deadline: Instant) {
-    const COARSE: Duration = Duration::from_micros(1200);
-    if let Some(coarse) = deadline.checked_sub(COARSE) {
-        if coarse > Instant::now() {
-            sleep_until(coarse.into()).await;
+    const SPIN: Duration = Duration::from_micros(80);
+    if let Some(bulk) = deadline
+        .checked_duration_since(Instant::now())
+        .and_then(|d| d.checked_sub(SPIN))
+    {
+        if bulk > Duration::from_micros(50) {
+            let _ = tokio::task::spawn_blocking(move || std::thread::sleep(bulk)).await;
         }
     }
     while Instant::now() < deadline {

@@ -35,6 +35,8 @@ pub struct BusConfig {
     pub config_file: Option<PathBuf>,
 }
 
+const EXPRESS_KEYS: &str = r#"[{key_exprs: ["**/runs/*/sensor", "**/runs/*/command", "**/bench/*"], config: {express: true}}]"#;
+
 fn json_list(items: &[String]) -> String {
     serde_json::to_string(items).expect("strings serialise")
 }
@@ -66,6 +68,9 @@ impl BusConfig {
             "scouting/multicast/enabled",
             self.multicast_scouting.to_string(),
         )?;
+        // The lockstep round trip is latency-bound: sensor frames, commands and
+        // the bench's pings go out unbatched.
+        set(&mut config, "qos/publication", EXPRESS_KEYS.into())?;
         if !self.listen.is_empty() {
             set(&mut config, "listen/endpoints", json_list(&self.listen))?;
         }
