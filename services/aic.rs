@@ -10,14 +10,15 @@ use serde_json::{json, Value};
 
 use std::time::Duration;
 
-use aic_cosim::bench::bench_scenario;
+use aic_cosim::bench::{bench_recording, bench_scenario};
 use aic_cosim::bus::controller::{ControllerService, RunReport};
 use aic_cosim::bus::messages::RunState;
 use aic_cosim::bus::plant::{serve_plant, PlantOptions};
 use aic_cosim::bus::{BusConfig, KeySpace};
+use aic_cosim::record::SimRecorder;
 use aic_cosim::scenario::SCENARIO_NAMES;
 use aic_cosim::scenario::{ControllerOverrides, RunSpec};
-use aic_cosim::sim::{simulate, RunResult};
+use aic_cosim::sim::{simulate, simulate_observed, RunResult};
 use aic_cosim::table::{paper_rows, run_table, Table, TableRow, VsmCase};
 
 #[derive(Parser)]
@@ -53,6 +54,11 @@ enum Command {
     /// Writes the JSON Schema of every bus message and of RunSpec into a folder.
     Schemas {
         #[arg(long, default_value = "schemas")]
+        out: PathBuf,
+    },
+    /// Writes the Rerun blueprint of every scenario and of a sweep (.rbl, with a .json description).
+    Dashboards {
+        #[arg(long, default_value = "dashboards")]
         out: PathBuf,
     },
 }
@@ -98,6 +104,12 @@ struct DemoArgs {
     gamma_c: f64,
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Where each run's recording goes (`{runs_dir}/{run}/recording.rrd`).
+    #[arg(long, default_value = "runs")]
+    runs_dir: PathBuf,
+    /// Do not record.
+    #[arg(long)]
+    no_record: bool,
     #[arg(long)]
     json: bool,
 }
@@ -106,6 +118,12 @@ struct DemoArgs {
 struct UpArgs {
     #[command(flatten)]
     bus: BusArgs,
+    /// Where each run's files and recording go (`{runs_dir}/{run}/`).
+    #[arg(long, default_value = "runs")]
+    runs_dir: PathBuf,
+    /// The REST API's address (loopback unless told otherwise).
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    http: std::net::SocketAddr,
     #[arg(long, default_value = "plant-1")]
     plant_id: String,
     #[arg(long, default_value = "controller-1")]
@@ -135,6 +153,12 @@ struct ControllerArgs {
     bus: BusArgs,
     #[arg(long, default_value = "controller-1")]
     id: String,
+    /// Where each run's files and recording go (`{runs_dir}/{run}/`).
+    #[arg(long, default_value = "runs")]
+    runs_dir: PathBuf,
+    /// Serve the REST API on this address (e.g. 127.0.0.1:8080).
+    #[arg(long)]
+    http: Option<std::net::SocketAddr>,
     /// A run spec (JSON file) to run; repeatable; all run concurrently.
     #[arg(long)]
     run: Vec<PathBuf>,
@@ -176,6 +200,9 @@ struct SimulateArgs {
     /// Write every step's signals as CSV.
     #[arg(long)]
     csv: Option<PathBuf>,
+    /// Record the run into a Rerun `.rrd` file.
+    #[arg(long)]
+    record: Option<PathBuf>,
     #[arg(long)]
     json: bool,
 }
@@ -218,6 +245,7 @@ fn main() {
         Command::Plant(a) => runtime().and_then(|rt| rt.block_on(cmd_plant(a))),
         Command::Controller(a) => runtime().and_then(|rt| rt.block_on(cmd_controller(a))),
         Command::Schemas { out } => write_schemas(&out),
+        Command::Dashboards { out } => write_dashboards(&out),
         Command::Scenarios => print_json(
             &serde_json::to_value(aic_cosim::scenario::all_scenarios()).unwrap_or_default(),
         ),
@@ -266,23 +294,18 @@ fn report_json(spec: &RunSpec, report: &RunReport) -> Value {
         "seed": spec.seed,
         "run": report.run,
         "plant": report.plant,
-        "outcome": outcome_name(&report.state),
+        "outcome": report.state.name(),
         "reason": report.reason,
         "steps": report.steps,
         "metrics": report.metrics,
         "stats": report.plant_stats,
         "digest": report.trajectory.digest(),
+        "recording": match &report.recording {
+            Some(Ok(path)) => json!(path),
+            Some(Err(e)) => json!({ "error": e }),
+            None => Value::Null,
+        },
     })
-}
-
-fn outcome_name(state: &RunState) -> &'static str {
-    match state {
-        RunState::Started => "started",
-        RunState::Finished => "finished",
-        RunState::Failed => "failed",
-        RunState::Stopped => "stopped",
-        RunState::Diverged => "diverged",
-    }
 }
 
 async fn cmd_demo(a: DemoArgs) -> Result<()> {
@@ -301,10 +324,13 @@ async fn cmd_demo(a: DemoArgs) -> Result<()> {
             let _ = stop_rx.await;
         },
     ));
-    let controller = ControllerService::start(session.clone(), keys, "controller-1".into()).await?;
+    let runs_dir = (!a.no_record).then(|| a.runs_dir.clone());
+    let controller =
+        ControllerService::start(session.clone(), keys, "controller-1".into(), runs_dir).await?;
     controller.wait_for_plant(Duration::from_secs(5)).await?;
     let mut runs = Vec::new();
     let mut mismatches = Vec::new();
+    let mut recording_failures = Vec::new();
     for scenario in SCENARIO_NAMES {
         let spec = RunSpec::new(scenario, a.gamma_s, a.gamma_c, a.seed);
         let started = std::time::Instant::now();
@@ -343,15 +369,26 @@ async fn cmd_demo(a: DemoArgs) -> Result<()> {
                 a.gamma_s,
                 a.gamma_c,
                 a.seed,
-                outcome_name(&report.state),
+                report.state.name(),
                 report.steps,
                 wall.as_secs_f64(),
                 if same { "bit-identical to" } else { "DIFFERENT from" },
             );
         }
+        if let Some(Err(e)) = &report.recording {
+            recording_failures.push(format!("{scenario}: {e}"));
+        }
+        if let (false, Some(Ok(path))) = (a.json, &report.recording) {
+            println!("  recording: {}", path.display());
+        }
         let mut doc = report_json(&spec, &report);
         doc["matches_simulate"] = json!(same);
         runs.push(doc);
+    }
+    if !a.json && !a.no_record {
+        println!(
+            "Open a recording in the Rerun viewer: `pip install rerun-sdk==0.36.3`, then `rerun <path>`."
+        );
     }
     let _ = stop_tx.send(());
     plant.await.context("plant service task")??;
@@ -364,6 +401,9 @@ async fn cmd_demo(a: DemoArgs) -> Result<()> {
             mismatches.join(", ")
         );
     }
+    if !recording_failures.is_empty() {
+        bail!("recordings failed: {}", recording_failures.join("; "));
+    }
     Ok(())
 }
 
@@ -371,22 +411,56 @@ async fn cmd_up(a: UpArgs) -> Result<()> {
     init_logging("info");
     let session = a.bus.config().open().await?;
     let keys = a.bus.keys()?;
-    let controller =
-        ControllerService::start(session.clone(), keys.clone(), a.controller_id).await?;
-    tracing::info!(
-        controller = controller.id(),
-        "controller service up (REST comes with the API issue)"
-    );
-    serve_plant(
+    let controller = ControllerService::start(
+        session.clone(),
+        keys.clone(),
+        a.controller_id,
+        Some(a.runs_dir),
+    )
+    .await?;
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let plant = tokio::spawn(serve_plant(
         session,
         keys,
         a.plant_id,
         PlantOptions::default(),
         Default::default(),
-        ctrl_c(),
-    )
-    .await?;
+        wait_true(stop_rx.clone()),
+    ));
+    let api = serve_http(a.http, controller, wait_true(stop_rx));
+    tokio::select! {
+        r = api => r?,
+        _ = ctrl_c() => {}
+    }
+    let _ = stop_tx.send(true);
+    plant.await.context("plant service task")??;
     Ok(())
+}
+
+async fn wait_true(mut rx: tokio::sync::watch::Receiver<bool>) {
+    let _ = rx.wait_for(|v| *v).await;
+}
+
+/// Hosts the REST API until `shutdown`.
+async fn serve_http(
+    addr: std::net::SocketAddr,
+    controller: std::sync::Arc<ControllerService>,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> Result<()> {
+    let listener = tokio::net::TcpListener::bind(addr)
+        .await
+        .with_context(|| format!("binding the REST API to {addr}"))?;
+    let local = listener.local_addr()?;
+    tracing::info!(controller = controller.id(), "REST API on http://{local}");
+    // Scripts starting `aic up --http 127.0.0.1:0` read the port from here.
+    eprintln!("listening on http://{local}");
+    aic_cosim::api::serve(
+        listener,
+        aic_cosim::api::AppState::new(controller),
+        shutdown,
+    )
+    .await
+    .context("serving the REST API")
 }
 
 async fn cmd_plant(a: PlantArgs) -> Result<()> {
@@ -418,13 +492,19 @@ async fn cmd_plant(a: PlantArgs) -> Result<()> {
 async fn cmd_controller(a: ControllerArgs) -> Result<()> {
     init_logging("info");
     let session = a.bus.config().open().await?;
-    let controller = ControllerService::start(session, a.bus.keys()?, a.id).await?;
+    let controller =
+        ControllerService::start(session, a.bus.keys()?, a.id, Some(a.runs_dir)).await?;
     if a.run.is_empty() {
-        tracing::info!(
-            controller = controller.id(),
-            "controller service up (REST comes with the API issue)"
-        );
-        ctrl_c().await;
+        match a.http {
+            Some(addr) => serve_http(addr, controller, ctrl_c()).await?,
+            None => {
+                tracing::info!(
+                    controller = controller.id(),
+                    "controller service up (no REST: --http)"
+                );
+                ctrl_c().await;
+            }
+        }
         return Ok(());
     }
     let alive = controller
@@ -497,8 +577,14 @@ async fn bench_bus(as_json: bool) -> Result<()> {
         .open()
         .await?;
     let keys = KeySpace::new(&prefix)?;
-    let controller =
-        ControllerService::start(session.clone(), keys.clone(), "bench-controller".into()).await?;
+    let runs_dir = std::env::temp_dir().join(format!("aic-bench-bus-{}", std::process::id()));
+    let controller = ControllerService::start(
+        session.clone(),
+        keys.clone(),
+        "bench-controller".into(),
+        Some(runs_dir.clone()),
+    )
+    .await?;
     if controller
         .wait_for_plant(Duration::from_secs(10))
         .await?
@@ -511,8 +597,32 @@ async fn bench_bus(as_json: bool) -> Result<()> {
 
     let single = RunSpec::new("simo", 0.8, 0.7, 0);
     let started = std::time::Instant::now();
-    let report = controller.start_run(single, None).await?.wait().await;
+    let report = controller
+        .start_run_with(single.clone(), None, false)
+        .await?
+        .wait()
+        .await;
     let lockstep = report.steps as f64 / started.elapsed().as_secs_f64();
+    // The same run, recorded: the recorder subscribes like any other component.
+    let started = std::time::Instant::now();
+    let recorded = controller
+        .start_run_with(single, None, true)
+        .await?
+        .wait()
+        .await;
+    let recorded_s = started.elapsed().as_secs_f64();
+    let recorded_lockstep = recorded.steps as f64 / recorded_s;
+    let recording_bytes = match &recorded.recording {
+        Some(Ok(p)) => std::fs::metadata(p).map_or(0, |m| m.len()),
+        _ => bail!(
+            "the recorded bench run has no recording: {:?}",
+            recorded.recording
+        ),
+    };
+    eprintln!(
+        "lockstep recorded: {recorded_lockstep:.0} steps/s ({:.2}× the unrecorded run's time)",
+        lockstep / recorded_lockstep
+    );
     if report.state != RunState::Finished {
         bail!(
             "the lockstep run ended {:?}: {:?}",
@@ -531,7 +641,7 @@ async fn bench_bus(as_json: bool) -> Result<()> {
     for i in 0..concurrent_runs {
         let mut spec = RunSpec::new("simo", 0.8, 0.7, i as u64);
         spec.duration = Some(5.0);
-        handles.push(controller.start_run(spec, None).await?);
+        handles.push(controller.start_run_with(spec, None, false).await?);
     }
     let mut steps = 0;
     for h in handles {
@@ -547,14 +657,22 @@ async fn bench_bus(as_json: bool) -> Result<()> {
     let mut realtime = RunSpec::new("simo", 1.0, 1.0, 0);
     realtime.mode = aic_cosim::scenario::Mode::Realtime;
     realtime.duration = Some(10.0);
-    let rt = controller.start_run(realtime, None).await?.wait().await;
+    let rt = controller
+        .start_run_with(realtime, None, false)
+        .await?
+        .wait()
+        .await;
     let rt_stats = rt.plant_stats.unwrap_or_default();
     eprintln!(
         "real time at 1 ms: {} deadline misses in {} steps, latency p50 {:?} µs, p99 {:?} µs",
         rt_stats.deadline_misses, rt.steps, rt_stats.latency_p50_us, rt_stats.latency_p99_us
     );
+    let _ = std::fs::remove_dir_all(&runs_dir);
     let doc = json!({"bus": {
         "lockstep_steps_per_s": lockstep,
+        "recorded_lockstep_steps_per_s": recorded_lockstep,
+        "recorded_over_plain_time": lockstep / recorded_lockstep,
+        "recording_bytes_per_1000_steps": recording_bytes as f64 * 1000.0 / recorded.steps.max(1) as f64,
         "pingpong_per_s": pingpong,
         "lockstep_over_pingpong": lockstep / pingpong,
         "concurrent_runs": concurrent_runs,
@@ -563,7 +681,7 @@ async fn bench_bus(as_json: bool) -> Result<()> {
         "realtime": {
             "dt_s": 0.001,
             "steps": rt.steps,
-            "outcome": outcome_name(&rt.state),
+            "outcome": rt.state.name(),
             "deadline_misses": rt_stats.deadline_misses,
             "miss_ratio": rt_stats.deadline_misses as f64 / rt.steps.max(1) as f64,
             "latency_p50_us": rt_stats.latency_p50_us,
@@ -580,9 +698,23 @@ async fn bench_bus(as_json: bool) -> Result<()> {
 
 fn write_schemas(out: &std::path::Path) -> Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    for (name, text) in aic_cosim::bus::messages::schema_files() {
+    let mut files = aic_cosim::bus::messages::schema_files();
+    files.push((
+        "openapi.json".into(),
+        aic_cosim::api::openapi::document_text(),
+    ));
+    for (name, text) in files {
         let path = out.join(name);
         std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
+        eprintln!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+fn write_dashboards(out: &std::path::Path) -> Result<()> {
+    for path in aic_cosim::record::dashboard::export_dashboards(out)
+        .with_context(|| format!("writing dashboards into {}", out.display()))?
+    {
         eprintln!("wrote {}", path.display());
     }
     Ok(())
@@ -632,7 +764,27 @@ fn cmd_simulate(a: SimulateArgs) -> Result<()> {
         }
     };
     let run = spec.resolve().context("invalid run spec")?;
-    let result = simulate(&run)?;
+    let result = match &a.record {
+        Some(path) => {
+            let id = path
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "run".into());
+            let mut recorder = SimRecorder::new(path, &run, &id)
+                .with_context(|| format!("starting the recording {}", path.display()))?;
+            let result = simulate_observed(&run, &mut recorder)?;
+            recorder
+                .finish(&result)
+                .with_context(|| format!("writing the recording {}", path.display()))?;
+            eprintln!(
+                "recording: {} (open with `rerun {}`)",
+                path.display(),
+                path.display()
+            );
+            result
+        }
+        None => simulate(&run)?,
+    };
     if let Some(path) = &a.csv {
         write_csv(path, &result).with_context(|| format!("writing {}", path.display()))?;
     }
@@ -712,7 +864,7 @@ fn cmd_table(a: TableArgs) -> Result<()> {
         bail!("--threads must be ≥ 1");
     }
     let progress = |done: usize, total: usize| {
-        if done != total && done % (total / 20).max(1) != 0 {
+        if done != total && !done.is_multiple_of((total / 20).max(1)) {
             return;
         }
         eprint!("\r[table] {done}/{total} runs");
@@ -817,10 +969,13 @@ fn cmd_bench(a: BenchArgs) -> Result<()> {
     }
     let simo = bench_scenario("simo", a.repeats)?;
     let mimo = bench_scenario("mimo", a.repeats)?;
+    let rec_simo = bench_recording("simo", a.repeats)?;
+    let rec_mimo = bench_recording("mimo", a.repeats)?;
     let doc = json!({
         "step_ns": {"simo": simo.step_ns, "mimo": mimo.step_ns},
         "run_ms": {"simo": simo.run_ms, "mimo": mimo.run_ms},
         "steps": {"simo": simo.steps, "mimo": mimo.steps},
+        "recording": {"simo": rec_simo, "mimo": rec_mimo},
         "repeats": a.repeats,
     });
     if a.json {
@@ -848,5 +1003,13 @@ fn cmd_bench(a: BenchArgs) -> Result<()> {
     )?;
     writeln!(out, "  simo  {:8.2} ms", simo.run_ms)?;
     writeln!(out, "  mimo  {:8.2} ms", mimo.run_ms)?;
+    writeln!(out, "the same run recorded to a Rerun file (in process):")?;
+    for (name, r) in [("simo", rec_simo), ("mimo", rec_mimo)] {
+        writeln!(
+            out,
+            "  {name}  {:8.2} ms vs {:.2} ms plain: {:.2}×, {:.0} bytes per 1000 steps",
+            r.recorded_run_ms, r.run_ms, r.ratio, r.bytes_per_1000_steps
+        )?;
+    }
     Ok(())
 }

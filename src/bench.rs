@@ -42,6 +42,8 @@ pub enum BenchError {
     Spec(#[from] SpecError),
     #[error(transparent)]
     Sim(#[from] SimError),
+    #[error("recording: {0}")]
+    Record(String),
 }
 
 /// Times the controller of `scenario` on the sensor samples of a real run at
@@ -86,6 +88,55 @@ pub fn bench_scenario(scenario: &str, repeats: usize) -> Result<ScenarioBench, B
         step_ns: median(&mut step_ns),
         run_ms: median(&mut run_ms),
         steps: samples.len(),
+    })
+}
+
+/// A whole in-process run with and without recording it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RecordingBench {
+    /// Median wall milliseconds without a recording.
+    pub run_ms: f64,
+    /// Median wall milliseconds of the same run recorded to a file, closed.
+    pub recorded_run_ms: f64,
+    /// `recorded_run_ms / run_ms`.
+    pub ratio: f64,
+    /// Size of the finished `.rrd` per 1000 steps.
+    pub bytes_per_1000_steps: f64,
+    pub steps: usize,
+}
+
+/// Times the run of `scenario` at (0.8, 0.7), alternating plain and recorded
+/// repetitions so that both see the same machine.
+pub fn bench_recording(scenario: &str, repeats: usize) -> Result<RecordingBench, BenchError> {
+    let run = RunSpec::new(scenario, 0.8, 0.7, 0).resolve()?;
+    let dir = std::env::temp_dir().join(format!("aic-bench-rec-{}", std::process::id()));
+    let path = dir.join(format!("{scenario}.rrd"));
+    let mut plain = Vec::with_capacity(repeats);
+    let mut recorded = Vec::with_capacity(repeats);
+    let mut bytes = 0u64;
+    for _ in 0..repeats.max(1) {
+        let started = Instant::now();
+        std::hint::black_box(simulate(&run)?);
+        plain.push(started.elapsed().as_secs_f64() * 1e3);
+
+        let started = Instant::now();
+        let mut recorder = crate::record::SimRecorder::new(&path, &run, "bench")
+            .map_err(|e| BenchError::Record(e.to_string()))?;
+        let result = crate::sim::simulate_observed(&run, &mut recorder)?;
+        recorder
+            .finish(&result)
+            .map_err(|e| BenchError::Record(e.to_string()))?;
+        recorded.push(started.elapsed().as_secs_f64() * 1e3);
+        bytes = std::fs::metadata(&path).map_or(0, |m| m.len());
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    let (run_ms, recorded_run_ms) = (median(&mut plain), median(&mut recorded));
+    Ok(RecordingBench {
+        run_ms,
+        recorded_run_ms,
+        ratio: recorded_run_ms / run_ms,
+        bytes_per_1000_steps: bytes as f64 * 1000.0 / run.steps as f64,
+        steps: run.steps,
     })
 }
 

@@ -15,6 +15,11 @@
 //! - [`rng`]: seeded random streams derived from one run seed.
 //! - [`bus`]: the Zenoh key space, the message types and codec, session
 //!   config, and the plant and controller services (thin async adapters).
+//! - [`registry`]: the runs on disk (`runs/{id}/spec.json`, `state.json`,
+//!   `metrics.json`, `recording.rrd`).
+//! - [`api`]: the REST API (axum): runs, sweeps, recordings, OpenAPI.
+//! - [`record`]: Rerun recordings of runs and the dashboards (blueprints);
+//!   the only module that calls the Rerun API.
 //!
 //! The core never reads a plant's `f` or `g` from the controller side: the
 //! controller is driven only by (possibly missing) state samples.
@@ -23,12 +28,15 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod aic;
+pub mod api;
 pub mod bench;
 pub mod bus;
 pub mod link;
 pub mod metrics;
 pub mod plants;
+pub mod record;
 pub mod reference;
+pub mod registry;
 pub mod rng;
 pub mod scenario;
 pub mod sim;

@@ -154,7 +154,7 @@ pub fn alignment(g_hat: &[f64], g: &[f64], m: usize) -> f64 {
 
 /// Max, mean and (population) standard deviation over repetitions, as in the
 /// paper's Table "tab:eval1".
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Stat {
     pub max: f64,
     pub mean: f64,

@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::metrics::{settle_time, Stat};
 use crate::scenario::{RunSpec, SpecError};
-use crate::sim::{simulate, RunResult, SimError, Trajectory};
+use crate::sim::{simulate, RunMetrics, RunResult, SimError, Trajectory};
 
 /// The paper's five dropout pairs `(γ̄_s, γ̄_c)`.
 pub const PAPER_PAIRS: [(f64, f64); 5] =
@@ -25,14 +25,14 @@ pub const VSM_PAIR: (f64, f64) = (0.8, 0.7);
 pub const VSM_BAND_HZ: f64 = 0.05;
 
 /// One cell of the paper's table: MAX, MEAN, STD of NRMSE and PCC.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct AccuracyStats {
     pub nrmse: Stat,
     pub pcc: Stat,
 }
 
 /// One column (dropout pair) of the table for one system.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct TableRow {
     pub gamma_s: f64,
     pub gamma_c: f64,
@@ -257,25 +257,38 @@ pub fn parallel_map<T: Sync, R: Send>(
 
 /// Aggregates the repetitions of one dropout pair.
 pub fn aggregate(gamma_s: f64, gamma_c: f64, runs: &[&RunResult], duration_s: f64) -> TableRow {
-    let pick =
-        |f: &dyn Fn(&RunResult) -> f64| Stat::of(&runs.iter().map(|r| f(r)).collect::<Vec<_>>());
+    let outcomes: Vec<(RunMetrics, bool)> = runs
+        .iter()
+        .map(|r| (r.metrics, r.outcome.name() == "finished"))
+        .collect();
+    aggregate_metrics(gamma_s, gamma_c, &outcomes, duration_s)
+}
+
+/// Aggregates the repetitions of one dropout pair from each run's metrics and
+/// whether it finished (the REST sweeps aggregate bus runs through this too).
+pub fn aggregate_metrics(
+    gamma_s: f64,
+    gamma_c: f64,
+    runs: &[(RunMetrics, bool)],
+    duration_s: f64,
+) -> TableRow {
+    let pick = |f: &dyn Fn(&RunMetrics) -> f64| {
+        Stat::of(&runs.iter().map(|(m, _)| f(m)).collect::<Vec<_>>())
+    };
     TableRow {
         gamma_s,
         gamma_c,
         ote: AccuracyStats {
-            nrmse: pick(&|r| r.metrics.tracking.ote.nrmse),
-            pcc: pick(&|r| r.metrics.tracking.ote.pcc),
+            nrmse: pick(&|m| m.tracking.ote.nrmse),
+            pcc: pick(&|m| m.tracking.ote.pcc),
         },
         pcte: AccuracyStats {
-            nrmse: pick(&|r| r.metrics.tracking.pcte.nrmse),
-            pcc: pick(&|r| r.metrics.tracking.pcte.pcc),
+            nrmse: pick(&|m| m.tracking.pcte.nrmse),
+            pcc: pick(&|m| m.tracking.pcte.pcc),
         },
-        settle_s: pick(&|r| r.metrics.tracking.settle_s.unwrap_or(duration_s)),
-        unsettled: runs.iter().filter(|r| !r.metrics.tracking.settled).count(),
-        diverged: runs
-            .iter()
-            .filter(|r| r.outcome.name() != "finished")
-            .count(),
+        settle_s: pick(&|m| m.tracking.settle_s.unwrap_or(duration_s)),
+        unsettled: runs.iter().filter(|(m, _)| !m.tracking.settled).count(),
+        diverged: runs.iter().filter(|(_, finished)| !finished).count(),
     }
 }
 

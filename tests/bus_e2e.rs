@@ -86,6 +86,10 @@ fn run_controller(port: u16, prefix: &str, specs: &[PathBuf], deadline: Duration
     for s in specs {
         cmd.arg("--run").arg(s);
     }
+    // Recorded, as every run of the service is, into the specs' own folder.
+    if let Some(dir) = specs.first().and_then(|s| s.parent()) {
+        cmd.arg("--runs-dir").arg(dir.join("runs"));
+    }
     let mut child = Service(
         cmd.stdout(Stdio::piped())
             .stderr(Stdio::piped())

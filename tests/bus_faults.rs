@@ -77,7 +77,7 @@ async fn garbage_payloads_are_counted_and_change_nothing() {
             .open()
             .await
             .unwrap();
-    let controller = ControllerService::start(controller_session, keys.clone(), "c1".into())
+    let controller = ControllerService::start(controller_session, keys.clone(), "c1".into(), None)
         .await
         .unwrap();
     assert!(!timeout(WAIT, controller.wait_for_plant(WAIT))
@@ -201,7 +201,7 @@ async fn a_killed_plant_fails_its_runs_within_two_seconds() {
         .open()
         .await
         .unwrap();
-    let controller = ControllerService::start(session, keys.clone(), "c1".into())
+    let controller = ControllerService::start(session, keys.clone(), "c1".into(), None)
         .await
         .unwrap();
     assert!(!timeout(WAIT, controller.wait_for_plant(WAIT))
@@ -283,6 +283,8 @@ async fn a_killed_controller_makes_the_plant_end_the_run() {
             ])
             .arg("--run")
             .arg(&spec_path)
+            .arg("--runs-dir")
+            .arg(dir.join("runs"))
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()
@@ -350,7 +352,7 @@ async fn stopping_a_run_frees_it_on_both_sides() {
         .open()
         .await
         .unwrap();
-    let controller = ControllerService::start(session.clone(), keys.clone(), "c1".into())
+    let controller = ControllerService::start(session.clone(), keys.clone(), "c1".into(), None)
         .await
         .unwrap();
     assert!(!timeout(WAIT, controller.wait_for_plant(WAIT))
@@ -365,7 +367,7 @@ async fn stopping_a_run_frees_it_on_both_sides() {
         .unwrap()
         .unwrap();
     // A second run with the same id is refused while the first one runs.
-    let other = ControllerService::start(session.clone(), keys.clone(), "c2".into())
+    let other = ControllerService::start(session.clone(), keys.clone(), "c2".into(), None)
         .await
         .unwrap();
     let refused = timeout(WAIT, other.start_run(spec.clone(), Some("s1".into())))

@@ -22,6 +22,21 @@ pub fn basis(e: &DVector<f64>, psi: &mut DVector<f64>) {
     }
 }
 
+/// `Ŵ_c · Ψ(e)` for weights in the order of [`basis`]: the value a critic with
+/// these weights gives `e` (the recorder draws the value surface with it).
+pub fn quadratic_value(w: &[f64], e: &[f64]) -> f64 {
+    let n = e.len();
+    let mut k = 0;
+    let mut v = 0.0;
+    for i in 0..n {
+        for j in i..n {
+            v += w[k] * e[i] * e[j];
+            k += 1;
+        }
+    }
+    v
+}
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct QuadraticCritic {
     pub w: DVector<f64>,
@@ -45,16 +60,7 @@ impl QuadraticCritic {
     }
 
     pub fn value(&self, e: &DVector<f64>) -> f64 {
-        let n = e.len();
-        let mut k = 0;
-        let mut v = 0.0;
-        for i in 0..n {
-            for j in i..n {
-                v += self.w[k] * e[i] * e[j];
-                k += 1;
-            }
-        }
-        v
+        quadratic_value(self.w.as_slice(), e.as_slice())
     }
 
     /// ∇_e V̂(e), written into `grad`.
@@ -85,6 +91,14 @@ mod tests {
         QuadraticCritic {
             w: DVector::from_vec(vec![0.7, -0.3, 1.4, 0.2, 0.5, -0.9]),
         }
+    }
+
+    #[test]
+    fn quadratic_value_by_hand() {
+        // w = [1, 2, 3] over (e1², e1 e2, e2²) at e = (2, −1): 4 − 4 + 3.
+        assert_eq!(quadratic_value(&[1.0, 2.0, 3.0], &[2.0, -1.0]), 3.0);
+        let c = QuadraticCritic::diagonal(&[2.0, 5.0]);
+        assert_eq!(c.value(&DVector::from_vec(vec![1.0, 2.0])), 22.0);
     }
 
     #[test]

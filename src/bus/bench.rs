@@ -1,12 +1,14 @@
 //! The raw zenoh round trip that bounds a lockstep run: one session puts a
-//! ping, another answers with a pong, the first waits for it. `aic bench --bus`
+//! ping, another answers with a pong from its receive callback (as the
+//! controller answers a sensor frame), the first waits for it on a channel
+//! (as the plant waits for a command). `aic bench --bus`
 //! measures it beside lockstep runs, in the same process and the same minute.
 
 use std::future::Future;
 use std::time::Instant;
 
 use zenoh::qos::CongestionControl;
-use zenoh::Session;
+use zenoh::{Session, Wait};
 
 use super::keys::KeySpace;
 use super::session::BusError;
@@ -20,30 +22,26 @@ fn pong_key(keys: &KeySpace) -> String {
 }
 
 /// Answers every ping with a pong carrying the same bytes, until `shutdown`.
+/// It answers inside zenoh's receive callback, as the controller steps.
 pub async fn serve_pong(
     session: Session,
     keys: KeySpace,
     shutdown: impl Future<Output = ()>,
 ) -> Result<(), BusError> {
-    let pings = session
-        .declare_subscriber(ping_key(&keys))
-        .await
-        .map_err(BusError::zenoh)?;
     let pong = session
         .declare_publisher(pong_key(&keys))
         .congestion_control(CongestionControl::Block)
         .await
         .map_err(BusError::zenoh)?;
-    tokio::pin!(shutdown);
-    loop {
-        tokio::select! {
-            _ = &mut shutdown => return Ok(()),
-            sample = pings.recv_async() => {
-                let Ok(sample) = sample else { return Ok(()) };
-                pong.put(sample.payload().clone()).await.map_err(BusError::zenoh)?;
-            }
-        }
-    }
+    let _pings = session
+        .declare_subscriber(ping_key(&keys))
+        .callback(move |sample| {
+            let _ = pong.put(sample.payload().clone()).wait();
+        })
+        .await
+        .map_err(BusError::zenoh)?;
+    shutdown.await;
+    Ok(())
 }
 
 /// Round trips per second over `round_trips` pings of a sensor-frame-sized payload.

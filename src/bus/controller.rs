@@ -5,6 +5,7 @@
 //! point the REST API calls.
 
 use std::collections::HashMap;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -13,18 +14,146 @@ use tokio::sync::watch;
 use tokio::time::timeout;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
-use zenoh::Session;
+use zenoh::{Session, Wait};
 
 use super::keys::{check_chunk, KeySpace};
 use super::messages::{
-    decode, encode, ControlCommand, ControlEvent, LoopStats, ModelsReply, RunReply, RunRequest,
-    RunState, SensorFrame, Side, StatusEvent, TelemetryFrame, TruthFrame, VERSION,
+    decode, encode, CommandFrame, ControlCommand, ControlEvent, LoopStats, ModelsReply, RunReply,
+    RunRequest, RunState, SensorFrame, Side, StatusEvent, TelemetryFrame, TruthFrame, VERSION,
 };
 use super::session::BusError;
 use crate::aic::Controller;
+use crate::record::service::RunRecorder;
+use crate::record::RecordingMeta;
+use crate::registry::{self, RunDir, RunOutcome, RunStatus};
 use crate::rng::{stream, Stream};
 use crate::scenario::RunSpec;
 use crate::sim::{RunMetrics, Trajectory};
+
+/// The first `n` such that no run `{id}-{n}` or later is in `runs_dir`: run ids
+/// stay unique across restarts of a service that keeps its runs on disk.
+fn first_free_run_number(runs_dir: Option<&Path>, id: &str) -> u64 {
+    let Some(entries) = runs_dir.and_then(|d| std::fs::read_dir(d).ok()) else {
+        return 1;
+    };
+    let prefix = format!("{id}-");
+    entries
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            e.file_name()
+                .to_str()?
+                .strip_prefix(&prefix)?
+                .parse::<u64>()
+                .ok()
+        })
+        .max()
+        .map_or(1, |n| n + 1)
+}
+
+/// A run's files in the registry, kept up to date as it goes.
+struct RunFiles {
+    dir: RunDir,
+    state: registry::RunState,
+    recorder: Option<RunRecorder>,
+    last_written: std::time::Instant,
+}
+
+impl RunFiles {
+    fn create(
+        runs_dir: &Path,
+        run: &str,
+        spec: &RunSpec,
+        total_steps: u64,
+    ) -> Result<Self, registry::RegistryError> {
+        let dir = RunDir::new(runs_dir, run);
+        dir.create()?;
+        dir.write_spec(spec)?;
+        let now = registry::now_unix_ms();
+        let state = registry::RunState {
+            id: run.to_string(),
+            scenario: spec.scenario.clone(),
+            state: RunStatus::Queued,
+            reason: None,
+            plant: None,
+            steps: 0,
+            total_steps,
+            created_unix_ms: now,
+            updated_unix_ms: now,
+        };
+        dir.write_state(&state)?;
+        Ok(Self {
+            dir,
+            state,
+            recorder: None,
+            last_written: std::time::Instant::now(),
+        })
+    }
+
+    fn write(&mut self) {
+        self.state.updated_unix_ms = registry::now_unix_ms();
+        if let Err(e) = self.dir.write_state(&self.state) {
+            tracing::warn!(error = %e, "writing the run state");
+        }
+        self.last_written = std::time::Instant::now();
+    }
+
+    fn running(&mut self, plant: &str) {
+        self.state.state = RunStatus::Running;
+        self.state.plant = Some(plant.to_string());
+        self.write();
+    }
+
+    /// Keeps `state.json` within a second of the run, for a restart to report.
+    fn progress(&mut self, steps: u64) {
+        if self.last_written.elapsed() >= Duration::from_secs(1) && steps != self.state.steps {
+            self.state.steps = steps;
+            self.write();
+        }
+    }
+
+    /// A run the plant refused leaves nothing behind.
+    fn discard(self) {
+        let _ = std::fs::remove_dir_all(&self.dir.dir);
+    }
+
+    async fn finish(mut self, report: &mut RunReport) {
+        if let Some(recorder) = self.recorder.take() {
+            // The run is done when its recording is complete on disk.
+            let end = crate::record::RunEnd {
+                state: report.state.name().into(),
+                reason: report.reason.clone(),
+                steps: report.steps,
+                metrics: report.metrics,
+                stats: report.plant_stats,
+            };
+            report.recording = Some(match recorder.finish(end).await {
+                Ok(summary) => Ok(summary.path),
+                Err(e) => {
+                    tracing::warn!(run = %report.run, error = %e, "recording failed");
+                    Err(e.to_string())
+                }
+            });
+        }
+        let outcome = RunOutcome {
+            metrics: report.metrics,
+            stats: report.plant_stats,
+            digest: report.trajectory.digest(),
+        };
+        if let Err(e) = self.dir.write_outcome(&outcome) {
+            tracing::warn!(error = %e, "writing the run metrics");
+        }
+        self.state.state = match report.state {
+            RunState::Started => RunStatus::Failed,
+            RunState::Finished => RunStatus::Finished,
+            RunState::Failed => RunStatus::Failed,
+            RunState::Stopped => RunStatus::Stopped,
+            RunState::Diverged => RunStatus::Diverged,
+        };
+        self.state.reason = report.reason.clone();
+        self.state.steps = report.steps;
+        self.write();
+    }
+}
 
 /// How long a query to a plant may take.
 pub const QUERY_TIMEOUT: Duration = Duration::from_secs(5);
@@ -45,6 +174,8 @@ pub enum StartError {
     },
     #[error("run `{0}` exists already")]
     Duplicate(String),
+    #[error("cannot record the run: {0}")]
+    Recording(String),
     #[error(transparent)]
     Bus(#[from] BusError),
 }
@@ -69,6 +200,8 @@ pub struct RunReport {
     pub metrics: Option<RunMetrics>,
     pub plant_stats: Option<LoopStats>,
     pub bad_payloads: u64,
+    /// The run's recording (when the service records): its path, or why it failed.
+    pub recording: Option<Result<PathBuf, String>>,
 }
 
 /// Progress of a run, watched by whoever started it.
@@ -109,6 +242,7 @@ impl RunHandle {
                     metrics: None,
                     plant_stats: None,
                     bad_payloads: 0,
+                    recording: None,
                 };
             }
         }
@@ -123,14 +257,18 @@ pub struct ControllerService {
     runs: Mutex<HashMap<String, RunHandle>>,
     next_run: AtomicU64,
     pub counters: Arc<ControllerCounters>,
+    /// Where runs are recorded (`{runs_dir}/{run}/recording.rrd`); `None`: not at all.
+    runs_dir: Option<PathBuf>,
     _token: zenoh::liveliness::LivelinessToken,
 }
 
 impl ControllerService {
+    /// Starts the service; with `runs_dir`, every run is recorded there.
     pub async fn start(
         session: Session,
         keys: KeySpace,
         id: String,
+        runs_dir: Option<PathBuf>,
     ) -> Result<Arc<Self>, BusError> {
         check_chunk("controller id", &id).map_err(|e| BusError::Protocol(e.to_string()))?;
         let token = session
@@ -138,19 +276,41 @@ impl ControllerService {
             .declare_token(keys.alive_controller(&id))
             .await
             .map_err(BusError::zenoh)?;
+        let next_run = first_free_run_number(runs_dir.as_deref(), &id);
+        if let Some(dir) = &runs_dir {
+            for run in registry::recover(dir) {
+                tracing::warn!(run = %run, "marked failed: it was running when its service stopped");
+            }
+        }
         Ok(Arc::new(Self {
             session,
             keys,
             id,
             runs: Mutex::default(),
-            next_run: AtomicU64::new(1),
+            next_run: AtomicU64::new(next_run),
             counters: Arc::default(),
+            runs_dir,
             _token: token,
         }))
     }
 
     pub fn id(&self) -> &str {
         &self.id
+    }
+
+    /// Runs of this service that have not ended.
+    pub fn active_runs(&self) -> usize {
+        self.runs
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .values()
+            .filter(|h| matches!(h.progress(), RunProgress::Running { .. }))
+            .count()
+    }
+
+    /// Where this service records its runs.
+    pub fn runs_dir(&self) -> Option<&Path> {
+        self.runs_dir.as_deref()
     }
 
     /// The ids of the plant services whose liveliness token is up.
@@ -241,6 +401,16 @@ impl ControllerService {
         spec: RunSpec,
         run_id: Option<String>,
     ) -> Result<RunHandle, StartError> {
+        self.start_run_with(spec, run_id, true).await
+    }
+
+    /// [`Self::start_run`]; `record: false` keeps the run's files but no recording.
+    pub async fn start_run_with(
+        self: &Arc<Self>,
+        spec: RunSpec,
+        run_id: Option<String>,
+        record: bool,
+    ) -> Result<RunHandle, StartError> {
         let resolved = spec.resolve().map_err(|e| StartError::Rejected {
             field: e.field_name().to_string(),
             reason: e.to_string(),
@@ -300,11 +470,42 @@ impl ControllerService {
                 .await
                 .map_err(BusError::zenoh)
         };
+        let (tx, rx) = watch::channel(RunProgress::Running {
+            steps: 0,
+            total_steps: resolved.steps as u64,
+        });
+        let progress = Arc::new(tx);
+        let (n_x, n_u) = (resolved.scenario.x0.len(), resolved.controller.n_u);
+        let sensor_side = Arc::new(Mutex::new(SensorSide {
+            controller,
+            run: run.clone(),
+            next_step: 0,
+            commands: Vec::with_capacity(resolved.steps * n_u),
+            g_hats: Vec::with_capacity(resolved.steps * n_x * n_u),
+            bad: 0,
+            failure: None,
+            last_frame: std::time::Instant::now(),
+            closed: false,
+            command: publisher(k.command(&run)).await?,
+            telemetry: publisher(k.telemetry(&run)).await?,
+            progress: progress.clone(),
+            total_steps: resolved.steps as u64,
+            counters: self.counters.clone(),
+        }));
+        let side = sensor_side.clone();
         let channels = ControllerChannels {
+            // Each step runs in zenoh's receive callback: no hop to another task
+            // between a sensor frame and its command.
             sensor: s
                 .declare_subscriber(k.sensor(&run))
+                .callback(move |sample| {
+                    side.lock()
+                        .unwrap_or_else(|p| p.into_inner())
+                        .on_frame(&sample)
+                })
                 .await
                 .map_err(BusError::zenoh)?,
+            sensor_side,
             truth: s
                 .declare_subscriber(k.truth(&run))
                 .await
@@ -318,18 +519,78 @@ impl ControllerService {
                 .declare_subscriber(k.alive_plant(&plant))
                 .await
                 .map_err(BusError::zenoh)?,
-            command: publisher(k.command(&run)).await?,
-            telemetry: publisher(k.telemetry(&run)).await?,
             status: publisher(k.status(&run)).await?,
         };
 
+        // Subscribed before the plant hears of the run: no step goes unrecorded.
+        let mut files = match &self.runs_dir {
+            Some(dir) => Some(
+                RunFiles::create(dir, &run, &spec, resolved.steps as u64)
+                    .map_err(|e| StartError::Recording(e.to_string()))?,
+            ),
+            None => None,
+        };
+        let recorder = match &self.runs_dir {
+            Some(dir) if record => {
+                let meta = RecordingMeta {
+                    run: run.clone(),
+                    scenario: spec.scenario.clone(),
+                    n_x,
+                    n_u,
+                    dt_s: resolved.scenario.dt_s,
+                    total_steps: resolved.steps as u64,
+                    spec_json: serde_json::to_string_pretty(&spec).unwrap_or_default(),
+                };
+                let path = dir.join(&run).join("recording.rrd");
+                Some(
+                    RunRecorder::start(s, k, meta, path)
+                        .await
+                        .map_err(|e| StartError::Recording(e.to_string()))?,
+                )
+            }
+            _ => None,
+        };
+        let accepted = self.request_run(&plant, &run, &spec).await;
+        if let Err(e) = accepted {
+            drop(recorder);
+            if let Some(f) = files {
+                f.discard();
+            }
+            return Err(e);
+        }
+        if let Some(f) = &mut files {
+            f.recorder = recorder;
+            f.running(&plant);
+        }
+
+        let handle = RunHandle {
+            run: run.clone(),
+            plant: plant.clone(),
+            progress: rx,
+        };
+        self.runs
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .insert(run.clone(), handle.clone());
+        self.counters.runs_started.fetch_add(1, Ordering::Relaxed);
+        let counters = self.counters.clone();
+        let n = (n_x, n_u, resolved.steps);
+        tokio::spawn(drive_run(
+            channels, run, plant, n, progress, counters, files,
+        ));
+        Ok(handle)
+    }
+
+    /// Sends the run request to the plant and reads its answer.
+    async fn request_run(&self, plant: &str, run: &str, spec: &RunSpec) -> Result<(), StartError> {
+        let (s, k) = (&self.session, &self.keys);
         let request = RunRequest {
             v: VERSION,
-            run: run.clone(),
+            run: run.to_string(),
             spec: spec.clone(),
         };
         let replies = s
-            .get(k.runs(&plant))
+            .get(k.runs(plant))
             .payload(encode(&request))
             .timeout(QUERY_TIMEOUT)
             .await
@@ -352,42 +613,94 @@ impl ControllerService {
                 reason: answer.reason.unwrap_or_default(),
             });
         }
-
-        let (tx, rx) = watch::channel(RunProgress::Running {
-            steps: 0,
-            total_steps: resolved.steps as u64,
-        });
-        let handle = RunHandle {
-            run: run.clone(),
-            plant: plant.clone(),
-            progress: rx,
-        };
-        self.runs
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .insert(run.clone(), handle.clone());
-        self.counters.runs_started.fetch_add(1, Ordering::Relaxed);
-        let counters = self.counters.clone();
-        let n = (
-            resolved.scenario.x0.len(),
-            resolved.controller.n_u,
-            resolved.steps,
-        );
-        tokio::spawn(drive_run(channels, controller, run, plant, n, tx, counters));
-        Ok(handle)
+        Ok(())
     }
 }
 
 type FifoSub =
     zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
 
+/// The controller side of one run's steps, driven from the sensor callback.
+struct SensorSide {
+    controller: Controller,
+    run: String,
+    next_step: u64,
+    commands: Vec<f64>,
+    g_hats: Vec<f64>,
+    bad: u64,
+    failure: Option<String>,
+    last_frame: std::time::Instant,
+    /// The run is over: late frames are ignored.
+    closed: bool,
+    command: zenoh::pubsub::Publisher<'static>,
+    telemetry: zenoh::pubsub::Publisher<'static>,
+    progress: Arc<watch::Sender<RunProgress>>,
+    total_steps: u64,
+    counters: Arc<ControllerCounters>,
+}
+
+impl SensorSide {
+    fn on_frame(&mut self, sample: &zenoh::sample::Sample) {
+        if self.failure.is_some() || self.closed {
+            return;
+        }
+        let frame = match decode::<SensorFrame>(&sample.payload().to_bytes()) {
+            Ok(f) if f.run == self.run && f.step == self.next_step => f,
+            _ => {
+                self.bad += 1;
+                self.counters.bad_payloads.fetch_add(1, Ordering::Relaxed);
+                return;
+            }
+        };
+        self.next_step += 1;
+        self.last_frame = std::time::Instant::now();
+        let u = self.controller.step(frame.t, frame.x.as_deref()).to_vec();
+        let command = CommandFrame {
+            v: VERSION,
+            run: self.run.clone(),
+            step: frame.step,
+            u,
+        };
+        if let Err(e) = self.command.put(encode(&command)).wait() {
+            self.failure = Some(format!("publishing the command failed: {e}"));
+            return;
+        }
+        let tel = self.controller.telemetry();
+        self.commands.extend_from_slice(&command.u);
+        self.g_hats.extend_from_slice(tel.g_hat);
+        let telemetry = TelemetryFrame {
+            v: VERSION,
+            run: self.run.clone(),
+            step: frame.step,
+            t: frame.t,
+            x_s: tel.x_s.to_vec(),
+            x_d: tel.x_d.to_vec(),
+            e: tel.e.to_vec(),
+            u: tel.u.to_vec(),
+            estimated: tel.estimated,
+            td_error: tel.td_error,
+            value: tel.value,
+            actor_objective: tel.actor_objective,
+            actor_gradient_mean: tel.actor_gradient_mean,
+            identifier_error: tel.identifier_error.to_vec(),
+            identifier_updated: tel.identifier_updated,
+            critic_weights: tel.critic_weights.to_vec(),
+            g_hat: tel.g_hat.to_vec(),
+        };
+        let _ = self.telemetry.put(encode(&telemetry)).wait();
+        self.progress.send_replace(RunProgress::Running {
+            steps: self.next_step,
+            total_steps: self.total_steps,
+        });
+    }
+}
+
 struct ControllerChannels {
-    sensor: FifoSub,
+    sensor: zenoh::pubsub::Subscriber<()>,
+    sensor_side: Arc<Mutex<SensorSide>>,
     truth: FifoSub,
     status_in: FifoSub,
     plant_alive: FifoSub,
-    command: zenoh::pubsub::Publisher<'static>,
-    telemetry: zenoh::pubsub::Publisher<'static>,
     status: zenoh::pubsub::Publisher<'static>,
 }
 
@@ -399,22 +712,19 @@ pub const SENSOR_SILENCE: Duration = Duration::from_secs(10);
 
 async fn drive_run(
     ch: ControllerChannels,
-    mut controller: Controller,
     run: String,
     plant: String,
     (n_x, n_u, total_steps): (usize, usize, usize),
-    progress: watch::Sender<RunProgress>,
+    progress: Arc<watch::Sender<RunProgress>>,
     counters: Arc<ControllerCounters>,
+    mut files: Option<RunFiles>,
 ) {
     let mut trajectory = Trajectory::with_capacity(n_x, n_u, total_steps);
-    let mut commands: Vec<f64> = Vec::with_capacity(total_steps * n_u);
-    let mut g_hats: Vec<f64> = Vec::with_capacity(total_steps * n_x * n_u);
-    let mut next_step = 0u64;
     let mut bad = 0u64;
+    let mut watchdog = tokio::time::interval(Duration::from_millis(250));
     let mut plant_final: Option<StatusEvent> = None;
     let mut failure: Option<String> = None;
     let mut grace_until: Option<tokio::time::Instant> = None;
-    let mut silence_until = tokio::time::Instant::now() + SENSOR_SILENCE;
     loop {
         if let Some(end) = &plant_final {
             if trajectory.steps() as u64 >= end.steps {
@@ -422,45 +732,6 @@ async fn drive_run(
             }
         }
         tokio::select! {
-            sample = ch.sensor.recv_async() => {
-                let Ok(sample) = sample else { break };
-                let frame = match decode::<SensorFrame>(&sample.payload().to_bytes()) {
-                    Ok(f) if f.run == run && f.step == next_step => f,
-                    _ => { bad += 1; counters.bad_payloads.fetch_add(1, Ordering::Relaxed); continue; }
-                };
-                next_step += 1;
-                silence_until = tokio::time::Instant::now() + SENSOR_SILENCE;
-                let u = controller.step(frame.t, frame.x.as_deref()).to_vec();
-                let command = super::messages::CommandFrame { v: VERSION, run: run.clone(), step: frame.step, u };
-                if let Err(e) = ch.command.put(encode(&command)).await {
-                    failure = Some(format!("publishing the command failed: {e}"));
-                    break;
-                }
-                let tel = controller.telemetry();
-                commands.extend_from_slice(&command.u);
-                g_hats.extend_from_slice(tel.g_hat);
-                let telemetry = TelemetryFrame {
-                    v: VERSION,
-                    run: run.clone(),
-                    step: frame.step,
-                    t: frame.t,
-                    x_s: tel.x_s.to_vec(),
-                    x_d: tel.x_d.to_vec(),
-                    e: tel.e.to_vec(),
-                    u: tel.u.to_vec(),
-                    estimated: tel.estimated,
-                    td_error: tel.td_error,
-                    value: tel.value,
-                    actor_objective: tel.actor_objective,
-                    actor_gradient_mean: tel.actor_gradient_mean,
-                    identifier_error: tel.identifier_error.to_vec(),
-                    identifier_updated: tel.identifier_updated,
-                    critic_weights: tel.critic_weights.to_vec(),
-                    g_hat: tel.g_hat.to_vec(),
-                };
-                let _ = ch.telemetry.put(encode(&telemetry)).await;
-                progress.send_replace(RunProgress::Running { steps: next_step, total_steps: total_steps as u64 });
-            }
             sample = ch.truth.recv_async() => {
                 let Ok(sample) = sample else { break };
                 match decode::<TruthFrame>(&sample.payload().to_bytes()) {
@@ -495,16 +766,36 @@ async fn drive_run(
                     }
                 }
             }
-            _ = tokio::time::sleep_until(grace_until.unwrap_or(silence_until)) => {
-                failure = Some(if grace_until.is_some() {
-                    "the plant's last truth frames did not arrive".into()
-                } else {
-                    format!("no sensor frame for {} s: the plant has hung", SENSOR_SILENCE.as_secs())
-                });
-                break;
+            _ = watchdog.tick() => {
+                if let Some(f) = &mut files {
+                    f.progress(trajectory.steps() as u64);
+                }
+                let side = ch.sensor_side.lock().unwrap_or_else(|p| p.into_inner());
+                if let Some(f) = &side.failure {
+                    failure = Some(f.clone());
+                    break;
+                }
+                if grace_until.is_some_and(|g| tokio::time::Instant::now() >= g) {
+                    failure = Some("the plant's last truth frames did not arrive".into());
+                    break;
+                }
+                if grace_until.is_none() && side.last_frame.elapsed() > SENSOR_SILENCE {
+                    failure = Some(format!("no sensor frame for {} s: the plant has hung", SENSOR_SILENCE.as_secs()));
+                    break;
+                }
             }
         }
     }
+    drop(ch.sensor);
+    let (commands, g_hats) = {
+        let mut side = ch.sensor_side.lock().unwrap_or_else(|p| p.into_inner());
+        side.closed = true;
+        bad += side.bad;
+        (
+            std::mem::take(&mut side.commands),
+            std::mem::take(&mut side.g_hats),
+        )
+    };
     // Only the steps the plant reported are part of the run.
     let steps = trajectory.steps();
     trajectory.u = commands;
@@ -528,6 +819,7 @@ async fn drive_run(
         metrics,
         plant_stats: plant_final.as_ref().and_then(|p| p.stats),
         bad_payloads: bad,
+        recording: None,
     };
     let event = StatusEvent {
         v: VERSION,
@@ -542,5 +834,9 @@ async fn drive_run(
     };
     let _ = ch.status.put(encode(&event)).await;
     tracing::info!(run = %run, steps, state = ?report.state, "controller run ended");
+    let mut report = report;
+    if let Some(files) = files {
+        files.finish(&mut report).await;
+    }
     progress.send_replace(RunProgress::Done(Box::new(report)));
 }

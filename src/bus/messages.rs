@@ -118,6 +118,19 @@ pub enum RunState {
     Diverged,
 }
 
+impl RunState {
+    /// The name on the wire (`"finished"`, …).
+    pub fn name(&self) -> &'static str {
+        match self {
+            RunState::Started => "started",
+            RunState::Finished => "finished",
+            RunState::Failed => "failed",
+            RunState::Stopped => "stopped",
+            RunState::Diverged => "diverged",
+        }
+    }
+}
+
 /// Loop statistics of the plant side.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 pub struct LoopStats {

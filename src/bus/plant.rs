@@ -413,6 +413,12 @@ async fn run_plant(ch: RunChannels, run: ResolvedRun, options: PlantOptions, run
         if realtime {
             // A command that came before the deadline still waits for it: the plant steps on the clock.
             precise_sleep_until(deadline).await;
+        } else {
+            // A controller in this same session answers inside our own `put`, so
+            // this loop may never wait: yield once a step, or the tasks that
+            // drain the local subscribers (woken onto this worker) never run
+            // and a full subscriber queue blocks this thread for good.
+            tokio::task::yield_now().await;
         }
     }
     latencies_us.sort_by(f64::total_cmp);

@@ -1,0 +1,410 @@
+//! The REST API (DESIGN §6): start, watch and stop runs and sweeps over the
+//! controller service, and serve their recordings. `app(state)` is the whole
+//! router, so that tests drive it without a socket; [`serve`] hosts it.
+//!
+//! Handlers are thin: they validate, call [`ControllerService`], and read the
+//! run registry ([`crate::registry`]). Every failure is an [`ApiError`].
+
+pub mod error;
+pub mod openapi;
+pub mod sweeps;
+
+use std::sync::Arc;
+
+use axum::body::{Body, Bytes};
+use axum::extract::{FromRequest, Path, Query, Request, State};
+use axum::http::{header, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::{Json, Router};
+use schemars::JsonSchema;
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+
+use crate::bus::controller::{ControllerService, RunProgress};
+use crate::registry::{self, RunDir, RunOutcome, RunStatus};
+use crate::scenario::RunSpec;
+pub use error::{ApiError, ErrorBody};
+
+/// What every handler shares.
+#[derive(Clone)]
+pub struct AppState {
+    pub controller: Arc<ControllerService>,
+    pub sweeps: Arc<sweeps::Sweeps>,
+}
+
+impl AppState {
+    pub fn new(controller: Arc<ControllerService>) -> Self {
+        Self {
+            sweeps: Arc::new(sweeps::Sweeps::default()),
+            controller,
+        }
+    }
+    fn runs_dir(&self) -> Result<&std::path::Path, ApiError> {
+        self.controller.runs_dir().ok_or_else(|| {
+            ApiError::Internal("this controller service keeps no runs folder".into())
+        })
+    }
+}
+
+/// The router with every endpoint.
+pub fn app(state: AppState) -> Router {
+    Router::new()
+        .route("/runs", post(create_run).get(list_runs))
+        .route("/runs/{id}", get(get_run))
+        .route("/runs/{id}/stop", post(stop_run))
+        .route("/runs/{id}/recording", get(get_recording))
+        .route("/scenarios", get(list_scenarios))
+        .route("/sweeps", post(sweeps::create_sweep))
+        .route("/sweeps/{id}", get(sweeps::get_sweep))
+        .route("/openapi.json", get(openapi_json))
+        .route("/healthz", get(healthz))
+        .fallback(|| async { ApiError::NotFound("no such endpoint; see GET /openapi.json".into()) })
+        .with_state(state)
+}
+
+/// Serves the API on `listener` until `shutdown` resolves.
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    state: AppState,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    axum::serve(listener, app(state))
+        .with_graceful_shutdown(shutdown)
+        .await
+}
+
+/// A JSON body: not JSON → 400; JSON that does not fit `T` → 422 naming the field.
+pub struct ApiJson<T>(pub T);
+
+impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for ApiJson<T> {
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
+        let bytes = Bytes::from_request(req, state)
+            .await
+            .map_err(|e| ApiError::MalformedJson(e.to_string()))?;
+        parse_body(&bytes).map(ApiJson)
+    }
+}
+
+/// Parses a request body as `T`, telling a syntax error from a bad field.
+pub fn parse_body<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
+    let value: serde_json::Value =
+        serde_json::from_slice(bytes).map_err(|e| ApiError::MalformedJson(e.to_string()))?;
+    serde_path_to_error::deserialize(value).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner().to_string();
+        // An unknown or missing field is named by serde, not by the path.
+        let named = inner
+            .split('`')
+            .nth(1)
+            .filter(|_| inner.starts_with("unknown field") || inner.starts_with("missing field"));
+        // serde_path_to_error already ends the path with an unknown field's name.
+        let field = match (path.as_str(), named) {
+            (".", Some(n)) => n.to_string(),
+            (p, Some(n)) if p == n || p.ends_with(&format!(".{n}")) => p.to_string(),
+            (p, Some(n)) => format!("{p}.{n}"),
+            (p, None) => p.to_string(),
+        };
+        ApiError::invalid(field, inner)
+    })
+}
+
+/// Links of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct RunLinks {
+    #[serde(rename = "self")]
+    pub this: String,
+    pub stop: String,
+    pub recording: String,
+}
+
+impl RunLinks {
+    fn of(id: &str) -> Self {
+        Self {
+            this: format!("/runs/{id}"),
+            stop: format!("/runs/{id}/stop"),
+            recording: format!("/runs/{id}/recording"),
+        }
+    }
+}
+
+/// The answer to `POST /runs`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct RunCreated {
+    pub id: String,
+    pub state: RunStatus,
+    pub plant: String,
+    pub links: RunLinks,
+}
+
+/// A run as `GET /runs/{id}` shows it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct RunView {
+    pub id: String,
+    pub scenario: String,
+    pub state: RunStatus,
+    pub reason: Option<String>,
+    pub plant: Option<String>,
+    pub steps: u64,
+    pub total_steps: u64,
+    /// `steps / total_steps`.
+    pub progress: f64,
+    pub created_unix_ms: u64,
+    pub updated_unix_ms: u64,
+    /// Final metrics and loop statistics, once the run has ended.
+    pub outcome: Option<RunOutcome>,
+    /// Whether `GET …/recording` has a file to give.
+    pub recording_ready: bool,
+    pub links: RunLinks,
+}
+
+/// One page of `GET /runs`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct RunList {
+    pub runs: Vec<RunView>,
+    pub total: usize,
+    pub offset: usize,
+    pub limit: usize,
+    /// The `offset` of the next page, if there is one.
+    pub next_offset: Option<usize>,
+}
+
+/// Paging of `GET /runs`.
+#[derive(Debug, Clone, Deserialize, JsonSchema)]
+pub struct Paging {
+    #[serde(default)]
+    pub offset: Option<usize>,
+    #[serde(default)]
+    pub limit: Option<usize>,
+}
+
+pub const DEFAULT_PAGE: usize = 50;
+pub const MAX_PAGE: usize = 500;
+
+/// The answer to `POST /runs/{id}/stop`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct StopAccepted {
+    pub id: String,
+    /// `stopping`: the plant was told; poll the run for `stopped`.
+    pub state: String,
+}
+
+/// The answer to `GET /healthz`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Health {
+    /// `ok` when the bus answers and a plant service is alive, else `degraded`.
+    pub status: String,
+    pub bus_connected: bool,
+    pub controller: String,
+    pub alive_plants: Vec<String>,
+    /// Runs of this service still going.
+    pub active_runs: usize,
+}
+
+/// The view of a run: live progress from the controller if it runs here,
+/// the registry otherwise.
+fn run_view(state: &AppState, id: &str) -> Result<RunView, ApiError> {
+    let dir = RunDir::new(state.runs_dir()?, id);
+    let mut st = dir
+        .state()
+        .map_err(|_| ApiError::NotFound(format!("no run `{id}`")))?;
+    if let Some(handle) = state.controller.run(id) {
+        if let (RunProgress::Running { steps, .. }, false) =
+            (handle.progress(), st.state.is_final())
+        {
+            st.steps = steps;
+        }
+    }
+    let outcome = if st.state.is_final() {
+        dir.outcome()
+    } else {
+        None
+    };
+    Ok(RunView {
+        progress: if st.total_steps > 0 {
+            st.steps as f64 / st.total_steps as f64
+        } else {
+            0.0
+        },
+        recording_ready: st.state.is_final() && dir.recording_path().exists(),
+        links: RunLinks::of(id),
+        outcome,
+        id: st.id,
+        scenario: st.scenario,
+        state: st.state,
+        reason: st.reason,
+        plant: st.plant,
+        steps: st.steps,
+        total_steps: st.total_steps,
+        created_unix_ms: st.created_unix_ms,
+        updated_unix_ms: st.updated_unix_ms,
+    })
+}
+
+fn check_id(id: &str) -> Result<(), ApiError> {
+    crate::bus::keys::check_chunk("run id", id)
+        .map_err(|_| ApiError::NotFound(format!("no run `{id}`")))
+}
+
+async fn create_run(
+    State(state): State<AppState>,
+    ApiJson(spec): ApiJson<RunSpec>,
+) -> Result<(StatusCode, Json<RunCreated>), ApiError> {
+    state.runs_dir()?;
+    spec.resolve()?;
+    let handle = state.controller.start_run(spec, None).await?;
+    Ok((
+        StatusCode::CREATED,
+        Json(RunCreated {
+            links: RunLinks::of(&handle.run),
+            id: handle.run,
+            state: RunStatus::Running,
+            plant: handle.plant,
+        }),
+    ))
+}
+
+async fn list_runs(
+    State(state): State<AppState>,
+    Query(paging): Query<Paging>,
+) -> Result<Json<RunList>, ApiError> {
+    let limit = paging.limit.unwrap_or(DEFAULT_PAGE);
+    if limit == 0 || limit > MAX_PAGE {
+        return Err(ApiError::invalid(
+            "limit",
+            format!("must be in 1..={MAX_PAGE}, got {limit}"),
+        ));
+    }
+    let offset = paging.offset.unwrap_or(0);
+    let all = registry::list(state.runs_dir()?);
+    let total = all.len();
+    let runs = all
+        .iter()
+        .skip(offset)
+        .take(limit)
+        .filter_map(|s| run_view(&state, &s.id).ok())
+        .collect();
+    Ok(Json(RunList {
+        runs,
+        total,
+        offset,
+        limit,
+        next_offset: (offset + limit < total).then_some(offset + limit),
+    }))
+}
+
+async fn get_run(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<RunView>, ApiError> {
+    check_id(&id)?;
+    run_view(&state, &id).map(Json)
+}
+
+async fn stop_run(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<(StatusCode, Json<StopAccepted>), ApiError> {
+    check_id(&id)?;
+    let view = run_view(&state, &id)?;
+    if view.state.is_final() {
+        return Err(ApiError::Conflict(format!(
+            "run `{id}` has already ended ({})",
+            serde_json::to_value(view.state)
+                .ok()
+                .and_then(|v| v.as_str().map(String::from))
+                .unwrap_or_default()
+        )));
+    }
+    if state.controller.run(&id).is_none() {
+        return Err(ApiError::Conflict(format!(
+            "run `{id}` is not run by this controller service"
+        )));
+    }
+    state
+        .controller
+        .stop_run(&id)
+        .await
+        .map_err(|e| ApiError::Unavailable(e.to_string()))?;
+    Ok((
+        StatusCode::ACCEPTED,
+        Json(StopAccepted {
+            id,
+            state: "stopping".into(),
+        }),
+    ))
+}
+
+async fn get_recording(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    check_id(&id)?;
+    let view = run_view(&state, &id)?;
+    let path = RunDir::new(state.runs_dir()?, &id).recording_path();
+    if !view.state.is_final() {
+        return Err(ApiError::Conflict(format!(
+            "run `{id}` is still going: its recording is complete when it ends"
+        )));
+    }
+    let file = tokio::fs::File::open(&path)
+        .await
+        .map_err(|_| ApiError::NotFound(format!("run `{id}` has no recording")))?;
+    let len = file.metadata().await.map(|m| m.len()).ok();
+    let body = Body::from_stream(tokio_util::io::ReaderStream::new(file));
+    let mut response = (
+        [
+            (
+                header::CONTENT_TYPE,
+                "application/vnd.rerun.rrd".to_string(),
+            ),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"{id}.rrd\""),
+            ),
+        ],
+        body,
+    )
+        .into_response();
+    if let Some(len) = len {
+        response
+            .headers_mut()
+            .insert(header::CONTENT_LENGTH, len.into());
+    }
+    Ok(response)
+}
+
+async fn list_scenarios() -> Json<serde_json::Value> {
+    Json(serde_json::to_value(crate::scenario::all_scenarios()).unwrap_or_default())
+}
+
+async fn openapi_json() -> Json<serde_json::Value> {
+    Json(openapi::document())
+}
+
+async fn healthz(State(state): State<AppState>) -> (StatusCode, Json<Health>) {
+    let plants = state.controller.alive_plants().await;
+    let bus_connected = plants.is_ok();
+    let alive_plants = plants.unwrap_or_default();
+    let ok = bus_connected && !alive_plants.is_empty();
+    let health = Health {
+        status: if ok { "ok" } else { "degraded" }.into(),
+        bus_connected,
+        controller: state.controller.id().to_string(),
+        alive_plants,
+        active_runs: state.controller.active_runs(),
+    };
+    (
+        if ok {
+            StatusCode::OK
+        } else {
+            StatusCode::SERVICE_UNAVAILABLE
+        },
+        Json(health),
+    )
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,445 @@
+//! The API through the router, no socket: every endpoint and every error.
+//! A real zenoh session (in process, no network) carries the controller and,
+//! where a test needs one, a plant service.
+
+use std::time::Duration;
+
+use axum::body::Body;
+use axum::http::{Method, Request, StatusCode};
+use serde_json::{json, Value};
+use tower::ServiceExt;
+
+use super::*;
+use crate::bus::plant::{serve_plant, PlantOptions};
+use crate::bus::{BusConfig, KeySpace};
+
+struct Harness {
+    router: Router,
+    dir: std::path::PathBuf,
+    _plant: Option<tokio::task::JoinHandle<Result<(), crate::bus::session::BusError>>>,
+}
+
+impl Drop for Harness {
+    fn drop(&mut self) {
+        if let Some(p) = &self._plant {
+            p.abort();
+        }
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+async fn harness(name: &str, with_plant: bool) -> Harness {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos();
+    let keys = KeySpace::new(&format!("api{}-{name}-{nanos}", std::process::id())).unwrap();
+    let dir = std::env::temp_dir().join(format!("aic-api-{}-{name}-{nanos}", std::process::id()));
+    let session = BusConfig::loopback(None, None).open().await.unwrap();
+    let plant = with_plant.then(|| {
+        tokio::spawn(serve_plant(
+            session.clone(),
+            keys.clone(),
+            "p1".into(),
+            PlantOptions::default(),
+            Default::default(),
+            std::future::pending(),
+        ))
+    });
+    let controller = ControllerService::start(session, keys, "c1".into(), Some(dir.clone()))
+        .await
+        .unwrap();
+    if with_plant {
+        assert!(!controller
+            .wait_for_plant(Duration::from_secs(10))
+            .await
+            .unwrap()
+            .is_empty());
+    }
+    Harness {
+        router: app(AppState::new(controller)),
+        dir,
+        _plant: plant,
+    }
+}
+
+async fn call(
+    router: &Router,
+    method: Method,
+    uri: &str,
+    body: Option<&str>,
+) -> (StatusCode, Vec<u8>) {
+    let request = Request::builder()
+        .method(method)
+        .uri(uri)
+        .header("content-type", "application/json")
+        .body(body.map_or_else(Body::empty, |b| Body::from(b.to_string())))
+        .unwrap();
+    let response = tokio::time::timeout(Duration::from_secs(60), router.clone().oneshot(request))
+        .await
+        .expect("the handler answers in time")
+        .unwrap();
+    let status = response.status();
+    let bytes = axum::body::to_bytes(response.into_body(), usize::MAX)
+        .await
+        .unwrap();
+    (status, bytes.to_vec())
+}
+
+async fn call_json(
+    router: &Router,
+    method: Method,
+    uri: &str,
+    body: Option<&str>,
+) -> (StatusCode, Value) {
+    let (status, bytes) = call(router, method, uri, body).await;
+    let value = serde_json::from_slice(&bytes)
+        .unwrap_or_else(|e| panic!("{uri}: not JSON ({e}): {}", String::from_utf8_lossy(&bytes)));
+    (status, value)
+}
+
+async fn wait_ended(router: &Router, id: &str) -> Value {
+    tokio::time::timeout(Duration::from_secs(120), async {
+        loop {
+            let (status, run) = call_json(router, Method::GET, &format!("/runs/{id}"), None).await;
+            assert_eq!(status, StatusCode::OK);
+            if !matches!(run["state"].as_str(), Some("queued" | "running")) {
+                return run;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    })
+    .await
+    .expect("the run ends")
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_run_specs_are_refused_with_the_field_named() {
+    let h = harness("bad", true).await;
+    let (status, body) = call_json(&h.router, Method::POST, "/runs", Some("{not json")).await;
+    assert_eq!(status, StatusCode::BAD_REQUEST);
+    assert_eq!(body["error"], "malformed_json");
+    let cases = [
+        (r#"{"scenario": 5}"#, "scenario"),
+        (r#"{"scenario": "simo", "gamma_s": "high"}"#, "gamma_s"),
+        (r#"{"gamma_s": 1.0}"#, "scenario"),
+        (r#"{"scenario": "nope"}"#, "scenario"),
+        (r#"{"scenario": "simo", "gamma_s": 1.5}"#, "gamma_s"),
+        (r#"{"scenario": "simo", "gamma_c": -0.2}"#, "gamma_c"),
+        (r#"{"scenario": "simo", "dt": 0}"#, "dt"),
+        (r#"{"scenario": "simo", "dt": -1}"#, "dt"),
+        (r#"{"scenario": "simo", "duration": 1e9}"#, "duration"),
+        (r#"{"scenario": "simo", "gama_s": 1}"#, "gama_s"),
+        (r#"{"scenario": "simo", "mode": "warp"}"#, "mode"),
+        (
+            r#"{"scenario": "simo", "controller": {"actor_hidden": 100000}}"#,
+            "controller.actor_hidden",
+        ),
+        (
+            r#"{"scenario": "simo", "controller": {"eta_actor_w": "fast"}}"#,
+            "controller.eta_actor_w",
+        ),
+    ];
+    for (spec, field) in cases {
+        let (status, body) = call_json(&h.router, Method::POST, "/runs", Some(spec)).await;
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{spec}: {body}");
+        assert_eq!(body["error"], "invalid_field", "{spec}");
+        assert_eq!(body["field"], field, "{spec}: {body}");
+        assert!(!body["detail"].as_str().unwrap().is_empty());
+    }
+    // Nothing was started by any of them.
+    let (_, list) = call_json(&h.router, Method::GET, "/runs", None).await;
+    assert_eq!(list["total"], 0);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn no_plant_alive_is_503_and_unknown_things_are_404() {
+    let h = harness("noplant", false).await;
+    let (status, body) = call_json(
+        &h.router,
+        Method::POST,
+        "/runs",
+        Some(r#"{"scenario": "simo"}"#),
+    )
+    .await;
+    assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE, "{body}");
+    assert_eq!(body["error"], "unavailable");
+    assert!(
+        body["detail"]
+            .as_str()
+            .unwrap()
+            .contains("no plant service is alive"),
+        "{body}"
+    );
+    let (status, _) = call_json(&h.router, Method::POST, "/sweeps", Some("{}")).await;
+    assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE);
+    let (status, health) = call_json(&h.router, Method::GET, "/healthz", None).await;
+    assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE);
+    assert_eq!(health["bus_connected"], true);
+    assert_eq!(health["alive_plants"], json!([]));
+    for (method, uri) in [
+        (Method::GET, "/runs/nope"),
+        (Method::POST, "/runs/nope/stop"),
+        (Method::GET, "/runs/nope/recording"),
+        (Method::GET, "/runs/..%2F..%2Fetc"),
+        (Method::GET, "/sweeps/nope"),
+        (Method::GET, "/no/such/endpoint"),
+    ] {
+        let (status, body) = call_json(&h.router, method.clone(), uri, None).await;
+        assert_eq!(status, StatusCode::NOT_FOUND, "{method} {uri}: {body}");
+        assert_eq!(body["error"], "not_found");
+    }
+    let (status, body) = call_json(&h.router, Method::GET, "/runs?limit=0", None).await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(body["field"], "limit");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_run_goes_from_post_to_recording() {
+    let h = harness("run", true).await;
+    let (status, health) = call_json(&h.router, Method::GET, "/healthz", None).await;
+    assert_eq!(status, StatusCode::OK, "{health}");
+    assert_eq!(health["alive_plants"], json!(["p1"]));
+    let spec =
+        r#"{"scenario": "simo", "gamma_s": 0.8, "gamma_c": 0.7, "seed": 4, "duration": 2.0}"#;
+    let (status, created) = call_json(&h.router, Method::POST, "/runs", Some(spec)).await;
+    assert_eq!(status, StatusCode::CREATED, "{created}");
+    let id = created["id"].as_str().unwrap().to_string();
+    assert_eq!(
+        created["links"]["recording"],
+        format!("/runs/{id}/recording")
+    );
+    let run = wait_ended(&h.router, &id).await;
+    assert_eq!(run["state"], "finished", "{run}");
+    assert_eq!(run["steps"], run["total_steps"]);
+    assert_eq!(run["progress"], 1.0);
+    assert_eq!(run["recording_ready"], true);
+    // The metrics are the in-process run's.
+    let reference = crate::sim::simulate(
+        &serde_json::from_str::<RunSpec>(spec)
+            .unwrap()
+            .resolve()
+            .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(run["outcome"]["digest"], reference.trajectory.digest());
+    assert_eq!(
+        run["outcome"]["metrics"],
+        serde_json::to_value(reference.metrics).unwrap()
+    );
+    let (status, rrd) = call(
+        &h.router,
+        Method::GET,
+        &format!("/runs/{id}/recording"),
+        None,
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    let on_disk = std::fs::read(h.dir.join(&id).join("recording.rrd")).unwrap();
+    assert_eq!(rrd, on_disk);
+    assert!(rrd.starts_with(b"RRF"), "an .rrd starts with its magic");
+    // A finished run cannot be stopped.
+    let (status, body) =
+        call_json(&h.router, Method::POST, &format!("/runs/{id}/stop"), None).await;
+    assert_eq!(status, StatusCode::CONFLICT, "{body}");
+    assert_eq!(body["error"], "conflict");
+    // Listing and paging, newest first.
+    let (status, created2) = call_json(
+        &h.router,
+        Method::POST,
+        "/runs",
+        Some(r#"{"scenario": "vsm", "duration": 0.5}"#),
+    )
+    .await;
+    assert_eq!(status, StatusCode::CREATED);
+    let id2 = created2["id"].as_str().unwrap().to_string();
+    wait_ended(&h.router, &id2).await;
+    let (_, page) = call_json(&h.router, Method::GET, "/runs?limit=1", None).await;
+    assert_eq!(page["total"], 2);
+    assert_eq!(page["runs"][0]["id"], id2.as_str());
+    assert_eq!(page["next_offset"], 1);
+    let (_, page2) = call_json(&h.router, Method::GET, "/runs?offset=1&limit=1", None).await;
+    assert_eq!(page2["runs"][0]["id"], id.as_str());
+    assert_eq!(page2["next_offset"], Value::Null);
+    let (status, scenarios) = call_json(&h.router, Method::GET, "/scenarios", None).await;
+    assert_eq!(status, StatusCode::OK);
+    assert_eq!(scenarios.as_array().unwrap().len(), 3);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_long_run_stops_and_keeps_a_recording() {
+    let h = harness("stop", true).await;
+    let (status, created) = call_json(
+        &h.router,
+        Method::POST,
+        "/runs",
+        Some(r#"{"scenario": "mimo", "duration": 600}"#),
+    )
+    .await;
+    assert_eq!(status, StatusCode::CREATED);
+    let id = created["id"].as_str().unwrap().to_string();
+    tokio::time::timeout(Duration::from_secs(60), async {
+        loop {
+            let (_, run) = call_json(&h.router, Method::GET, &format!("/runs/{id}"), None).await;
+            if run["steps"].as_u64().unwrap() > 500 {
+                assert_eq!(run["state"], "running");
+                assert_eq!(run["recording_ready"], false);
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    })
+    .await
+    .unwrap();
+    let (status, _) = call_json(
+        &h.router,
+        Method::GET,
+        &format!("/runs/{id}/recording"),
+        None,
+    )
+    .await;
+    assert_eq!(status, StatusCode::CONFLICT, "no recording while it runs");
+    let (status, body) =
+        call_json(&h.router, Method::POST, &format!("/runs/{id}/stop"), None).await;
+    assert_eq!(status, StatusCode::ACCEPTED, "{body}");
+    let run = wait_ended(&h.router, &id).await;
+    assert_eq!(run["state"], "stopped", "{run}");
+    assert!(run["steps"].as_u64().unwrap() < run["total_steps"].as_u64().unwrap());
+    assert!(run["outcome"]["metrics"].is_object(), "{run}");
+    let (status, rrd) = call(
+        &h.router,
+        Method::GET,
+        &format!("/runs/{id}/recording"),
+        None,
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    assert!(rrd.len() > 1000);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_sweep_aggregates_like_the_table() {
+    let h = harness("sweep", true).await;
+    let (status, body) = call_json(
+        &h.router,
+        Method::POST,
+        "/sweeps",
+        Some(r#"{"pairs": [[1, 1], [1.2, 1]]}"#),
+    )
+    .await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(body["field"], "pairs[1][0]", "{body}");
+    let (status, body) = call_json(
+        &h.router,
+        Method::POST,
+        "/sweeps",
+        Some(r#"{"scenarios": ["simo", "x"]}"#),
+    )
+    .await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(body["field"], "scenarios[1]", "{body}");
+    let (status, body) = call_json(
+        &h.router,
+        Method::POST,
+        "/sweeps",
+        Some(r#"{"max_concurrent": 0}"#),
+    )
+    .await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(body["field"], "max_concurrent");
+    let (status, body) = call_json(
+        &h.router,
+        Method::POST,
+        "/sweeps",
+        Some(r#"{"reps": 2, "colour": 1}"#),
+    )
+    .await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(body["field"], "colour");
+
+    let grid = r#"{"scenarios": ["simo", "mimo"], "pairs": [[1, 0.8], [0.8, 0.7]], "reps": 2, "first_seed": 3, "duration": 2.0, "max_concurrent": 4}"#;
+    let (status, created) = call_json(&h.router, Method::POST, "/sweeps", Some(grid)).await;
+    assert_eq!(status, StatusCode::CREATED, "{created}");
+    assert_eq!(created["total"], 8);
+    let id = created["id"].as_str().unwrap();
+    let sweep = tokio::time::timeout(Duration::from_secs(120), async {
+        loop {
+            let (_, s) = call_json(&h.router, Method::GET, &format!("/sweeps/{id}"), None).await;
+            if s["state"] == "finished" {
+                return s;
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    })
+    .await
+    .unwrap();
+    assert_eq!(sweep["done"], 8);
+    assert_eq!(sweep["failed"], 0);
+    // The same grid in process, aggregated by the table's code.
+    for scenario in ["simo", "mimo"] {
+        let mut expected = Vec::new();
+        for (gs, gc) in [(1.0, 0.8), (0.8, 0.7)] {
+            let results: Vec<_> = (3..5)
+                .map(|seed| {
+                    let mut spec = RunSpec::new(scenario, gs, gc, seed);
+                    spec.duration = Some(2.0);
+                    crate::sim::simulate(&spec.resolve().unwrap()).unwrap()
+                })
+                .collect();
+            let refs: Vec<_> = results.iter().collect();
+            expected.push(crate::table::aggregate(gs, gc, &refs, 2.0));
+        }
+        assert_eq!(
+            sweep["table"][scenario],
+            serde_json::to_value(&expected).unwrap(),
+            "{scenario}"
+        );
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn openapi_is_served_checked_in_and_covers_every_route() {
+    let h = harness("openapi", false).await;
+    let (status, doc) = call_json(&h.router, Method::GET, "/openapi.json", None).await;
+    assert_eq!(status, StatusCode::OK);
+    assert_eq!(doc["openapi"], "3.1.0");
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("schemas/openapi.json");
+    let on_disk = std::fs::read_to_string(&path).unwrap_or_default();
+    assert_eq!(
+        on_disk,
+        openapi::document_text(),
+        "schemas/openapi.json drifted from the code; run `aic schemas`"
+    );
+    for route in openapi::ROUTES {
+        let uri = route.path.replace("{id}", "nope");
+        let method = Method::from_bytes(route.method.to_uppercase().as_bytes()).unwrap();
+        let body = route.body.map(|_| "{}");
+        let (status, bytes) = call(&h.router, method, &uri, body).await;
+        let body: Value = serde_json::from_slice(&bytes).unwrap_or(Value::Null);
+        // The fallback's 404 says "no such endpoint"; a routed 404 names the thing.
+        assert!(
+            !(status == StatusCode::NOT_FOUND
+                && body["detail"]
+                    .as_str()
+                    .is_some_and(|d| d.starts_with("no such endpoint"))),
+            "{} {} is documented but not routed",
+            route.method,
+            route.path
+        );
+        let documented: Vec<u16> = std::iter::once(route.ok.0)
+            .chain(route.errors.iter().copied())
+            .collect();
+        assert!(
+            documented.contains(&status.as_u16()),
+            "{} {} answered {status}, documented {documented:?}",
+            route.method,
+            route.path
+        );
+        for schema in route.body.iter().chain(route.ok.1.iter()) {
+            assert!(
+                doc["components"]["schemas"][schema].is_object(),
+                "{schema} is in the document"
+            );
+        }
+    }
+}

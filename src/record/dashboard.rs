@@ -1,0 +1,417 @@
+//! The dashboards: what the Rerun viewer shows of a run (one per scenario) or
+//! of a sweep, described once as plain data ([`Dashboard`]) and turned into a
+//! Rerun blueprint. The same description decides the entity paths the
+//! recorder writes ([`EntityNames`]), so a panel cannot point at a signal that
+//! is not recorded.
+//!
+//! `aic dashboards --out dashboards/` writes each blueprint as `.rbl` (what the
+//! viewer opens) and its description as `.json` (what a reviewer diffs). A
+//! blueprint file holds random view ids and row ids, so the drift test compares
+//! the `.json` text and the views found inside the `.rbl`, not its bytes.
+
+use serde::Serialize;
+
+/// One panel of a dashboard.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Panel {
+    /// Line plots of every scalar entity under `origin` (or of `contents`).
+    TimeSeries {
+        name: String,
+        origin: String,
+        #[serde(skip_serializing_if = "Vec::is_empty")]
+        contents: Vec<String>,
+    },
+    Spatial2d {
+        name: String,
+        origin: String,
+    },
+    Spatial3d {
+        name: String,
+        origin: String,
+    },
+    Text {
+        name: String,
+        origin: String,
+    },
+    TextLog {
+        name: String,
+        origin: String,
+    },
+}
+
+impl Panel {
+    pub fn name(&self) -> &str {
+        match self {
+            Panel::TimeSeries { name, .. }
+            | Panel::Spatial2d { name, .. }
+            | Panel::Spatial3d { name, .. }
+            | Panel::Text { name, .. }
+            | Panel::TextLog { name, .. } => name,
+        }
+    }
+    pub fn origin(&self) -> &str {
+        match self {
+            Panel::TimeSeries { origin, .. }
+            | Panel::Spatial2d { origin, .. }
+            | Panel::Spatial3d { origin, .. }
+            | Panel::Text { origin, .. }
+            | Panel::TextLog { origin, .. } => origin,
+        }
+    }
+    /// The Rerun view class this panel becomes.
+    pub fn view_class(&self) -> &'static str {
+        match self {
+            Panel::TimeSeries { .. } => "TimeSeries",
+            Panel::Spatial2d { .. } => "2D",
+            Panel::Spatial3d { .. } => "3D",
+            Panel::Text { .. } => "TextDocument",
+            Panel::TextLog { .. } => "TextLog",
+        }
+    }
+}
+
+fn series(name: &str, origin: &str) -> Panel {
+    Panel::TimeSeries {
+        name: name.into(),
+        origin: origin.into(),
+        contents: Vec::new(),
+    }
+}
+
+/// A tab of panels laid out in a grid.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Tab {
+    pub name: String,
+    pub panels: Vec<Panel>,
+}
+
+/// A whole dashboard: the application it belongs to and its tabs.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Dashboard {
+    /// File stem in `dashboards/`.
+    pub name: String,
+    /// The Rerun application id of the recordings it lays out.
+    pub application_id: String,
+    pub tabs: Vec<Tab>,
+}
+
+/// The recording's application id of a scenario: one per scenario, so that
+/// each keeps its own default layout in the viewer.
+pub fn application_id(scenario: &str) -> String {
+    format!("aic-cosim-{scenario}")
+}
+
+/// Names of a scenario's states and inputs, used in entity paths and legends.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EntityNames {
+    pub scenario: String,
+    pub states: Vec<String>,
+    pub inputs: Vec<String>,
+    /// Critic weight labels `w[i,j]`, one per quadratic monomial `e_i e_j`.
+    pub critic_weights: Vec<String>,
+}
+
+impl EntityNames {
+    /// The names for a scenario: the VSM's states are `delta` and `omega`; any
+    /// other plant's are `x1…`, its inputs `u1…`.
+    pub fn new(scenario: &str, n_x: usize, n_u: usize) -> Self {
+        let states = if scenario == "vsm" && n_x == 2 {
+            vec!["delta".to_string(), "omega".to_string()]
+        } else {
+            (1..=n_x).map(|i| format!("x{i}")).collect()
+        };
+        let mut critic_weights = Vec::new();
+        for i in 1..=n_x {
+            for j in i..=n_x {
+                critic_weights.push(format!("w{i}{j}"));
+            }
+        }
+        Self {
+            scenario: scenario.to_string(),
+            states,
+            inputs: (1..=n_u).map(|j| format!("u{j}")).collect(),
+            critic_weights,
+        }
+    }
+
+    pub fn tracking(&self, i: usize) -> String {
+        format!("tracking/{}", self.states[i])
+    }
+    pub fn error(&self, i: usize) -> String {
+        format!("error/{}", self.states[i])
+    }
+    pub fn control(&self, j: usize) -> String {
+        format!("control/{}", self.inputs[j])
+    }
+    pub fn identifier_error(&self, i: usize) -> String {
+        format!("identifier/error/{}", self.states[i])
+    }
+    pub fn critic_weight(&self, k: usize) -> String {
+        format!("critic/weights/{}", self.critic_weights[k])
+    }
+
+    /// The run dashboard of this scenario.
+    pub fn dashboard(&self) -> Dashboard {
+        let mut tracking: Vec<Panel> = (0..self.states.len())
+            .map(|i| {
+                series(
+                    &format!("{} and its reference", self.states[i]),
+                    &self.tracking(i),
+                )
+            })
+            .collect();
+        tracking.push(series("Tracking errors x − x_d", "error"));
+        let mut control: Vec<Panel> = (0..self.inputs.len())
+            .map(|j| {
+                series(
+                    &format!("{}: computed and applied", self.inputs[j]),
+                    &self.control(j),
+                )
+            })
+            .collect();
+        control.push(series(
+            "Dropouts (sensor, actuator, missing command)",
+            "links",
+        ));
+        let learning = vec![
+            series("Critic TD error δ", "critic/td_error"),
+            series("Estimated value V̂(ê)", "critic/value"),
+            series("Critic weights", "critic/weights"),
+            series("Actor objective J_a", "actor/objective"),
+            series("Mean actor gradient", "actor/gradient_mean"),
+            series("Identifier error x − x̂", "identifier/error"),
+            series("Identifier alignment cos(ĝ, g)", "identifier/alignment"),
+        ];
+        let planes = vec![
+            Panel::Spatial2d {
+                name: "Error trajectory (e₁, e₂)".into(),
+                origin: "error_plane".into(),
+            },
+            Panel::Spatial3d {
+                name: "Value surface V̂ over (e₁, e₂)".into(),
+                origin: "value_surface".into(),
+            },
+        ];
+        let summary = vec![
+            Panel::Text {
+                name: "Run summary".into(),
+                origin: "summary".into(),
+            },
+            series("Final metrics", "metrics"),
+            Panel::TextLog {
+                name: "Events".into(),
+                origin: "events".into(),
+            },
+        ];
+        let mut tabs = vec![
+            Tab {
+                name: "Tracking".into(),
+                panels: tracking,
+            },
+            Tab {
+                name: "Control and links".into(),
+                panels: control,
+            },
+            Tab {
+                name: "Learning".into(),
+                panels: learning,
+            },
+        ];
+        if self.states.len() >= 2 {
+            tabs.push(Tab {
+                name: "Error plane and value".into(),
+                panels: planes,
+            });
+        }
+        tabs.push(Tab {
+            name: "Summary".into(),
+            panels: summary,
+        });
+        Dashboard {
+            name: self.scenario.clone(),
+            application_id: application_id(&self.scenario),
+            tabs,
+        }
+    }
+}
+
+/// The application id of sweep recordings.
+pub const SWEEP_APPLICATION_ID: &str = "aic-cosim-sweep";
+
+/// The sweep dashboard: per system, each metric against the cell index, and
+/// the aggregated table as text.
+pub fn sweep_dashboard() -> Dashboard {
+    let metrics = ["ote_nrmse", "ote_pcc", "pcte_nrmse", "pcte_pcc", "settle_s"];
+    let mut tabs = Vec::new();
+    for system in crate::scenario::SCENARIO_NAMES {
+        tabs.push(Tab {
+            name: system.to_uppercase(),
+            panels: metrics
+                .iter()
+                .map(|m| {
+                    series(
+                        &format!("{system}: {m} per run"),
+                        &format!("sweep/{system}/{m}"),
+                    )
+                })
+                .collect(),
+        });
+    }
+    tabs.push(Tab {
+        name: "Table".into(),
+        panels: vec![
+            Panel::Text {
+                name: "Aggregated table".into(),
+                origin: "table".into(),
+            },
+            Panel::TextLog {
+                name: "Runs".into(),
+                origin: "events".into(),
+            },
+        ],
+    });
+    Dashboard {
+        name: "sweep".into(),
+        application_id: SWEEP_APPLICATION_ID.into(),
+        tabs,
+    }
+}
+
+/// Every dashboard `dashboards/` holds: one per scenario and the sweep's.
+pub fn all_dashboards() -> Vec<Dashboard> {
+    let mut all: Vec<Dashboard> = crate::scenario::all_scenarios()
+        .iter()
+        .map(|sc| EntityNames::new(&sc.name, sc.x0.len(), sc.controller.n_u).dashboard())
+        .collect();
+    all.push(sweep_dashboard());
+    all
+}
+
+impl Dashboard {
+    /// The description as pretty JSON, newline-terminated (the `.json` file).
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).expect("dashboards serialise") + "\n"
+    }
+
+    /// The Rerun blueprint.
+    pub fn blueprint(&self) -> rerun::blueprint::Blueprint {
+        use rerun::blueprint::components::PanelState;
+        use rerun::blueprint::{
+            BlueprintPanel, ContainerLike, Grid, Spatial2DView, Spatial3DView, Tabs,
+            TextDocumentView, TextLogView, TimePanel, TimeSeriesView,
+        };
+        let tabs: Vec<ContainerLike> = self
+            .tabs
+            .iter()
+            .map(|tab| {
+                let views: Vec<ContainerLike> = tab
+                    .panels
+                    .iter()
+                    .map(|p| -> ContainerLike {
+                        match p {
+                            Panel::TimeSeries {
+                                name,
+                                origin,
+                                contents,
+                            } => {
+                                let mut v =
+                                    TimeSeriesView::new(name.as_str()).with_origin(origin.as_str());
+                                if !contents.is_empty() {
+                                    v = v.with_contents(contents.iter().cloned());
+                                }
+                                v.into()
+                            }
+                            Panel::Spatial2d { name, origin } => Spatial2DView::new(name.as_str())
+                                .with_origin(origin.as_str())
+                                .into(),
+                            Panel::Spatial3d { name, origin } => Spatial3DView::new(name.as_str())
+                                .with_origin(origin.as_str())
+                                .into(),
+                            Panel::Text { name, origin } => TextDocumentView::new(name.as_str())
+                                .with_origin(origin.as_str())
+                                .into(),
+                            Panel::TextLog { name, origin } => TextLogView::new(name.as_str())
+                                .with_origin(origin.as_str())
+                                .into(),
+                        }
+                    })
+                    .collect();
+                Grid::new(views).with_name(tab.name.as_str()).into()
+            })
+            .collect();
+        rerun::blueprint::Blueprint::new(Tabs::new(tabs))
+            .with_auto_views(false)
+            .with_blueprint_panel(BlueprintPanel::new().with_state(PanelState::Collapsed))
+            .with_time_panel(
+                TimePanel::new()
+                    .with_state(PanelState::Expanded)
+                    .with_timeline("sim_time"),
+            )
+    }
+
+    /// The blueprint as the bytes of an `.rbl` file.
+    pub fn rbl_bytes(&self) -> Result<Vec<u8>, super::RecordError> {
+        super::blueprint_file_bytes(&self.application_id, &self.blueprint())
+    }
+}
+
+/// Writes `{name}.rbl` and `{name}.json` of every dashboard into `dir`.
+pub fn export_dashboards(
+    dir: &std::path::Path,
+) -> Result<Vec<std::path::PathBuf>, super::RecordError> {
+    std::fs::create_dir_all(dir).map_err(|e| super::RecordError::io(dir, e))?;
+    let mut written = Vec::new();
+    for d in all_dashboards() {
+        for (ext, bytes) in [("rbl", d.rbl_bytes()?), ("json", d.to_json().into_bytes())] {
+            let path = dir.join(format!("{}.{ext}", d.name));
+            super::write_atomically(&path, &bytes)?;
+            written.push(path);
+        }
+    }
+    Ok(written)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_scenario_has_a_dashboard_over_its_own_states() {
+        let all = all_dashboards();
+        let names: Vec<&str> = all.iter().map(|d| d.name.as_str()).collect();
+        assert_eq!(names, ["simo", "mimo", "vsm", "sweep"]);
+        let vsm = &all[2];
+        let origins: Vec<&str> = vsm.tabs[0].panels.iter().map(|p| p.origin()).collect();
+        assert_eq!(origins, ["tracking/delta", "tracking/omega", "error"]);
+        assert_eq!(vsm.application_id, "aic-cosim-vsm");
+    }
+
+    #[test]
+    fn checked_in_dashboards_match_the_code() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("dashboards");
+        for d in all_dashboards() {
+            let path = dir.join(format!("{}.json", d.name));
+            let on_disk = std::fs::read_to_string(&path).unwrap_or_else(|e| {
+                panic!(
+                    "{}: {e}; run `aic dashboards --out dashboards`",
+                    path.display()
+                )
+            });
+            assert_eq!(
+                on_disk,
+                d.to_json(),
+                "{} drifted from the code; run `aic dashboards --out dashboards`",
+                path.display()
+            );
+            let rbl = dir.join(format!("{}.rbl", d.name));
+            let meta = std::fs::metadata(&rbl).unwrap_or_else(|e| {
+                panic!(
+                    "{}: {e}; run `aic dashboards --out dashboards`",
+                    rbl.display()
+                )
+            });
+            assert!(meta.len() > 0, "{} is empty", rbl.display());
+        }
+    }
+}

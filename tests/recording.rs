@@ -1,0 +1,236 @@
+//! Recordings read back with the real Rerun tools: `rerun rrd verify` on a
+//! finished and a stopped run, the logged steps and states against the run's
+//! trajectory (the Python SDK's reader), and the dashboards' `.rbl` files
+//! against their descriptions.
+//!
+//! The tools come from `rerun-sdk==0.36.3` in a virtualenv (see `support::venv`).
+
+#![allow(clippy::needless_range_loop)] // `k` is the step index of several arrays at once.
+
+mod support;
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use aic_cosim::bus::controller::{ControllerService, RunProgress};
+use aic_cosim::bus::messages::RunState;
+use aic_cosim::bus::plant::{serve_plant, PlantOptions};
+use aic_cosim::bus::{BusConfig, KeySpace};
+use aic_cosim::record::dashboard::all_dashboards;
+use aic_cosim::record::{EntityNames, SimRecorder};
+use aic_cosim::scenario::RunSpec;
+use aic_cosim::sim::{simulate, simulate_observed, Trajectory};
+use support::{read_back, rrd_verify};
+use tokio::time::timeout;
+
+const WAIT: Duration = Duration::from_secs(120);
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("aic-recording-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// The recording holds exactly the run's steps, and each state and reference
+/// sample equals the trajectory's to the bit.
+fn assert_recording_matches(path: &Path, scenario: &str, tr: &Trajectory) {
+    let doc = read_back("scalars", path);
+    assert_eq!(doc["application_id"], format!("aic-cosim-{scenario}"));
+    assert_eq!(doc["blueprints"], 1, "the default blueprint is embedded");
+    let names = EntityNames::new(scenario, tr.n_x, tr.n_u);
+    let steps = tr.steps();
+    for i in 0..tr.n_x {
+        for (suffix, data) in [("actual", &tr.x), ("reference", &tr.x_d)] {
+            let entity = format!("/{}/{suffix}", names.tracking(i));
+            let series = &doc["scalars"][&entity];
+            let logged: Vec<u64> = serde_json::from_value(series["step"].clone())
+                .unwrap_or_else(|_| panic!("{entity} is missing"));
+            assert_eq!(logged.len(), steps, "{entity}: logged steps");
+            assert!(logged.iter().enumerate().all(|(k, s)| *s == k as u64));
+            let values: Vec<f64> = serde_json::from_value(series["value"].clone()).unwrap();
+            for k in 0..steps {
+                assert_eq!(
+                    values[k].to_bits(),
+                    data[k * tr.n_x + i].to_bits(),
+                    "{entity} at step {k}"
+                );
+            }
+        }
+    }
+    for j in 0..tr.n_u {
+        let entity = format!("/{}/computed", names.control(j));
+        let values: Vec<f64> = serde_json::from_value(doc["scalars"][&entity]["value"].clone())
+            .unwrap_or_else(|_| panic!("{entity} is missing"));
+        assert!(values.len() >= steps, "{entity}");
+        for k in 0..steps {
+            assert_eq!(
+                values[k].to_bits(),
+                tr.u[k * tr.n_u + j].to_bits(),
+                "{entity} at {k}"
+            );
+        }
+    }
+    let dropped = tr.sensor_dropped.iter().filter(|d| **d).count();
+    let logged_drops = doc["scalars"]["/links/sensor_dropped"]["step"]
+        .as_array()
+        .map_or(0, Vec::len);
+    assert_eq!(logged_drops, dropped, "sensor dropout events");
+    for entity in [
+        "/critic/td_error",
+        "/critic/value",
+        "/actor/objective",
+        "/actor/gradient_mean",
+        "/identifier/alignment",
+    ] {
+        let n = doc["scalars"][entity]["step"]
+            .as_array()
+            .map_or(0, Vec::len);
+        assert!(
+            n >= steps.saturating_sub(1) && n > 0,
+            "{entity}: {n} samples of {steps}"
+        );
+    }
+}
+
+#[test]
+fn an_in_process_recording_holds_the_trajectory() {
+    let dir = scratch("sim");
+    let path = dir.join("simo.rrd");
+    let mut spec = RunSpec::new("simo", 0.8, 0.7, 5);
+    spec.duration = Some(5.0);
+    let run = spec.resolve().unwrap();
+    let mut recorder = SimRecorder::new(&path, &run, "sim-simo").unwrap();
+    let result = simulate_observed(&run, &mut recorder).unwrap();
+    recorder.finish(&result).unwrap();
+    // Recording does not change the run.
+    assert_eq!(
+        simulate(&run).unwrap().trajectory.digest(),
+        result.trajectory.digest()
+    );
+    rrd_verify(&path);
+    assert_recording_matches(&path, "simo", &result.trajectory);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+fn unique_keys(test: &str) -> KeySpace {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos();
+    KeySpace::new(&format!("t{}-{test}-{nanos}", std::process::id())).unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bus_runs_record_whether_finished_or_stopped_half_way() {
+    let dir = scratch("bus");
+    let keys = unique_keys("rec");
+    let session = BusConfig::loopback(None, None).open().await.unwrap();
+    let plant = tokio::spawn(serve_plant(
+        session.clone(),
+        keys.clone(),
+        "p1".into(),
+        PlantOptions::default(),
+        Default::default(),
+        std::future::pending(),
+    ));
+    let controller =
+        ControllerService::start(session.clone(), keys, "c1".into(), Some(dir.clone()))
+            .await
+            .unwrap();
+    assert!(!timeout(WAIT, controller.wait_for_plant(WAIT))
+        .await
+        .unwrap()
+        .unwrap()
+        .is_empty());
+
+    // Finished: the recording equals the in-process run of the same spec.
+    let mut spec = RunSpec::new("mimo", 0.9, 0.9, 2);
+    spec.duration = Some(3.0);
+    let report = timeout(WAIT, async {
+        controller
+            .start_run(spec.clone(), None)
+            .await
+            .unwrap()
+            .wait()
+            .await
+    })
+    .await
+    .unwrap();
+    assert_eq!(report.state, RunState::Finished, "{:?}", report.reason);
+    let path = report.recording.clone().expect("recorded").unwrap();
+    assert_eq!(path, dir.join(&report.run).join("recording.rrd"));
+    rrd_verify(&path);
+    let reference = simulate(&spec.resolve().unwrap()).unwrap();
+    assert_eq!(reference.trajectory.digest(), report.trajectory.digest());
+    assert_recording_matches(&path, "mimo", &report.trajectory);
+
+    // Stopped half way: still a valid file, up to the last step.
+    let mut long = RunSpec::new("vsm", 0.8, 0.7, 1);
+    long.duration = Some(600.0);
+    let handle = timeout(WAIT, controller.start_run(long, None))
+        .await
+        .unwrap()
+        .unwrap();
+    timeout(WAIT, async {
+        while !matches!(handle.progress(), RunProgress::Running { steps, .. } if steps >= 2000) {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    })
+    .await
+    .expect("the long run makes progress");
+    timeout(WAIT, controller.stop_run(&handle.run))
+        .await
+        .unwrap()
+        .unwrap();
+    let stopped = timeout(WAIT, handle.wait()).await.unwrap();
+    assert_eq!(stopped.state, RunState::Stopped, "{:?}", stopped.reason);
+    assert!(stopped.steps >= 2000 && stopped.steps < stopped.total_steps);
+    let path = stopped.recording.clone().expect("recorded").unwrap();
+    assert!(!path.with_extension("rrd.part").exists());
+    rrd_verify(&path);
+    assert_recording_matches(&path, "vsm", &stopped.trajectory);
+    plant.abort();
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn checked_in_blueprints_hold_the_dashboards_views() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("dashboards");
+    for d in all_dashboards() {
+        let rbl = dir.join(format!("{}.rbl", d.name));
+        rrd_verify(&rbl);
+        let doc = read_back("views", &rbl);
+        assert_eq!(
+            doc["application_id"],
+            d.application_id.as_str(),
+            "{}",
+            rbl.display()
+        );
+        let mut expected: Vec<(String, String)> = d
+            .tabs
+            .iter()
+            .flat_map(|t| &t.panels)
+            .map(|p| (p.name().to_string(), format!("/{}", p.origin())))
+            .collect();
+        expected.sort();
+        let mut found: Vec<(String, String)> = doc["views"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| {
+                (
+                    v["name"].as_str().unwrap_or_default().to_string(),
+                    v["origin"].as_str().unwrap_or_default().to_string(),
+                )
+            })
+            .collect();
+        found.sort();
+        assert_eq!(
+            found,
+            expected,
+            "{} drifted from the code; run `aic dashboards --out dashboards`",
+            rbl.display()
+        );
+    }
+}

@@ -1,0 +1,143 @@
+//! Helpers shared by the end-to-end tests: the pinned Rerun tools and a
+//! minimal HTTP/1.1 client (no second HTTP stack in the build).
+
+#![allow(dead_code)]
+
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+use std::time::Duration;
+
+pub const RERUN_SDK: &str = "rerun-sdk==0.36.3";
+
+/// The virtualenv with `rerun-sdk`: `$AIC_RERUN_VENV`, else `target/rerun-venv`,
+/// created with pip when missing (`.ci/run` creates it up front).
+pub fn venv() -> &'static Path {
+    static VENV: OnceLock<PathBuf> = OnceLock::new();
+    VENV.get_or_init(|| {
+        let dir = std::env::var_os("AIC_RERUN_VENV")
+            .map(PathBuf::from)
+            .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("target/rerun-venv"));
+        if !dir.join("bin/rerun").exists() {
+            let ok = Command::new("python3")
+                .args(["-m", "venv"])
+                .arg(&dir)
+                .status()
+                .is_ok_and(|s| s.success())
+                && Command::new(dir.join("bin/pip"))
+                    .args(["install", "-q", RERUN_SDK])
+                    .status()
+                    .is_ok_and(|s| s.success());
+            assert!(
+                ok,
+                "could not install {RERUN_SDK} into {0}: these tests need it (python3 -m venv {0} && {0}/bin/pip install {RERUN_SDK})",
+                dir.display()
+            );
+        }
+        dir
+    })
+}
+
+/// `rerun rrd verify PATH` must pass.
+pub fn rrd_verify(path: &Path) {
+    let out = Command::new(venv().join("bin/rerun"))
+        .args(["rrd", "verify"])
+        .arg(path)
+        .env("RERUN_ANALYTICS", "0")
+        .output()
+        .expect("running rerun rrd verify");
+    assert!(
+        out.status.success(),
+        "rerun rrd verify {} failed:\n{}\n{}",
+        path.display(),
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Runs `tests/support/read_rrd.py MODE PATH` and parses its JSON.
+pub fn read_back(mode: &str, path: &Path) -> serde_json::Value {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/support/read_rrd.py");
+    let out = Command::new(venv().join("bin/python"))
+        .arg(script)
+        .arg(mode)
+        .arg(path)
+        .env("RERUN_ANALYTICS", "0")
+        .output()
+        .expect("running the reader");
+    assert!(
+        out.status.success(),
+        "reading {} failed: {}",
+        path.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("the reader prints JSON")
+}
+
+/// One HTTP/1.1 exchange with `Connection: close`; returns status and body.
+pub fn http(addr: &str, method: &str, path: &str, body: Option<&str>) -> (u16, Vec<u8>) {
+    let mut stream = std::net::TcpStream::connect(addr).expect("connecting to the API");
+    stream
+        .set_read_timeout(Some(Duration::from_secs(60)))
+        .unwrap();
+    let body = body.unwrap_or("");
+    write!(
+        stream,
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+        body.len()
+    )
+    .unwrap();
+    let mut raw = Vec::new();
+    stream.read_to_end(&mut raw).expect("reading the response");
+    let split = raw
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .expect("a response head");
+    let head = String::from_utf8_lossy(&raw[..split]).to_string();
+    let mut payload = raw[split + 4..].to_vec();
+    let status: u16 = head
+        .split_whitespace()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .expect("a status code");
+    if head
+        .to_ascii_lowercase()
+        .contains("transfer-encoding: chunked")
+    {
+        payload = dechunk(&payload);
+    }
+    (status, payload)
+}
+
+fn dechunk(mut data: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    loop {
+        let line_end = data.windows(2).position(|w| w == b"\r\n").unwrap();
+        let size =
+            usize::from_str_radix(std::str::from_utf8(&data[..line_end]).unwrap().trim(), 16)
+                .unwrap();
+        data = &data[line_end + 2..];
+        if size == 0 {
+            return out;
+        }
+        out.extend_from_slice(&data[..size]);
+        data = &data[size + 2..];
+    }
+}
+
+pub fn http_json(
+    addr: &str,
+    method: &str,
+    path: &str,
+    body: Option<&str>,
+) -> (u16, serde_json::Value) {
+    let (status, bytes) = http(addr, method, path, body);
+    let value = serde_json::from_slice(&bytes).unwrap_or_else(|e| {
+        panic!(
+            "{method} {path}: not JSON ({e}): {}",
+            String::from_utf8_lossy(&bytes)
+        )
+    });
+    (status, value)
+}

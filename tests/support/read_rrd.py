@@ -1,0 +1,85 @@
+"""Reads a Rerun recording or blueprint file back with the rerun-sdk and prints JSON.
+
+  read_rrd.py scalars FILE   -> {"application_id", "recording_id",
+                                 "scalars": {entity: {"step": [...], "value": [...]}}}
+  read_rrd.py views FILE     -> {"application_id", "views": [{"name", "class", "origin"}]}
+
+Used by tests/recording.rs to check what the Rust recorder wrote.
+"""
+
+import json
+import sys
+
+from rerun.experimental import RrdReader
+
+
+def scalars(path):
+    reader = RrdReader(path)
+    [store] = reader.recordings()
+    out = {}
+    for chunk in reader.stream(store=store):
+        if chunk.is_static:
+            continue
+        record = chunk.to_record_batch()
+        if "Scalars:scalars" not in record.schema.names:
+            continue
+        batch = {n: record.column(n).to_pylist() for n in ("step", "Scalars:scalars")}
+        entity = chunk.entity_path
+        series = out.setdefault(entity, {"step": [], "value": []})
+        for step, value in zip(batch["step"], batch["Scalars:scalars"]):
+            if value is None:
+                continue
+            series["step"].append(step)
+            series["value"].append(value[0])
+    for series in out.values():
+        order = sorted(range(len(series["step"])), key=lambda i: series["step"][i])
+        series["step"] = [series["step"][i] for i in order]
+        series["value"] = [series["value"][i] for i in order]
+    return {
+        "application_id": store.application_id,
+        "recording_id": store.recording_id,
+        "blueprints": len(reader.blueprints()),
+        "scalars": out,
+    }
+
+
+def views(path):
+    reader = RrdReader(path)
+    stores = reader.blueprints()
+    if len(stores) != 1:
+        raise SystemExit(f"{path}: {len(stores)} blueprint stores, expected 1")
+    found = {}
+    for chunk in reader.stream(store=stores[0]):
+        parts = chunk.entity_path.strip("/").split("/")
+        if len(parts) != 2 or parts[0] != "view":
+            continue
+        batch = chunk.to_record_batch()
+        view = found.setdefault(chunk.entity_path, {})
+        for column in batch.schema.names:
+            short = column.split(":")[-1]
+            if short not in ("display_name", "class_identifier", "space_origin"):
+                continue
+            values = batch.column(column).to_pylist()
+            if values:
+                value = values[-1]
+                view[short] = value[0] if isinstance(value, list) else value
+    return {
+        "application_id": stores[0].application_id,
+        "views": sorted(
+            (
+                {
+                    "name": v.get("display_name"),
+                    "class": v.get("class_identifier"),
+                    "origin": v.get("space_origin"),
+                }
+                for v in found.values()
+            ),
+            key=lambda v: v["name"] or "",
+        ),
+    }
+
+
+if __name__ == "__main__":
+    mode, path = sys.argv[1], sys.argv[2]
+    result = {"scalars": scalars, "views": views}[mode](path)
+    json.dump(result, sys.stdout)
