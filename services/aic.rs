@@ -14,7 +14,7 @@ use aic_cosim::bench::{bench_recording, bench_scenario};
 use aic_cosim::bus::controller::{ControllerService, RunReport};
 use aic_cosim::bus::messages::RunState;
 use aic_cosim::bus::plant::{serve_plant, PlantOptions};
-use aic_cosim::bus::{BusConfig, KeySpace};
+use aic_cosim::bus::{start_embedded, BusConfig, KeySpace};
 use aic_cosim::record::SimRecorder;
 use aic_cosim::scenario::SCENARIO_NAMES;
 use aic_cosim::scenario::{ControllerOverrides, RunSpec};
@@ -311,23 +311,16 @@ fn report_json(spec: &RunSpec, report: &RunReport) -> Value {
 async fn cmd_demo(a: DemoArgs) -> Result<()> {
     init_logging("warn");
     // One session carries both services: the embedded default needs no network.
-    let session = BusConfig::default().open().await?;
-    let keys = KeySpace::default();
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let plant = tokio::spawn(serve_plant(
-        session.clone(),
-        keys.clone(),
-        "plant-1".into(),
-        PlantOptions::default(),
-        Default::default(),
-        async {
-            let _ = stop_rx.await;
-        },
-    ));
     let runs_dir = (!a.no_record).then(|| a.runs_dir.clone());
-    let controller =
-        ControllerService::start(session.clone(), keys, "controller-1".into(), runs_dir).await?;
-    controller.wait_for_plant(Duration::from_secs(5)).await?;
+    let embedded = start_embedded(
+        &BusConfig::default(),
+        KeySpace::default(),
+        "plant-1",
+        "controller-1",
+        runs_dir,
+    )
+    .await?;
+    let controller = embedded.controller.clone();
     let mut runs = Vec::new();
     let mut mismatches = Vec::new();
     let mut recording_failures = Vec::new();
@@ -390,8 +383,7 @@ async fn cmd_demo(a: DemoArgs) -> Result<()> {
             "Open a recording in the Rerun viewer: `pip install rerun-sdk==0.36.3`, then `rerun <path>`."
         );
     }
-    let _ = stop_tx.send(());
-    plant.await.context("plant service task")??;
+    embedded.shutdown().await?;
     if a.json {
         print_json(&json!({ "runs": runs }))?;
     }
@@ -409,36 +401,17 @@ async fn cmd_demo(a: DemoArgs) -> Result<()> {
 
 async fn cmd_up(a: UpArgs) -> Result<()> {
     init_logging("info");
-    let session = a.bus.config().open().await?;
-    let keys = a.bus.keys()?;
-    let controller = ControllerService::start(
-        session.clone(),
-        keys.clone(),
-        a.controller_id,
+    let embedded = start_embedded(
+        &a.bus.config(),
+        a.bus.keys()?,
+        &a.plant_id,
+        &a.controller_id,
         Some(a.runs_dir),
     )
     .await?;
-    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
-    let plant = tokio::spawn(serve_plant(
-        session,
-        keys,
-        a.plant_id,
-        PlantOptions::default(),
-        Default::default(),
-        wait_true(stop_rx.clone()),
-    ));
-    let api = serve_http(a.http, controller, wait_true(stop_rx));
-    tokio::select! {
-        r = api => r?,
-        _ = ctrl_c() => {}
-    }
-    let _ = stop_tx.send(true);
-    plant.await.context("plant service task")??;
+    serve_http(a.http, embedded.controller.clone(), ctrl_c()).await?;
+    embedded.shutdown().await?;
     Ok(())
-}
-
-async fn wait_true(mut rx: tokio::sync::watch::Receiver<bool>) {
-    let _ = rx.wait_for(|v| *v).await;
 }
 
 /// Hosts the REST API until `shutdown`.

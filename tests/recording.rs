@@ -12,10 +12,9 @@ mod support;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use aic_cosim::bus::controller::{ControllerService, RunProgress};
+use aic_cosim::bus::controller::RunProgress;
 use aic_cosim::bus::messages::RunState;
-use aic_cosim::bus::plant::{serve_plant, PlantOptions};
-use aic_cosim::bus::{BusConfig, KeySpace};
+use aic_cosim::bus::{start_embedded, BusConfig, KeySpace};
 use aic_cosim::record::dashboard::all_dashboards;
 use aic_cosim::record::{EntityNames, SimRecorder};
 use aic_cosim::scenario::RunSpec;
@@ -125,24 +124,10 @@ fn unique_keys(test: &str) -> KeySpace {
 async fn bus_runs_record_whether_finished_or_stopped_half_way() {
     let dir = scratch("bus");
     let keys = unique_keys("rec");
-    let session = BusConfig::loopback(None, None).open().await.unwrap();
-    let plant = tokio::spawn(serve_plant(
-        session.clone(),
-        keys.clone(),
-        "p1".into(),
-        PlantOptions::default(),
-        Default::default(),
-        std::future::pending(),
-    ));
-    let controller =
-        ControllerService::start(session.clone(), keys, "c1".into(), Some(dir.clone()))
-            .await
-            .unwrap();
-    assert!(!timeout(WAIT, controller.wait_for_plant(WAIT))
+    let embedded = start_embedded(&BusConfig::default(), keys, "p1", "c1", Some(dir.clone()))
         .await
-        .unwrap()
-        .unwrap()
-        .is_empty());
+        .unwrap();
+    let controller = &embedded.controller;
 
     // Finished: the recording equals the in-process run of the same spec.
     let mut spec = RunSpec::new("mimo", 0.9, 0.9, 2);
@@ -190,7 +175,7 @@ async fn bus_runs_record_whether_finished_or_stopped_half_way() {
     assert!(!path.with_extension("rrd.part").exists());
     rrd_verify(&path);
     assert_recording_matches(&path, "vsm", &stopped.trajectory);
-    plant.abort();
+    embedded.shutdown().await.unwrap();
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -6,9 +6,7 @@
 use std::time::Duration;
 
 use aic_cosim::api::{app, AppState};
-use aic_cosim::bus::controller::ControllerService;
-use aic_cosim::bus::plant::{serve_plant, PlantOptions};
-use aic_cosim::bus::{BusConfig, KeySpace};
+use aic_cosim::bus::{start_embedded, BusConfig, KeySpace};
 use aic_cosim::table::run_table;
 use axum::body::Body;
 use axum::http::Request;
@@ -39,23 +37,10 @@ async fn the_paper_table_through_rest_equals_aic_table() {
         .as_nanos();
     let keys = KeySpace::new(&format!("sweep{}-{nanos}", std::process::id())).unwrap();
     let dir = std::env::temp_dir().join(format!("aic-sweep-{}-{nanos}", std::process::id()));
-    let session = BusConfig::loopback(None, None).open().await.unwrap();
-    let plant = tokio::spawn(serve_plant(
-        session.clone(),
-        keys.clone(),
-        "p1".into(),
-        PlantOptions::default(),
-        Default::default(),
-        std::future::pending(),
-    ));
-    let controller = ControllerService::start(session, keys, "c1".into(), Some(dir.clone()))
+    let embedded = start_embedded(&BusConfig::default(), keys, "p1", "c1", Some(dir.clone()))
         .await
         .unwrap();
-    controller
-        .wait_for_plant(Duration::from_secs(10))
-        .await
-        .unwrap();
-    let router = app(AppState::new(controller));
+    let router = app(AppState::new(embedded.controller.clone()));
     let created = call(&router, "POST", "/sweeps", r#"{"max_concurrent": 8}"#).await;
     assert_eq!(created["total"], 50, "{created}");
     let id = created["id"].as_str().unwrap().to_string();
@@ -86,6 +71,6 @@ async fn the_paper_table_through_rest_equals_aic_table() {
             "{system}"
         );
     }
-    plant.abort();
+    embedded.shutdown().await.unwrap();
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -10,20 +10,17 @@ use serde_json::{json, Value};
 use tower::ServiceExt;
 
 use super::*;
-use crate::bus::plant::{serve_plant, PlantOptions};
-use crate::bus::{BusConfig, KeySpace};
+use crate::bus::{start_embedded, BusConfig, KeySpace};
 
 struct Harness {
     router: Router,
     dir: std::path::PathBuf,
-    _plant: Option<tokio::task::JoinHandle<Result<(), crate::bus::session::BusError>>>,
+    /// Kept for its services' lifetime.
+    _embedded: Option<crate::bus::Embedded>,
 }
 
 impl Drop for Harness {
     fn drop(&mut self) {
-        if let Some(p) = &self._plant {
-            p.abort();
-        }
         let _ = std::fs::remove_dir_all(&self.dir);
     }
 }
@@ -35,31 +32,24 @@ async fn harness(name: &str, with_plant: bool) -> Harness {
         .as_nanos();
     let keys = KeySpace::new(&format!("api{}-{name}-{nanos}", std::process::id())).unwrap();
     let dir = std::env::temp_dir().join(format!("aic-api-{}-{name}-{nanos}", std::process::id()));
-    let session = BusConfig::loopback(None, None).open().await.unwrap();
-    let plant = with_plant.then(|| {
-        tokio::spawn(serve_plant(
-            session.clone(),
-            keys.clone(),
-            "p1".into(),
-            PlantOptions::default(),
-            Default::default(),
-            std::future::pending(),
-        ))
-    });
+    if with_plant {
+        let embedded = start_embedded(&BusConfig::default(), keys, "p1", "c1", Some(dir.clone()))
+            .await
+            .unwrap();
+        return Harness {
+            router: app(AppState::new(embedded.controller.clone())),
+            dir,
+            _embedded: Some(embedded),
+        };
+    }
+    let session = BusConfig::default().open().await.unwrap();
     let controller = ControllerService::start(session, keys, "c1".into(), Some(dir.clone()))
         .await
         .unwrap();
-    if with_plant {
-        assert!(!controller
-            .wait_for_plant(Duration::from_secs(10))
-            .await
-            .unwrap()
-            .is_empty());
-    }
     Harness {
         router: app(AppState::new(controller)),
         dir,
-        _plant: plant,
+        _embedded: None,
     }
 }
 

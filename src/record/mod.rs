@@ -27,6 +27,7 @@ use rerun::{
     TextDocument, TextLog, TimeColumn,
 };
 
+use crate::aic::Telemetry;
 use crate::bus::messages::{LoopStats, TelemetryFrame, TruthFrame};
 use crate::sim::RunMetrics;
 pub use dashboard::{Dashboard, EntityNames};
@@ -71,6 +72,43 @@ pub(crate) fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), RecordEr
 
 fn app_id(id: &str) -> Result<rerun::external::re_log_types::ApplicationId, RecordError> {
     rerun::external::re_log_types::ApplicationId::try_new(id).map_err(RecordError::rerun)
+}
+
+/// Opens `path.rrd.part` for writing a recording whose default blueprint is
+/// `dashboard`'s; [`close_rrd`] moves it to `path` once complete.
+fn open_rrd(
+    path: &Path,
+    dashboard: &Dashboard,
+    recording_id: &str,
+) -> Result<(RecordingStream, PathBuf), RecordError> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| RecordError::io(dir, e))?;
+    }
+    let part_path = path.with_extension("rrd.part");
+    let rec = rerun::RecordingStreamBuilder::new(app_id(&dashboard.application_id)?)
+        .recording_id(recording_id)
+        .save(&part_path)
+        .map_err(RecordError::rerun)?;
+    dashboard
+        .blueprint()
+        .send(
+            &rec,
+            rerun::blueprint::BlueprintActivation {
+                make_active: true,
+                make_default: true,
+            },
+        )
+        .map_err(RecordError::rerun)?;
+    Ok((rec, part_path))
+}
+
+/// Flushes and closes a recording opened by [`open_rrd`] and gives it its name.
+fn close_rrd(rec: RecordingStream, part_path: &Path, path: &Path) -> Result<PathBuf, RecordError> {
+    rec.flush_blocking().map_err(RecordError::rerun)?;
+    // Dropping the last handle closes the sink, which writes the footer.
+    drop(rec);
+    std::fs::rename(part_path, path).map_err(|e| RecordError::io(path, e))?;
+    Ok(path.to_path_buf())
 }
 
 /// A blueprint as the bytes of an `.rbl` file: the blueprint store alone,
@@ -147,61 +185,24 @@ impl<'a> From<&'a TruthFrame> for TruthSample<'a> {
     }
 }
 
-/// The controller side of one step (from a `telemetry` frame or the controller).
-#[derive(Debug, Clone, Copy)]
-pub struct ControllerSample<'a> {
-    pub step: u64,
-    pub t_s: f64,
-    pub x_s: &'a [f64],
-    pub e: &'a [f64],
-    pub u: &'a [f64],
-    pub estimated: bool,
-    pub td_error: f64,
-    pub value: f64,
-    pub actor_objective: f64,
-    pub actor_gradient_mean: f64,
-    pub identifier_error: &'a [f64],
-    pub critic_weights: &'a [f64],
-    pub g_hat: &'a [f64],
-}
-
-impl<'a> From<&'a TelemetryFrame> for ControllerSample<'a> {
-    fn from(f: &'a TelemetryFrame) -> Self {
-        Self {
-            step: f.step,
-            t_s: f.t,
-            x_s: &f.x_s,
-            e: &f.e,
-            u: &f.u,
-            estimated: f.estimated,
-            td_error: f.td_error,
-            value: f.value,
-            actor_objective: f.actor_objective,
-            actor_gradient_mean: f.actor_gradient_mean,
-            identifier_error: &f.identifier_error,
-            critic_weights: &f.critic_weights,
-            g_hat: &f.g_hat,
-        }
-    }
-}
-
-impl<'a> ControllerSample<'a> {
-    pub fn of(step: u64, t_s: f64, tel: &'a crate::aic::Telemetry<'a>) -> Self {
-        Self {
-            step,
-            t_s,
-            x_s: tel.x_s,
-            e: tel.e,
-            u: tel.u,
-            estimated: tel.estimated,
-            td_error: tel.td_error,
-            value: tel.value,
-            actor_objective: tel.actor_objective,
-            actor_gradient_mean: tel.actor_gradient_mean,
-            identifier_error: tel.identifier_error,
-            critic_weights: tel.critic_weights,
-            g_hat: tel.g_hat,
-        }
+/// The controller's telemetry of a step as it crossed the bus, viewed as the
+/// controller's own [`Telemetry`] (the frame does not carry `x̂_{k+1}`).
+pub fn telemetry_of(f: &TelemetryFrame) -> Telemetry<'_> {
+    Telemetry {
+        x_s: &f.x_s,
+        x_d: &f.x_d,
+        e: &f.e,
+        u: &f.u,
+        estimated: f.estimated,
+        td_error: f.td_error,
+        value: f.value,
+        actor_objective: f.actor_objective,
+        actor_gradient_mean: f.actor_gradient_mean,
+        identifier_error: &f.identifier_error,
+        identifier_updated: f.identifier_updated,
+        critic_weights: &f.critic_weights,
+        g_hat: &f.g_hat,
+        x_hat_next: &[],
     }
 }
 
@@ -349,28 +350,8 @@ const PALETTE: [[u8; 3]; 8] = [
 impl Recorder {
     /// Starts a recording at `path` (written as `path.part` until finished).
     pub fn create(path: &Path, meta: RecordingMeta) -> Result<Self, RecordError> {
-        if let Some(dir) = path.parent() {
-            if !dir.as_os_str().is_empty() {
-                std::fs::create_dir_all(dir).map_err(|e| RecordError::io(dir, e))?;
-            }
-        }
-        let part_path = path.with_extension("rrd.part");
         let names = EntityNames::new(&meta.scenario, meta.n_x, meta.n_u);
-        let dashboard = names.dashboard();
-        let rec = rerun::RecordingStreamBuilder::new(app_id(&dashboard.application_id)?)
-            .recording_id(meta.run.as_str())
-            .save(&part_path)
-            .map_err(RecordError::rerun)?;
-        dashboard
-            .blueprint()
-            .send(
-                &rec,
-                rerun::blueprint::BlueprintActivation {
-                    make_active: true,
-                    make_default: true,
-                },
-            )
-            .map_err(RecordError::rerun)?;
+        let (rec, part_path) = open_rrd(path, &names.dashboard(), &meta.run)?;
         let (n_x, n_u) = (meta.n_x, meta.n_u);
         let mut truth_entities = Vec::new();
         for i in 0..n_x {
@@ -612,14 +593,19 @@ impl Recorder {
         Ok(())
     }
 
-    /// Records the controller side of a step.
-    pub fn controller(&mut self, s: ControllerSample<'_>) -> Result<(), RecordError> {
-        if self.last_controller_step.is_some_and(|l| s.step <= l) {
+    /// Records the controller side of step `step` at `t_s`.
+    pub fn controller(
+        &mut self,
+        step: u64,
+        t_s: f64,
+        s: &Telemetry<'_>,
+    ) -> Result<(), RecordError> {
+        if self.last_controller_step.is_some_and(|l| step <= l) {
             return Ok(());
         }
-        self.last_controller_step = Some(s.step);
+        self.last_controller_step = Some(step);
         self.controller_steps += 1;
-        self.controller.push_time(s.step, s.t_s);
+        self.controller.push_time(step, t_s);
         let mut col = self.controller.entities.iter_mut();
         for i in 0..self.meta.n_x {
             col.next().expect("sized at creation").1.push(s.x_s[i]);
@@ -643,12 +629,12 @@ impl Recorder {
             col.next().expect("sized at creation").1.push(*w);
         }
         if s.estimated {
-            self.events[3].push(s.step, s.t_s);
+            self.events[3].push(step, t_s);
         }
-        self.g_hat_pending.push_back((s.step, s.g_hat.to_vec()));
+        self.g_hat_pending.push_back((step, s.g_hat.to_vec()));
         self.match_alignment();
-        if s.step.is_multiple_of(self.surface_every) && self.meta.n_x >= 2 {
-            self.value_surface(s.step, s.t_s, s.critic_weights)?;
+        if step.is_multiple_of(self.surface_every) && self.meta.n_x >= 2 {
+            self.value_surface(step, t_s, s.critic_weights)?;
         }
         if self.controller.len() >= CHUNK_STEPS {
             self.controller.flush(&self.rec)?;
@@ -866,17 +852,13 @@ impl Recorder {
                 .with_level(level),
             )
             .map_err(RecordError::rerun)?;
-        self.rec.flush_blocking().map_err(RecordError::rerun)?;
         let Self {
             rec,
             part_path,
             path,
             ..
         } = self;
-        // Dropping the last handle closes the sink, which writes the footer.
-        drop(rec);
-        std::fs::rename(&part_path, &path).map_err(|e| RecordError::io(&path, e))?;
-        Ok(path)
+        close_rrd(rec, &part_path, &path)
     }
 
     /// Logs a status event (started, …) as a line of the event log.
@@ -901,24 +883,7 @@ pub struct SweepRecorder {
 
 impl SweepRecorder {
     pub fn create(path: &Path, sweep_id: &str, spec_json: &str) -> Result<Self, RecordError> {
-        if let Some(dir) = path.parent() {
-            std::fs::create_dir_all(dir).map_err(|e| RecordError::io(dir, e))?;
-        }
-        let part_path = path.with_extension("rrd.part");
-        let rec = rerun::RecordingStreamBuilder::new(dashboard::SWEEP_APPLICATION_ID)
-            .recording_id(sweep_id)
-            .save(&part_path)
-            .map_err(RecordError::rerun)?;
-        dashboard::sweep_dashboard()
-            .blueprint()
-            .send(
-                &rec,
-                rerun::blueprint::BlueprintActivation {
-                    make_active: true,
-                    make_default: true,
-                },
-            )
-            .map_err(RecordError::rerun)?;
+        let (rec, part_path) = open_rrd(path, &dashboard::sweep_dashboard(), sweep_id)?;
         rec.log_static(
             "table",
             &TextDocument::from_markdown(format!(
@@ -975,15 +940,12 @@ impl SweepRecorder {
                 &TextDocument::from_markdown(table_markdown.to_string()),
             )
             .map_err(RecordError::rerun)?;
-        self.rec.flush_blocking().map_err(RecordError::rerun)?;
         let Self {
             rec,
             part_path,
             path,
         } = self;
-        drop(rec);
-        std::fs::rename(&part_path, &path).map_err(|e| RecordError::io(&path, e))?;
-        Ok(path)
+        close_rrd(rec, &part_path, &path)
     }
 }
 
@@ -1072,9 +1034,7 @@ impl crate::sim::StepObserver for SimRecorder {
             g: truth.g,
         });
         if let (Ok(()), Some(tel)) = (&result, telemetry) {
-            result = self
-                .recorder
-                .controller(ControllerSample::of(step, truth.t_s, tel));
+            result = self.recorder.controller(step, truth.t_s, tel);
         }
         if let Err(e) = result {
             self.error = Some(e);
@@ -1138,10 +1098,9 @@ mod tests {
             command_missing: false,
             g: &g,
         };
-        let ctrl = |step, g_hat: &'static [f64]| ControllerSample {
-            step,
-            t_s: step as f64 * 0.01,
+        let tel = |g_hat: &'static [f64]| Telemetry {
             x_s: &[1.0, 2.0],
+            x_d: &[0.5, 0.5],
             e: &[0.5, 1.5],
             u: &[0.1],
             estimated: false,
@@ -1150,14 +1109,16 @@ mod tests {
             actor_objective: 0.0,
             actor_gradient_mean: 0.0,
             identifier_error: &[0.0, 0.0],
+            identifier_updated: true,
             critic_weights: &[1.0, 0.0, 1.0],
             g_hat,
+            x_hat_next: &[],
         };
-        r.controller(ctrl(0, &[0.0, 2.0])).unwrap();
+        r.controller(0, 0.0, &tel(&[0.0, 2.0])).unwrap();
         r.truth(truth(0)).unwrap();
         r.truth(truth(1)).unwrap();
         r.truth(truth(1)).unwrap(); // a repeat is ignored
-        r.controller(ctrl(1, &[1.0, 1.0])).unwrap();
+        r.controller(1, 0.01, &tel(&[1.0, 1.0])).unwrap();
         assert_eq!(r.truth_steps(), 2);
         let cosines = &r.alignment.entities[0].1;
         assert_eq!(cosines.len(), 2);

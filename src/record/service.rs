@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use zenoh::Session;
 
-use super::{ControllerSample, RecordError, Recorder, RecordingMeta, RunEnd, TruthSample};
+use super::{telemetry_of, RecordError, Recorder, RecordingMeta, RunEnd, TruthSample};
 use crate::bus::keys::KeySpace;
 use crate::bus::messages::{decode, RunState, Side, StatusEvent, TelemetryFrame, TruthFrame};
 use crate::bus::session::BusError;
@@ -156,7 +156,7 @@ fn record_loop(
         };
         let result = match msg {
             Incoming::Truth(f) => recorder.truth(TruthSample::from(&f)),
-            Incoming::Telemetry(f) => recorder.controller(ControllerSample::from(&f)),
+            Incoming::Telemetry(f) => recorder.controller(f.step, f.t, &telemetry_of(&f)),
             Incoming::Status(s) => {
                 let line = format!(
                     "{:?} side: {}{}",
