@@ -19,7 +19,14 @@ pub fn venv() -> &'static Path {
         let dir = std::env::var_os("AIC_RERUN_VENV")
             .map(PathBuf::from)
             .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("target/rerun-venv"));
-        if !dir.join("bin/rerun").exists() {
+        let runs = Command::new(dir.join("bin/rerun"))
+            .arg("--version")
+            .env("RERUN_ANALYTICS", "0")
+            .output()
+            .is_ok_and(|o| o.status.success());
+        if !runs {
+            // Moved or half installed: make it anew.
+            let _ = std::fs::remove_dir_all(&dir);
             let ok = Command::new("python3")
                 .args(["-m", "venv"])
                 .arg(&dir)
