@@ -8,22 +8,13 @@ mod support;
 
 use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
-use support::{http, http_json, rrd_verify};
+use support::{http, http_json, rrd_verify, unique_prefix, Service};
 
 const AIC: &str = env!("CARGO_BIN_EXE_aic");
-
-struct Service(Child);
-
-impl Drop for Service {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
 
 /// Starts `aic up` on a free port and returns it with its address.
 fn start_up(runs: &Path, prefix: &str) -> (Service, String) {
@@ -98,12 +89,8 @@ fn download(addr: &str, id: &str, dir: &Path) -> std::path::PathBuf {
 
 #[test]
 fn runs_over_rest_survive_a_restart() {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap()
-        .as_nanos();
-    let prefix = format!("e2e{}-{nanos}", std::process::id());
-    let root = std::env::temp_dir().join(format!("aic-api-e2e-{}-{nanos}", std::process::id()));
+    let prefix = unique_prefix("e2e");
+    let root = std::env::temp_dir().join(format!("aic-api-{prefix}"));
     let runs = root.join("runs");
     let downloads = root.join("downloads");
     std::fs::create_dir_all(&downloads).unwrap();

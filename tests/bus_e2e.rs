@@ -2,43 +2,20 @@
 //! processes on loopback (free ports, multicast scouting off, a unique key
 //! prefix per test, a deadline on every wait).
 
+mod support;
+
 use std::io::Read;
-use std::net::TcpListener;
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use aic_cosim::scenario::RunSpec;
 use aic_cosim::sim::simulate;
 use serde_json::Value;
 
+use support::{free_port, unique_prefix, Service};
+
 const AIC: &str = env!("CARGO_BIN_EXE_aic");
-
-/// Kills the process when the test ends, however it ends.
-struct Service(Child);
-
-impl Drop for Service {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-fn unique_prefix(test: &str) -> String {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap()
-        .as_nanos();
-    format!("t{}-{test}-{nanos}", std::process::id())
-}
 
 fn start_plant(port: u16, prefix: &str, extra: &[&str]) -> Service {
     let child = Command::new(AIC)

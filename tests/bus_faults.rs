@@ -2,8 +2,9 @@
 //! controller process killed mid-run. Real sessions on loopback, multicast
 //! scouting off, a unique prefix per test, a deadline on every wait.
 
-use std::net::TcpListener;
-use std::process::{Child, Command, Stdio};
+mod support;
+
+use std::process::{Command, Stdio};
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -11,38 +12,15 @@ use std::time::{Duration, Instant};
 use aic_cosim::bus::controller::{ControllerService, RunProgress};
 use aic_cosim::bus::messages::{decode, RunState, Side, StatusEvent};
 use aic_cosim::bus::plant::{serve_plant, PlantCounters, PlantOptions};
-use aic_cosim::bus::{BusConfig, KeySpace};
+use aic_cosim::bus::BusConfig;
 use aic_cosim::scenario::RunSpec;
 use aic_cosim::sim::simulate;
 use tokio::time::timeout;
 use zenoh::qos::CongestionControl;
 
+use support::{free_port, unique_keys, Service};
+
 const AIC: &str = env!("CARGO_BIN_EXE_aic");
-
-struct Service(Child);
-
-impl Drop for Service {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-fn unique_keys(test: &str) -> KeySpace {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap()
-        .as_nanos();
-    KeySpace::new(&format!("t{}-{test}-{nanos}", std::process::id())).unwrap()
-}
 
 fn endpoint(port: u16) -> String {
     format!("tcp/127.0.0.1:{port}")

@@ -14,12 +14,12 @@ use std::time::Duration;
 
 use aic_cosim::bus::controller::RunProgress;
 use aic_cosim::bus::messages::RunState;
-use aic_cosim::bus::{start_embedded, BusConfig, KeySpace};
+use aic_cosim::bus::{start_embedded, BusConfig};
 use aic_cosim::record::dashboard::all_dashboards;
 use aic_cosim::record::{EntityNames, SimRecorder};
 use aic_cosim::scenario::RunSpec;
 use aic_cosim::sim::{simulate, simulate_observed, Trajectory};
-use support::{read_back, rrd_verify};
+use support::{read_back, rrd_verify, unique_keys};
 use tokio::time::timeout;
 
 const WAIT: Duration = Duration::from_secs(120);
@@ -110,14 +110,6 @@ fn an_in_process_recording_holds_the_trajectory() {
     rrd_verify(&path);
     assert_recording_matches(&path, "simo", &result.trajectory);
     std::fs::remove_dir_all(&dir).ok();
-}
-
-fn unique_keys(test: &str) -> KeySpace {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap()
-        .as_nanos();
-    KeySpace::new(&format!("t{}-{test}-{nanos}", std::process::id())).unwrap()
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -337,11 +337,10 @@ async fn run_sweep(
                 };
             let mut v = lock(&view);
             let r = &mut v.runs[index];
+            // A run reported as merely started has not ended properly.
             r.state = match ended {
-                RunState::Finished => "finished",
-                RunState::Stopped => "stopped",
-                RunState::Diverged => "diverged",
-                RunState::Failed | RunState::Started => "failed",
+                RunState::Started => "failed",
+                s => s.name(),
             }
             .into();
             if id.is_some() {

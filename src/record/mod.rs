@@ -70,6 +70,12 @@ pub(crate) fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), RecordEr
     std::fs::rename(&tmp, path).map_err(|e| RecordError::io(path, e))
 }
 
+/// Every blueprint here is shown at once and kept as its application's default.
+const AS_DEFAULT: rerun::blueprint::BlueprintActivation = rerun::blueprint::BlueprintActivation {
+    make_active: true,
+    make_default: true,
+};
+
 fn app_id(id: &str) -> Result<rerun::external::re_log_types::ApplicationId, RecordError> {
     rerun::external::re_log_types::ApplicationId::try_new(id).map_err(RecordError::rerun)
 }
@@ -91,13 +97,7 @@ fn open_rrd(
         .map_err(RecordError::rerun)?;
     dashboard
         .blueprint()
-        .send(
-            &rec,
-            rerun::blueprint::BlueprintActivation {
-                make_active: true,
-                make_default: true,
-            },
-        )
+        .send(&rec, AS_DEFAULT)
         .map_err(RecordError::rerun)?;
     Ok((rec, part_path))
 }
@@ -124,13 +124,7 @@ pub(crate) fn blueprint_file_bytes(
         .map_err(RecordError::rerun)?;
     let carrier_store = carrier.store_info().map(|i| i.store_id);
     blueprint
-        .send(
-            &carrier,
-            rerun::blueprint::BlueprintActivation {
-                make_active: true,
-                make_default: true,
-            },
-        )
+        .send(&carrier, AS_DEFAULT)
         .map_err(RecordError::rerun)?;
     // The carrier stream announces an empty store of its own: leave it out.
     let messages: Vec<_> = storage

@@ -1,4 +1,5 @@
-//! Helpers shared by the end-to-end tests: the pinned Rerun tools and a
+//! Helpers shared by the end-to-end tests: child processes that die with the
+//! test, free ports and unique key prefixes, the pinned Rerun tools, and a
 //! minimal HTTP/1.1 client (no second HTTP stack in the build).
 
 #![allow(dead_code)]
@@ -10,6 +11,37 @@ use std::sync::OnceLock;
 use std::time::Duration;
 
 pub const RERUN_SDK: &str = "rerun-sdk==0.36.3";
+
+/// Kills the process when the test ends, however it ends.
+pub struct Service(pub std::process::Child);
+
+impl Drop for Service {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// A key prefix no other test (or test run) uses.
+pub fn unique_prefix(test: &str) -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos();
+    format!("t{}-{test}-{nanos}", std::process::id())
+}
+
+pub fn unique_keys(test: &str) -> aic_cosim::bus::KeySpace {
+    aic_cosim::bus::KeySpace::new(&unique_prefix(test)).unwrap()
+}
 
 /// The virtualenv with `rerun-sdk`: `$AIC_RERUN_VENV`, else `target/rerun-venv`,
 /// created with pip when missing (`.ci/run` creates it up front).
