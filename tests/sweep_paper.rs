@@ -41,7 +41,7 @@ async fn the_paper_table_through_rest_equals_aic_table() {
         .await
         .unwrap();
     let router = app(AppState::new(embedded.controller.clone()));
-    let created = call(&router, "POST", "/sweeps", r#"{"max_concurrent": 8}"#).await;
+    let created = call(&router, "POST", "/sweeps", r#"{"max_concurrent": 4}"#).await;
     assert_eq!(created["total"], 50, "{created}");
     let id = created["id"].as_str().unwrap().to_string();
 
