@@ -3,6 +3,7 @@
 
 use std::io::Write;
 use std::path::PathBuf;
+use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
@@ -224,9 +225,9 @@ struct TableArgs {
 
 #[derive(clap::Args)]
 struct BenchArgs {
-    /// Repetitions per figure (the median is reported).
-    #[arg(long, default_value_t = 11)]
-    repeats: usize,
+    /// Repetitions per figure, the median is reported (default 11 in process, 5 with --bus).
+    #[arg(long)]
+    repeats: Option<usize>,
     /// Measure the bus instead: lockstep over two processes, zenoh ping-pong, 16 concurrent runs.
     #[arg(long)]
     bus: bool,
@@ -236,6 +237,11 @@ struct BenchArgs {
 
 fn main() {
     let cli = Cli::parse();
+    // Read by zenoh once, when its first session opens; set here, before any
+    // other thread exists. A user's own ZENOH_RUNTIME wins.
+    if std::env::var_os("ZENOH_RUNTIME").is_none() {
+        std::env::set_var("ZENOH_RUNTIME", aic_cosim::bus::session::ZENOH_RUNTIME);
+    }
     let result = match cli.command {
         Command::Simulate(a) => cmd_simulate(a),
         Command::Table(a) => cmd_table(a),
@@ -524,7 +530,34 @@ impl Drop for ChildGuard {
     }
 }
 
-async fn bench_bus(as_json: bool) -> Result<()> {
+fn median(values: &mut [f64]) -> f64 {
+    values.sort_by(f64::total_cmp);
+    values[values.len() / 2]
+}
+
+/// One lockstep run over the bus, not recorded: its steps per second.
+async fn lockstep_rate(controller: &Arc<ControllerService>, spec: RunSpec) -> Result<f64> {
+    let started = std::time::Instant::now();
+    let report = controller
+        .start_run_with(spec, None, false)
+        .await?
+        .wait()
+        .await;
+    if report.state != RunState::Finished {
+        bail!(
+            "a lockstep run ended {:?}: {:?}",
+            report.state,
+            report.reason
+        );
+    }
+    Ok(report.steps as f64 / started.elapsed().as_secs_f64())
+}
+
+/// `aic bench --bus`: a plant process on tcp loopback and this process. Each
+/// round measures the zenoh ping-pong, one lockstep run and 16 concurrent
+/// runs back to back, so that every ratio compares figures taken within
+/// seconds of each other; the medians over the rounds are reported.
+async fn bench_bus(repeats: usize, as_json: bool) -> Result<()> {
     let port = std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
         .port();
@@ -565,26 +598,66 @@ async fn bench_bus(as_json: bool) -> Result<()> {
     {
         bail!("the plant process did not come up");
     }
-    let pingpong = aic_cosim::bus::bench::pingpong_per_s(&session, &keys, 5000).await?;
-    eprintln!("ping-pong: {pingpong:.0} round trips/s");
 
-    let single = RunSpec::new("simo", 0.8, 0.7, 0);
-    let started = std::time::Instant::now();
-    let report = controller
-        .start_run_with(single.clone(), None, false)
-        .await?
-        .wait()
-        .await;
-    let lockstep = report.steps as f64 / started.elapsed().as_secs_f64();
-    // The same run, recorded: the recorder subscribes like any other component.
+    let single = || {
+        let mut spec = RunSpec::new("simo", 0.8, 0.7, 0);
+        spec.duration = Some(5.0);
+        spec
+    };
+    let concurrent_runs = 16;
+    let (mut pingpongs, mut locksteps, mut concurrents) = (vec![], vec![], vec![]);
+    let (mut lockstep_ratios, mut concurrency_ratios) = (vec![], vec![]);
+    for round in 0..repeats {
+        let pingpong = aic_cosim::bus::bench::pingpong_per_s(&session, &keys, 3000).await?;
+        let lockstep = lockstep_rate(&controller, single()).await?;
+        // All started at once, as a sweep does.
+        let started = std::time::Instant::now();
+        let tasks: Vec<_> = (0..concurrent_runs)
+            .map(|i| {
+                let (controller, mut spec) = (controller.clone(), single());
+                spec.seed = i as u64;
+                tokio::spawn(async move {
+                    anyhow::Ok(
+                        controller
+                            .start_run_with(spec, None, false)
+                            .await?
+                            .wait()
+                            .await,
+                    )
+                })
+            })
+            .collect();
+        let mut steps = 0;
+        for task in tasks {
+            let r = task.await??;
+            if r.state != RunState::Finished {
+                bail!("a concurrent run ended {:?}: {:?}", r.state, r.reason);
+            }
+            steps += r.steps;
+        }
+        let concurrent = steps as f64 / started.elapsed().as_secs_f64();
+        eprintln!(
+            "round {}/{repeats}: ping-pong {pingpong:.0}/s, lockstep {lockstep:.0} steps/s ({:.2}×), {concurrent_runs} concurrent {concurrent:.0} steps/s ({:.2}×)",
+            round + 1,
+            lockstep / pingpong,
+            concurrent / lockstep
+        );
+        lockstep_ratios.push(lockstep / pingpong);
+        concurrency_ratios.push(concurrent / lockstep);
+        pingpongs.push(pingpong);
+        locksteps.push(lockstep);
+        concurrents.push(concurrent);
+    }
+
+    // The same run with and without a recording: the recorder subscribes like any other component.
+    let plain = lockstep_rate(&controller, single()).await?;
     let started = std::time::Instant::now();
     let recorded = controller
-        .start_run_with(single, None, true)
+        .start_run_with(single(), None, true)
         .await?
         .wait()
         .await;
-    let recorded_s = started.elapsed().as_secs_f64();
-    let recorded_lockstep = recorded.steps as f64 / recorded_s;
+    let recorded_lockstep = recorded.steps as f64 / started.elapsed().as_secs_f64();
     let recording_bytes = match &recorded.recording {
         Some(Ok(p)) => std::fs::metadata(p).map_or(0, |m| m.len()),
         _ => bail!(
@@ -594,42 +667,12 @@ async fn bench_bus(as_json: bool) -> Result<()> {
     };
     eprintln!(
         "lockstep recorded: {recorded_lockstep:.0} steps/s ({:.2}× the unrecorded run's time)",
-        lockstep / recorded_lockstep
+        plain / recorded_lockstep
     );
-    if report.state != RunState::Finished {
-        bail!(
-            "the lockstep run ended {:?}: {:?}",
-            report.state,
-            report.reason
-        );
-    }
-    eprintln!(
-        "lockstep: {lockstep:.0} steps/s (one SIMO run, {} steps)",
-        report.steps
-    );
-
-    let concurrent_runs = 16;
-    let started = std::time::Instant::now();
-    let mut handles = Vec::new();
-    for i in 0..concurrent_runs {
-        let mut spec = RunSpec::new("simo", 0.8, 0.7, i as u64);
-        spec.duration = Some(5.0);
-        handles.push(controller.start_run_with(spec, None, false).await?);
-    }
-    let mut steps = 0;
-    for h in handles {
-        let r = h.wait().await;
-        if r.state != RunState::Finished {
-            bail!("a concurrent run ended {:?}: {:?}", r.state, r.reason);
-        }
-        steps += r.steps;
-    }
-    let concurrent = steps as f64 / started.elapsed().as_secs_f64();
-    eprintln!("{concurrent_runs} concurrent runs: {concurrent:.0} steps/s in all");
 
     let mut realtime = RunSpec::new("simo", 1.0, 1.0, 0);
     realtime.mode = aic_cosim::scenario::Mode::Realtime;
-    realtime.duration = Some(10.0);
+    realtime.duration = Some(20.0);
     let rt = controller
         .start_run_with(realtime, None, false)
         .await?
@@ -642,15 +685,16 @@ async fn bench_bus(as_json: bool) -> Result<()> {
     );
     let _ = std::fs::remove_dir_all(&runs_dir);
     let doc = json!({"bus": {
-        "lockstep_steps_per_s": lockstep,
-        "recorded_lockstep_steps_per_s": recorded_lockstep,
-        "recorded_over_plain_time": lockstep / recorded_lockstep,
-        "recording_bytes_per_1000_steps": recording_bytes as f64 * 1000.0 / recorded.steps.max(1) as f64,
-        "pingpong_per_s": pingpong,
-        "lockstep_over_pingpong": lockstep / pingpong,
+        "repeats": repeats,
+        "lockstep_steps_per_s": median(&mut locksteps),
+        "pingpong_per_s": median(&mut pingpongs),
+        "lockstep_over_pingpong": median(&mut lockstep_ratios),
         "concurrent_runs": concurrent_runs,
-        "concurrent_steps_per_s": concurrent,
-        "concurrent_over_single": concurrent / lockstep,
+        "concurrent_steps_per_s": median(&mut concurrents),
+        "concurrent_over_single": median(&mut concurrency_ratios),
+        "recorded_lockstep_steps_per_s": recorded_lockstep,
+        "recorded_over_plain_time": plain / recorded_lockstep,
+        "recording_bytes_per_1000_steps": recording_bytes as f64 * 1000.0 / recorded.steps.max(1) as f64,
         "realtime": {
             "dt_s": 0.001,
             "steps": rt.steps,
@@ -938,18 +982,19 @@ fn warn_row(out: &mut impl Write, row: &TableRow) -> Result<()> {
 
 fn cmd_bench(a: BenchArgs) -> Result<()> {
     if a.bus {
-        return runtime()?.block_on(bench_bus(a.json));
+        return runtime()?.block_on(bench_bus(a.repeats.unwrap_or(5).max(1), a.json));
     }
-    let simo = bench_scenario("simo", a.repeats)?;
-    let mimo = bench_scenario("mimo", a.repeats)?;
-    let rec_simo = bench_recording("simo", a.repeats)?;
-    let rec_mimo = bench_recording("mimo", a.repeats)?;
+    let repeats = a.repeats.unwrap_or(11).max(1);
+    let simo = bench_scenario("simo", repeats)?;
+    let mimo = bench_scenario("mimo", repeats)?;
+    let rec_simo = bench_recording("simo", repeats)?;
+    let rec_mimo = bench_recording("mimo", repeats)?;
     let doc = json!({
         "step_ns": {"simo": simo.step_ns, "mimo": mimo.step_ns},
         "run_ms": {"simo": simo.run_ms, "mimo": mimo.run_ms},
         "steps": {"simo": simo.steps, "mimo": mimo.steps},
         "recording": {"simo": rec_simo, "mimo": rec_mimo},
-        "repeats": a.repeats,
+        "repeats": repeats,
     });
     if a.json {
         return print_json(&doc);
@@ -958,7 +1003,7 @@ fn cmd_bench(a: BenchArgs) -> Result<()> {
     writeln!(
         out,
         "controller step (median of {} replays of a whole run):",
-        a.repeats
+        repeats
     )?;
     writeln!(
         out,

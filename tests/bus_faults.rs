@@ -9,7 +9,7 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use aic_cosim::bus::controller::{ControllerService, RunProgress};
+use aic_cosim::bus::controller::ControllerService;
 use aic_cosim::bus::messages::{decode, RunState, Side, StatusEvent};
 use aic_cosim::bus::plant::{serve_plant, PlantCounters, PlantOptions};
 use aic_cosim::bus::BusConfig;
@@ -18,7 +18,7 @@ use aic_cosim::sim::simulate;
 use tokio::time::timeout;
 use zenoh::qos::CongestionControl;
 
-use support::{free_port, unique_keys, Service};
+use support::{controller_with_plant, free_port, unique_keys, wait_for_steps, Service};
 
 const AIC: &str = env!("CARGO_BIN_EXE_aic");
 
@@ -55,14 +55,7 @@ async fn garbage_payloads_are_counted_and_change_nothing() {
             .open()
             .await
             .unwrap();
-    let controller = ControllerService::start(controller_session, keys.clone(), "c1".into(), None)
-        .await
-        .unwrap();
-    assert!(!timeout(WAIT, controller.wait_for_plant(WAIT))
-        .await
-        .unwrap()
-        .unwrap()
-        .is_empty());
+    let (controller, _) = controller_with_plant(controller_session, &keys).await;
 
     let mut spec = RunSpec::new("simo", 0.8, 0.7, 5);
     spec.duration = Some(600.0);
@@ -179,25 +172,14 @@ async fn a_killed_plant_fails_its_runs_within_two_seconds() {
         .open()
         .await
         .unwrap();
-    let controller = ControllerService::start(session, keys.clone(), "c1".into(), None)
-        .await
-        .unwrap();
-    assert!(!timeout(WAIT, controller.wait_for_plant(WAIT))
-        .await
-        .unwrap()
-        .unwrap()
-        .is_empty());
+    let (controller, _) = controller_with_plant(session, &keys).await;
     let mut spec = RunSpec::new("simo", 1.0, 1.0, 0);
     spec.duration = Some(600.0);
     let handle = timeout(WAIT, controller.start_run(spec, None))
         .await
         .unwrap()
         .unwrap();
-    let started = Instant::now();
-    while !matches!(handle.progress(), RunProgress::Running { steps, .. } if steps > 500) {
-        assert!(started.elapsed() < WAIT, "the run did not get going");
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
+    wait_for_steps(&handle, 500).await;
     plant.0.kill().unwrap();
     let killed = Instant::now();
     let report = timeout(WAIT, handle.wait()).await.unwrap();
@@ -330,14 +312,7 @@ async fn stopping_a_run_frees_it_on_both_sides() {
         .open()
         .await
         .unwrap();
-    let controller = ControllerService::start(session.clone(), keys.clone(), "c1".into(), None)
-        .await
-        .unwrap();
-    assert!(!timeout(WAIT, controller.wait_for_plant(WAIT))
-        .await
-        .unwrap()
-        .unwrap()
-        .is_empty());
+    let (controller, _) = controller_with_plant(session.clone(), &keys).await;
     let mut spec = RunSpec::new("mimo", 1.0, 1.0, 0);
     spec.duration = Some(600.0);
     let handle = timeout(WAIT, controller.start_run(spec.clone(), Some("s1".into())))

@@ -12,14 +12,13 @@ mod support;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use aic_cosim::bus::controller::RunProgress;
 use aic_cosim::bus::messages::RunState;
 use aic_cosim::bus::{start_embedded, BusConfig};
 use aic_cosim::record::dashboard::all_dashboards;
 use aic_cosim::record::{EntityNames, SimRecorder};
 use aic_cosim::scenario::RunSpec;
 use aic_cosim::sim::{simulate, simulate_observed, Trajectory};
-use support::{read_back, rrd_verify, unique_keys};
+use support::{read_back, rrd_verify, unique_keys, wait_for_steps};
 use tokio::time::timeout;
 
 const WAIT: Duration = Duration::from_secs(120);
@@ -149,13 +148,7 @@ async fn bus_runs_record_whether_finished_or_stopped_half_way() {
         .await
         .unwrap()
         .unwrap();
-    timeout(WAIT, async {
-        while !matches!(handle.progress(), RunProgress::Running { steps, .. } if steps >= 2000) {
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
-    })
-    .await
-    .expect("the long run makes progress");
+    wait_for_steps(&handle, 2000).await;
     timeout(WAIT, controller.stop_run(&handle.run))
         .await
         .unwrap()

@@ -216,12 +216,23 @@ pub enum RunProgress {
 pub struct RunHandle {
     pub run: String,
     pub plant: String,
+    /// Steps done, counted in the sensor callback: an atomic, because a
+    /// watch channel there would wake every waiter once a step.
+    steps: Arc<AtomicU64>,
+    total_steps: u64,
+    /// Changes once, when the run is over.
     progress: watch::Receiver<RunProgress>,
 }
 
 impl RunHandle {
     pub fn progress(&self) -> RunProgress {
-        self.progress.borrow().clone()
+        match &*self.progress.borrow() {
+            RunProgress::Running { .. } => RunProgress::Running {
+                steps: self.steps.load(Ordering::Relaxed),
+                total_steps: self.total_steps,
+            },
+            done => done.clone(),
+        }
     }
     /// Waits for the end of the run.
     pub async fn wait(mut self) -> RunReport {
@@ -475,6 +486,7 @@ impl ControllerService {
             total_steps: resolved.steps as u64,
         });
         let progress = Arc::new(tx);
+        let steps_done = Arc::new(AtomicU64::new(0));
         let (n_x, n_u) = (resolved.scenario.x0.len(), resolved.controller.n_u);
         let sensor_side = Arc::new(Mutex::new(SensorSide {
             controller,
@@ -488,11 +500,19 @@ impl ControllerService {
             closed: false,
             command: publisher(k.command(&run)).await?,
             telemetry: publisher(k.telemetry(&run)).await?,
-            progress: progress.clone(),
-            total_steps: resolved.steps as u64,
+            steps_done: steps_done.clone(),
             counters: self.counters.clone(),
         }));
         let side = sensor_side.clone();
+        let truth_side = Arc::new(TruthSide {
+            run: run.clone(),
+            n_x,
+            trajectory: Mutex::new(Trajectory::with_capacity(n_x, n_u, resolved.steps)),
+            bad: AtomicU64::new(0),
+            awaited_steps: AtomicU64::new(u64::MAX),
+            complete: tokio::sync::Notify::new(),
+            counters: self.counters.clone(),
+        });
         let channels = ControllerChannels {
             // Each step runs in zenoh's receive callback: no hop to another task
             // between a sensor frame and its command.
@@ -506,10 +526,14 @@ impl ControllerService {
                 .await
                 .map_err(BusError::zenoh)?,
             sensor_side,
-            truth: s
-                .declare_subscriber(k.truth(&run))
-                .await
-                .map_err(BusError::zenoh)?,
+            truth: {
+                let side = truth_side.clone();
+                s.declare_subscriber(k.truth(&run))
+                    .callback(move |sample| side.on_frame(&sample))
+                    .await
+                    .map_err(BusError::zenoh)?
+            },
+            truth_side,
             status_in: s
                 .declare_subscriber(k.status(&run))
                 .await
@@ -566,6 +590,8 @@ impl ControllerService {
         let handle = RunHandle {
             run: run.clone(),
             plant: plant.clone(),
+            steps: steps_done,
+            total_steps: resolved.steps as u64,
             progress: rx,
         };
         self.runs
@@ -634,8 +660,7 @@ struct SensorSide {
     closed: bool,
     command: zenoh::pubsub::Publisher<'static>,
     telemetry: zenoh::pubsub::Publisher<'static>,
-    progress: Arc<watch::Sender<RunProgress>>,
-    total_steps: u64,
+    steps_done: Arc<AtomicU64>,
     counters: Arc<ControllerCounters>,
 }
 
@@ -688,17 +713,64 @@ impl SensorSide {
             g_hat: tel.g_hat.to_vec(),
         };
         let _ = self.telemetry.put(encode(&telemetry)).wait();
-        self.progress.send_replace(RunProgress::Running {
-            steps: self.next_step,
-            total_steps: self.total_steps,
-        });
+        self.steps_done.store(self.next_step, Ordering::Relaxed);
+    }
+}
+
+/// The controller side's copy of the plant's truth, filled in the truth
+/// callback (a task woken once a step would cost a thread hop per step).
+struct TruthSide {
+    run: String,
+    n_x: usize,
+    trajectory: Mutex<Trajectory>,
+    bad: AtomicU64,
+    /// The step count the plant reported at its end (`u64::MAX` before that):
+    /// the frame that completes it wakes the run's task.
+    awaited_steps: AtomicU64,
+    complete: tokio::sync::Notify,
+    counters: Arc<ControllerCounters>,
+}
+
+impl TruthSide {
+    fn on_frame(&self, sample: &zenoh::sample::Sample) {
+        let mut trajectory = self.trajectory.lock().unwrap_or_else(|p| p.into_inner());
+        match decode::<TruthFrame>(&sample.payload().to_bytes()) {
+            Ok(f)
+                if f.run == self.run
+                    && f.step == trajectory.steps() as u64
+                    && f.x.len() == self.n_x =>
+            {
+                trajectory.t_s.push(f.t);
+                trajectory.x.extend_from_slice(&f.x);
+                trajectory.x_d.extend_from_slice(&f.x_d);
+                trajectory.u_applied.extend_from_slice(&f.u_applied);
+                trajectory.sensor_dropped.push(f.sensor_dropped);
+                trajectory.actuator_dropped.push(f.actuator_dropped);
+                trajectory.g.extend_from_slice(&f.g);
+                if trajectory.steps() as u64 >= self.awaited_steps.load(Ordering::Acquire) {
+                    self.complete.notify_one();
+                }
+            }
+            _ => {
+                self.bad.fetch_add(1, Ordering::Relaxed);
+                self.counters.bad_payloads.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+
+    fn steps(&self) -> usize {
+        self.trajectory
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .steps()
     }
 }
 
 struct ControllerChannels {
     sensor: zenoh::pubsub::Subscriber<()>,
     sensor_side: Arc<Mutex<SensorSide>>,
-    truth: FifoSub,
+    truth: zenoh::pubsub::Subscriber<()>,
+    truth_side: Arc<TruthSide>,
     status_in: FifoSub,
     plant_alive: FifoSub,
     status: zenoh::pubsub::Publisher<'static>,
@@ -719,39 +791,26 @@ async fn drive_run(
     counters: Arc<ControllerCounters>,
     mut files: Option<RunFiles>,
 ) {
-    let mut trajectory = Trajectory::with_capacity(n_x, n_u, total_steps);
-    let mut bad = 0u64;
+    let truth = ch.truth_side.clone();
     let mut watchdog = tokio::time::interval(Duration::from_millis(250));
     let mut plant_final: Option<StatusEvent> = None;
     let mut failure: Option<String> = None;
     let mut grace_until: Option<tokio::time::Instant> = None;
+    let mut bad = 0u64;
     loop {
         if let Some(end) = &plant_final {
-            if trajectory.steps() as u64 >= end.steps {
+            if truth.steps() as u64 >= end.steps {
                 break;
             }
         }
         tokio::select! {
-            sample = ch.truth.recv_async() => {
-                let Ok(sample) = sample else { break };
-                match decode::<TruthFrame>(&sample.payload().to_bytes()) {
-                    Ok(f) if f.run == run && f.step == trajectory.steps() as u64 && f.x.len() == n_x => {
-                        trajectory.t_s.push(f.t);
-                        trajectory.x.extend_from_slice(&f.x);
-                        trajectory.x_d.extend_from_slice(&f.x_d);
-                        trajectory.u_applied.extend_from_slice(&f.u_applied);
-                        trajectory.sensor_dropped.push(f.sensor_dropped);
-                        trajectory.actuator_dropped.push(f.actuator_dropped);
-                        trajectory.g.extend_from_slice(&f.g);
-                    }
-                    _ => { bad += 1; counters.bad_payloads.fetch_add(1, Ordering::Relaxed); }
-                }
-            }
+            _ = truth.complete.notified() => {}
             sample = ch.status_in.recv_async() => {
                 let Ok(sample) = sample else { break };
                 match decode::<StatusEvent>(&sample.payload().to_bytes()) {
                     Ok(s) if s.from == Side::Plant && s.state != RunState::Started => {
                         grace_until = Some(tokio::time::Instant::now() + TRUTH_GRACE);
+                        truth.awaited_steps.store(s.steps, Ordering::Release);
                         plant_final = Some(s);
                     }
                     Ok(_) => {}
@@ -768,7 +827,7 @@ async fn drive_run(
             }
             _ = watchdog.tick() => {
                 if let Some(f) = &mut files {
-                    f.progress(trajectory.steps() as u64);
+                    f.progress(truth.steps() as u64);
                 }
                 let side = ch.sensor_side.lock().unwrap_or_else(|p| p.into_inner());
                 if let Some(f) = &side.failure {
@@ -787,6 +846,10 @@ async fn drive_run(
         }
     }
     drop(ch.sensor);
+    drop(ch.truth);
+    let mut trajectory =
+        std::mem::take(&mut *truth.trajectory.lock().unwrap_or_else(|p| p.into_inner()));
+    bad += truth.bad.load(Ordering::Relaxed);
     let (commands, g_hats) = {
         let mut side = ch.sensor_side.lock().unwrap_or_else(|p| p.into_inner());
         side.closed = true;

@@ -5,13 +5,12 @@
 
 use std::collections::HashMap;
 use std::future::Future;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use tokio::time::sleep_until;
 use zenoh::qos::CongestionControl;
-use zenoh::Session;
+use zenoh::{Session, Wait as _};
 
 use super::keys::{check_chunk, KeySpace};
 use super::messages::{
@@ -20,7 +19,7 @@ use super::messages::{
 };
 use super::session::BusError;
 use crate::link::LinkModel;
-use crate::scenario::{all_scenarios, Mode, ResolvedRun};
+use crate::scenario::{all_scenarios, Mode, ResolvedRun, Scenario};
 use crate::sim::{divergence, PlantRunner};
 
 /// How patient the plant is with its controller.
@@ -241,216 +240,401 @@ fn percentile(sorted: &[f64], p: f64) -> Option<f64> {
     Some(sorted[rank])
 }
 
+/// How one step's wait for its command ended.
 enum Wait {
     Command(Vec<f64>),
     Missing,
     Stop,
 }
 
-/// One run on the plant side.
-async fn run_plant(ch: RunChannels, run: ResolvedRun, options: PlantOptions, run_id: String) {
-    let sc = &run.scenario;
-    let plant = sc.plant.clone();
-    let n_u = sc.controller.n_u;
-    let mut runner = PlantRunner::new(
-        &plant,
-        &sc.x0,
-        sc.dt_s,
-        LinkModel::bernoulli(run.spec.gamma_s),
-        LinkModel::bernoulli(run.spec.gamma_c),
-        run.spec.seed,
-    );
-    let realtime = run.spec.mode == Mode::Realtime;
-    let mut stats = LoopStats::default();
-    let mut consecutive_missing = 0u64;
-    let mut latencies_us = Vec::with_capacity(run.steps);
-    let mut x_d = vec![0.0; sc.x0.len()];
-    let status = |state: RunState,
-                  reason: Option<String>,
-                  steps: usize,
-                  stats: Option<LoopStats>| StatusEvent {
-        v: VERSION,
-        run: run_id.clone(),
-        from: Side::Plant,
-        state,
-        reason,
-        steps: steps as u64,
-        total_steps: run.steps as u64,
-        metrics: None,
-        stats,
-    };
-    let _ = ch
-        .status
-        .put(encode(&status(RunState::Started, None, 0, None)))
-        .await;
-    let started = Instant::now();
-    let step_period = Duration::from_secs_f64(sc.dt_s);
-    let mut end = (RunState::Finished, None);
-    for k in 0..run.steps {
-        let t_s = runner.t_s();
+/// How a run ended on the plant side.
+type End = (RunState, Option<String>);
+
+/// The plant side of one run between the bus waits: it makes the frames,
+/// judges the commands and keeps the loop statistics. The lockstep loop
+/// (async, many runs share the runtime) and the real-time loop (a thread of
+/// its own, on the wall clock) both drive it, so they cannot differ in what a
+/// step does.
+struct PlantLoop<'a> {
+    run_id: String,
+    runner: PlantRunner<'a>,
+    scenario: &'a Scenario,
+    total_steps: usize,
+    options: PlantOptions,
+    realtime: bool,
+    stats: LoopStats,
+    consecutive_missing: u64,
+    latencies_us: Vec<f64>,
+    /// The truth frame of the last step, published just before the next
+    /// sensor frame so that zenoh sends both in one batch.
+    pending_truth: Option<Vec<u8>>,
+}
+
+impl<'a> PlantLoop<'a> {
+    fn new(
+        run: &'a ResolvedRun,
+        plant: &'a dyn crate::plants::Plant,
+        options: PlantOptions,
+        run_id: String,
+    ) -> Self {
+        let sc = &run.scenario;
+        Self {
+            run_id,
+            runner: PlantRunner::new(
+                plant,
+                &sc.x0,
+                sc.dt_s,
+                LinkModel::bernoulli(run.spec.gamma_s),
+                LinkModel::bernoulli(run.spec.gamma_c),
+                run.spec.seed,
+            ),
+            scenario: sc,
+            total_steps: run.steps,
+            options,
+            realtime: run.spec.mode == Mode::Realtime,
+            stats: LoopStats::default(),
+            consecutive_missing: 0,
+            latencies_us: Vec::with_capacity(run.steps),
+            pending_truth: None,
+        }
+    }
+
+    fn status(&self, state: RunState, reason: Option<String>, stats: Option<LoopStats>) -> Vec<u8> {
+        encode(&StatusEvent {
+            v: VERSION,
+            run: self.run_id.clone(),
+            from: Side::Plant,
+            state,
+            reason,
+            steps: self.runner.step() as u64,
+            total_steps: self.total_steps as u64,
+            metrics: None,
+            stats,
+        })
+    }
+
+    /// The sensor frame of the current step (draws the sensor link).
+    fn sensor_frame(&mut self) -> Vec<u8> {
         let frame = SensorFrame {
             v: VERSION,
-            run: run_id.clone(),
-            step: k as u64,
-            t: t_s,
-            x: runner.sense().map(<[f64]>::to_vec),
+            run: self.run_id.clone(),
+            step: self.runner.step() as u64,
+            t: self.runner.t_s(),
+            x: self.runner.sense().map(<[f64]>::to_vec),
         };
-        if let Err(e) = ch.sensor.put(encode(&frame)).await {
-            end = (
-                RunState::Failed,
-                Some(format!("publishing the sensor frame failed: {e}")),
-            );
-            break;
-        }
-        let sent = Instant::now();
-        if realtime {
-            let late = sent.saturating_duration_since(started + step_period * k as u32);
-            if late > step_period / 4 {
-                tracing::debug!(run = %run_id, step = k, late_us = late.as_micros() as u64, "real-time step starts late");
+        encode(&frame)
+    }
+
+    /// A payload on the command key: this step's command, or `None` (a late
+    /// answer to an earlier step is ignored, anything else is counted bad).
+    fn command_of(&mut self, payload: &[u8]) -> Option<Vec<f64>> {
+        let k = self.runner.step() as u64;
+        let n_u = self.scenario.controller.n_u;
+        match decode::<CommandFrame>(payload) {
+            Ok(c)
+                if c.run == self.run_id
+                    && c.step == k
+                    && c.u.len() == n_u
+                    && c.u.iter().all(|u| u.is_finite()) =>
+            {
+                Some(c.u)
+            }
+            // A late answer to an earlier step: already counted as missing.
+            Ok(c) if c.run == self.run_id && c.step < k => None,
+            Ok(_) | Err(_) => {
+                self.stats.bad_payloads += 1;
+                None
             }
         }
-        let deadline = if realtime {
-            started + step_period * (k as u32 + 1)
-        } else {
-            sent + options.command_timeout
-        };
-        let wait = loop {
-            tokio::select! {
-                sample = ch.commands.recv_async() => {
-                    let Ok(sample) = sample else { break Wait::Missing };
-                    match decode::<CommandFrame>(&sample.payload().to_bytes()) {
-                        Ok(c) if c.run == run_id && c.step == k as u64 && c.u.len() == n_u && c.u.iter().all(|u| u.is_finite()) => {
-                            break Wait::Command(c.u);
-                        }
-                        // A late answer to an earlier step: already counted as missing.
-                        Ok(c) if c.run == run_id && c.step < k as u64 => continue,
-                        Ok(_) | Err(_) => {
-                            stats.bad_payloads += 1;
-                            continue;
-                        }
-                    }
-                }
-                sample = ch.control.recv_async() => {
-                    match sample.ok().map(|s| decode::<ControlEvent>(&s.payload().to_bytes())) {
-                        Some(Ok(ControlEvent { command: ControlCommand::Stop, .. })) => break Wait::Stop,
-                        Some(Err(_)) => { stats.bad_payloads += 1; continue; }
-                        None => break Wait::Missing,
-                    }
-                }
-                _ = sleep_until(deadline.into()) => break Wait::Missing,
+    }
+
+    /// A payload on the control key: whether it stops the run.
+    fn is_stop(&mut self, payload: &[u8]) -> bool {
+        match decode::<ControlEvent>(payload) {
+            Ok(ControlEvent {
+                command: ControlCommand::Stop,
+                ..
+            }) => true,
+            Err(_) => {
+                self.stats.bad_payloads += 1;
+                false
             }
-        };
+        }
+    }
+
+    /// Books how the wait ended; the command to apply, or how the run ends.
+    fn judge(
+        &mut self,
+        wait: Wait,
+        sent: Instant,
+        deadline: Instant,
+    ) -> Result<Option<Vec<f64>>, End> {
+        let (run_id, k) = (&self.run_id, self.runner.step());
         let command = match wait {
             Wait::Stop => {
-                end = (RunState::Stopped, Some("stopped by the controller".into()));
-                break;
+                return Err((RunState::Stopped, Some("stopped by the controller".into())))
             }
-            // tokio's timer may fire late: a command after the deadline is a miss all the same.
-            Wait::Command(_) if realtime && Instant::now() > deadline => {
+            // A timer may fire late: a command after the deadline is a miss all the same.
+            Wait::Command(_) if self.realtime && Instant::now() > deadline => {
                 tracing::debug!(run = %run_id, step = k, after_us = sent.elapsed().as_micros() as u64, "command after the deadline");
-                latencies_us.push(sent.elapsed().as_secs_f64() * 1e6);
-                stats.commands_missing += 1;
-                stats.deadline_misses += 1;
+                self.latencies_us.push(sent.elapsed().as_secs_f64() * 1e6);
+                self.stats.commands_missing += 1;
+                self.stats.deadline_misses += 1;
                 None
             }
             Wait::Command(u) => {
-                latencies_us.push(sent.elapsed().as_secs_f64() * 1e6);
-                consecutive_missing = 0;
+                self.latencies_us.push(sent.elapsed().as_secs_f64() * 1e6);
+                self.consecutive_missing = 0;
                 Some(u)
             }
             Wait::Missing => {
                 tracing::debug!(run = %run_id, step = k, after_us = sent.elapsed().as_micros() as u64, "no command by the deadline");
-                stats.commands_missing += 1;
-                if realtime {
-                    stats.deadline_misses += 1;
+                self.stats.commands_missing += 1;
+                if self.realtime {
+                    self.stats.deadline_misses += 1;
                 }
-                consecutive_missing += 1;
-                stats.max_consecutive_missing =
-                    stats.max_consecutive_missing.max(consecutive_missing);
+                self.consecutive_missing += 1;
+                self.stats.max_consecutive_missing = self
+                    .stats
+                    .max_consecutive_missing
+                    .max(self.consecutive_missing);
                 None
             }
         };
-        if !realtime && consecutive_missing >= options.max_consecutive_missing {
-            end = (
+        if !self.realtime && self.consecutive_missing >= self.options.max_consecutive_missing {
+            return Err((
                 RunState::Failed,
                 Some(format!(
-                    "no command for {consecutive_missing} consecutive steps ({} ms each): the controller is gone",
-                    options.command_timeout.as_millis()
+                    "no command for {} consecutive steps ({} ms each): the controller is gone",
+                    self.consecutive_missing,
+                    self.options.command_timeout.as_millis()
                 )),
-            );
-            break;
+            ));
         }
-        sc.reference.value_into(t_s, &mut x_d);
-        let truth = runner.actuate(command.as_deref());
+        Ok(command)
+    }
+
+    /// Applies the command, integrates and keeps the step's truth frame for
+    /// publishing; `Err` when the run diverged.
+    fn actuate(&mut self, command: Option<Vec<f64>>) -> Result<(), End> {
+        let sc = self.scenario;
+        let n_u = sc.controller.n_u;
+        let mut x_d = vec![0.0; sc.x0.len()];
+        sc.reference.value_into(self.runner.t_s(), &mut x_d);
+        let truth = self.runner.actuate(command.as_deref());
         let frame = TruthFrame {
             v: VERSION,
-            run: run_id.clone(),
+            run: self.run_id.clone(),
             step: truth.step as u64,
             t: truth.t_s,
             x: truth.x.to_vec(),
-            x_d: x_d.clone(),
+            x_d,
             u_applied: truth.u_applied.to_vec(),
             sensor_dropped: truth.sensor_dropped,
             actuator_dropped: truth.actuator_dropped,
             command_missing: command.is_none(),
             g: truth.g.to_vec(),
         };
-        if let Err(e) = ch.truth.put(encode(&frame)).await {
-            end = (
-                RunState::Failed,
-                Some(format!("publishing the truth frame failed: {e}")),
-            );
-            break;
-        }
-        if let Some(reason) = divergence(
-            runner.x(),
-            truth_u(&command, n_u).as_slice(),
-            sc.state_bound,
-        ) {
-            end = (RunState::Diverged, Some(reason));
-            break;
-        }
-        if realtime {
-            // A command that came before the deadline still waits for it: the plant steps on the clock.
-            precise_sleep_until(deadline).await;
-        } else {
-            // A controller in this same session answers inside our own `put`, so
-            // this loop may never wait: yield once a step, or the tasks that
-            // drain the local subscribers (woken onto this worker) never run
-            // and a full subscriber queue blocks this thread for good.
-            tokio::task::yield_now().await;
+        self.pending_truth = Some(encode(&frame));
+        let u = command.unwrap_or_else(|| vec![0.0; n_u]);
+        match divergence(self.runner.x(), &u, sc.state_bound) {
+            Some(reason) => Err((RunState::Diverged, Some(reason))),
+            None => Ok(()),
         }
     }
-    latencies_us.sort_by(f64::total_cmp);
-    stats.latency_p50_us = percentile(&latencies_us, 0.5);
-    stats.latency_p99_us = percentile(&latencies_us, 0.99);
-    let steps = runner.step();
-    tracing::info!(run = %run_id, steps, state = ?end.0, "plant run ended");
-    let _ = ch
-        .status
-        .put(encode(&status(end.0, end.1, steps, Some(stats))))
-        .await;
+
+    /// The final statistics, with the latency percentiles.
+    fn final_stats(&mut self) -> LoopStats {
+        self.latencies_us.sort_by(f64::total_cmp);
+        let mut stats = self.stats;
+        stats.latency_p50_us = percentile(&self.latencies_us, 0.5);
+        stats.latency_p99_us = percentile(&self.latencies_us, 0.99);
+        stats
+    }
 }
 
-/// Sleeps until `deadline` to within a few microseconds. tokio's timer has a
-/// 1 ms grain, too coarse for a 1 ms step, so the bulk of the wait is a
-/// thread sleep (tens of µs of slack) on the blocking pool and only the last
-/// stretch is spent yielding.
-async fn precise_sleep_until(deadline: Instant) {
+fn publish_failed(what: &str, e: impl std::fmt::Display) -> End {
+    (
+        RunState::Failed,
+        Some(format!("publishing the {what} frame failed: {e}")),
+    )
+}
+
+/// How often a lockstep loop yields to the runtime; well below the capacity
+/// of a subscriber queue (zenoh's default FIFO holds 256 samples).
+const YIELD_EVERY_STEPS: usize = 16;
+
+/// One run on the plant side.
+async fn run_plant(ch: RunChannels, run: ResolvedRun, options: PlantOptions, run_id: String) {
+    if run.spec.mode == Mode::Realtime {
+        // The wall clock wants a thread of its own: tokio's timer has a 1 ms
+        // grain and its workers are shared with every other run.
+        let cancel = Arc::new(AtomicBool::new(false));
+        let _cancel_on_drop = CancelOnDrop(cancel.clone());
+        let thread =
+            tokio::task::spawn_blocking(move || realtime_run(ch, run, options, run_id, &cancel));
+        let _ = thread.await;
+        return;
+    }
+    let plant = run.scenario.plant.clone();
+    let mut lp = PlantLoop::new(&run, &plant, options, run_id);
+    let _ = ch
+        .status
+        .put(lp.status(RunState::Started, None, None))
+        .await;
+    let timeout = tokio::time::sleep(options.command_timeout);
+    tokio::pin!(timeout);
+    let end = loop {
+        if lp.runner.step() == lp.total_steps {
+            break (RunState::Finished, None);
+        }
+        // The last step's truth goes first: it waits in zenoh's batch and
+        // leaves with the (express) sensor frame in one write.
+        if let Some(truth) = lp.pending_truth.take() {
+            if let Err(e) = ch.truth.put(truth).await {
+                break publish_failed("truth", e);
+            }
+        }
+        if let Err(e) = ch.sensor.put(lp.sensor_frame()).await {
+            break publish_failed("sensor", e);
+        }
+        let sent = Instant::now();
+        let deadline = sent + options.command_timeout;
+        timeout.as_mut().reset(deadline.into());
+        let wait = loop {
+            tokio::select! {
+                sample = ch.commands.recv_async() => {
+                    let Ok(sample) = sample else { break Wait::Missing };
+                    if let Some(u) = lp.command_of(&sample.payload().to_bytes()) {
+                        break Wait::Command(u);
+                    }
+                }
+                sample = ch.control.recv_async() => {
+                    let Ok(sample) = sample else { break Wait::Missing };
+                    if lp.is_stop(&sample.payload().to_bytes()) {
+                        break Wait::Stop;
+                    }
+                }
+                _ = &mut timeout => break Wait::Missing,
+            }
+        };
+        let step = lp.judge(wait, sent, deadline).and_then(|u| lp.actuate(u));
+        if let Err(end) = step {
+            break end;
+        }
+        // A controller in this same session answers inside our own `put`, so
+        // this loop may never wait: yield now and then, or the tasks that
+        // drain the local subscribers (woken onto this worker) never run and
+        // a full subscriber queue blocks this thread for good. Not every
+        // step: a yield costs a pass of the I/O driver, a syscall.
+        if lp.runner.step().is_multiple_of(YIELD_EVERY_STEPS) {
+            tokio::task::yield_now().await;
+        }
+    };
+    let end = match lp.pending_truth.take() {
+        Some(truth) => match ch.truth.put(truth).await {
+            Err(e) if end.0 == RunState::Finished => publish_failed("truth", e),
+            _ => end,
+        },
+        None => end,
+    };
+    tracing::info!(run = %lp.run_id, steps = lp.runner.step(), state = ?end.0, "plant run ended");
+    let stats = lp.final_stats();
+    let _ = ch.status.put(lp.status(end.0, end.1, Some(stats))).await;
+}
+
+/// Sets its flag when dropped: the async side of a real-time run was aborted.
+struct CancelOnDrop(Arc<AtomicBool>);
+
+impl Drop for CancelOnDrop {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
+    }
+}
+
+/// A real-time run on its own thread: step k's sensor frame goes out at
+/// `k Δt` after the start, its command must be back by `(k+1) Δt`.
+fn realtime_run(
+    ch: RunChannels,
+    run: ResolvedRun,
+    options: PlantOptions,
+    run_id: String,
+    cancel: &AtomicBool,
+) {
+    let plant = run.scenario.plant.clone();
+    let mut lp = PlantLoop::new(&run, &plant, options, run_id);
+    let _ = ch
+        .status
+        .put(lp.status(RunState::Started, None, None))
+        .wait();
+    let step_period = Duration::from_secs_f64(run.scenario.dt_s);
+    let started = Instant::now();
+    let end = loop {
+        let k = lp.runner.step();
+        if k == lp.total_steps {
+            break (RunState::Finished, None);
+        }
+        if cancel.load(Ordering::Relaxed) {
+            break (
+                RunState::Stopped,
+                Some("the plant service is shutting down".into()),
+            );
+        }
+        if let Some(truth) = lp.pending_truth.take() {
+            if let Err(e) = ch.truth.put(truth).wait() {
+                break publish_failed("truth", e);
+            }
+        }
+        if let Err(e) = ch.sensor.put(lp.sensor_frame()).wait() {
+            break publish_failed("sensor", e);
+        }
+        let sent = Instant::now();
+        let late = sent.saturating_duration_since(started + step_period * k as u32);
+        if late > step_period / 4 {
+            tracing::debug!(run = %lp.run_id, step = k, late_us = late.as_micros() as u64, "real-time step starts late");
+        }
+        let deadline = started + step_period * (k as u32 + 1);
+        let mut wait = Wait::Missing;
+        while let Ok(Some(sample)) = ch.control.try_recv() {
+            if lp.is_stop(&sample.payload().to_bytes()) {
+                wait = Wait::Stop;
+            }
+        }
+        if !matches!(wait, Wait::Stop) {
+            // Ok(None): the deadline passed; Err: the subscriber is gone.
+            while let Ok(Some(sample)) = ch.commands.recv_deadline(deadline) {
+                if let Some(u) = lp.command_of(&sample.payload().to_bytes()) {
+                    wait = Wait::Command(u);
+                    break;
+                }
+            }
+        }
+        let step = lp.judge(wait, sent, deadline).and_then(|u| lp.actuate(u));
+        if let Err(end) = step {
+            break end;
+        }
+        // A command that came before the deadline still waits for it: the plant steps on the clock.
+        precise_sleep_until(deadline);
+    };
+    if let Some(truth) = lp.pending_truth.take() {
+        let _ = ch.truth.put(truth).wait();
+    }
+    tracing::info!(run = %lp.run_id, steps = lp.runner.step(), state = ?end.0, "plant run ended");
+    let stats = lp.final_stats();
+    let _ = ch.status.put(lp.status(end.0, end.1, Some(stats))).wait();
+}
+
+/// Sleeps until `deadline` to within a few microseconds: a thread sleep for
+/// the bulk (its wake-up is tens of µs late) and a spin for the last stretch.
+fn precise_sleep_until(deadline: Instant) {
     const SPIN: Duration = Duration::from_micros(80);
     if let Some(bulk) = deadline
         .checked_duration_since(Instant::now())
         .and_then(|d| d.checked_sub(SPIN))
     {
-        if bulk > Duration::from_micros(50) {
-            let _ = tokio::task::spawn_blocking(move || std::thread::sleep(bulk)).await;
-        }
+        std::thread::sleep(bulk);
     }
     while Instant::now() < deadline {
-        tokio::task::yield_now().await;
+        std::hint::spin_loop();
     }
-}
-
-fn truth_u(command: &Option<Vec<f64>>, n_u: usize) -> Vec<f64> {
-    command.clone().unwrap_or_else(|| vec![0.0; n_u])
 }

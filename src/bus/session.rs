@@ -35,6 +35,13 @@ pub struct BusConfig {
     pub config_file: Option<PathBuf>,
 }
 
+/// zenoh's thread pools for the `aic` services (the `ZENOH_RUNTIME`
+/// variable): one receive thread instead of two. A service talks to its peers
+/// over one link each, so a second receive thread only adds hand-offs; on 2
+/// cores it made lockstep ~15 % faster and 16 concurrent runs ~30 % faster
+/// (`aic bench --bus`).
+pub const ZENOH_RUNTIME: &str = "(rx: (worker_threads: 1))";
+
 const EXPRESS_KEYS: &str = r#"[{key_exprs: ["**/runs/*/sensor", "**/runs/*/command", "**/bench/*"], config: {express: true}}]"#;
 
 fn json_list(items: &[String]) -> String {

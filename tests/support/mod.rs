@@ -10,7 +10,8 @@ use std::process::Command;
 use std::sync::OnceLock;
 use std::time::Duration;
 
-pub const RERUN_SDK: &str = "rerun-sdk==0.36.3";
+/// The real Python clients the tests check against, pinned to the Rust crates' versions.
+pub const PY_CLIENTS: [&str; 2] = ["rerun-sdk==0.36.3", "eclipse-zenoh==1.10.0"];
 
 /// Kills the process when the test ends, however it ends.
 pub struct Service(pub std::process::Child);
@@ -43,19 +44,24 @@ pub fn unique_keys(test: &str) -> aic_cosim::bus::KeySpace {
     aic_cosim::bus::KeySpace::new(&unique_prefix(test)).unwrap()
 }
 
-/// The virtualenv with `rerun-sdk`: `$AIC_RERUN_VENV`, else `target/rerun-venv`,
-/// created with pip when missing (`.ci/run` creates it up front).
+/// The virtualenv with the [`PY_CLIENTS`]: `$AIC_PY_VENV`, else
+/// `target/py-venv`, created with pip when missing or broken (`.ci/run`
+/// creates it up front).
 pub fn venv() -> &'static Path {
     static VENV: OnceLock<PathBuf> = OnceLock::new();
     VENV.get_or_init(|| {
-        let dir = std::env::var_os("AIC_RERUN_VENV")
+        let dir = std::env::var_os("AIC_PY_VENV")
             .map(PathBuf::from)
-            .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("target/rerun-venv"));
+            .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("target/py-venv"));
         let runs = Command::new(dir.join("bin/rerun"))
             .arg("--version")
             .env("RERUN_ANALYTICS", "0")
             .output()
-            .is_ok_and(|o| o.status.success());
+            .is_ok_and(|o| o.status.success())
+            && Command::new(dir.join("bin/python"))
+                .args(["-c", "import zenoh"])
+                .output()
+                .is_ok_and(|o| o.status.success());
         if !runs {
             // Moved or half installed: make it anew.
             let _ = std::fs::remove_dir_all(&dir);
@@ -65,13 +71,15 @@ pub fn venv() -> &'static Path {
                 .status()
                 .is_ok_and(|s| s.success())
                 && Command::new(dir.join("bin/pip"))
-                    .args(["install", "-q", RERUN_SDK])
+                    .args(["install", "-q"])
+                    .args(PY_CLIENTS)
                     .status()
                     .is_ok_and(|s| s.success());
             assert!(
                 ok,
-                "could not install {RERUN_SDK} into {0}: these tests need it (python3 -m venv {0} && {0}/bin/pip install {RERUN_SDK})",
-                dir.display()
+                "could not install {1} into {0}: these tests need them (python3 -m venv {0} && {0}/bin/pip install {1})",
+                dir.display(),
+                PY_CLIENTS.join(" ")
             );
         }
         dir
@@ -179,4 +187,51 @@ pub fn http_json(
         )
     });
     (status, value)
+}
+
+/// A controller service on `session` (no run files), once a plant is alive
+/// on its prefix; also the plants it found.
+pub async fn controller_with_plant(
+    session: zenoh::Session,
+    keys: &aic_cosim::bus::KeySpace,
+) -> (
+    std::sync::Arc<aic_cosim::bus::controller::ControllerService>,
+    Vec<String>,
+) {
+    let wait = Duration::from_secs(60);
+    let controller = tokio::time::timeout(
+        wait,
+        aic_cosim::bus::controller::ControllerService::start(
+            session,
+            keys.clone(),
+            "c1".into(),
+            None,
+        ),
+    )
+    .await
+    .expect("the controller started within a minute")
+    .unwrap();
+    let alive = tokio::time::timeout(wait, controller.wait_for_plant(wait))
+        .await
+        .expect("the plant query answered within a minute")
+        .unwrap();
+    assert!(!alive.is_empty(), "no plant came up on {}", keys.prefix());
+    (controller, alive)
+}
+
+/// Waits (at most a minute) until a run has made `steps` steps.
+pub async fn wait_for_steps(handle: &aic_cosim::bus::controller::RunHandle, steps: u64) {
+    use aic_cosim::bus::controller::RunProgress;
+    tokio::time::timeout(Duration::from_secs(60), async {
+        while !matches!(handle.progress(), RunProgress::Running { steps: s, .. } if s >= steps) {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    })
+    .await
+    .unwrap_or_else(|_| {
+        panic!(
+            "run `{}` did not reach {steps} steps within a minute",
+            handle.run
+        )
+    });
 }
