@@ -11,7 +11,7 @@ use serde_json::{json, Value};
 
 use std::time::Duration;
 
-use aic_cosim::bench::{bench_recording, bench_scenario};
+use aic_cosim::bench::{bench_recording, bench_scenario, median};
 use aic_cosim::bus::controller::{ControllerService, RunReport};
 use aic_cosim::bus::messages::RunState;
 use aic_cosim::bus::plant::{serve_plant, PlantOptions};
@@ -528,11 +528,6 @@ impl Drop for ChildGuard {
         let _ = self.0.kill();
         let _ = self.0.wait();
     }
-}
-
-fn median(values: &mut [f64]) -> f64 {
-    values.sort_by(f64::total_cmp);
-    values[values.len() / 2]
 }
 
 /// One lockstep run over the bus, not recorded: its steps per second.

@@ -88,6 +88,14 @@ async fn call_json(
     (status, value)
 }
 
+/// `POST /runs` with `spec`, which must be accepted: the new run's id and the reply.
+async fn create_run(router: &Router, spec: &str) -> (String, Value) {
+    let (status, created) = call_json(router, Method::POST, "/runs", Some(spec)).await;
+    assert_eq!(status, StatusCode::CREATED, "{created}");
+    let id = created["id"].as_str().unwrap().to_string();
+    (id, created)
+}
+
 async fn wait_ended(router: &Router, id: &str) -> Value {
     tokio::time::timeout(Duration::from_secs(120), async {
         loop {
@@ -192,9 +200,7 @@ async fn a_run_goes_from_post_to_recording() {
     assert_eq!(health["alive_plants"], json!(["p1"]));
     let spec =
         r#"{"scenario": "simo", "gamma_s": 0.8, "gamma_c": 0.7, "seed": 4, "duration": 2.0}"#;
-    let (status, created) = call_json(&h.router, Method::POST, "/runs", Some(spec)).await;
-    assert_eq!(status, StatusCode::CREATED, "{created}");
-    let id = created["id"].as_str().unwrap().to_string();
+    let (id, created) = create_run(&h.router, spec).await;
     assert_eq!(
         created["links"]["recording"],
         format!("/runs/{id}/recording")
@@ -234,15 +240,7 @@ async fn a_run_goes_from_post_to_recording() {
     assert_eq!(status, StatusCode::CONFLICT, "{body}");
     assert_eq!(body["error"], "conflict");
     // Listing and paging, newest first.
-    let (status, created2) = call_json(
-        &h.router,
-        Method::POST,
-        "/runs",
-        Some(r#"{"scenario": "vsm", "duration": 0.5}"#),
-    )
-    .await;
-    assert_eq!(status, StatusCode::CREATED);
-    let id2 = created2["id"].as_str().unwrap().to_string();
+    let (id2, _) = create_run(&h.router, r#"{"scenario": "vsm", "duration": 0.5}"#).await;
     wait_ended(&h.router, &id2).await;
     let (_, page) = call_json(&h.router, Method::GET, "/runs?limit=1", None).await;
     assert_eq!(page["total"], 2);
@@ -259,15 +257,7 @@ async fn a_run_goes_from_post_to_recording() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_long_run_stops_and_keeps_a_recording() {
     let h = harness("stop", true).await;
-    let (status, created) = call_json(
-        &h.router,
-        Method::POST,
-        "/runs",
-        Some(r#"{"scenario": "mimo", "duration": 600}"#),
-    )
-    .await;
-    assert_eq!(status, StatusCode::CREATED);
-    let id = created["id"].as_str().unwrap().to_string();
+    let (id, _) = create_run(&h.router, r#"{"scenario": "mimo", "duration": 600}"#).await;
     tokio::time::timeout(Duration::from_secs(60), async {
         loop {
             let (_, run) = call_json(&h.router, Method::GET, &format!("/runs/{id}"), None).await;

@@ -220,27 +220,27 @@ pub struct RunHandle {
     /// watch channel there would wake every waiter once a step.
     steps: Arc<AtomicU64>,
     total_steps: u64,
-    /// Changes once, when the run is over.
-    progress: watch::Receiver<RunProgress>,
+    /// The run's report, sent once, when the run is over.
+    report: watch::Receiver<Option<Box<RunReport>>>,
 }
 
 impl RunHandle {
     pub fn progress(&self) -> RunProgress {
-        match &*self.progress.borrow() {
-            RunProgress::Running { .. } => RunProgress::Running {
+        match &*self.report.borrow() {
+            Some(report) => RunProgress::Done(report.clone()),
+            None => RunProgress::Running {
                 steps: self.steps.load(Ordering::Relaxed),
                 total_steps: self.total_steps,
             },
-            done => done.clone(),
         }
     }
     /// Waits for the end of the run.
     pub async fn wait(mut self) -> RunReport {
         loop {
-            if let RunProgress::Done(report) = &*self.progress.borrow() {
+            if let Some(report) = &*self.report.borrow() {
                 return (**report).clone();
             }
-            if self.progress.changed().await.is_err() {
+            if self.report.changed().await.is_err() {
                 // The task is gone without a report: only a panic gets here.
                 return RunReport {
                     run: self.run.clone(),
@@ -481,11 +481,7 @@ impl ControllerService {
                 .await
                 .map_err(BusError::zenoh)
         };
-        let (tx, rx) = watch::channel(RunProgress::Running {
-            steps: 0,
-            total_steps: resolved.steps as u64,
-        });
-        let progress = Arc::new(tx);
+        let (report_tx, report_rx) = watch::channel(None);
         let steps_done = Arc::new(AtomicU64::new(0));
         let (n_x, n_u) = (resolved.scenario.x0.len(), resolved.controller.n_u);
         let sensor_side = Arc::new(Mutex::new(SensorSide {
@@ -592,7 +588,7 @@ impl ControllerService {
             plant: plant.clone(),
             steps: steps_done,
             total_steps: resolved.steps as u64,
-            progress: rx,
+            report: report_rx,
         };
         self.runs
             .lock()
@@ -602,7 +598,7 @@ impl ControllerService {
         let counters = self.counters.clone();
         let n = (n_x, n_u, resolved.steps);
         tokio::spawn(drive_run(
-            channels, run, plant, n, progress, counters, files,
+            channels, run, plant, n, report_tx, counters, files,
         ));
         Ok(handle)
     }
@@ -787,7 +783,7 @@ async fn drive_run(
     run: String,
     plant: String,
     (n_x, n_u, total_steps): (usize, usize, usize),
-    progress: Arc<watch::Sender<RunProgress>>,
+    report_tx: watch::Sender<Option<Box<RunReport>>>,
     counters: Arc<ControllerCounters>,
     mut files: Option<RunFiles>,
 ) {
@@ -901,5 +897,5 @@ async fn drive_run(
     if let Some(files) = files {
         files.finish(&mut report).await;
     }
-    progress.send_replace(RunProgress::Done(Box::new(report)));
+    report_tx.send_replace(Some(Box::new(report)));
 }

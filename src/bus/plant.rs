@@ -443,13 +443,15 @@ impl<'a> PlantLoop<'a> {
         }
     }
 
-    /// The final statistics, with the latency percentiles.
-    fn final_stats(&mut self) -> LoopStats {
+    /// The run's last status event, with the loop statistics and the
+    /// latency percentiles.
+    fn final_status(&mut self, (state, reason): End) -> Vec<u8> {
+        tracing::info!(run = %self.run_id, steps = self.runner.step(), ?state, "plant run ended");
         self.latencies_us.sort_by(f64::total_cmp);
         let mut stats = self.stats;
         stats.latency_p50_us = percentile(&self.latencies_us, 0.5);
         stats.latency_p99_us = percentile(&self.latencies_us, 0.99);
-        stats
+        self.status(state, reason, Some(stats))
     }
 }
 
@@ -538,9 +540,7 @@ async fn run_plant(ch: RunChannels, run: ResolvedRun, options: PlantOptions, run
         },
         None => end,
     };
-    tracing::info!(run = %lp.run_id, steps = lp.runner.step(), state = ?end.0, "plant run ended");
-    let stats = lp.final_stats();
-    let _ = ch.status.put(lp.status(end.0, end.1, Some(stats))).await;
+    let _ = ch.status.put(lp.final_status(end)).await;
 }
 
 /// Sets its flag when dropped: the async side of a real-time run was aborted.
@@ -619,9 +619,7 @@ fn realtime_run(
     if let Some(truth) = lp.pending_truth.take() {
         let _ = ch.truth.put(truth).wait();
     }
-    tracing::info!(run = %lp.run_id, steps = lp.runner.step(), state = ?end.0, "plant run ended");
-    let stats = lp.final_stats();
-    let _ = ch.status.put(lp.status(end.0, end.1, Some(stats))).wait();
+    let _ = ch.status.put(lp.final_status(end)).wait();
 }
 
 /// Sleeps until `deadline` to within a few microseconds: a thread sleep for

@@ -242,7 +242,7 @@ pub const SWEEP_APPLICATION_ID: &str = "aic-cosim-sweep";
 /// The sweep dashboard: per system, each metric against the cell index, and
 /// the aggregated table as text.
 pub fn sweep_dashboard() -> Dashboard {
-    let metrics = ["ote_nrmse", "ote_pcc", "pcte_nrmse", "pcte_pcc", "settle_s"];
+    let metrics = super::METRIC_NAMES;
     let mut tabs = Vec::new();
     for system in crate::scenario::SCENARIO_NAMES {
         tabs.push(Tab {

@@ -792,23 +792,13 @@ impl Recorder {
                 t.settle_s.map_or("never".into(), |s| format!("{s:.3} s")),
                 m.alignment.map_or("n/a".into(), |a| format!("{a:.4}"))
             );
-            let mut scalars = vec![
-                ("metrics/ote_nrmse", t.ote.nrmse),
-                ("metrics/ote_pcc", t.ote.pcc),
-                ("metrics/pcte_nrmse", t.pcte.nrmse),
-                ("metrics/pcte_pcc", t.pcte.pcc),
-            ];
-            if let Some(s) = t.settle_s {
-                scalars.push(("metrics/settle_s", s));
-            }
-            if let Some(a) = m.alignment {
-                scalars.push(("metrics/alignment", a));
-            }
-            for (entity, v) in scalars {
+            let alignment = m.alignment.map(|a| ("alignment", a));
+            for (name, v) in metric_scalars(m).chain(alignment) {
+                let entity = format!("metrics/{name}");
                 self.rec
-                    .log(entity, &Scalars::single(v))
+                    .log(entity.as_str(), &Scalars::single(v))
                     .map_err(RecordError::rerun)?;
-                self.points(entity, entity.trim_start_matches("metrics/"), PALETTE[0])?;
+                self.points(&entity, name, PALETTE[0])?;
             }
         }
         if let Some(s) = &end.stats {
@@ -902,17 +892,7 @@ impl SweepRecorder {
     ) -> Result<(), RecordError> {
         self.rec.set_time_sequence("run", index as i64);
         if let Some(m) = metrics {
-            let t = &m.tracking;
-            let mut values = vec![
-                ("ote_nrmse", t.ote.nrmse),
-                ("ote_pcc", t.ote.pcc),
-                ("pcte_nrmse", t.pcte.nrmse),
-                ("pcte_pcc", t.pcte.pcc),
-            ];
-            if let Some(s) = t.settle_s {
-                values.push(("settle_s", s));
-            }
-            for (name, v) in values {
+            for (name, v) in metric_scalars(m) {
                 self.rec
                     .log(format!("sweep/{scenario}/{name}"), &Scalars::single(v))
                     .map_err(RecordError::rerun)?;
@@ -1034,6 +1014,27 @@ impl crate::sim::StepObserver for SimRecorder {
             self.error = Some(e);
         }
     }
+}
+
+/// The final metrics every recording shows as scalars, by entity name (the
+/// sweep dashboard draws one panel each); a run's summary adds the
+/// identifier alignment.
+pub const METRIC_NAMES: [&str; 5] = ["ote_nrmse", "ote_pcc", "pcte_nrmse", "pcte_pcc", "settle_s"];
+
+/// [`METRIC_NAMES`] with their values; the settle time only when the run settled.
+fn metric_scalars(m: &RunMetrics) -> impl Iterator<Item = (&'static str, f64)> {
+    let t = &m.tracking;
+    let values = [
+        Some(t.ote.nrmse),
+        Some(t.ote.pcc),
+        Some(t.pcte.nrmse),
+        Some(t.pcte.pcc),
+        t.settle_s,
+    ];
+    METRIC_NAMES
+        .into_iter()
+        .zip(values)
+        .filter_map(|(name, v)| v.map(|v| (name, v)))
 }
 
 #[cfg(test)]
