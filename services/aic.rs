@@ -549,9 +549,11 @@ async fn lockstep_rate(controller: &Arc<ControllerService>, spec: RunSpec) -> Re
 }
 
 /// `aic bench --bus`: a plant process on tcp loopback and this process. Each
-/// round measures the zenoh ping-pong, one lockstep run and 16 concurrent
-/// runs back to back, so that every ratio compares figures taken within
-/// seconds of each other; the medians over the rounds are reported.
+/// round measures the zenoh ping-pong over one stream and over 16 at once, one
+/// lockstep run unrecorded and recorded, and 16 concurrent runs, back to back,
+/// so that every ratio compares figures taken within seconds of each other;
+/// the medians over the rounds are reported. Then one real-time run, with the
+/// ping-pong paced on the same clock around it as the floor of its misses.
 async fn bench_bus(repeats: usize, as_json: bool) -> Result<()> {
     let port = std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
@@ -602,9 +604,39 @@ async fn bench_bus(repeats: usize, as_json: bool) -> Result<()> {
     let concurrent_runs = 16;
     let (mut pingpongs, mut locksteps, mut concurrents) = (vec![], vec![], vec![]);
     let (mut lockstep_ratios, mut concurrency_ratios) = (vec![], vec![]);
+    let (mut concurrent_pingpongs, mut pingpong_concurrency_ratios) = (vec![], vec![]);
+    let (mut recorded_locksteps, mut recording_ratios) = (vec![], vec![]);
+    let mut recording_bytes_per_1000_steps = 0.0;
     for round in 0..repeats {
         let pingpong = aic_cosim::bus::bench::pingpong_per_s(&session, &keys, 3000).await?;
+        // The transport's own scaling over as many streams, the bound of the runs' scaling.
+        let concurrent_pingpong = aic_cosim::bus::bench::concurrent_pingpong_per_s(
+            &session,
+            &keys,
+            concurrent_runs,
+            1000,
+        )
+        .await?;
         let lockstep = lockstep_rate(&controller, single()).await?;
+        // The same run recorded: the recorder subscribes like any other component.
+        let started = std::time::Instant::now();
+        let recorded = controller
+            .start_run_with(single(), None, true)
+            .await?
+            .wait()
+            .await;
+        recorded_locksteps.push(recorded.steps as f64 / started.elapsed().as_secs_f64());
+        recording_ratios.push(lockstep / recorded_locksteps[round]);
+        recording_bytes_per_1000_steps = match &recorded.recording {
+            Some(Ok(p)) => {
+                std::fs::metadata(p).map_or(0, |m| m.len()) as f64 * 1000.0
+                    / recorded.steps.max(1) as f64
+            }
+            _ => bail!(
+                "the recorded bench run has no recording: {:?}",
+                recorded.recording
+            ),
+        };
         // All started at once, as a sweep does.
         let started = std::time::Instant::now();
         let tasks: Vec<_> = (0..concurrent_runs)
@@ -632,11 +664,14 @@ async fn bench_bus(repeats: usize, as_json: bool) -> Result<()> {
         }
         let concurrent = steps as f64 / started.elapsed().as_secs_f64();
         eprintln!(
-            "round {}/{repeats}: ping-pong {pingpong:.0}/s, lockstep {lockstep:.0} steps/s ({:.2}×), {concurrent_runs} concurrent {concurrent:.0} steps/s ({:.2}×)",
+            "round {}/{repeats}: ping-pong {pingpong:.0}/s, {concurrent_runs} at once {concurrent_pingpong:.0}/s ({:.2}×); lockstep {lockstep:.0} steps/s ({:.2}×), {concurrent_runs} concurrent {concurrent:.0} steps/s ({:.2}×)",
             round + 1,
+            concurrent_pingpong / pingpong,
             lockstep / pingpong,
             concurrent / lockstep
         );
+        concurrent_pingpongs.push(concurrent_pingpong);
+        pingpong_concurrency_ratios.push(concurrent_pingpong / pingpong);
         lockstep_ratios.push(lockstep / pingpong);
         concurrency_ratios.push(concurrent / lockstep);
         pingpongs.push(pingpong);
@@ -644,27 +679,25 @@ async fn bench_bus(repeats: usize, as_json: bool) -> Result<()> {
         concurrents.push(concurrent);
     }
 
-    // The same run with and without a recording: the recorder subscribes like any other component.
-    let plain = lockstep_rate(&controller, single()).await?;
-    let started = std::time::Instant::now();
-    let recorded = controller
-        .start_run_with(single(), None, true)
-        .await?
-        .wait()
-        .await;
-    let recorded_lockstep = recorded.steps as f64 / started.elapsed().as_secs_f64();
-    let recording_bytes = match &recorded.recording {
-        Some(Ok(p)) => std::fs::metadata(p).map_or(0, |m| m.len()),
-        _ => bail!(
-            "the recorded bench run has no recording: {:?}",
-            recorded.recording
-        ),
-    };
+    let recorded_over_plain = median(&mut recording_ratios);
+    let recorded_lockstep = median(&mut recorded_locksteps);
     eprintln!(
-        "lockstep recorded: {recorded_lockstep:.0} steps/s ({:.2}× the unrecorded run's time)",
-        plain / recorded_lockstep
+        "lockstep recorded: {recorded_lockstep:.0} steps/s ({recorded_over_plain:.2}× the unrecorded run's time)"
     );
 
+    // The same clock with nothing but the transport on it, the floor of the
+    // run's misses, half just before the run and half just after: how often
+    // this host wakes a thread late drifts from one minute to the next (it
+    // is worst just after the heavy rounds above).
+    let paced_stretch = |round_trips| {
+        aic_cosim::bus::bench::paced_pingpong(
+            &session,
+            &keys,
+            Duration::from_millis(1),
+            round_trips,
+        )
+    };
+    let paced_before = paced_stretch(10_000).await?;
     let mut realtime = RunSpec::new("simo", 1.0, 1.0, 0);
     realtime.mode = aic_cosim::scenario::Mode::Realtime;
     realtime.duration = Some(20.0);
@@ -673,10 +706,18 @@ async fn bench_bus(repeats: usize, as_json: bool) -> Result<()> {
         .await?
         .wait()
         .await;
+    let paced = paced_before.merge(paced_stretch(10_000).await?);
     let rt_stats = rt.plant_stats.unwrap_or_default();
     eprintln!(
         "real time at 1 ms: {} deadline misses in {} steps, latency p50 {:?} µs, p99 {:?} µs",
         rt_stats.deadline_misses, rt.steps, rt_stats.latency_p50_us, rt_stats.latency_p99_us
+    );
+    eprintln!(
+        "ping-pong paced at 1 ms (around that run): {} late of {}, p50 {:?} µs, p99 {:?} µs",
+        paced.late,
+        paced.round_trips(),
+        paced.percentile_us(0.5),
+        paced.percentile_us(0.99)
     );
     let _ = std::fs::remove_dir_all(&runs_dir);
     let doc = json!({"bus": {
@@ -687,9 +728,11 @@ async fn bench_bus(repeats: usize, as_json: bool) -> Result<()> {
         "concurrent_runs": concurrent_runs,
         "concurrent_steps_per_s": median(&mut concurrents),
         "concurrent_over_single": median(&mut concurrency_ratios),
+        "pingpong_concurrent_per_s": median(&mut concurrent_pingpongs),
+        "pingpong_concurrent_over_single": median(&mut pingpong_concurrency_ratios),
         "recorded_lockstep_steps_per_s": recorded_lockstep,
-        "recorded_over_plain_time": plain / recorded_lockstep,
-        "recording_bytes_per_1000_steps": recording_bytes as f64 * 1000.0 / recorded.steps.max(1) as f64,
+        "recorded_over_plain_time": recorded_over_plain,
+        "recording_bytes_per_1000_steps": recording_bytes_per_1000_steps,
         "realtime": {
             "dt_s": 0.001,
             "steps": rt.steps,
@@ -698,6 +741,10 @@ async fn bench_bus(repeats: usize, as_json: bool) -> Result<()> {
             "miss_ratio": rt_stats.deadline_misses as f64 / rt.steps.max(1) as f64,
             "latency_p50_us": rt_stats.latency_p50_us,
             "latency_p99_us": rt_stats.latency_p99_us,
+            "pingpong_late": paced.late,
+            "pingpong_late_ratio": paced.late as f64 / paced.round_trips().max(1) as f64,
+            "pingpong_p50_us": paced.percentile_us(0.5),
+            "pingpong_p99_us": paced.percentile_us(0.99),
         },
     }});
     if as_json {

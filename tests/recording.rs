@@ -204,3 +204,66 @@ fn checked_in_blueprints_hold_the_dashboards_views() {
         );
     }
 }
+
+/// Payloads the recorder cannot use (garbage, another run's frames) are
+/// counted, the good ones recorded, and the file is still complete.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_recorder_counts_payloads_it_cannot_use() {
+    use aic_cosim::bus::messages::{encode, TruthFrame, VERSION};
+    use aic_cosim::record::service::RunRecorder;
+    use aic_cosim::record::{RecordingMeta, RunEnd};
+    use zenoh::Wait;
+
+    let keys = unique_keys("recorder-bad");
+    let session = BusConfig::loopback(None, None).open().await.unwrap();
+    let path = scratch("recorder-bad").join("recording.rrd");
+    let meta = RecordingMeta {
+        run: "r1".into(),
+        scenario: "simo".into(),
+        n_x: 2,
+        n_u: 1,
+        dt_s: 0.001,
+        total_steps: 10,
+        spec_json: "{}".into(),
+    };
+    let recorder = timeout(
+        WAIT,
+        RunRecorder::start(&session, &keys, meta, path.clone()),
+    )
+    .await
+    .unwrap()
+    .unwrap();
+    let truth = |run: &str, step: u64| TruthFrame {
+        v: VERSION,
+        run: run.into(),
+        step,
+        t: step as f64 * 0.001,
+        x: vec![0.1, 0.2],
+        x_d: vec![0.0, 0.0],
+        u_applied: vec![0.5],
+        sensor_dropped: false,
+        actuator_dropped: false,
+        command_missing: false,
+        g: vec![0.0, 1.0],
+    };
+    let put = |key: String, payload: Vec<u8>| session.put(key, payload).wait().unwrap();
+    put(keys.truth("r1"), encode(&truth("r1", 0)));
+    put(keys.truth("r1"), b"not json".to_vec());
+    put(keys.truth("r1"), encode(&truth("another-run", 1)));
+    put(keys.telemetry("r1"), b"{\"v\":1}".to_vec());
+    put(keys.status("r1"), vec![0xff, 0xfe]);
+    put(keys.truth("r1"), encode(&truth("r1", 1)));
+    // Local subscribers' callbacks run inside `put`: every frame is queued.
+    let end = RunEnd {
+        state: "stopped".into(),
+        reason: None,
+        steps: 2,
+        metrics: None,
+        stats: None,
+    };
+    let summary = timeout(WAIT, recorder.finish(end)).await.unwrap().unwrap();
+    assert_eq!(summary.bad_payloads, 4);
+    assert_eq!(summary.truth_steps, 2);
+    assert_eq!(summary.path, path);
+    rrd_verify(&path);
+}

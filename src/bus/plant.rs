@@ -232,7 +232,7 @@ impl RunChannels {
 }
 
 /// Percentile of sorted microseconds.
-fn percentile(sorted: &[f64], p: f64) -> Option<f64> {
+pub(crate) fn percentile(sorted: &[f64], p: f64) -> Option<f64> {
     if sorted.is_empty() {
         return None;
     }
@@ -624,7 +624,7 @@ fn realtime_run(
 
 /// Sleeps until `deadline` to within a few microseconds: a thread sleep for
 /// the bulk (its wake-up is tens of µs late) and a spin for the last stretch.
-fn precise_sleep_until(deadline: Instant) {
+pub(crate) fn precise_sleep_until(deadline: Instant) {
     const SPIN: Duration = Duration::from_micros(80);
     if let Some(bulk) = deadline
         .checked_duration_since(Instant::now())

@@ -37,12 +37,15 @@ pub struct BusConfig {
 
 /// zenoh's thread pools for the `aic` services (the `ZENOH_RUNTIME`
 /// variable): one receive thread instead of two. A service talks to its peers
-/// over one link each, so a second receive thread only adds hand-offs; on 2
-/// cores it made lockstep ~15 % faster and 16 concurrent runs ~30 % faster
-/// (`aic bench --bus`).
+/// over one link each, so a second receive thread only adds hand-offs. In
+/// interleaved `aic bench --bus` runs on 2 cores, 16 concurrent runs reached
+/// 2.4–2.6× one run with it and 2.1–2.5× with zenoh's two; one run's speed
+/// was the same within the host's noise. Handing the acceptor's and
+/// connector's pools over to it as well made ping-pong up to 1.4× faster but
+/// 16 runs no faster (2.1–2.4×), so they keep their own threads.
 pub const ZENOH_RUNTIME: &str = "(rx: (worker_threads: 1))";
 
-const EXPRESS_KEYS: &str = r#"[{key_exprs: ["**/runs/*/sensor", "**/runs/*/command", "**/bench/*"], config: {express: true}}]"#;
+const EXPRESS_KEYS: &str = r#"[{key_exprs: ["**/runs/*/sensor", "**/runs/*/command", "**/bench/**"], config: {express: true}}]"#;
 
 fn json_list(items: &[String]) -> String {
     serde_json::to_string(items).expect("strings serialise")

@@ -18,14 +18,48 @@ use crate::bus::session::BusError;
 /// How long the recorder waits for frames still in flight after the final status.
 pub const DRAIN_GRACE: Duration = Duration::from_secs(2);
 
+/// The keys the recorder follows.
+#[derive(Debug, Clone, Copy)]
+enum Key {
+    Truth,
+    Telemetry,
+    Status,
+}
+
 enum Incoming {
-    Truth(TruthFrame),
-    Telemetry(TelemetryFrame),
-    Status(StatusEvent),
+    /// A payload as it came off the bus: decoding it is the recorder
+    /// thread's work, not the receive callback's, which also steps the
+    /// controller.
+    Frame(Key, zenoh::bytes::ZBytes),
     /// The run's end as the controller service saw it: the recorder must not
     /// depend on the status event reaching it.
     End(RunEnd),
-    Bad,
+}
+
+enum Decoded {
+    Truth(TruthFrame),
+    Telemetry(TelemetryFrame),
+    Status(StatusEvent),
+}
+
+impl Decoded {
+    /// `None` for a payload that does not decode or belongs to another run.
+    fn of(key: Key, bytes: &[u8], run: &str) -> Option<Self> {
+        match key {
+            Key::Truth => decode::<TruthFrame>(bytes)
+                .ok()
+                .filter(|f| f.run == run)
+                .map(Self::Truth),
+            Key::Telemetry => decode::<TelemetryFrame>(bytes)
+                .ok()
+                .filter(|f| f.run == run)
+                .map(Self::Telemetry),
+            Key::Status => decode::<StatusEvent>(bytes)
+                .ok()
+                .filter(|f| f.run == run)
+                .map(Self::Status),
+        }
+    }
 }
 
 /// What the recorder wrote.
@@ -64,44 +98,31 @@ impl RunRecorder {
         path: PathBuf,
     ) -> Result<Self, RecorderError> {
         let run = meta.run.clone();
-        let recorder = Recorder::create(&path, meta)?;
         let (tx, rx) = mpsc::channel::<Incoming>();
+        let recorder = Recorder::create(&path, meta)?;
+        let thread = std::thread::Builder::new()
+            .name(format!("recorder-{run}"))
+            .spawn({
+                let run = run.clone();
+                move || record_loop(recorder, &run, rx)
+            })
+            .map_err(|e| RecordError::io(&path, e))?;
         let mut subscribers = Vec::new();
         for (key, kind) in [
-            (keys.truth(&run), 0u8),
-            (keys.telemetry(&run), 1),
-            (keys.status(&run), 2),
+            (keys.truth(&run), Key::Truth),
+            (keys.telemetry(&run), Key::Telemetry),
+            (keys.status(&run), Key::Status),
         ] {
             let tx = tx.clone();
-            let run = run.clone();
             let sub = session
                 .declare_subscriber(key)
                 .callback(move |sample| {
-                    let bytes = sample.payload().to_bytes();
-                    let msg = match kind {
-                        0 => decode::<TruthFrame>(&bytes)
-                            .ok()
-                            .filter(|f| f.run == run)
-                            .map(Incoming::Truth),
-                        1 => decode::<TelemetryFrame>(&bytes)
-                            .ok()
-                            .filter(|f| f.run == run)
-                            .map(Incoming::Telemetry),
-                        _ => decode::<StatusEvent>(&bytes)
-                            .ok()
-                            .filter(|f| f.run == run)
-                            .map(Incoming::Status),
-                    };
-                    let _ = tx.send(msg.unwrap_or(Incoming::Bad));
+                    let _ = tx.send(Incoming::Frame(kind, sample.payload().clone()));
                 })
                 .await
                 .map_err(BusError::zenoh)?;
             subscribers.push(sub);
         }
-        let thread = std::thread::Builder::new()
-            .name(format!("recorder-{run}"))
-            .spawn(move || record_loop(recorder, rx))
-            .map_err(|e| RecordError::io(&path, e))?;
         Ok(Self {
             subscribers,
             tx,
@@ -129,6 +150,7 @@ impl RunRecorder {
 
 fn record_loop(
     mut recorder: Recorder,
+    run: &str,
     rx: mpsc::Receiver<Incoming>,
 ) -> Result<RecordingSummary, RecordError> {
     let mut end: Option<RunEnd> = None;
@@ -155,39 +177,41 @@ fn record_loop(
             },
         };
         let result = match msg {
-            Incoming::Truth(f) => recorder.truth(TruthSample::from(&f)),
-            Incoming::Telemetry(f) => recorder.controller(f.step, f.t, &telemetry_of(&f)),
-            Incoming::Status(s) => {
-                let line = format!(
-                    "{:?} side: {}{}",
-                    s.from,
-                    s.state.name(),
-                    s.reason
-                        .as_deref()
-                        .map(|r| format!(" ({r})"))
-                        .unwrap_or_default()
-                );
-                let logged = recorder.event(s.steps, &line);
-                if s.from == Side::Controller && s.state != RunState::Started {
-                    end = Some(RunEnd {
-                        state: s.state.name().into(),
-                        reason: s.reason.clone(),
-                        steps: s.steps,
-                        metrics: s.metrics,
-                        stats: s.stats,
-                    });
-                    drain_until = Some(Instant::now() + DRAIN_GRACE);
+            Incoming::Frame(key, bytes) => match Decoded::of(key, &bytes.to_bytes(), run) {
+                Some(Decoded::Truth(f)) => recorder.truth(TruthSample::from(&f)),
+                Some(Decoded::Telemetry(f)) => recorder.controller(f.step, f.t, &telemetry_of(&f)),
+                Some(Decoded::Status(s)) => {
+                    let line = format!(
+                        "{:?} side: {}{}",
+                        s.from,
+                        s.state.name(),
+                        s.reason
+                            .as_deref()
+                            .map(|r| format!(" ({r})"))
+                            .unwrap_or_default()
+                    );
+                    let logged = recorder.event(s.steps, &line);
+                    if s.from == Side::Controller && s.state != RunState::Started {
+                        end = Some(RunEnd {
+                            state: s.state.name().into(),
+                            reason: s.reason.clone(),
+                            steps: s.steps,
+                            metrics: s.metrics,
+                            stats: s.stats,
+                        });
+                        drain_until = Some(Instant::now() + DRAIN_GRACE);
+                    }
+                    logged
                 }
-                logged
-            }
+                None => {
+                    bad += 1;
+                    Ok(())
+                }
+            },
             Incoming::End(e) => {
                 // The controller's own word wins over its status event.
                 end = Some(e);
                 drain_until.get_or_insert(Instant::now() + DRAIN_GRACE);
-                Ok(())
-            }
-            Incoming::Bad => {
-                bad += 1;
                 Ok(())
             }
         };
