@@ -609,7 +609,7 @@ async fn bench_bus(repeats: usize, as_json: bool) -> Result<()> {
     let mut recording_bytes_per_1000_steps = 0.0;
     for round in 0..repeats {
         let pingpong = aic_cosim::bus::bench::pingpong_per_s(&session, &keys, 3000).await?;
-        // The transport's own scaling over as many streams, the bound of the runs' scaling.
+        // The transport's own scaling over as many streams: what the runs' scaling is read against.
         let concurrent_pingpong = aic_cosim::bus::bench::concurrent_pingpong_per_s(
             &session,
             &keys,
