@@ -530,22 +530,42 @@ impl Drop for ChildGuard {
     }
 }
 
-/// One lockstep run over the bus, not recorded: its steps per second.
-async fn lockstep_rate(controller: &Arc<ControllerService>, spec: RunSpec) -> Result<f64> {
+/// One bench run over the bus: its steps per second and its report. A run
+/// that does not finish fails the bench.
+async fn timed_run(
+    controller: &Arc<ControllerService>,
+    spec: RunSpec,
+    record: bool,
+) -> Result<(f64, RunReport)> {
     let started = std::time::Instant::now();
     let report = controller
-        .start_run_with(spec, None, false)
+        .start_run_with(spec, None, record)
         .await?
         .wait()
         .await;
     if report.state != RunState::Finished {
         bail!(
-            "a lockstep run ended {:?}: {:?}",
+            "bench run {} ended {:?}: {:?}",
+            report.run,
             report.state,
             report.reason
         );
     }
-    Ok(report.steps as f64 / started.elapsed().as_secs_f64())
+    Ok((
+        report.steps as f64 / started.elapsed().as_secs_f64(),
+        report,
+    ))
+}
+
+/// What one round of `aic bench --bus` measured; every ratio is taken
+/// within a round.
+struct BusRound {
+    pingpong_per_s: f64,
+    concurrent_pingpong_per_s: f64,
+    lockstep_steps_per_s: f64,
+    recorded_lockstep_steps_per_s: f64,
+    recording_bytes_per_1000_steps: f64,
+    concurrent_steps_per_s: f64,
 }
 
 /// `aic bench --bus`: a plant process on tcp loopback and this process. Each
@@ -602,32 +622,22 @@ async fn bench_bus(repeats: usize, as_json: bool) -> Result<()> {
         spec
     };
     let concurrent_runs = 16;
-    let (mut pingpongs, mut locksteps, mut concurrents) = (vec![], vec![], vec![]);
-    let (mut lockstep_ratios, mut concurrency_ratios) = (vec![], vec![]);
-    let (mut concurrent_pingpongs, mut pingpong_concurrency_ratios) = (vec![], vec![]);
-    let (mut recorded_locksteps, mut recording_ratios) = (vec![], vec![]);
-    let mut recording_bytes_per_1000_steps = 0.0;
+    let mut rounds = Vec::with_capacity(repeats);
     for round in 0..repeats {
-        let pingpong = aic_cosim::bus::bench::pingpong_per_s(&session, &keys, 3000).await?;
+        let pingpong_per_s = aic_cosim::bus::bench::pingpong_per_s(&session, &keys, 3000).await?;
         // The transport's own scaling over as many streams: what the runs' scaling is read against.
-        let concurrent_pingpong = aic_cosim::bus::bench::concurrent_pingpong_per_s(
+        let concurrent_pingpong_per_s = aic_cosim::bus::bench::concurrent_pingpong_per_s(
             &session,
             &keys,
             concurrent_runs,
             1000,
         )
         .await?;
-        let lockstep = lockstep_rate(&controller, single()).await?;
+        let (lockstep_steps_per_s, _) = timed_run(&controller, single(), false).await?;
         // The same run recorded: the recorder subscribes like any other component.
-        let started = std::time::Instant::now();
-        let recorded = controller
-            .start_run_with(single(), None, true)
-            .await?
-            .wait()
-            .await;
-        recorded_locksteps.push(recorded.steps as f64 / started.elapsed().as_secs_f64());
-        recording_ratios.push(lockstep / recorded_locksteps[round]);
-        recording_bytes_per_1000_steps = match &recorded.recording {
+        let (recorded_lockstep_steps_per_s, recorded) =
+            timed_run(&controller, single(), true).await?;
+        let recording_bytes_per_1000_steps = match &recorded.recording {
             Some(Ok(p)) => {
                 std::fs::metadata(p).map_or(0, |m| m.len()) as f64 * 1000.0
                     / recorded.steps.max(1) as f64
@@ -643,47 +653,37 @@ async fn bench_bus(repeats: usize, as_json: bool) -> Result<()> {
             .map(|i| {
                 let (controller, mut spec) = (controller.clone(), single());
                 spec.seed = i as u64;
-                tokio::spawn(async move {
-                    anyhow::Ok(
-                        controller
-                            .start_run_with(spec, None, false)
-                            .await?
-                            .wait()
-                            .await,
-                    )
-                })
+                tokio::spawn(async move { timed_run(&controller, spec, false).await })
             })
             .collect();
         let mut steps = 0;
         for task in tasks {
-            let r = task.await??;
-            if r.state != RunState::Finished {
-                bail!("a concurrent run ended {:?}: {:?}", r.state, r.reason);
-            }
-            steps += r.steps;
+            steps += task.await??.1.steps;
         }
-        let concurrent = steps as f64 / started.elapsed().as_secs_f64();
+        let r = BusRound {
+            pingpong_per_s,
+            concurrent_pingpong_per_s,
+            lockstep_steps_per_s,
+            recorded_lockstep_steps_per_s,
+            recording_bytes_per_1000_steps,
+            concurrent_steps_per_s: steps as f64 / started.elapsed().as_secs_f64(),
+        };
         eprintln!(
-            "round {}/{repeats}: ping-pong {pingpong:.0}/s, {concurrent_runs} at once {concurrent_pingpong:.0}/s ({:.2}×); lockstep {lockstep:.0} steps/s ({:.2}×), {concurrent_runs} concurrent {concurrent:.0} steps/s ({:.2}×)",
+            "round {}/{repeats}: ping-pong {:.0}/s, {concurrent_runs} at once {:.0}/s ({:.2}×); lockstep {:.0} steps/s ({:.2}×), recorded ({:.2}× the time), {concurrent_runs} concurrent {:.0} steps/s ({:.2}×)",
             round + 1,
-            concurrent_pingpong / pingpong,
-            lockstep / pingpong,
-            concurrent / lockstep
+            r.pingpong_per_s,
+            r.concurrent_pingpong_per_s,
+            r.concurrent_pingpong_per_s / r.pingpong_per_s,
+            r.lockstep_steps_per_s,
+            r.lockstep_steps_per_s / r.pingpong_per_s,
+            r.lockstep_steps_per_s / r.recorded_lockstep_steps_per_s,
+            r.concurrent_steps_per_s,
+            r.concurrent_steps_per_s / r.lockstep_steps_per_s,
         );
-        concurrent_pingpongs.push(concurrent_pingpong);
-        pingpong_concurrency_ratios.push(concurrent_pingpong / pingpong);
-        lockstep_ratios.push(lockstep / pingpong);
-        concurrency_ratios.push(concurrent / lockstep);
-        pingpongs.push(pingpong);
-        locksteps.push(lockstep);
-        concurrents.push(concurrent);
+        rounds.push(r);
     }
-
-    let recorded_over_plain = median(&mut recording_ratios);
-    let recorded_lockstep = median(&mut recorded_locksteps);
-    eprintln!(
-        "lockstep recorded: {recorded_lockstep:.0} steps/s ({recorded_over_plain:.2}× the unrecorded run's time)"
-    );
+    let over_rounds =
+        |figure: fn(&BusRound) -> f64| median(&mut rounds.iter().map(figure).collect::<Vec<_>>());
 
     // The same clock with nothing but the transport on it, the floor of the
     // run's misses, half just before the run and half just after: how often
@@ -722,17 +722,17 @@ async fn bench_bus(repeats: usize, as_json: bool) -> Result<()> {
     let _ = std::fs::remove_dir_all(&runs_dir);
     let doc = json!({"bus": {
         "repeats": repeats,
-        "lockstep_steps_per_s": median(&mut locksteps),
-        "pingpong_per_s": median(&mut pingpongs),
-        "lockstep_over_pingpong": median(&mut lockstep_ratios),
+        "lockstep_steps_per_s": over_rounds(|r| r.lockstep_steps_per_s),
+        "pingpong_per_s": over_rounds(|r| r.pingpong_per_s),
+        "lockstep_over_pingpong": over_rounds(|r| r.lockstep_steps_per_s / r.pingpong_per_s),
         "concurrent_runs": concurrent_runs,
-        "concurrent_steps_per_s": median(&mut concurrents),
-        "concurrent_over_single": median(&mut concurrency_ratios),
-        "pingpong_concurrent_per_s": median(&mut concurrent_pingpongs),
-        "pingpong_concurrent_over_single": median(&mut pingpong_concurrency_ratios),
-        "recorded_lockstep_steps_per_s": recorded_lockstep,
-        "recorded_over_plain_time": recorded_over_plain,
-        "recording_bytes_per_1000_steps": recording_bytes_per_1000_steps,
+        "concurrent_steps_per_s": over_rounds(|r| r.concurrent_steps_per_s),
+        "concurrent_over_single": over_rounds(|r| r.concurrent_steps_per_s / r.lockstep_steps_per_s),
+        "pingpong_concurrent_per_s": over_rounds(|r| r.concurrent_pingpong_per_s),
+        "pingpong_concurrent_over_single": over_rounds(|r| r.concurrent_pingpong_per_s / r.pingpong_per_s),
+        "recorded_lockstep_steps_per_s": over_rounds(|r| r.recorded_lockstep_steps_per_s),
+        "recorded_over_plain_time": over_rounds(|r| r.lockstep_steps_per_s / r.recorded_lockstep_steps_per_s),
+        "recording_bytes_per_1000_steps": over_rounds(|r| r.recording_bytes_per_1000_steps),
         "realtime": {
             "dt_s": 0.001,
             "steps": rt.steps,

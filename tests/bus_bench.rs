@@ -11,29 +11,21 @@ use std::time::{Duration, Instant};
 use aic_cosim::bus::bench::{
     concurrent_pingpong_per_s, paced_pingpong, pingpong_per_s, serve_pong,
 };
-use aic_cosim::bus::{BusConfig, KeySpace};
+use aic_cosim::bus::KeySpace;
 use tokio::time::timeout;
 use zenoh::Session;
 
-use support::{free_port, unique_keys};
+use support::{session_pair, unique_keys};
 
 const WAIT: Duration = Duration::from_secs(60);
 
 /// A pong server on its own session, and the session that pings it.
 async fn sessions(keys: &KeySpace) -> (Session, tokio::sync::oneshot::Sender<()>) {
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let pong_session = BusConfig::loopback(Some(endpoint.clone()), None)
-        .open()
-        .await
-        .unwrap();
+    let (pong_session, session) = session_pair().await;
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     tokio::spawn(serve_pong(pong_session, keys.clone(), async {
         let _ = stop_rx.await;
     }));
-    let session = BusConfig::loopback(None, Some(endpoint))
-        .open()
-        .await
-        .unwrap();
     (session, stop_tx)
 }
 
@@ -59,15 +51,16 @@ async fn every_stream_gets_its_own_pongs() {
 async fn a_paced_pong_after_the_next_tick_is_late() {
     let keys = unique_keys("bench-paced");
     let (session, _stop) = sessions(&keys).await;
+    let (session, keys) = (&session, &keys);
+    let paced_400 = |period| async move {
+        timeout(WAIT, paced_pingpong(session, keys, period, 400))
+            .await
+            .unwrap()
+            .unwrap()
+    };
     // No loopback round trip takes less than 5 µs: (nearly) every pong is late,
     // and every late pong is still waited for, not taken for the next one.
-    let tight = timeout(
-        WAIT,
-        paced_pingpong(&session, &keys, Duration::from_micros(5), 400),
-    )
-    .await
-    .unwrap()
-    .unwrap();
+    let tight = paced_400(Duration::from_micros(5)).await;
     assert_eq!(tight.round_trips(), 400);
     assert!(tight.late >= 360, "{tight:?}");
     let (p50, p99) = (
@@ -79,13 +72,7 @@ async fn a_paced_pong_after_the_next_tick_is_late() {
     // At 1 ms most pongs are back in time on any machine that runs the tests,
     // and 400 round trips take at least 0.4 s: the pacing is real.
     let started = Instant::now();
-    let relaxed = timeout(
-        WAIT,
-        paced_pingpong(&session, &keys, Duration::from_millis(1), 400),
-    )
-    .await
-    .unwrap()
-    .unwrap();
+    let relaxed = paced_400(Duration::from_millis(1)).await;
     assert!(started.elapsed() >= Duration::from_millis(400));
     assert!(relaxed.late < 200, "{relaxed:?}");
     assert!(relaxed.percentile_us(0.5).unwrap() < 1000.0, "{relaxed:?}");

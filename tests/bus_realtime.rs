@@ -13,21 +13,17 @@ use std::time::{Duration, Instant};
 use aic_cosim::bus::controller::{ControllerService, RunReport};
 use aic_cosim::bus::messages::RunState;
 use aic_cosim::bus::plant::{serve_plant, PlantCounters, PlantOptions};
-use aic_cosim::bus::{BusConfig, KeySpace};
+use aic_cosim::bus::KeySpace;
 use aic_cosim::scenario::{Mode, RunSpec};
 use tokio::time::timeout;
 
-use support::{controller_with_plant, free_port, unique_keys, wait_for_steps};
+use support::{controller_with_plant, session_pair, unique_keys, wait_for_steps};
 
 const WAIT: Duration = Duration::from_secs(60);
 
 /// A plant service on its own session and a controller connected to it.
 async fn services(keys: &KeySpace) -> (Arc<ControllerService>, tokio::sync::oneshot::Sender<()>) {
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let plant_session = BusConfig::loopback(Some(endpoint.clone()), None)
-        .open()
-        .await
-        .unwrap();
+    let (plant_session, session) = session_pair().await;
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     tokio::spawn(serve_plant(
         plant_session,
@@ -39,10 +35,6 @@ async fn services(keys: &KeySpace) -> (Arc<ControllerService>, tokio::sync::ones
             let _ = stop_rx.await;
         },
     ));
-    let session = BusConfig::loopback(None, Some(endpoint))
-        .open()
-        .await
-        .unwrap();
     let (controller, _) = controller_with_plant(session, keys).await;
     (controller, stop_tx)
 }

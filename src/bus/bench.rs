@@ -26,12 +26,25 @@ const PONG_TIMEOUT: Duration = Duration::from_secs(5);
 const PAYLOAD: &[u8] =
     br#"{"v":1,"run":"bench-1","step":12345,"t":12.345,"x":[0.123456789012345,-0.98765432109876]}"#;
 
+/// `{prefix}/bench/{direction}/`: a stream's key is this and its number.
+fn stream_prefix(keys: &KeySpace, direction: &str) -> String {
+    format!("{}/bench/{direction}/", keys.prefix())
+}
+
 fn ping_key(keys: &KeySpace, stream: usize) -> String {
-    format!("{}/bench/ping/{stream}", keys.prefix())
+    format!("{}{stream}", stream_prefix(keys, "ping"))
 }
 
 fn pong_key(keys: &KeySpace, stream: usize) -> String {
-    format!("{}/bench/pong/{stream}", keys.prefix())
+    format!("{}{stream}", stream_prefix(keys, "pong"))
+}
+
+fn no_pong() -> BusError {
+    BusError::Protocol(format!("no pong within {PONG_TIMEOUT:?}"))
+}
+
+fn pongs_closed() -> BusError {
+    BusError::Protocol("pong subscriber closed".into())
 }
 
 /// Answers every ping on any stream with a pong carrying the same bytes, until
@@ -45,8 +58,7 @@ pub async fn serve_pong(
 ) -> Result<(), BusError> {
     let publishers: Mutex<HashMap<String, Publisher<'static>>> = Mutex::default();
     let pong_session = session.clone();
-    let ping_prefix = format!("{}/bench/ping/", keys.prefix());
-    let pong_prefix = format!("{}/bench/pong/", keys.prefix());
+    let (ping_prefix, pong_prefix) = (stream_prefix(&keys, "ping"), stream_prefix(&keys, "pong"));
     let _pings = session
         .declare_subscriber(format!("{ping_prefix}*"))
         .callback(move |sample| {
@@ -92,6 +104,24 @@ impl Pinger {
             .congestion_control(CongestionControl::Block)
             .await
             .map_err(BusError::zenoh)?;
+        // A ping put before the pong server's subscriber is known here goes
+        // nowhere; the pong server learns of `pongs` before the first ping,
+        // which follows it on the same link.
+        let since = Instant::now();
+        while !ping
+            .matching_status()
+            .await
+            .map_err(BusError::zenoh)?
+            .matching()
+        {
+            if since.elapsed() > PONG_TIMEOUT {
+                return Err(BusError::Protocol(format!(
+                    "no pong server on {} within {PONG_TIMEOUT:?}",
+                    ping.key_expr()
+                )));
+            }
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
         Ok(Self { ping, pongs })
     }
 
@@ -99,8 +129,8 @@ impl Pinger {
         self.ping.put(PAYLOAD).await.map_err(BusError::zenoh)?;
         tokio::time::timeout(PONG_TIMEOUT, self.pongs.recv_async())
             .await
-            .map_err(|_| BusError::Protocol(format!("no pong within {PONG_TIMEOUT:?}")))?
-            .map_err(|_| BusError::Protocol("pong subscriber closed".into()))?;
+            .map_err(|_| no_pong())?
+            .map_err(|_| pongs_closed())?;
         Ok(())
     }
 
@@ -204,24 +234,23 @@ pub async fn paced_pingpong(
         for k in 0..round_trips {
             let sent = Instant::now();
             pinger.ping.put(PAYLOAD).wait().map_err(BusError::zenoh)?;
-            let deadline = started + period * (k as u32 + 1);
-            match pinger.pongs.recv_deadline(deadline) {
-                Ok(Some(_)) => latencies_us.push(sent.elapsed().as_secs_f64() * 1e6),
-                Ok(None) => {
-                    late += 1;
-                    // The late pong must not be taken for the next one.
-                    pinger
-                        .pongs
-                        .recv_timeout(PONG_TIMEOUT)
-                        .map_err(|_| BusError::Protocol("pong subscriber closed".into()))?
-                        .ok_or_else(|| {
-                            BusError::Protocol(format!("no pong within {PONG_TIMEOUT:?}"))
-                        })?;
-                    latencies_us.push(sent.elapsed().as_secs_f64() * 1e6);
-                }
-                Err(_) => return Err(BusError::Protocol("pong subscriber closed".into())),
+            let next_tick = started + period * (k as u32 + 1);
+            let on_time = pinger
+                .pongs
+                .recv_deadline(next_tick)
+                .map_err(|_| pongs_closed())?
+                .is_some();
+            if !on_time {
+                late += 1;
+                // The late pong must not be taken for the next one.
+                pinger
+                    .pongs
+                    .recv_timeout(PONG_TIMEOUT)
+                    .map_err(|_| pongs_closed())?
+                    .ok_or_else(no_pong)?;
             }
-            precise_sleep_until(started + period * (k as u32 + 1));
+            latencies_us.push(sent.elapsed().as_secs_f64() * 1e6);
+            precise_sleep_until(next_tick);
         }
         Ok(PacedPingPong { late, latencies_us })
     })

@@ -40,6 +40,21 @@ pub fn unique_prefix(test: &str) -> String {
     format!("t{}-{test}-{nanos}", std::process::id())
 }
 
+/// Two sessions on loopback, multicast scouting off: the first listens on a
+/// free port, the second is connected to it.
+pub async fn session_pair() -> (zenoh::Session, zenoh::Session) {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let listening = aic_cosim::bus::BusConfig::loopback(Some(endpoint.clone()), None)
+        .open()
+        .await
+        .unwrap();
+    let connected = aic_cosim::bus::BusConfig::loopback(None, Some(endpoint))
+        .open()
+        .await
+        .unwrap();
+    (listening, connected)
+}
+
 pub fn unique_keys(test: &str) -> aic_cosim::bus::KeySpace {
     aic_cosim::bus::KeySpace::new(&unique_prefix(test)).unwrap()
 }
