@@ -106,7 +106,7 @@ pub async fn serve_plant(
         .declare_token(keys.alive_plant(&id))
         .await
         .map_err(BusError::zenoh)?;
-    let active: Arc<Mutex<HashMap<String, tokio::task::JoinHandle<()>>>> = Arc::default();
+    let active: Arc<Mutex<HashMap<String, ActiveRun>>> = Arc::default();
     tracing::info!(plant = %id, prefix = keys.prefix(), "plant service up");
     tokio::pin!(shutdown);
     loop {
@@ -140,18 +140,29 @@ pub async fn serve_plant(
             }
         }
     }
-    for (_, task) in active.lock().unwrap_or_else(|p| p.into_inner()).drain() {
-        task.abort();
+    for (_, active_run) in active.lock().unwrap_or_else(|p| p.into_inner()).drain() {
+        active_run.task.abort();
     }
     tracing::info!(plant = %id, "plant service down");
     Ok(())
 }
 
+/// A run this plant service is running.
+struct ActiveRun {
+    task: tokio::task::JoinHandle<()>,
+    /// Set just before the run's final status goes out (see [`RunChannels::end`]).
+    ended: Arc<AtomicBool>,
+}
+
+/// How long a new run with an ended run's id waits for that run to let go of
+/// its keys (dropping them takes microseconds; this bounds a stuck one).
+const ENDED_RUN_GRACE: Duration = Duration::from_secs(1);
+
 /// Validates a request and, when it is good, starts its run; the reply says which.
 async fn start_run(
     session: &Session,
     keys: &KeySpace,
-    active: &Arc<Mutex<HashMap<String, tokio::task::JoinHandle<()>>>>,
+    active: &Arc<Mutex<HashMap<String, ActiveRun>>>,
     request: RunRequest,
     options: PlantOptions,
     counters: &Arc<PlantCounters>,
@@ -164,12 +175,22 @@ async fn start_run(
         Ok(r) => r,
         Err(e) => return rejection(&run, e.field_name(), e.to_string()),
     };
-    {
+    let ending = {
         let mut active = active.lock().unwrap_or_else(|p| p.into_inner());
-        active.retain(|_, task| !task.is_finished());
-        if active.contains_key(&run) {
-            return rejection(&run, "run", format!("run `{run}` is already running here"));
+        active.retain(|_, r| !r.task.is_finished());
+        match active.remove(&run) {
+            // Its end is announced, so a controller may reuse the id at once:
+            // the task is only letting go of the run's keys.
+            Some(r) if r.ended.load(Ordering::Acquire) => Some(r.task),
+            Some(r) => {
+                active.insert(run.clone(), r);
+                return rejection(&run, "run", format!("run `{run}` is already running here"));
+            }
+            None => None,
         }
+    };
+    if let Some(task) = ending {
+        let _ = tokio::time::timeout(ENDED_RUN_GRACE, task).await;
     }
     let channels = match RunChannels::declare(session, keys, &run).await {
         Ok(c) => c,
@@ -182,11 +203,12 @@ async fn start_run(
         }
     };
     counters.runs_started.fetch_add(1, Ordering::Relaxed);
+    let ended = channels.ended.clone();
     let task = tokio::spawn(run_plant(channels, resolved, options, run.clone()));
     active
         .lock()
         .unwrap_or_else(|p| p.into_inner())
-        .insert(run.clone(), task);
+        .insert(run.clone(), ActiveRun { task, ended });
     RunReply {
         v: VERSION,
         run,
@@ -204,9 +226,17 @@ struct RunChannels {
     sensor: zenoh::pubsub::Publisher<'static>,
     truth: zenoh::pubsub::Publisher<'static>,
     status: zenoh::pubsub::Publisher<'static>,
+    ended: Arc<AtomicBool>,
 }
 
 impl RunChannels {
+    /// Publishes the run's final status. The run counts as ended from just
+    /// before: whoever sees the status may start a run with the same id.
+    fn end(&self, final_status: Vec<u8>) {
+        self.ended.store(true, Ordering::Release);
+        let _ = self.status.put(final_status).wait();
+    }
+
     async fn declare(session: &Session, keys: &KeySpace, run: &str) -> Result<Self, BusError> {
         let publisher = |key: String| async move {
             session
@@ -227,6 +257,7 @@ impl RunChannels {
             sensor: publisher(keys.sensor(run)).await?,
             truth: publisher(keys.truth(run)).await?,
             status: publisher(keys.status(run)).await?,
+            ended: Arc::default(),
         })
     }
 }
@@ -323,6 +354,24 @@ impl<'a> PlantLoop<'a> {
             x: self.runner.sense().map(<[f64]>::to_vec),
         };
         encode(&frame)
+    }
+
+    /// Publishes the last step's truth frame, then this step's sensor frame
+    /// (drawing the sensor link). The truth waits in zenoh's batch and leaves
+    /// with the express sensor frame in one write. A zenoh put completes
+    /// without waiting on anything async (its `.await` is `ready(wait())`),
+    /// so both loops use this.
+    fn publish_step(&mut self, ch: &RunChannels) -> Result<(), End> {
+        if let Some(truth) = self.pending_truth.take() {
+            ch.truth
+                .put(truth)
+                .wait()
+                .map_err(|e| publish_failed("truth", e))?;
+        }
+        ch.sensor
+            .put(self.sensor_frame())
+            .wait()
+            .map_err(|e| publish_failed("sensor", e))
     }
 
     /// A payload on the command key: this step's command, or `None` (a late
@@ -490,15 +539,8 @@ async fn run_plant(ch: RunChannels, run: ResolvedRun, options: PlantOptions, run
         if lp.runner.step() == lp.total_steps {
             break (RunState::Finished, None);
         }
-        // The last step's truth goes first: it waits in zenoh's batch and
-        // leaves with the (express) sensor frame in one write.
-        if let Some(truth) = lp.pending_truth.take() {
-            if let Err(e) = ch.truth.put(truth).await {
-                break publish_failed("truth", e);
-            }
-        }
-        if let Err(e) = ch.sensor.put(lp.sensor_frame()).await {
-            break publish_failed("sensor", e);
+        if let Err(end) = lp.publish_step(&ch) {
+            break end;
         }
         let sent = Instant::now();
         let deadline = sent + options.command_timeout;
@@ -540,7 +582,7 @@ async fn run_plant(ch: RunChannels, run: ResolvedRun, options: PlantOptions, run
         },
         None => end,
     };
-    let _ = ch.status.put(lp.final_status(end)).await;
+    ch.end(lp.final_status(end));
 }
 
 /// Sets its flag when dropped: the async side of a real-time run was aborted.
@@ -580,13 +622,8 @@ fn realtime_run(
                 Some("the plant service is shutting down".into()),
             );
         }
-        if let Some(truth) = lp.pending_truth.take() {
-            if let Err(e) = ch.truth.put(truth).wait() {
-                break publish_failed("truth", e);
-            }
-        }
-        if let Err(e) = ch.sensor.put(lp.sensor_frame()).wait() {
-            break publish_failed("sensor", e);
+        if let Err(end) = lp.publish_step(&ch) {
+            break end;
         }
         let sent = Instant::now();
         let late = sent.saturating_duration_since(started + step_period * k as u32);
@@ -619,7 +656,7 @@ fn realtime_run(
     if let Some(truth) = lp.pending_truth.take() {
         let _ = ch.truth.put(truth).wait();
     }
-    let _ = ch.status.put(lp.final_status(end)).wait();
+    ch.end(lp.final_status(end));
 }
 
 /// Sleeps until `deadline` to within a few microseconds: a thread sleep for
