@@ -18,7 +18,9 @@ use aic_cosim::sim::simulate;
 use tokio::time::timeout;
 use zenoh::qos::CongestionControl;
 
-use support::{controller_with_plant, free_port, unique_keys, wait_for_steps, Service};
+use support::{
+    controller_with_plant, free_port, session_pair, unique_keys, wait_for_steps, Service,
+};
 
 const AIC: &str = env!("CARGO_BIN_EXE_aic");
 
@@ -98,8 +100,10 @@ async fn garbage_payloads_are_counted_and_change_nothing() {
             .unwrap();
         let _ = timeout(WAIT, replies.recv_async()).await.unwrap();
     }
-    // Let both sides drain what was sent, then end the run.
+    // Let both sides drain what was sent, and the run step past the flood
+    // (slower on a loaded machine), then end the run.
     tokio::time::sleep(Duration::from_millis(500)).await;
+    wait_for_steps(&handle, 1001).await;
     timeout(WAIT, controller.stop_run("g1"))
         .await
         .unwrap()
@@ -294,12 +298,8 @@ async fn a_killed_controller_makes_the_plant_end_the_run() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn stopping_a_run_frees_it_on_both_sides() {
-    let port = free_port();
     let keys = unique_keys("stop");
-    let plant_session = BusConfig::loopback(Some(endpoint(port)), None)
-        .open()
-        .await
-        .unwrap();
+    let (plant_session, session) = session_pair().await;
     let plant = tokio::spawn(serve_plant(
         plant_session,
         keys.clone(),
@@ -308,10 +308,6 @@ async fn stopping_a_run_frees_it_on_both_sides() {
         Default::default(),
         std::future::pending(),
     ));
-    let session = BusConfig::loopback(None, Some(endpoint(port)))
-        .open()
-        .await
-        .unwrap();
     let (controller, _) = controller_with_plant(session.clone(), &keys).await;
     let mut spec = RunSpec::new("mimo", 1.0, 1.0, 0);
     spec.duration = Some(600.0);
