@@ -250,3 +250,12 @@ pub async fn wait_for_steps(handle: &aic_cosim::bus::controller::RunHandle, step
         )
     });
 }
+
+/// Tests whose figures depend on a calm machine (real-time deadlines, paced
+/// round trips, a 50-run lockstep sweep with its command timeout) hold this
+/// for their whole length, so that no two of them load the machine at once
+/// now that every end-to-end test shares one binary.
+pub async fn heavy() -> tokio::sync::MutexGuard<'static, ()> {
+    static HEAVY: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+    HEAVY.lock().await
+}

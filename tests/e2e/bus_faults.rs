@@ -2,7 +2,7 @@
 //! controller process killed mid-run. Real sessions on loopback, multicast
 //! scouting off, a unique prefix per test, a deadline on every wait.
 
-mod support;
+use crate::support;
 
 use std::process::{Command, Stdio};
 use std::sync::atomic::Ordering;

@@ -4,7 +4,7 @@
 //! dropouts its SIMO run equals `aic simulate` to the bit. Loopback, multicast
 //! scouting off, a unique prefix, a deadline on every wait.
 
-mod support;
+use crate::support;
 
 use std::io::{BufRead, BufReader};
 use std::path::Path;

@@ -5,7 +5,7 @@
 //! holds on any machine, however loaded; how well the deadlines are met is
 //! measured by `aic bench --bus`.
 
-mod support;
+use crate::support;
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -69,6 +69,7 @@ fn check_misses_are_drops(report: &RunReport) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_realtime_run_keeps_the_wall_clock_and_reports_its_loop() {
+    let _calm = crate::support::heavy().await;
     let keys = unique_keys("rt");
     let (controller, _plant) = services(&keys).await;
     let started = Instant::now();
@@ -93,6 +94,7 @@ async fn a_realtime_run_keeps_the_wall_clock_and_reports_its_loop() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn commands_after_their_deadline_are_actuator_drops() {
+    let _calm = crate::support::heavy().await;
     let keys = unique_keys("rtmiss");
     let (controller, _plant) = services(&keys).await;
     // 5 µs steps: no loopback round trip is that fast, so nearly every command is late.
@@ -114,6 +116,7 @@ async fn commands_after_their_deadline_are_actuator_drops() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_realtime_run_stops_when_asked() {
+    let _calm = crate::support::heavy().await;
     let keys = unique_keys("rtstop");
     let (controller, _plant) = services(&keys).await;
     let handle = timeout(WAIT, controller.start_run(realtime(600.0, None), None))

@@ -2,7 +2,7 @@
 //! processes on loopback (free ports, multicast scouting off, a unique key
 //! prefix per test, a deadline on every wait).
 
-mod support;
+use crate::support;
 
 use std::io::Read;
 use std::path::PathBuf;

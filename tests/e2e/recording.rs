@@ -7,7 +7,7 @@
 
 #![allow(clippy::needless_range_loop)] // `k` is the step index of several arrays at once.
 
-mod support;
+use crate::support;
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;

@@ -4,7 +4,7 @@
 //! mid-run and restarted, and every run still listed (the killed one failed,
 //! with its reason).
 
-mod support;
+use crate::support;
 
 use std::io::{BufRead, BufReader};
 use std::path::Path;

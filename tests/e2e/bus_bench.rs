@@ -4,7 +4,7 @@
 //! wait). These check that the references count what they say; how fast the
 //! bus is on a machine is the bench's to measure.
 
-mod support;
+use crate::support;
 
 use std::time::{Duration, Instant};
 
@@ -31,6 +31,7 @@ async fn sessions(keys: &KeySpace) -> (Session, tokio::sync::oneshot::Sender<()>
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_stream_gets_its_own_pongs() {
+    let _calm = crate::support::heavy().await;
     let keys = unique_keys("bench-streams");
     let (session, _stop) = sessions(&keys).await;
     let one = timeout(WAIT, pingpong_per_s(&session, &keys, 300))
@@ -49,6 +50,7 @@ async fn every_stream_gets_its_own_pongs() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_paced_pong_after_the_next_tick_is_late() {
+    let _calm = crate::support::heavy().await;
     let keys = unique_keys("bench-paced");
     let (session, _stop) = sessions(&keys).await;
     let (session, keys) = (&session, &keys);

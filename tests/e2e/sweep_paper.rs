@@ -31,6 +31,7 @@ async fn call(router: &axum::Router, method: &str, uri: &str, body: &str) -> ser
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_paper_table_through_rest_equals_aic_table() {
+    let _calm = crate::support::heavy().await;
     let nanos = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .unwrap()

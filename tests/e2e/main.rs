@@ -1,0 +1,15 @@
+//! The end-to-end tests: real services on loopback (zenoh sessions, child
+//! processes, the REST API, the Python clients), in one binary. Tests whose
+//! figures depend on the machine being calm take [`support::heavy`].
+
+#[path = "../support/mod.rs"]
+mod support;
+
+mod api_e2e;
+mod bus_bench;
+mod bus_e2e;
+mod bus_faults;
+mod bus_realtime;
+mod python_plant;
+mod recording;
+mod sweep_paper;

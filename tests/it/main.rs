@@ -1,0 +1,6 @@
+//! The in-process tests: one binary, no bus, no child processes.
+
+mod determinism;
+mod model_free;
+mod paper_table;
+mod schemas;
