@@ -27,7 +27,7 @@ fn score(scenario: &str, o: &ControllerOverrides, seeds: std::ops::Range<u64>) -
             spec.controller = Some(o.clone());
             let r = simulate(&spec.resolve().unwrap()).unwrap();
             let m = r.metrics.tracking;
-            let s = if r.outcome.name() != "finished"
+            let s = if r.ending.outcome != aic_cosim::run::Outcome::Finished
                 || !m.ote.nrmse.is_finite()
                 || !m.pcte.pcc.is_finite()
             {

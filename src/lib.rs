@@ -2,27 +2,37 @@
 //! over lossy links.
 //!
 //! # Layout
-//! - [`aic`]: the controller core (actor, identifier, critic, one `step`); pure.
-//! - [`plants`]: SIMO, MIMO and VSM plants with RK4 integration; pure.
-//! - [`link`]: seeded packet-loss models of the sensor and actuator links; pure.
+//! The core — pure: no I/O, no async, time passed in:
+//! - [`aic`]: the controller (actor, identifier, critic, one `step`) and its
+//!   gradients, each checked against finite differences.
+//! - [`plants`]: SIMO, MIMO and VSM plants with RK4 integration.
+//! - [`link`]: seeded packet-loss models of the sensor and actuator links.
 //! - [`metrics`]: NRMSE, PCC, settle time, OTE/PCTE, identifier alignment,
-//!   statistics over repetitions; pure.
-//! - [`sim`]: the in-process lockstep loop (plant, links, controller); pure.
-//! - [`reference`]: reference trajectories as serialisable specs.
-//! - [`scenario`]: the presets (plant + controller + run parameters) and the run spec.
-//! - [`table`]: the paper's Table "tab:eval1" and the VSM case, run in parallel.
-//! - [`bench`]: the timing harness behind `aic bench` and `cargo bench`.
-//! - [`rng`]: seeded random streams derived from one run seed.
+//!   statistics over repetitions.
+//! - [`run`]: a run's life — [`run::Phase`], [`run::Outcome`], the end-of-step
+//!   rule, the report — one model on the wire, on disk, in recordings, sweeps
+//!   and REST.
+//! - [`sim`]: the in-process lockstep loop and the plant side's per-step
+//!   record ([`sim::TruthView`]).
+//! - [`reference`], [`scenario`], [`rng`], [`error`]: reference trajectories,
+//!   the presets and the run spec, seeded streams, the field-level error.
+//!
+//! Around it:
 //! - [`bus`]: the Zenoh key space, the message types and codec, session
 //!   config, and the plant and controller services (thin async adapters).
-//! - [`registry`]: the runs on disk (`runs/{id}/spec.json`, `state.json`,
-//!   `metrics.json`, `recording.rrd`).
-//! - [`api`]: the REST API (axum): runs, sweeps, recordings, OpenAPI.
-//! - [`record`]: Rerun recordings of runs and the dashboards (blueprints);
-//!   the only module that calls the Rerun API.
+//! - [`observe`]: what follows a run of the controller service (the observer
+//!   traits, the live progress); [`wiring`] puts the services and their
+//!   observers together, the embedded default among them.
+//! - [`registry`]: the runs on disk; [`sweep`]: grids of runs, one grid
+//!   runner in process or over the bus, kept on disk.
+//! - [`record`]: Rerun recordings and the dashboards (blueprints); the only
+//!   module that calls the Rerun API.
+//! - [`api`]: the REST API (axum).
+//! - [`table`]: the paper's Table "tab:eval1" and the VSM case.
+//! - [`bench`]: the timing harness behind `aic bench` and `cargo bench`.
 //!
-//! The core never reads a plant's `f` or `g` from the controller side: the
-//! controller is driven only by (possibly missing) state samples.
+//! The controller never reads a plant's `f` or `g`: it is driven only by
+//! (possibly missing) state samples.
 
 // Index loops mirror the subscripts of the equations they implement.
 #![allow(clippy::needless_range_loop)]
@@ -31,13 +41,18 @@ pub mod aic;
 pub mod api;
 pub mod bench;
 pub mod bus;
+pub mod error;
 pub mod link;
 pub mod metrics;
+pub mod observe;
 pub mod plants;
 pub mod record;
 pub mod reference;
 pub mod registry;
 pub mod rng;
+pub mod run;
 pub mod scenario;
 pub mod sim;
+pub mod sweep;
 pub mod table;
+pub mod wiring;

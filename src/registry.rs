@@ -1,43 +1,27 @@
 //! The run registry on disk (DESIGN §7): `runs/{id}/spec.json`, `state.json`,
-//! `metrics.json` and `recording.rrd`. The controller service writes a run's
-//! files as it goes; the REST API lists and serves them, also after a
-//! restart. Every file is written through a temporary sibling and a rename,
-//! so a reader never sees half of one.
+//! `metrics.json` and `recording.rrd`. [`RunFiles`], an observer of the
+//! controller service, writes a run's files as it goes; the REST API lists and
+//! serves them, also after a restart. Every file is written through a
+//! temporary sibling and a rename, so a reader never sees half of one.
 
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::bus::messages::LoopStats;
+use crate::observe::{lock, ObserverError, RunObserver, RunStart, RunWatcher};
+use crate::run::{LoopStats, Outcome, Phase, RunReport};
 use crate::scenario::RunSpec;
 use crate::sim::RunMetrics;
 
-/// Where a run is in its life.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum RunStatus {
-    /// Accepted here, not yet by a plant.
-    Queued,
-    Running,
-    Finished,
-    Stopped,
-    Failed,
-    Diverged,
-}
-
-impl RunStatus {
-    pub fn is_final(self) -> bool {
-        !matches!(self, RunStatus::Queued | RunStatus::Running)
-    }
-}
-
-/// `state.json`.
+/// `state.json`: where a run is in its life.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-pub struct RunState {
+pub struct RunRecord {
     pub id: String,
     pub scenario: String,
-    pub state: RunStatus,
+    pub state: Phase,
     #[serde(default)]
     pub reason: Option<String>,
     /// The plant service that runs it.
@@ -84,7 +68,8 @@ pub struct RunDir {
     pub dir: PathBuf,
 }
 
-fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), RegistryError> {
+/// Writes `value` as pretty JSON through a temporary sibling and a rename.
+pub(crate) fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), RegistryError> {
     let text = serde_json::to_vec_pretty(value).map_err(|source| RegistryError::Json {
         path: path.to_path_buf(),
         source,
@@ -98,13 +83,20 @@ fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), RegistryError>
     std::fs::rename(&tmp, path).map_err(io)
 }
 
-fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, RegistryError> {
+pub(crate) fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, RegistryError> {
     let bytes = std::fs::read(path).map_err(|source| RegistryError::Io {
         path: path.to_path_buf(),
         source,
     })?;
     serde_json::from_slice(&bytes).map_err(|source| RegistryError::Json {
         path: path.to_path_buf(),
+        source,
+    })
+}
+
+pub(crate) fn create_dir(dir: &Path) -> Result<(), RegistryError> {
+    std::fs::create_dir_all(dir).map_err(|source| RegistryError::Io {
+        path: dir.to_path_buf(),
         source,
     })
 }
@@ -116,10 +108,7 @@ impl RunDir {
         }
     }
     pub fn create(&self) -> Result<(), RegistryError> {
-        std::fs::create_dir_all(&self.dir).map_err(|source| RegistryError::Io {
-            path: self.dir.clone(),
-            source,
-        })
+        create_dir(&self.dir)
     }
     pub fn spec_path(&self) -> PathBuf {
         self.dir.join("spec.json")
@@ -136,7 +125,7 @@ impl RunDir {
     pub fn write_spec(&self, spec: &RunSpec) -> Result<(), RegistryError> {
         write_json(&self.spec_path(), spec)
     }
-    pub fn write_state(&self, state: &RunState) -> Result<(), RegistryError> {
+    pub fn write_state(&self, state: &RunRecord) -> Result<(), RegistryError> {
         write_json(&self.state_path(), state)
     }
     pub fn write_outcome(&self, outcome: &RunOutcome) -> Result<(), RegistryError> {
@@ -145,24 +134,48 @@ impl RunDir {
     pub fn spec(&self) -> Result<RunSpec, RegistryError> {
         read_json(&self.spec_path())
     }
-    pub fn state(&self) -> Result<RunState, RegistryError> {
+    pub fn state(&self) -> Result<RunRecord, RegistryError> {
         read_json(&self.state_path())
     }
     /// `None` until the run has ended.
     pub fn outcome(&self) -> Option<RunOutcome> {
         read_json(&self.metrics_path()).ok()
     }
+    /// A run that never started (its plant refused it) leaves nothing behind.
+    pub fn discard(&self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+/// The first `n` such that no run `{service}-{n}` or later is in `runs_dir`:
+/// run ids stay unique across restarts of a service that keeps its runs on disk.
+pub fn first_free_run_number(runs_dir: &Path, service: &str) -> u64 {
+    let Ok(entries) = std::fs::read_dir(runs_dir) else {
+        return 1;
+    };
+    let prefix = format!("{service}-");
+    entries
+        .filter_map(|e| e.ok())
+        .filter_map(|e| {
+            e.file_name()
+                .to_str()?
+                .strip_prefix(&prefix)?
+                .parse::<u64>()
+                .ok()
+        })
+        .max()
+        .map_or(1, |n| n + 1)
 }
 
 /// Every run in `runs_dir` (folders with a readable `state.json`), newest first.
-pub fn list(runs_dir: &Path) -> Vec<RunState> {
+pub fn list(runs_dir: &Path) -> Vec<RunRecord> {
     let Ok(entries) = std::fs::read_dir(runs_dir) else {
         return Vec::new();
     };
-    let mut runs: Vec<RunState> = entries
+    let mut runs: Vec<RunRecord> = entries
         .filter_map(Result::ok)
         .filter(|e| e.path().is_dir())
-        .filter_map(|e| read_json::<RunState>(&e.path().join("state.json")).ok())
+        .filter_map(|e| read_json::<RunRecord>(&e.path().join("state.json")).ok())
         .collect();
     runs.sort_by(|a, b| {
         b.created_unix_ms
@@ -180,12 +193,8 @@ pub fn recover(runs_dir: &Path) -> Vec<String> {
         if state.state.is_final() {
             continue;
         }
-        let was = if state.state == RunStatus::Queued {
-            "queued"
-        } else {
-            "running"
-        };
-        state.state = RunStatus::Failed;
+        let was = state.state.name();
+        state.state = Phase::Ended(Outcome::Failed);
         state.reason = Some(format!(
             "the service stopped while the run was {was} (at step {} of {})",
             state.steps, state.total_steps
@@ -198,12 +207,105 @@ pub fn recover(runs_dir: &Path) -> Vec<String> {
     failed
 }
 
+/// The registry as an observer of the controller service: each run's files
+/// in `{runs_dir}/{run}/`, `state.json` kept within a second of the run.
+#[derive(Debug, Clone)]
+pub struct RunFiles {
+    pub runs_dir: PathBuf,
+}
+
+impl RunObserver for RunFiles {
+    fn name(&self) -> &'static str {
+        "run registry"
+    }
+    fn starting(&self, start: &RunStart<'_>) -> Result<Option<Arc<dyn RunWatcher>>, ObserverError> {
+        let dir = RunDir::new(&self.runs_dir, start.run);
+        dir.create()?;
+        dir.write_spec(start.spec)?;
+        let now = now_unix_ms();
+        let record = RunRecord {
+            id: start.run.to_string(),
+            scenario: start.spec.scenario.clone(),
+            state: Phase::Queued,
+            reason: None,
+            plant: None,
+            steps: 0,
+            total_steps: start.total_steps(),
+            created_unix_ms: now,
+            updated_unix_ms: now,
+        };
+        dir.write_state(&record)?;
+        Ok(Some(Arc::new(RunFilesWatcher {
+            dir,
+            record: Mutex::new((record, Instant::now())),
+        })))
+    }
+}
+
+/// How often a running run's `state.json` is brought up to date.
+const STATE_EVERY: Duration = Duration::from_secs(1);
+
+struct RunFilesWatcher {
+    dir: RunDir,
+    /// `state.json` as last written, and when.
+    record: Mutex<(RunRecord, Instant)>,
+}
+
+impl RunFilesWatcher {
+    fn update(&self, change: impl FnOnce(&mut RunRecord)) {
+        let mut guard = lock(&self.record);
+        let (record, written) = &mut *guard;
+        change(record);
+        record.updated_unix_ms = now_unix_ms();
+        if let Err(e) = self.dir.write_state(record) {
+            tracing::warn!(error = %e, "writing the run state");
+        }
+        *written = Instant::now();
+    }
+}
+
+impl RunWatcher for RunFilesWatcher {
+    fn running(&self, plant: &str) {
+        self.update(|r| {
+            r.state = Phase::Running;
+            r.plant = Some(plant.to_string());
+        });
+    }
+    fn refused(&self) {
+        self.dir.discard();
+    }
+    fn progress(&self, steps: u64) {
+        let due = {
+            let (record, written) = &*lock(&self.record);
+            written.elapsed() >= STATE_EVERY && steps != record.steps
+        };
+        if due {
+            self.update(|r| r.steps = steps);
+        }
+    }
+    fn ended(&self, report: &mut RunReport) {
+        let outcome = RunOutcome {
+            metrics: report.metrics,
+            stats: report.plant_stats,
+            digest: report.trajectory.digest(),
+        };
+        if let Err(e) = self.dir.write_outcome(&outcome) {
+            tracing::warn!(error = %e, "writing the run metrics");
+        }
+        self.update(|r| {
+            r.state = Phase::Ended(report.outcome);
+            r.reason = report.reason.clone();
+            r.steps = report.steps;
+        });
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    fn state(id: &str, created: u64, status: RunStatus) -> RunState {
-        RunState {
+    fn state(id: &str, created: u64, status: Phase) -> RunRecord {
+        RunRecord {
             id: id.into(),
             scenario: "simo".into(),
             state: status,
@@ -217,13 +319,27 @@ mod tests {
     }
 
     #[test]
+    fn run_numbers_continue_after_the_highest_on_disk() {
+        let dir = std::env::temp_dir().join(format!("aic-registry-ids-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        assert_eq!(first_free_run_number(&dir, "c1"), 1);
+        for name in ["c1-3", "c1-12", "c2-40", "c1-x", "sweeps"] {
+            std::fs::create_dir_all(dir.join(name)).unwrap();
+        }
+        assert_eq!(first_free_run_number(&dir, "c1"), 13);
+        assert_eq!(first_free_run_number(&dir, "c2"), 41);
+        assert_eq!(first_free_run_number(&dir, "c3"), 1);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
     fn lists_newest_first_and_recovers_interrupted_runs() {
         let dir = std::env::temp_dir().join(format!("aic-registry-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         for (id, t, s) in [
-            ("a", 1, RunStatus::Finished),
-            ("b", 3, RunStatus::Running),
-            ("c", 2, RunStatus::Queued),
+            ("a", 1, Phase::FINISHED),
+            ("b", 3, Phase::Running),
+            ("c", 2, Phase::Queued),
         ] {
             let d = RunDir::new(&dir, id);
             d.create().unwrap();
@@ -236,11 +352,11 @@ mod tests {
         failed.sort();
         assert_eq!(failed, ["b", "c"]);
         let b = RunDir::new(&dir, "b").state().unwrap();
-        assert_eq!(b.state, RunStatus::Failed);
+        assert_eq!(b.state, Phase::Ended(Outcome::Failed));
         assert!(b.reason.unwrap().contains("service stopped"));
         assert_eq!(
             RunDir::new(&dir, "a").state().unwrap().state,
-            RunStatus::Finished
+            Phase::FINISHED
         );
         assert!(recover(&dir).is_empty());
         std::fs::remove_dir_all(&dir).ok();

@@ -10,7 +10,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::aic::{AicConfig, ConfigError};
+use crate::aic::AicConfig;
+pub use crate::error::FieldError;
 use crate::plants::{Plant, PlantModel, VsmParams};
 use crate::reference::{ReferenceSpec, SignalSpec};
 
@@ -319,17 +320,19 @@ impl RunSpec {
 
     /// Checks the spec and resolves it against its scenario preset.
     pub fn resolve(&self) -> Result<ResolvedRun, SpecError> {
-        let mut sc = scenario(&self.scenario).ok_or_else(|| SpecError::Field {
-            field: "scenario".into(),
-            reason: format!(
-                "unknown scenario `{}` (known: {})",
-                self.scenario,
-                SCENARIO_NAMES.join(", ")
-            ),
+        let mut sc = scenario(&self.scenario).ok_or_else(|| {
+            FieldError::new(
+                "scenario",
+                format!(
+                    "unknown scenario `{}` (known: {})",
+                    self.scenario,
+                    SCENARIO_NAMES.join(", ")
+                ),
+            )
         })?;
         for (field, p) in [("gamma_s", self.gamma_s), ("gamma_c", self.gamma_c)] {
             if !(0.0..=1.0).contains(&p) {
-                return Err(SpecError::field(
+                return Err(FieldError::new(
                     field,
                     format!("must be in [0, 1], got {p}"),
                 ));
@@ -337,19 +340,19 @@ impl RunSpec {
         }
         if let Some(dt) = self.dt {
             if !(dt.is_finite() && dt > 0.0) {
-                return Err(SpecError::field(
+                return Err(FieldError::new(
                     "dt",
                     format!("must be a number of seconds > 0, got {dt}"),
                 ));
             }
             if dt > 1.0 {
-                return Err(SpecError::field("dt", format!("must be ≤ 1 s, got {dt}")));
+                return Err(FieldError::new("dt", format!("must be ≤ 1 s, got {dt}")));
             }
             sc.dt_s = dt;
         }
         if let Some(d) = self.duration {
             if !(d.is_finite() && d > 0.0) {
-                return Err(SpecError::field(
+                return Err(FieldError::new(
                     "duration",
                     format!("must be a number of seconds > 0, got {d}"),
                 ));
@@ -358,7 +361,7 @@ impl RunSpec {
         }
         let steps = (sc.duration_s / sc.dt_s).round();
         if steps < 1.0 || steps > MAX_STEPS as f64 {
-            return Err(SpecError::field(
+            return Err(FieldError::new(
                 "duration",
                 format!(
                     "gives {steps} steps of dt = {} s; allowed 1..={MAX_STEPS}",
@@ -373,14 +376,11 @@ impl RunSpec {
         if let Some(o) = &self.controller {
             o.apply(&mut controller);
         }
-        controller.validate().map_err(|e| match e {
-            ConfigError::Invalid { field, reason } => SpecError::Field {
-                field: format!("controller.{field}"),
-                reason,
-            },
-        })?;
+        controller
+            .validate()
+            .map_err(|e| FieldError::new(format!("controller.{}", e.field), e.reason))?;
         if controller.n_x != sc.plant.n_x() || controller.n_u != sc.plant.n_u() {
-            return Err(SpecError::field(
+            return Err(FieldError::new(
                 "controller",
                 "dimensions do not match the plant",
             ));
@@ -404,26 +404,8 @@ pub struct ResolvedRun {
     pub steps: usize,
 }
 
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum SpecError {
-    #[error("field `{field}`: {reason}")]
-    Field { field: String, reason: String },
-}
-
-impl SpecError {
-    fn field(field: &str, reason: impl Into<String>) -> Self {
-        SpecError::Field {
-            field: field.into(),
-            reason: reason.into(),
-        }
-    }
-    /// The name of the offending field.
-    pub fn field_name(&self) -> &str {
-        match self {
-            SpecError::Field { field, .. } => field,
-        }
-    }
-}
+/// What a run spec that does not resolve reports: the field and why.
+pub type SpecError = FieldError;
 
 #[cfg(test)]
 mod tests {
@@ -487,7 +469,7 @@ mod tests {
         for (json, field) in cases {
             let spec: RunSpec = serde_json::from_str(json).unwrap();
             let err = spec.resolve().unwrap_err();
-            assert_eq!(err.field_name(), field, "{json}: {err}");
+            assert_eq!(err.field, field, "{json}: {err}");
         }
         assert!(serde_json::from_str::<RunSpec>(r#"{"scenario":"simo","gama_s":1}"#).is_err());
     }

@@ -11,14 +11,18 @@ use crate::aic::{Controller, Telemetry};
 use crate::link::{Link, LinkModel};
 use crate::metrics::{alignment, TrackingMetrics};
 use crate::plants::{Plant, Rk4};
+use crate::reference::ReferenceSpec;
 use crate::rng::{stream, Stream};
+use crate::run::{EndOfStep, Ending};
 use crate::scenario::ResolvedRun;
 use serde::{Deserialize, Serialize};
 
 /// The plant side of one run: state, integrator and both links.
 pub struct PlantRunner<'p> {
     plant: &'p dyn Plant,
+    reference: &'p ReferenceSpec,
     x: Vec<f64>,
+    x_d: Vec<f64>,
     rk4: Rk4,
     sensor_link: Link,
     actuator_link: Link,
@@ -30,23 +34,31 @@ pub struct PlantRunner<'p> {
     sensor_delivered: bool,
 }
 
-/// What the plant knows of one step after applying its command.
+/// What the plant side knows of one step after applying its command: the
+/// one per-step record of the plant side. The in-process loop, the plant
+/// service (as a `truth` frame, [`crate::bus::messages::TruthFrame`]), the
+/// controller service's observers and the recorder all pass this view.
 #[derive(Debug, Clone, Copy)]
 pub struct TruthView<'a> {
-    pub step: usize,
+    pub step: u64,
     pub t_s: f64,
     /// The state at `t_s`, before the command acted.
     pub x: &'a [f64],
+    /// The reference at `t_s`.
+    pub x_d: &'a [f64],
     pub u_applied: &'a [f64],
     pub sensor_dropped: bool,
     pub actuator_dropped: bool,
-    /// True input matrix `g(t, x)`, row-major, for identifier alignment.
+    /// The command did not arrive at all (lockstep timeout, real-time deadline).
+    pub command_missing: bool,
+    /// True input matrix `g(t, x)`, row-major `n_x × n_u`, for identifier alignment.
     pub g: &'a [f64],
 }
 
 impl<'p> PlantRunner<'p> {
     pub fn new(
         plant: &'p dyn Plant,
+        reference: &'p ReferenceSpec,
         x0: &[f64],
         dt_s: f64,
         sensor: LinkModel,
@@ -55,7 +67,9 @@ impl<'p> PlantRunner<'p> {
     ) -> Self {
         Self {
             plant,
+            reference,
             x: x0.to_vec(),
+            x_d: vec![0.0; x0.len()],
             rk4: Rk4::new(plant.n_x(), plant.n_u()),
             sensor_link: Link::sensor(sensor, seed),
             actuator_link: Link::actuator(actuator, seed),
@@ -100,18 +114,21 @@ impl<'p> PlantRunner<'p> {
         }
         let actuator_dropped = !(delivered && command.is_some());
         let t_s = self.t_s();
+        self.reference.value_into(t_s, &mut self.x_d);
         self.plant.g(t_s, &self.x, &mut self.g);
         self.x_before.copy_from_slice(&self.x);
         self.rk4
             .step(self.plant, t_s, self.dt_s, &mut self.x, &self.u_applied);
         self.step += 1;
         TruthView {
-            step: self.step - 1,
+            step: self.step as u64 - 1,
             t_s,
             x: &self.x_before,
+            x_d: &self.x_d,
             u_applied: &self.u_applied,
             sensor_dropped: !self.sensor_delivered,
             actuator_dropped,
+            command_missing: command.is_none(),
             g: &self.g,
         }
     }
@@ -126,27 +143,6 @@ pub trait StepObserver {
 pub struct NoObserver;
 impl StepObserver for NoObserver {
     fn on_step(&mut self, _: &TruthView<'_>, _: Option<&Telemetry<'_>>) {}
-}
-
-/// How a run ended.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "outcome", rename_all = "snake_case")]
-pub enum Outcome {
-    Finished,
-    /// A non-finite value or a state norm past the scenario's bound at `step`.
-    Diverged {
-        step: usize,
-        reason: String,
-    },
-}
-
-impl Outcome {
-    pub fn name(&self) -> &'static str {
-        match self {
-            Outcome::Finished => "finished",
-            Outcome::Diverged { .. } => "diverged",
-        }
-    }
 }
 
 /// Every step's signals, row-major per step.
@@ -191,6 +187,18 @@ impl Trajectory {
         self.t_s.len()
     }
 
+    /// Appends the plant side of a step (its command and `ĝ` come from the
+    /// controller side, which may be another process).
+    pub fn push_truth(&mut self, step: &TruthView<'_>) {
+        self.t_s.push(step.t_s);
+        self.x.extend_from_slice(step.x);
+        self.x_d.extend_from_slice(step.x_d);
+        self.u_applied.extend_from_slice(step.u_applied);
+        self.sensor_dropped.push(step.sensor_dropped);
+        self.actuator_dropped.push(step.actuator_dropped);
+        self.g.extend_from_slice(step.g);
+    }
+
     /// FNV-1a over the bits of every state and command: two runs with the
     /// same digest went through the same numbers.
     pub fn digest(&self) -> String {
@@ -226,7 +234,8 @@ impl RunMetrics {
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunResult {
-    pub outcome: Outcome,
+    /// `finished`, or `diverged` with the reason (nothing else ends a run in process).
+    pub ending: Ending,
     pub trajectory: Trajectory,
     pub metrics: RunMetrics,
 }
@@ -266,7 +275,7 @@ pub fn simulate_observed(
         LinkModel::bernoulli(run.spec.gamma_s),
         LinkModel::bernoulli(run.spec.gamma_c),
         run.spec.seed,
-        sc.state_bound,
+        EndOfStep::new(sc.state_bound),
         &sc.reference,
         controller.as_mut(),
         observer,
@@ -283,18 +292,17 @@ pub fn run_loop(
     sensor: LinkModel,
     actuator: LinkModel,
     seed: u64,
-    state_bound: f64,
-    reference: &crate::reference::ReferenceSpec,
+    end_of_step: EndOfStep,
+    reference: &ReferenceSpec,
     mut controller: Option<&mut Controller>,
     observer: &mut dyn StepObserver,
 ) -> RunResult {
     let (n_x, n_u) = (plant.n_x(), plant.n_u());
-    let mut runner = PlantRunner::new(plant, x0, dt_s, sensor, actuator, seed);
+    let mut runner = PlantRunner::new(plant, reference, x0, dt_s, sensor, actuator, seed);
     let mut tr = Trajectory::with_capacity(n_x, n_u, steps);
     let mut sample = vec![0.0; n_x];
     let mut command = vec![0.0; n_u];
-    let mut x_d = vec![0.0; n_x];
-    let mut outcome = Outcome::Finished;
+    let mut ending = Ending::FINISHED;
     for _ in 0..steps {
         let t_s = runner.t_s();
         let delivered = match runner.sense() {
@@ -307,16 +315,13 @@ pub fn run_loop(
         if let Some(c) = controller.as_deref_mut() {
             command.copy_from_slice(c.step(t_s, delivered.then_some(sample.as_slice())));
         }
+        if let Some(reason) = end_of_step.command(&command) {
+            ending = Ending::diverged(reason);
+            break;
+        }
         let truth = runner.actuate(Some(&command));
-        reference.value_into(t_s, &mut x_d);
-        tr.t_s.push(t_s);
-        tr.x.extend_from_slice(truth.x);
-        tr.x_d.extend_from_slice(&x_d);
+        tr.push_truth(&truth);
         tr.u.extend_from_slice(&command);
-        tr.u_applied.extend_from_slice(truth.u_applied);
-        tr.sensor_dropped.push(truth.sensor_dropped);
-        tr.actuator_dropped.push(truth.actuator_dropped);
-        tr.g.extend_from_slice(truth.g);
         match controller.as_deref_mut() {
             Some(c) => {
                 let tel = c.telemetry();
@@ -325,28 +330,15 @@ pub fn run_loop(
             }
             None => observer.on_step(&truth, None),
         }
-        let step = truth.step;
-        if let Some(reason) = divergence(runner.x(), &command, state_bound) {
-            outcome = Outcome::Diverged { step, reason };
+        if let Some(reason) = end_of_step.state(runner.x()) {
+            ending = Ending::diverged(reason);
             break;
         }
     }
     let metrics = RunMetrics::of(&tr);
     RunResult {
-        outcome,
+        ending,
         trajectory: tr,
         metrics,
     }
-}
-
-/// Why a run must stop, if it must: a non-finite value or a state norm past `bound`.
-pub fn divergence(x_next: &[f64], u: &[f64], bound: f64) -> Option<String> {
-    if u.iter().any(|v| !v.is_finite()) {
-        return Some("non-finite command".into());
-    }
-    if x_next.iter().any(|v| !v.is_finite()) {
-        return Some("non-finite state".into());
-    }
-    let norm = x_next.iter().map(|v| v * v).sum::<f64>().sqrt();
-    (norm > bound).then(|| format!("state norm {norm:.3e} exceeds the bound {bound:.3e}"))
 }

@@ -1,18 +1,21 @@
 //! The paper's Table "tab:eval1" (five dropout pairs × repetitions × SIMO and
 //! MIMO, MAX/MEAN/STD of NRMSE and PCC for OTE and PCTE, mean settle time),
 //! the paper's own numbers to print beside ours, and the VSM case (no control
-//! vs AIC). Runs are independent, so they are spread over threads; the result
-//! does not depend on the number of threads.
+//! vs AIC). The table is a sweep ([`crate::sweep`]) run in process: the same
+//! grid runner and the same aggregation as `POST /sweeps`. Runs are
+//! independent, so they are spread over threads; the result does not depend
+//! on the number of threads.
 
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
 use crate::metrics::{settle_time, Stat};
+use crate::run::Outcome;
 use crate::scenario::{RunSpec, SpecError};
-use crate::sim::{simulate, RunMetrics, RunResult, SimError, Trajectory};
+use crate::sim::{RunMetrics, RunResult, Trajectory};
+use crate::sweep::{aggregate, run_grid, InProcess, SweepRun, SweepSpec};
 
 /// The paper's five dropout pairs `(γ̄_s, γ̄_c)`.
 pub const PAPER_PAIRS: [(f64, f64); 5] =
@@ -167,7 +170,7 @@ impl VsmCase {
     pub fn of(run: &RunResult, omega_nom_hz: f64) -> Self {
         Self::of_trajectory(
             &run.trajectory,
-            run.outcome.name() == "finished",
+            run.ending.outcome == Outcome::Finished,
             omega_nom_hz,
         )
     }
@@ -217,55 +220,21 @@ pub struct Table {
 pub enum TableError {
     #[error(transparent)]
     Spec(#[from] SpecError),
-    #[error(transparent)]
-    Sim(#[from] SimError),
+    /// A run of the table could not run at all.
+    #[error("run {scenario} γ̄_s={gamma_s} γ̄_c={gamma_c} seed={seed}: {reason}")]
+    Run {
+        scenario: String,
+        gamma_s: f64,
+        gamma_c: f64,
+        seed: u64,
+        reason: String,
+    },
     #[error("reps must be ≥ 1")]
     NoReps,
 }
 
-/// Runs `f` on every item over `threads` threads, keeping the items' order;
-/// `progress(done, total)` is called after each item.
-pub fn parallel_map<T: Sync, R: Send>(
-    items: &[T],
-    threads: usize,
-    f: impl Fn(&T) -> R + Sync,
-    progress: &(dyn Fn(usize, usize) + Sync),
-) -> Vec<R> {
-    let next = AtomicUsize::new(0);
-    let done = AtomicUsize::new(0);
-    let results: Mutex<Vec<Option<R>>> = Mutex::new((0..items.len()).map(|_| None).collect());
-    std::thread::scope(|s| {
-        for _ in 0..threads.max(1).min(items.len().max(1)) {
-            s.spawn(|| loop {
-                let i = next.fetch_add(1, Ordering::Relaxed);
-                if i >= items.len() {
-                    break;
-                }
-                let r = f(&items[i]);
-                results.lock().unwrap_or_else(|p| p.into_inner())[i] = Some(r);
-                progress(done.fetch_add(1, Ordering::Relaxed) + 1, items.len());
-            });
-        }
-    });
-    results
-        .into_inner()
-        .unwrap_or_else(|p| p.into_inner())
-        .into_iter()
-        .map(|r| r.expect("every item was run"))
-        .collect()
-}
-
-/// Aggregates the repetitions of one dropout pair.
-pub fn aggregate(gamma_s: f64, gamma_c: f64, runs: &[&RunResult], duration_s: f64) -> TableRow {
-    let outcomes: Vec<(RunMetrics, bool)> = runs
-        .iter()
-        .map(|r| (r.metrics, r.outcome.name() == "finished"))
-        .collect();
-    aggregate_metrics(gamma_s, gamma_c, &outcomes, duration_s)
-}
-
 /// Aggregates the repetitions of one dropout pair from each run's metrics and
-/// whether it finished (the REST sweeps aggregate bus runs through this too).
+/// whether it finished.
 pub fn aggregate_metrics(
     gamma_s: f64,
     gamma_c: f64,
@@ -304,15 +273,9 @@ pub fn run_table(
         return Err(TableError::NoReps);
     }
     let started = Instant::now();
-    let systems = ["simo", "mimo"];
-    let mut specs = Vec::new();
-    for sys in systems {
-        for &(gs, gc) in &PAPER_PAIRS {
-            for rep in 0..reps as u64 {
-                specs.push(RunSpec::new(sys, gs, gc, first_seed + rep));
-            }
-        }
-    }
+    let paper = SweepSpec::paper(reps, first_seed);
+    let mut specs = paper.run_specs()?;
+    let at = specs.len();
     let mut open_loop = RunSpec::new("vsm", 1.0, 1.0, first_seed);
     open_loop.open_loop = true;
     specs.push(open_loop);
@@ -328,33 +291,43 @@ pub fn run_table(
         .iter()
         .map(RunSpec::resolve)
         .collect::<Result<Vec<_>, _>>()?;
-    // The longest runs first, so that no thread is left with a long tail.
-    let mut order: Vec<usize> = (0..resolved.len()).collect();
-    order.sort_by_key(|&i| {
-        std::cmp::Reverse(resolved[i].steps * resolved[i].controller.actor_hidden)
+    let done = AtomicUsize::new(0);
+    let cells = run_grid(&specs, threads, &InProcess, &|_, _| {}, &|_, _| {
+        progress(done.fetch_add(1, Ordering::Relaxed) + 1, specs.len())
     });
-    let ordered: Vec<_> = order.iter().map(|&i| &resolved[i]).collect();
-    let results = parallel_map(&ordered, threads, |r| simulate(r), progress);
-    let mut by_index: Vec<Option<RunResult>> = (0..resolved.len()).map(|_| None).collect();
-    for (slot, r) in order.into_iter().zip(results) {
-        by_index[slot] = Some(r?);
+    let mut results = Vec::with_capacity(cells.len());
+    for (spec, cell) in specs.iter().zip(cells) {
+        // In process, only a spec that does not resolve has no metrics; all resolved above.
+        let Some(metrics) = cell.metrics else {
+            return Err(TableError::Run {
+                scenario: spec.scenario.clone(),
+                gamma_s: spec.gamma_s,
+                gamma_c: spec.gamma_c,
+                seed: spec.seed,
+                reason: cell.ending.reason.unwrap_or_default(),
+            });
+        };
+        results.push(RunResult {
+            ending: cell.ending,
+            trajectory: cell.trajectory,
+            metrics,
+        });
     }
-    let results: Vec<RunResult> = by_index
-        .into_iter()
-        .map(|r| r.expect("every run ran"))
+    let paper_runs: Vec<SweepRun> = specs[..at]
+        .iter()
+        .zip(&results)
+        .map(|(spec, r)| {
+            let mut run = SweepRun::queued(spec);
+            run.ended(&crate::sweep::CellRun {
+                id: None,
+                ending: r.ending.clone(),
+                metrics: Some(r.metrics),
+                trajectory: Trajectory::default(),
+            });
+            run
+        })
         .collect();
-
-    let mut table_systems = std::collections::BTreeMap::new();
-    let mut at = 0;
-    for sys in systems {
-        let mut rows = Vec::new();
-        for &(gs, gc) in &PAPER_PAIRS {
-            let runs: Vec<&RunResult> = results[at..at + reps].iter().collect();
-            rows.push(aggregate(gs, gc, &runs, resolved[at].scenario.duration_s));
-            at += reps;
-        }
-        table_systems.insert(sys.to_string(), rows);
-    }
+    let table_systems = aggregate(&paper, &paper_runs);
     let omega_nom = match &resolved[at].scenario.plant {
         crate::plants::PlantModel::Vsm(p) => p.omega_nom_hz,
         _ => 50.0,
@@ -389,18 +362,6 @@ pub fn run_table(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn parallel_map_keeps_order_and_reports_progress() {
-        let items: Vec<u64> = (0..50).collect();
-        let calls = AtomicUsize::new(0);
-        let out = parallel_map(&items, 3, |x| x * x, &|_, total| {
-            assert_eq!(total, 50);
-            calls.fetch_add(1, Ordering::Relaxed);
-        });
-        assert_eq!(out, items.iter().map(|x| x * x).collect::<Vec<_>>());
-        assert_eq!(calls.load(Ordering::Relaxed), 50);
-    }
 
     #[test]
     fn paper_rows_follow_the_pairs() {

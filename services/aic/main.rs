@@ -12,15 +12,16 @@ use serde_json::{json, Value};
 use std::time::Duration;
 
 use aic_cosim::bench::{bench_recording, bench_scenario, median};
-use aic_cosim::bus::controller::{ControllerService, RunReport};
-use aic_cosim::bus::messages::RunState;
+use aic_cosim::bus::controller::ControllerService;
 use aic_cosim::bus::plant::{serve_plant, PlantOptions};
-use aic_cosim::bus::{start_embedded, BusConfig, KeySpace};
+use aic_cosim::bus::{BusConfig, KeySpace};
 use aic_cosim::record::SimRecorder;
+use aic_cosim::run::{Outcome, RecordingState, RunReport};
 use aic_cosim::scenario::SCENARIO_NAMES;
 use aic_cosim::scenario::{ControllerOverrides, RunSpec};
 use aic_cosim::sim::{simulate, simulate_observed, RunResult};
 use aic_cosim::table::{paper_rows, run_table, Table, TableRow, VsmCase};
+use aic_cosim::wiring::{start_controller, start_embedded, ControllerStack};
 
 #[derive(Parser)]
 #[command(
@@ -300,15 +301,15 @@ fn report_json(spec: &RunSpec, report: &RunReport) -> Value {
         "seed": spec.seed,
         "run": report.run,
         "plant": report.plant,
-        "outcome": report.state.name(),
+        "outcome": report.outcome.name(),
         "reason": report.reason,
         "steps": report.steps,
         "metrics": report.metrics,
         "stats": report.plant_stats,
         "digest": report.trajectory.digest(),
         "recording": match &report.recording {
-            Some(Ok(path)) => json!(path),
-            Some(Err(e)) => json!({ "error": e }),
+            Some(RecordingState::Written(path)) => json!(path),
+            Some(RecordingState::Failed(e)) => json!({ "error": e }),
             None => Value::Null,
         },
     })
@@ -326,7 +327,7 @@ async fn cmd_demo(a: DemoArgs) -> Result<()> {
         runs_dir,
     )
     .await?;
-    let controller = embedded.controller.clone();
+    let controller = embedded.controller.service.clone();
     let mut runs = Vec::new();
     let mut mismatches = Vec::new();
     let mut recording_failures = Vec::new();
@@ -344,7 +345,7 @@ async fn cmd_demo(a: DemoArgs) -> Result<()> {
             let summary = if scenario == "vsm" {
                 let v = VsmCase::of_trajectory(
                     &report.trajectory,
-                    report.state == RunState::Finished,
+                    report.outcome == Outcome::Finished,
                     50.0,
                 );
                 format!(
@@ -368,16 +369,16 @@ async fn cmd_demo(a: DemoArgs) -> Result<()> {
                 a.gamma_s,
                 a.gamma_c,
                 a.seed,
-                report.state.name(),
+                report.outcome.name(),
                 report.steps,
                 wall.as_secs_f64(),
                 if same { "bit-identical to" } else { "DIFFERENT from" },
             );
         }
-        if let Some(Err(e)) = &report.recording {
+        if let Some(RecordingState::Failed(e)) = &report.recording {
             recording_failures.push(format!("{scenario}: {e}"));
         }
-        if let (false, Some(Ok(path))) = (a.json, &report.recording) {
+        if let (false, Some(RecordingState::Written(path))) = (a.json, &report.recording) {
             println!("  recording: {}", path.display());
         }
         let mut doc = report_json(&spec, &report);
@@ -415,7 +416,7 @@ async fn cmd_up(a: UpArgs) -> Result<()> {
         Some(a.runs_dir),
     )
     .await?;
-    serve_http(a.http, embedded.controller.clone(), ctrl_c()).await?;
+    serve_http(a.http, &embedded.controller, ctrl_c()).await?;
     embedded.shutdown().await?;
     Ok(())
 }
@@ -423,14 +424,17 @@ async fn cmd_up(a: UpArgs) -> Result<()> {
 /// Hosts the REST API until `shutdown`.
 async fn serve_http(
     addr: std::net::SocketAddr,
-    controller: std::sync::Arc<ControllerService>,
+    controller: &ControllerStack,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> Result<()> {
     let listener = tokio::net::TcpListener::bind(addr)
         .await
         .with_context(|| format!("binding the REST API to {addr}"))?;
     let local = listener.local_addr()?;
-    tracing::info!(controller = controller.id(), "REST API on http://{local}");
+    tracing::info!(
+        controller = controller.service.id(),
+        "REST API on http://{local}"
+    );
     // Scripts starting `aic up --http 127.0.0.1:0` read the port from here.
     eprintln!("listening on http://{local}");
     aic_cosim::api::serve(
@@ -471,11 +475,11 @@ async fn cmd_plant(a: PlantArgs) -> Result<()> {
 async fn cmd_controller(a: ControllerArgs) -> Result<()> {
     init_logging("info");
     let session = a.bus.config().open().await?;
-    let controller =
-        ControllerService::start(session, a.bus.keys()?, a.id, Some(a.runs_dir)).await?;
+    let stack = start_controller(session, a.bus.keys()?, &a.id, Some(a.runs_dir)).await?;
+    let controller = stack.service.clone();
     if a.run.is_empty() {
         match a.http {
-            Some(addr) => serve_http(addr, controller, ctrl_c()).await?,
+            Some(addr) => serve_http(addr, &stack, ctrl_c()).await?,
             None => {
                 tracing::info!(
                     controller = controller.id(),
@@ -543,11 +547,11 @@ async fn timed_run(
         .await?
         .wait()
         .await;
-    if report.state != RunState::Finished {
+    if report.outcome != Outcome::Finished {
         bail!(
             "bench run {} ended {:?}: {:?}",
             report.run,
-            report.state,
+            report.outcome,
             report.reason
         );
     }
@@ -601,13 +605,14 @@ async fn bench_bus(repeats: usize, as_json: bool) -> Result<()> {
         .await?;
     let keys = KeySpace::new(&prefix)?;
     let runs_dir = std::env::temp_dir().join(format!("aic-bench-bus-{}", std::process::id()));
-    let controller = ControllerService::start(
+    let controller = start_controller(
         session.clone(),
         keys.clone(),
-        "bench-controller".into(),
+        "bench-controller",
         Some(runs_dir.clone()),
     )
-    .await?;
+    .await?
+    .service;
     if controller
         .wait_for_plant(Duration::from_secs(10))
         .await?
@@ -638,7 +643,7 @@ async fn bench_bus(repeats: usize, as_json: bool) -> Result<()> {
         let (recorded_lockstep_steps_per_s, recorded) =
             timed_run(&controller, single(), true).await?;
         let recording_bytes_per_1000_steps = match &recorded.recording {
-            Some(Ok(p)) => {
+            Some(RecordingState::Written(p)) => {
                 std::fs::metadata(p).map_or(0, |m| m.len()) as f64 * 1000.0
                     / recorded.steps.max(1) as f64
             }
@@ -736,7 +741,7 @@ async fn bench_bus(repeats: usize, as_json: bool) -> Result<()> {
         "realtime": {
             "dt_s": 0.001,
             "steps": rt.steps,
-            "outcome": rt.state.name(),
+            "outcome": rt.outcome.name(),
             "deadline_misses": rt_stats.deadline_misses,
             "miss_ratio": rt_stats.deadline_misses as f64 / rt.steps.max(1) as f64,
             "latency_p50_us": rt_stats.latency_p50_us,
@@ -794,7 +799,7 @@ fn run_json(spec: &RunSpec, steps: usize, r: &RunResult) -> Value {
         "gamma_c": spec.gamma_c,
         "seed": spec.seed,
         "steps": steps,
-        "outcome": r.outcome.name(),
+        "outcome": r.ending.outcome.name(),
         "metrics": r.metrics,
         "digest": r.trajectory.digest(),
     })
@@ -859,7 +864,7 @@ fn cmd_simulate(a: SimulateArgs) -> Result<()> {
         spec.gamma_s,
         spec.gamma_c,
         spec.seed,
-        result.outcome.name(),
+        result.ending.outcome.name(),
         result.trajectory.steps(),
         run.steps
     )?;

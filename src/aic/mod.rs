@@ -98,17 +98,11 @@ pub struct AicConfig {
     pub u_max: Option<f64>,
 }
 
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum ConfigError {
-    #[error("controller field `{field}`: {reason}")]
-    Invalid { field: &'static str, reason: String },
-}
+/// A controller configuration that cannot work, named by its field.
+pub type ConfigError = crate::error::FieldError;
 
 fn invalid(field: &'static str, reason: impl Into<String>) -> ConfigError {
-    ConfigError::Invalid {
-        field,
-        reason: reason.into(),
-    }
+    ConfigError::new(field, reason)
 }
 
 impl AicConfig {

@@ -250,23 +250,11 @@ fn malformed_samples_count_as_lost() {
 fn config_errors_name_the_field() {
     let mut cfg = config(2, 1);
     cfg.a_c = vec![-1.0, 0.0];
-    assert!(matches!(
-        cfg.validate(),
-        Err(ConfigError::Invalid { field: "a_c", .. })
-    ));
+    assert_eq!(cfg.validate().unwrap_err().field, "a_c");
     let mut cfg = config(2, 1);
     cfg.r = vec![];
-    assert!(matches!(
-        cfg.validate(),
-        Err(ConfigError::Invalid { field: "r", .. })
-    ));
+    assert_eq!(cfg.validate().unwrap_err().field, "r");
     let mut cfg = config(2, 1);
     cfg.gamma_c = 1.1;
-    assert!(matches!(
-        cfg.validate(),
-        Err(ConfigError::Invalid {
-            field: "gamma_c",
-            ..
-        })
-    ));
+    assert_eq!(cfg.validate().unwrap_err().field, "gamma_c");
 }

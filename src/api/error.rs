@@ -91,24 +91,20 @@ impl From<crate::bus::controller::StartError> for ApiError {
             S::NoPlant(_) | S::PlantNotAlive(_) => ApiError::Unavailable(format!(
                 "{e}: start one with `aic plant` (or `aic up`), or name a live one in `plant`"
             )),
-            S::Rejected { field, reason } => ApiError::InvalidField {
-                field,
-                detail: reason,
-            },
+            S::Rejected(e) => e.into(),
             S::UnknownModel { .. } => ApiError::invalid("scenario", e.to_string()),
             S::Duplicate(_) => ApiError::Conflict(e.to_string()),
-            S::Recording(_) => ApiError::Internal(e.to_string()),
+            S::Observer { .. } => ApiError::Internal(e.to_string()),
             S::Bus(_) => ApiError::Unavailable(e.to_string()),
         }
     }
 }
 
-impl From<crate::scenario::SpecError> for ApiError {
-    fn from(e: crate::scenario::SpecError) -> Self {
-        let crate::scenario::SpecError::Field { field, reason } = e;
+impl From<crate::error::FieldError> for ApiError {
+    fn from(e: crate::error::FieldError) -> Self {
         ApiError::InvalidField {
-            field,
-            detail: reason,
+            field: e.field,
+            detail: e.reason,
         }
     }
 }

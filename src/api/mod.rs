@@ -21,27 +21,38 @@ use schemars::JsonSchema;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
-use crate::bus::controller::{ControllerService, RunProgress};
-use crate::registry::{self, RunDir, RunOutcome, RunStatus};
+use crate::bus::controller::ControllerService;
+use crate::observe::LiveRuns;
+use crate::registry::{self, RunDir, RunOutcome};
+use crate::run::Phase;
 use crate::scenario::RunSpec;
+use crate::sweep::Sweeps;
+use crate::wiring::ControllerStack;
 pub use error::{ApiError, ErrorBody};
 
 /// What every handler shares.
 #[derive(Clone)]
 pub struct AppState {
     pub controller: Arc<ControllerService>,
-    pub sweeps: Arc<sweeps::Sweeps>,
+    /// Where each run of the controller is.
+    pub live: Arc<LiveRuns>,
+    runs_dir: Option<std::path::PathBuf>,
+    pub sweeps: Arc<Sweeps>,
 }
 
 impl AppState {
-    pub fn new(controller: Arc<ControllerService>) -> Self {
+    /// The API over a controller service and its observers; the sweeps kept
+    /// in its runs folder are served again.
+    pub fn new(stack: &ControllerStack) -> Self {
         Self {
-            sweeps: Arc::new(sweeps::Sweeps::default()),
-            controller,
+            sweeps: Arc::new(Sweeps::load(stack.runs_dir.clone())),
+            controller: stack.service.clone(),
+            live: stack.live.clone(),
+            runs_dir: stack.runs_dir.clone(),
         }
     }
     fn runs_dir(&self) -> Result<&std::path::Path, ApiError> {
-        self.controller.runs_dir().ok_or_else(|| {
+        self.runs_dir.as_deref().ok_or_else(|| {
             ApiError::Internal("this controller service keeps no runs folder".into())
         })
     }
@@ -134,7 +145,7 @@ impl RunLinks {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct RunCreated {
     pub id: String,
-    pub state: RunStatus,
+    pub state: Phase,
     pub plant: String,
     pub links: RunLinks,
 }
@@ -144,7 +155,7 @@ pub struct RunCreated {
 pub struct RunView {
     pub id: String,
     pub scenario: String,
-    pub state: RunStatus,
+    pub state: Phase,
     pub reason: Option<String>,
     pub plant: Option<String>,
     pub steps: u64,
@@ -210,11 +221,9 @@ fn run_view(state: &AppState, id: &str) -> Result<RunView, ApiError> {
     let mut st = dir
         .state()
         .map_err(|_| ApiError::NotFound(format!("no run `{id}`")))?;
-    if let Some(handle) = state.controller.run(id) {
-        if let (RunProgress::Running { steps, .. }, false) =
-            (handle.progress(), st.state.is_final())
-        {
-            st.steps = steps;
+    if let Some(live) = state.live.get(id) {
+        if !st.state.is_final() {
+            st.steps = live.steps();
         }
     }
     let outcome = if st.state.is_final() {
@@ -260,7 +269,7 @@ async fn create_run(
         Json(RunCreated {
             links: RunLinks::of(&handle.run),
             id: handle.run,
-            state: RunStatus::Running,
+            state: Phase::Running,
             plant: handle.plant,
         }),
     ))
@@ -312,10 +321,7 @@ async fn stop_run(
     if view.state.is_final() {
         return Err(ApiError::Conflict(format!(
             "run `{id}` has already ended ({})",
-            serde_json::to_value(view.state)
-                .ok()
-                .and_then(|v| v.as_str().map(String::from))
-                .unwrap_or_default()
+            view.state
         )));
     }
     if state.controller.run(&id).is_none() {
@@ -394,7 +400,7 @@ async fn healthz(State(state): State<AppState>) -> (StatusCode, Json<Health>) {
         bus_connected,
         controller: state.controller.id().to_string(),
         alive_plants,
-        active_runs: state.controller.active_runs(),
+        active_runs: state.live.active(),
     };
     (
         if ok {

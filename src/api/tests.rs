@@ -10,13 +10,14 @@ use serde_json::{json, Value};
 use tower::ServiceExt;
 
 use super::*;
-use crate::bus::{start_embedded, BusConfig, KeySpace};
+use crate::bus::{BusConfig, KeySpace};
+use crate::wiring::{start_controller, start_embedded, Embedded};
 
 struct Harness {
     router: Router,
     dir: std::path::PathBuf,
     /// Kept for its services' lifetime.
-    _embedded: Option<crate::bus::Embedded>,
+    _embedded: Option<Embedded>,
 }
 
 impl Drop for Harness {
@@ -37,17 +38,17 @@ async fn harness(name: &str, with_plant: bool) -> Harness {
             .await
             .unwrap();
         return Harness {
-            router: app(AppState::new(embedded.controller.clone())),
+            router: app(AppState::new(&embedded.controller)),
             dir,
             _embedded: Some(embedded),
         };
     }
     let session = BusConfig::default().open().await.unwrap();
-    let controller = ControllerService::start(session, keys, "c1".into(), Some(dir.clone()))
+    let controller = start_controller(session, keys, "c1", Some(dir.clone()))
         .await
         .unwrap();
     Harness {
-        router: app(AppState::new(controller)),
+        router: app(AppState::new(&controller)),
         dir,
         _embedded: None,
     }
@@ -366,8 +367,11 @@ async fn a_sweep_aggregates_like_the_table() {
                     crate::sim::simulate(&spec.resolve().unwrap()).unwrap()
                 })
                 .collect();
-            let refs: Vec<_> = results.iter().collect();
-            expected.push(crate::table::aggregate(gs, gc, &refs, 2.0));
+            let runs: Vec<_> = results
+                .iter()
+                .map(|r| (r.metrics, r.ending.outcome == crate::run::Outcome::Finished))
+                .collect();
+            expected.push(crate::table::aggregate_metrics(gs, gc, &runs, 2.0));
         }
         assert_eq!(
             sweep["table"][scenario],

@@ -1,11 +1,12 @@
 //! The controller service: one AIC instance per run, driven only by the
 //! run's `sensor` frames; it publishes `command` and `telemetry`, follows the
 //! plant's `truth` and `status` to report the run's metrics, and watches the
-//! plant's liveliness token. [`ControllerService::start_run`] is the entry
-//! point the REST API calls.
+//! plant's liveliness token. It tells each run's life to its observers
+//! ([`crate::observe`]) — run files, recorder, live progress — and knows none
+//! of them by name. [`ControllerService::start_run`] is the entry point the
+//! REST API calls.
 
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -18,140 +19,27 @@ use zenoh::{Session, Wait};
 
 use super::keys::{check_chunk, KeySpace};
 use super::messages::{
-    decode, encode, CommandFrame, ControlCommand, ControlEvent, LoopStats, ModelsReply, RunReply,
-    RunRequest, RunState, SensorFrame, Side, StatusEvent, TelemetryFrame, TruthFrame, VERSION,
+    decode, encode, CommandFrame, ControlCommand, ControlEvent, ModelsReply, RunReply, RunRequest,
+    SensorFrame, Side, StatusEvent, TelemetryFrame, TruthFrame, VERSION,
 };
 use super::session::BusError;
 use crate::aic::Controller;
-use crate::record::service::RunRecorder;
-use crate::record::RecordingMeta;
-use crate::registry::{self, RunDir, RunOutcome, RunStatus};
+use crate::error::FieldError;
+use crate::observe::{lock, ObserverError, RunObserver, RunStart, RunWatcher};
 use crate::rng::{stream, Stream};
+use crate::run::{EndOfStep, Ending, Outcome, Phase, RunReport};
 use crate::scenario::RunSpec;
 use crate::sim::{RunMetrics, Trajectory};
 
-/// The first `n` such that no run `{id}-{n}` or later is in `runs_dir`: run ids
-/// stay unique across restarts of a service that keeps its runs on disk.
-fn first_free_run_number(runs_dir: Option<&Path>, id: &str) -> u64 {
-    let Some(entries) = runs_dir.and_then(|d| std::fs::read_dir(d).ok()) else {
-        return 1;
-    };
-    let prefix = format!("{id}-");
-    entries
-        .filter_map(|e| e.ok())
-        .filter_map(|e| {
-            e.file_name()
-                .to_str()?
-                .strip_prefix(&prefix)?
-                .parse::<u64>()
-                .ok()
-        })
-        .max()
-        .map_or(1, |n| n + 1)
-}
+/// The watchers of one run, told in the order their observers were wired.
+#[derive(Clone, Default)]
+struct Watchers(Arc<[Arc<dyn RunWatcher>]>);
 
-/// A run's files in the registry, kept up to date as it goes.
-struct RunFiles {
-    dir: RunDir,
-    state: registry::RunState,
-    recorder: Option<RunRecorder>,
-    last_written: std::time::Instant,
-}
-
-impl RunFiles {
-    fn create(
-        runs_dir: &Path,
-        run: &str,
-        spec: &RunSpec,
-        total_steps: u64,
-    ) -> Result<Self, registry::RegistryError> {
-        let dir = RunDir::new(runs_dir, run);
-        dir.create()?;
-        dir.write_spec(spec)?;
-        let now = registry::now_unix_ms();
-        let state = registry::RunState {
-            id: run.to_string(),
-            scenario: spec.scenario.clone(),
-            state: RunStatus::Queued,
-            reason: None,
-            plant: None,
-            steps: 0,
-            total_steps,
-            created_unix_ms: now,
-            updated_unix_ms: now,
-        };
-        dir.write_state(&state)?;
-        Ok(Self {
-            dir,
-            state,
-            recorder: None,
-            last_written: std::time::Instant::now(),
-        })
-    }
-
-    fn write(&mut self) {
-        self.state.updated_unix_ms = registry::now_unix_ms();
-        if let Err(e) = self.dir.write_state(&self.state) {
-            tracing::warn!(error = %e, "writing the run state");
+impl Watchers {
+    fn each(&self, mut tell: impl FnMut(&dyn RunWatcher)) {
+        for w in self.0.iter() {
+            tell(w.as_ref());
         }
-        self.last_written = std::time::Instant::now();
-    }
-
-    fn running(&mut self, plant: &str) {
-        self.state.state = RunStatus::Running;
-        self.state.plant = Some(plant.to_string());
-        self.write();
-    }
-
-    /// Keeps `state.json` within a second of the run, for a restart to report.
-    fn progress(&mut self, steps: u64) {
-        if self.last_written.elapsed() >= Duration::from_secs(1) && steps != self.state.steps {
-            self.state.steps = steps;
-            self.write();
-        }
-    }
-
-    /// A run the plant refused leaves nothing behind.
-    fn discard(self) {
-        let _ = std::fs::remove_dir_all(&self.dir.dir);
-    }
-
-    async fn finish(mut self, report: &mut RunReport) {
-        if let Some(recorder) = self.recorder.take() {
-            // The run is done when its recording is complete on disk.
-            let end = crate::record::RunEnd {
-                state: report.state.name().into(),
-                reason: report.reason.clone(),
-                steps: report.steps,
-                metrics: report.metrics,
-                stats: report.plant_stats,
-            };
-            report.recording = Some(match recorder.finish(end).await {
-                Ok(summary) => Ok(summary.path),
-                Err(e) => {
-                    tracing::warn!(run = %report.run, error = %e, "recording failed");
-                    Err(e.to_string())
-                }
-            });
-        }
-        let outcome = RunOutcome {
-            metrics: report.metrics,
-            stats: report.plant_stats,
-            digest: report.trajectory.digest(),
-        };
-        if let Err(e) = self.dir.write_outcome(&outcome) {
-            tracing::warn!(error = %e, "writing the run metrics");
-        }
-        self.state.state = match report.state {
-            RunState::Started => RunStatus::Failed,
-            RunState::Finished => RunStatus::Finished,
-            RunState::Failed => RunStatus::Failed,
-            RunState::Stopped => RunStatus::Stopped,
-            RunState::Diverged => RunStatus::Diverged,
-        };
-        self.state.reason = report.reason.clone();
-        self.state.steps = report.steps;
-        self.write();
     }
 }
 
@@ -164,8 +52,9 @@ pub enum StartError {
     NoPlant(String),
     #[error("plant `{0}` is not alive")]
     PlantNotAlive(String),
-    #[error("field `{field}`: {reason}")]
-    Rejected { field: String, reason: String },
+    /// The spec (checked here, or by the plant) has a bad field.
+    #[error(transparent)]
+    Rejected(#[from] FieldError),
     #[error("plant `{plant}` does not simulate model `{model}` (it has: {known})")]
     UnknownModel {
         plant: String,
@@ -174,8 +63,13 @@ pub enum StartError {
     },
     #[error("run `{0}` exists already")]
     Duplicate(String),
-    #[error("cannot record the run: {0}")]
-    Recording(String),
+    /// An observer could not take the run on (e.g. its files cannot be written).
+    #[error("the {observer} cannot take the run on: {source}")]
+    Observer {
+        observer: &'static str,
+        #[source]
+        source: ObserverError,
+    },
     #[error(transparent)]
     Bus(#[from] BusError),
 }
@@ -185,23 +79,6 @@ pub enum StartError {
 pub struct ControllerCounters {
     pub bad_payloads: AtomicU64,
     pub runs_started: AtomicU64,
-}
-
-/// How a run ended, as the controller saw it.
-#[derive(Debug, Clone, PartialEq)]
-pub struct RunReport {
-    pub run: String,
-    pub plant: String,
-    pub state: RunState,
-    pub reason: Option<String>,
-    pub steps: u64,
-    pub total_steps: u64,
-    pub trajectory: Trajectory,
-    pub metrics: Option<RunMetrics>,
-    pub plant_stats: Option<LoopStats>,
-    pub bad_payloads: u64,
-    /// The run's recording (when the service records): its path, or why it failed.
-    pub recording: Option<Result<PathBuf, String>>,
 }
 
 /// Progress of a run, watched by whoever started it.
@@ -242,19 +119,11 @@ impl RunHandle {
             }
             if self.report.changed().await.is_err() {
                 // The task is gone without a report: only a panic gets here.
-                return RunReport {
-                    run: self.run.clone(),
-                    plant: self.plant.clone(),
-                    state: RunState::Failed,
-                    reason: Some("the run's task ended without a report".into()),
-                    steps: 0,
-                    total_steps: 0,
-                    trajectory: Trajectory::default(),
-                    metrics: None,
-                    plant_stats: None,
-                    bad_payloads: 0,
-                    recording: None,
-                };
+                return RunReport::without_steps(
+                    &self.run,
+                    &self.plant,
+                    Ending::failed("the run's task ended without a report"),
+                );
             }
         }
     }
@@ -268,39 +137,33 @@ pub struct ControllerService {
     runs: Mutex<HashMap<String, RunHandle>>,
     next_run: AtomicU64,
     pub counters: Arc<ControllerCounters>,
-    /// Where runs are recorded (`{runs_dir}/{run}/recording.rrd`); `None`: not at all.
-    runs_dir: Option<PathBuf>,
+    observers: Vec<Arc<dyn RunObserver>>,
     _token: zenoh::liveliness::LivelinessToken,
 }
 
 impl ControllerService {
-    /// Starts the service; with `runs_dir`, every run is recorded there.
+    /// Starts the service. Each run is told to `observers`, in this order;
+    /// run ids it makes up are `{id}-{n}` from `first_run_number` on.
     pub async fn start(
         session: Session,
         keys: KeySpace,
         id: String,
-        runs_dir: Option<PathBuf>,
+        observers: Vec<Arc<dyn RunObserver>>,
+        first_run_number: u64,
     ) -> Result<Arc<Self>, BusError> {
-        check_chunk("controller id", &id).map_err(|e| BusError::Protocol(e.to_string()))?;
+        check_chunk("controller id", &id)?;
         let token = session
             .liveliness()
             .declare_token(keys.alive_controller(&id))
-            .await
-            .map_err(BusError::zenoh)?;
-        let next_run = first_free_run_number(runs_dir.as_deref(), &id);
-        if let Some(dir) = &runs_dir {
-            for run in registry::recover(dir) {
-                tracing::warn!(run = %run, "marked failed: it was running when its service stopped");
-            }
-        }
+            .await?;
         Ok(Arc::new(Self {
             session,
             keys,
             id,
             runs: Mutex::default(),
-            next_run: AtomicU64::new(next_run),
+            next_run: AtomicU64::new(first_run_number),
             counters: Arc::default(),
-            runs_dir,
+            observers,
             _token: token,
         }))
     }
@@ -311,17 +174,10 @@ impl ControllerService {
 
     /// Runs of this service that have not ended.
     pub fn active_runs(&self) -> usize {
-        self.runs
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
+        lock(&self.runs)
             .values()
             .filter(|h| matches!(h.progress(), RunProgress::Running { .. }))
             .count()
-    }
-
-    /// Where this service records its runs.
-    pub fn runs_dir(&self) -> Option<&Path> {
-        self.runs_dir.as_deref()
     }
 
     /// The ids of the plant services whose liveliness token is up.
@@ -331,8 +187,7 @@ impl ControllerService {
             .liveliness()
             .get(self.keys.alive_plants())
             .timeout(QUERY_TIMEOUT)
-            .await
-            .map_err(BusError::zenoh)?;
+            .await?;
         let mut ids = Vec::new();
         while let Ok(reply) = replies.recv_async().await {
             if let Ok(sample) = reply.result() {
@@ -358,36 +213,45 @@ impl ControllerService {
         }
     }
 
-    /// The models of a plant service.
-    pub async fn models(&self, plant: &str) -> Result<ModelsReply, BusError> {
-        let replies = self
-            .session
-            .get(self.keys.models(plant))
-            .timeout(QUERY_TIMEOUT)
-            .await
-            .map_err(BusError::zenoh)?;
+    /// Sends `payload` (or nothing) to the queryable `key` of plant `plant`
+    /// and decodes its one reply; `what` names the query in errors.
+    async fn query_plant<T: serde::de::DeserializeOwned>(
+        &self,
+        plant: &str,
+        key: String,
+        payload: Option<Vec<u8>>,
+        what: &str,
+    ) -> Result<T, BusError> {
+        let mut query = self.session.get(key).timeout(QUERY_TIMEOUT);
+        if let Some(payload) = payload {
+            query = query.payload(payload);
+        }
+        let replies = query.await?;
         let reply = timeout(QUERY_TIMEOUT, replies.recv_async())
             .await
-            .map_err(|_| {
-                BusError::Protocol(format!("plant `{plant}` did not answer its models query"))
-            })?
-            .map_err(|_| {
-                BusError::Protocol(format!("plant `{plant}` did not answer its models query"))
-            })?;
+            .ok()
+            .and_then(Result::ok)
+            .ok_or_else(|| BusError::Protocol(format!("plant `{plant}` did not answer {what}")))?;
         let sample = reply.result().map_err(|e| {
-            BusError::Protocol(format!("plant `{plant}` answered with an error: {e:?}"))
+            BusError::Protocol(format!(
+                "plant `{plant}` answered {what} with an error: {e:?}"
+            ))
         })?;
-        decode(&sample.payload().to_bytes())
-            .map_err(|e| BusError::Protocol(format!("models of `{plant}`: {e}")))
+        decode(&sample.payload().to_bytes()).map_err(|source| BusError::Codec {
+            what: format!("plant `{plant}`'s answer to {what}"),
+            source,
+        })
+    }
+
+    /// The models of a plant service.
+    pub async fn models(&self, plant: &str) -> Result<ModelsReply, BusError> {
+        self.query_plant(plant, self.keys.models(plant), None, "its models query")
+            .await
     }
 
     /// The handle of a run this service started.
     pub fn run(&self, run: &str) -> Option<RunHandle> {
-        self.runs
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .get(run)
-            .cloned()
+        lock(&self.runs).get(run).cloned()
     }
 
     /// Asks the plant to stop a run.
@@ -397,16 +261,17 @@ impl ControllerService {
             run: run.to_string(),
             command: ControlCommand::Stop,
         };
-        self.session
+        Ok(self
+            .session
             .put(self.keys.control(run), encode(&event))
             .congestion_control(CongestionControl::Block)
-            .await
-            .map_err(BusError::zenoh)
+            .await?)
     }
 
     /// Starts a run: picks the plant (the spec's, or any alive one), checks that
-    /// it simulates the scenario, declares the run's keys, sends the spec and,
-    /// once the plant accepts, drives the run in a task of its own.
+    /// it simulates the scenario, declares the run's keys, tells the observers,
+    /// sends the spec and, once the plant accepts, drives the run in a task of
+    /// its own.
     pub async fn start_run(
         self: &Arc<Self>,
         spec: RunSpec,
@@ -415,17 +280,14 @@ impl ControllerService {
         self.start_run_with(spec, run_id, true).await
     }
 
-    /// [`Self::start_run`]; `record: false` keeps the run's files but no recording.
+    /// [`Self::start_run`]; `record: false` asks the observers not to record it.
     pub async fn start_run_with(
         self: &Arc<Self>,
         spec: RunSpec,
         run_id: Option<String>,
         record: bool,
     ) -> Result<RunHandle, StartError> {
-        let resolved = spec.resolve().map_err(|e| StartError::Rejected {
-            field: e.field_name().to_string(),
-            reason: e.to_string(),
-        })?;
+        let resolved = spec.resolve()?;
         let run = match run_id {
             Some(r) => r,
             None => format!(
@@ -434,10 +296,7 @@ impl ControllerService {
                 self.next_run.fetch_add(1, Ordering::Relaxed)
             ),
         };
-        check_chunk("run id", &run).map_err(|e| StartError::Rejected {
-            field: "run".into(),
-            reason: e.to_string(),
-        })?;
+        check_chunk("run id", &run).map_err(|e| FieldError::new("run", e.to_string()))?;
         if self.run(&run).is_some() {
             return Err(StartError::Duplicate(run));
         }
@@ -468,10 +327,32 @@ impl ControllerService {
             resolved.scenario.reference.clone(),
             &mut stream(spec.seed, Stream::ControllerWeights),
         )
-        .map_err(|e| StartError::Rejected {
-            field: "controller".into(),
-            reason: e.to_string(),
-        })?;
+        .map_err(|e| FieldError::new(format!("controller.{}", e.field), e.reason))?;
+
+        // Every observer hears of the run before the plant does: no step goes unseen.
+        let start = RunStart {
+            run: &run,
+            spec: &spec,
+            resolved: &resolved,
+            record,
+        };
+        let mut watchers = Vec::new();
+        for observer in &self.observers {
+            match observer.starting(&start) {
+                Ok(Some(w)) => watchers.push(w),
+                Ok(None) => {}
+                Err(source) => {
+                    watchers
+                        .iter()
+                        .for_each(|w: &Arc<dyn RunWatcher>| w.refused());
+                    return Err(StartError::Observer {
+                        observer: observer.name(),
+                        source,
+                    });
+                }
+            }
+        }
+        let watchers = Watchers(watchers.into());
 
         let s = &self.session;
         let k = &self.keys;
@@ -479,109 +360,77 @@ impl ControllerService {
             s.declare_publisher(key)
                 .congestion_control(CongestionControl::Block)
                 .await
-                .map_err(BusError::zenoh)
+                .map_err(BusError::from)
         };
         let (report_tx, report_rx) = watch::channel(None);
         let steps_done = Arc::new(AtomicU64::new(0));
         let (n_x, n_u) = (resolved.scenario.x0.len(), resolved.controller.n_u);
-        let sensor_side = Arc::new(Mutex::new(SensorSide {
-            controller,
-            run: run.clone(),
-            next_step: 0,
-            commands: Vec::with_capacity(resolved.steps * n_u),
-            g_hats: Vec::with_capacity(resolved.steps * n_x * n_u),
-            bad: 0,
-            failure: None,
-            last_frame: std::time::Instant::now(),
-            closed: false,
-            command: publisher(k.command(&run)).await?,
-            telemetry: publisher(k.telemetry(&run)).await?,
-            steps_done: steps_done.clone(),
-            counters: self.counters.clone(),
-        }));
-        let side = sensor_side.clone();
-        let truth_side = Arc::new(TruthSide {
-            run: run.clone(),
-            n_x,
-            trajectory: Mutex::new(Trajectory::with_capacity(n_x, n_u, resolved.steps)),
-            bad: AtomicU64::new(0),
-            awaited_steps: AtomicU64::new(u64::MAX),
-            complete: tokio::sync::Notify::new(),
-            counters: self.counters.clone(),
-        });
-        let channels = ControllerChannels {
-            // Each step runs in zenoh's receive callback: no hop to another task
-            // between a sensor frame and its command.
-            sensor: s
-                .declare_subscriber(k.sensor(&run))
-                .callback(move |sample| {
-                    side.lock()
-                        .unwrap_or_else(|p| p.into_inner())
-                        .on_frame(&sample)
-                })
-                .await
-                .map_err(BusError::zenoh)?,
-            sensor_side,
-            truth: {
-                let side = truth_side.clone();
-                s.declare_subscriber(k.truth(&run))
-                    .callback(move |sample| side.on_frame(&sample))
-                    .await
-                    .map_err(BusError::zenoh)?
-            },
-            truth_side,
-            status_in: s
-                .declare_subscriber(k.status(&run))
-                .await
-                .map_err(BusError::zenoh)?,
-            plant_alive: s
-                .liveliness()
-                .declare_subscriber(k.alive_plant(&plant))
-                .await
-                .map_err(BusError::zenoh)?,
-            status: publisher(k.status(&run)).await?,
+        let channels = async {
+            let sensor_side = Arc::new(Mutex::new(SensorSide {
+                controller,
+                end_of_step: EndOfStep::new(resolved.scenario.state_bound),
+                run: run.clone(),
+                next_step: 0,
+                commands: Vec::with_capacity(resolved.steps * n_u),
+                g_hats: Vec::with_capacity(resolved.steps * n_x * n_u),
+                bad: 0,
+                failure: None,
+                last_frame: std::time::Instant::now(),
+                closed: false,
+                command: publisher(k.command(&run)).await?,
+                telemetry: publisher(k.telemetry(&run)).await?,
+                steps_done: steps_done.clone(),
+                counters: self.counters.clone(),
+                watchers: watchers.clone(),
+            }));
+            let side = sensor_side.clone();
+            let truth_side = Arc::new(TruthSide {
+                run: run.clone(),
+                n_x,
+                trajectory: Mutex::new(Trajectory::with_capacity(n_x, n_u, resolved.steps)),
+                bad: AtomicU64::new(0),
+                awaited_steps: AtomicU64::new(u64::MAX),
+                complete: tokio::sync::Notify::new(),
+                counters: self.counters.clone(),
+                watchers: watchers.clone(),
+            });
+            Ok::<_, BusError>(ControllerChannels {
+                // Each step runs in zenoh's receive callback: no hop to another task
+                // between a sensor frame and its command.
+                sensor: s
+                    .declare_subscriber(k.sensor(&run))
+                    .callback(move |sample| lock(&side).on_frame(&sample))
+                    .await?,
+                sensor_side,
+                truth: {
+                    let side = truth_side.clone();
+                    s.declare_subscriber(k.truth(&run))
+                        .callback(move |sample| side.on_frame(&sample))
+                        .await?
+                },
+                truth_side,
+                status_in: s.declare_subscriber(k.status(&run)).await?,
+                plant_alive: s
+                    .liveliness()
+                    .declare_subscriber(k.alive_plant(&plant))
+                    .await?,
+                status: publisher(k.status(&run)).await?,
+            })
+        }
+        .await;
+        let channels = match channels {
+            Ok(c) => c,
+            Err(e) => {
+                watchers.each(|w| w.refused());
+                return Err(e.into());
+            }
         };
 
-        // Subscribed before the plant hears of the run: no step goes unrecorded.
-        let mut files = match &self.runs_dir {
-            Some(dir) => Some(
-                RunFiles::create(dir, &run, &spec, resolved.steps as u64)
-                    .map_err(|e| StartError::Recording(e.to_string()))?,
-            ),
-            None => None,
-        };
-        let recorder = match &self.runs_dir {
-            Some(dir) if record => {
-                let meta = RecordingMeta {
-                    run: run.clone(),
-                    scenario: spec.scenario.clone(),
-                    n_x,
-                    n_u,
-                    dt_s: resolved.scenario.dt_s,
-                    total_steps: resolved.steps as u64,
-                    spec_json: serde_json::to_string_pretty(&spec).unwrap_or_default(),
-                };
-                let path = dir.join(&run).join("recording.rrd");
-                Some(
-                    RunRecorder::start(s, k, meta, path)
-                        .await
-                        .map_err(|e| StartError::Recording(e.to_string()))?,
-                )
-            }
-            _ => None,
-        };
-        let accepted = self.request_run(&plant, &run, &spec).await;
-        if let Err(e) = accepted {
-            drop(recorder);
-            if let Some(f) = files {
-                f.discard();
-            }
+        if let Err(e) = self.request_run(&plant, &run, &spec).await {
+            watchers.each(|w| w.refused());
             return Err(e);
         }
-        if let Some(f) = &mut files {
-            f.recorder = recorder;
-            f.running(&plant);
-        }
+        watchers.each(|w| w.running(&plant));
 
         let handle = RunHandle {
             run: run.clone(),
@@ -590,52 +439,35 @@ impl ControllerService {
             total_steps: resolved.steps as u64,
             report: report_rx,
         };
-        self.runs
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .insert(run.clone(), handle.clone());
+        lock(&self.runs).insert(run.clone(), handle.clone());
         self.counters.runs_started.fetch_add(1, Ordering::Relaxed);
         let counters = self.counters.clone();
         let n = (n_x, n_u, resolved.steps);
         tokio::spawn(drive_run(
-            channels, run, plant, n, report_tx, counters, files,
+            channels, run, plant, n, report_tx, counters, watchers,
         ));
         Ok(handle)
     }
 
     /// Sends the run request to the plant and reads its answer.
     async fn request_run(&self, plant: &str, run: &str, spec: &RunSpec) -> Result<(), StartError> {
-        let (s, k) = (&self.session, &self.keys);
         let request = RunRequest {
             v: VERSION,
             run: run.to_string(),
             spec: spec.clone(),
         };
-        let replies = s
-            .get(k.runs(plant))
-            .payload(encode(&request))
-            .timeout(QUERY_TIMEOUT)
-            .await
-            .map_err(BusError::zenoh)?;
-        let reply = timeout(QUERY_TIMEOUT, replies.recv_async())
-            .await
-            .ok()
-            .and_then(Result::ok)
-            .ok_or_else(|| {
-                BusError::Protocol(format!("plant `{plant}` did not answer the run request"))
-            })?;
-        let sample = reply.result().map_err(|e| {
-            BusError::Protocol(format!("plant `{plant}` answered with an error: {e:?}"))
-        })?;
-        let answer: RunReply = decode(&sample.payload().to_bytes())
-            .map_err(|e| BusError::Protocol(format!("run reply: {e}")))?;
-        if !answer.accepted {
-            return Err(StartError::Rejected {
-                field: answer.field.unwrap_or_default(),
-                reason: answer.reason.unwrap_or_default(),
-            });
+        let answer: RunReply = self
+            .query_plant(
+                plant,
+                self.keys.runs(plant),
+                Some(encode(&request)),
+                "the run request",
+            )
+            .await?;
+        match answer.rejection() {
+            Some(field_error) => Err(field_error.into()),
+            None => Ok(()),
         }
-        Ok(())
     }
 }
 
@@ -645,6 +477,7 @@ type FifoSub =
 /// The controller side of one run's steps, driven from the sensor callback.
 struct SensorSide {
     controller: Controller,
+    end_of_step: EndOfStep,
     run: String,
     next_step: u64,
     commands: Vec<f64>,
@@ -658,6 +491,7 @@ struct SensorSide {
     telemetry: zenoh::pubsub::Publisher<'static>,
     steps_done: Arc<AtomicU64>,
     counters: Arc<ControllerCounters>,
+    watchers: Watchers,
 }
 
 impl SensorSide {
@@ -675,39 +509,35 @@ impl SensorSide {
         };
         self.next_step += 1;
         self.last_frame = std::time::Instant::now();
-        let u = self.controller.step(frame.t, frame.x.as_deref()).to_vec();
+        let u = self.controller.step(frame.t, frame.x.as_deref());
+        // The end-of-step rule, as in process: a non-finite command ends the
+        // run before it acts; the plant is told so in place of the command.
+        let diverged = self.end_of_step.command(u);
         let command = CommandFrame {
             v: VERSION,
             run: self.run.clone(),
             step: frame.step,
-            u,
+            u: if diverged.is_some() {
+                Vec::new()
+            } else {
+                u.to_vec()
+            },
+            diverged,
         };
         if let Err(e) = self.command.put(encode(&command)).wait() {
             self.failure = Some(format!("publishing the command failed: {e}"));
             return;
         }
+        if command.diverged.is_some() {
+            self.steps_done.store(self.next_step, Ordering::Relaxed);
+            return;
+        }
         let tel = self.controller.telemetry();
         self.commands.extend_from_slice(&command.u);
         self.g_hats.extend_from_slice(tel.g_hat);
-        let telemetry = TelemetryFrame {
-            v: VERSION,
-            run: self.run.clone(),
-            step: frame.step,
-            t: frame.t,
-            x_s: tel.x_s.to_vec(),
-            x_d: tel.x_d.to_vec(),
-            e: tel.e.to_vec(),
-            u: tel.u.to_vec(),
-            estimated: tel.estimated,
-            td_error: tel.td_error,
-            value: tel.value,
-            actor_objective: tel.actor_objective,
-            actor_gradient_mean: tel.actor_gradient_mean,
-            identifier_error: tel.identifier_error.to_vec(),
-            identifier_updated: tel.identifier_updated,
-            critic_weights: tel.critic_weights.to_vec(),
-            g_hat: tel.g_hat.to_vec(),
-        };
+        self.watchers
+            .each(|w| w.telemetry(frame.step, frame.t, &tel));
+        let telemetry = TelemetryFrame::new(&self.run, frame.step, frame.t, &tel);
         let _ = self.telemetry.put(encode(&telemetry)).wait();
         self.steps_done.store(self.next_step, Ordering::Relaxed);
     }
@@ -725,24 +555,21 @@ struct TruthSide {
     awaited_steps: AtomicU64,
     complete: tokio::sync::Notify,
     counters: Arc<ControllerCounters>,
+    watchers: Watchers,
 }
 
 impl TruthSide {
     fn on_frame(&self, sample: &zenoh::sample::Sample) {
-        let mut trajectory = self.trajectory.lock().unwrap_or_else(|p| p.into_inner());
+        let mut trajectory = lock(&self.trajectory);
         match decode::<TruthFrame>(&sample.payload().to_bytes()) {
             Ok(f)
                 if f.run == self.run
                     && f.step == trajectory.steps() as u64
                     && f.x.len() == self.n_x =>
             {
-                trajectory.t_s.push(f.t);
-                trajectory.x.extend_from_slice(&f.x);
-                trajectory.x_d.extend_from_slice(&f.x_d);
-                trajectory.u_applied.extend_from_slice(&f.u_applied);
-                trajectory.sensor_dropped.push(f.sensor_dropped);
-                trajectory.actuator_dropped.push(f.actuator_dropped);
-                trajectory.g.extend_from_slice(&f.g);
+                let step = f.view();
+                trajectory.push_truth(&step);
+                self.watchers.each(|w| w.truth(&step));
                 if trajectory.steps() as u64 >= self.awaited_steps.load(Ordering::Acquire) {
                     self.complete.notify_one();
                 }
@@ -755,10 +582,7 @@ impl TruthSide {
     }
 
     fn steps(&self) -> usize {
-        self.trajectory
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .steps()
+        lock(&self.trajectory).steps()
     }
 }
 
@@ -785,7 +609,7 @@ async fn drive_run(
     (n_x, n_u, total_steps): (usize, usize, usize),
     report_tx: watch::Sender<Option<Box<RunReport>>>,
     counters: Arc<ControllerCounters>,
-    mut files: Option<RunFiles>,
+    watchers: Watchers,
 ) {
     let truth = ch.truth_side.clone();
     let mut watchdog = tokio::time::interval(Duration::from_millis(250));
@@ -804,7 +628,7 @@ async fn drive_run(
             sample = ch.status_in.recv_async() => {
                 let Ok(sample) = sample else { break };
                 match decode::<StatusEvent>(&sample.payload().to_bytes()) {
-                    Ok(s) if s.from == Side::Plant && s.state != RunState::Started => {
+                    Ok(s) if s.from == Side::Plant && s.state.is_final() => {
                         grace_until = Some(tokio::time::Instant::now() + TRUTH_GRACE);
                         truth.awaited_steps.store(s.steps, Ordering::Release);
                         plant_final = Some(s);
@@ -822,10 +646,9 @@ async fn drive_run(
                 }
             }
             _ = watchdog.tick() => {
-                if let Some(f) = &mut files {
-                    f.progress(truth.steps() as u64);
-                }
-                let side = ch.sensor_side.lock().unwrap_or_else(|p| p.into_inner());
+                let steps = truth.steps() as u64;
+                watchers.each(|w| w.progress(steps));
+                let side = lock(&ch.sensor_side);
                 if let Some(f) = &side.failure {
                     failure = Some(f.clone());
                     break;
@@ -843,11 +666,10 @@ async fn drive_run(
     }
     drop(ch.sensor);
     drop(ch.truth);
-    let mut trajectory =
-        std::mem::take(&mut *truth.trajectory.lock().unwrap_or_else(|p| p.into_inner()));
+    let mut trajectory = std::mem::take(&mut *lock(&truth.trajectory));
     bad += truth.bad.load(Ordering::Relaxed);
     let (commands, g_hats) = {
-        let mut side = ch.sensor_side.lock().unwrap_or_else(|p| p.into_inner());
+        let mut side = lock(&ch.sensor_side);
         side.closed = true;
         bad += side.bad;
         (
@@ -862,16 +684,21 @@ async fn drive_run(
     trajectory.g_hat = g_hats;
     trajectory.g_hat.truncate(steps * n_x * n_u);
     let metrics = (steps > 0).then(|| RunMetrics::of(&trajectory));
-    let (state, reason) = match (&failure, &plant_final) {
-        (Some(f), _) => (RunState::Failed, Some(f.clone())),
-        (None, Some(p)) => (p.state.clone(), p.reason.clone()),
-        (None, None) => (RunState::Failed, Some("the bus closed".into())),
+    let ending = match (failure, &plant_final) {
+        (Some(f), _) => Ending::failed(f),
+        (None, Some(p)) => Ending {
+            // A plant that ended its run with a phase that is not an end was
+            // checked for above (`is_final`).
+            outcome: p.state.outcome().unwrap_or(Outcome::Failed),
+            reason: p.reason.clone(),
+        },
+        (None, None) => Ending::failed("the bus closed"),
     };
-    let report = RunReport {
+    let mut report = RunReport {
         run: run.clone(),
         plant,
-        state: state.clone(),
-        reason: reason.clone(),
+        outcome: ending.outcome,
+        reason: ending.reason,
         steps: steps as u64,
         total_steps: total_steps as u64,
         trajectory,
@@ -884,18 +711,26 @@ async fn drive_run(
         v: VERSION,
         run: run.clone(),
         from: Side::Controller,
-        state,
-        reason,
+        state: Phase::Ended(report.outcome),
+        reason: report.reason.clone(),
         steps: steps as u64,
         total_steps: total_steps as u64,
         metrics,
         stats: report.plant_stats,
     };
     let _ = ch.status.put(encode(&event)).await;
-    tracing::info!(run = %run, steps, state = ?report.state, "controller run ended");
-    let mut report = report;
-    if let Some(files) = files {
-        files.finish(&mut report).await;
+    tracing::info!(run = %run, steps, outcome = %report.outcome, "controller run ended");
+    // The observers may block (a recording is complete on disk when its
+    // watcher returns): off the runtime's workers.
+    let report = tokio::task::spawn_blocking(move || {
+        watchers.each(|w| w.ended(&mut report));
+        report
+    })
+    .await;
+    match report {
+        Ok(report) => {
+            report_tx.send_replace(Some(Box::new(report)));
+        }
+        Err(e) => tracing::error!(run = %run, error = %e, "an observer of the run's end panicked"),
     }
-    report_tx.send_replace(Some(Box::new(report)));
 }

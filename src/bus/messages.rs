@@ -7,9 +7,12 @@ use schemars::JsonSchema;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
+use crate::aic::Telemetry;
+use crate::error::FieldError;
 use crate::reference::ReferenceSpec;
+pub use crate::run::{LoopStats, Phase};
 use crate::scenario::RunSpec;
-use crate::sim::RunMetrics;
+use crate::sim::{RunMetrics, TruthView};
 
 /// The version every message carries in `"v"`.
 pub const VERSION: u32 = 1;
@@ -37,6 +40,11 @@ pub struct CommandFrame {
     pub run: String,
     pub step: u64,
     pub u: Vec<f64>,
+    /// Set when the controller's command for this step was not finite (JSON
+    /// cannot carry it): `u` is empty and the plant ends the run `diverged`
+    /// with this reason at this step, before it acts, as the in-process loop does.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub diverged: Option<String>,
 }
 
 /// plant → recorder, one per step: what really happened.
@@ -58,6 +66,38 @@ pub struct TruthFrame {
     pub command_missing: bool,
     /// True input matrix `g(t, x)`, row-major `n_x × n_u`, for identifier alignment.
     pub g: Vec<f64>,
+}
+
+impl TruthFrame {
+    pub fn new(run: &str, step: &TruthView<'_>) -> Self {
+        Self {
+            v: VERSION,
+            run: run.to_string(),
+            step: step.step,
+            t: step.t_s,
+            x: step.x.to_vec(),
+            x_d: step.x_d.to_vec(),
+            u_applied: step.u_applied.to_vec(),
+            sensor_dropped: step.sensor_dropped,
+            actuator_dropped: step.actuator_dropped,
+            command_missing: step.command_missing,
+            g: step.g.to_vec(),
+        }
+    }
+    /// The frame as the plant side's per-step record.
+    pub fn view(&self) -> TruthView<'_> {
+        TruthView {
+            step: self.step,
+            t_s: self.t,
+            x: &self.x,
+            x_d: &self.x_d,
+            u_applied: &self.u_applied,
+            sensor_dropped: self.sensor_dropped,
+            actuator_dropped: self.actuator_dropped,
+            command_missing: self.command_missing,
+            g: &self.g,
+        }
+    }
 }
 
 /// controller → recorder, one per step: the controller's internals.
@@ -85,6 +125,49 @@ pub struct TelemetryFrame {
     pub g_hat: Vec<f64>,
 }
 
+impl TelemetryFrame {
+    pub fn new(run: &str, step: u64, t_s: f64, tel: &Telemetry<'_>) -> Self {
+        Self {
+            v: VERSION,
+            run: run.to_string(),
+            step,
+            t: t_s,
+            x_s: tel.x_s.to_vec(),
+            x_d: tel.x_d.to_vec(),
+            e: tel.e.to_vec(),
+            u: tel.u.to_vec(),
+            estimated: tel.estimated,
+            td_error: tel.td_error,
+            value: tel.value,
+            actor_objective: tel.actor_objective,
+            actor_gradient_mean: tel.actor_gradient_mean,
+            identifier_error: tel.identifier_error.to_vec(),
+            identifier_updated: tel.identifier_updated,
+            critic_weights: tel.critic_weights.to_vec(),
+            g_hat: tel.g_hat.to_vec(),
+        }
+    }
+    /// The frame as the controller's own [`Telemetry`] (it does not carry `x̂_{k+1}`).
+    pub fn view(&self) -> Telemetry<'_> {
+        Telemetry {
+            x_s: &self.x_s,
+            x_d: &self.x_d,
+            e: &self.e,
+            u: &self.u,
+            estimated: self.estimated,
+            td_error: self.td_error,
+            value: self.value,
+            actor_objective: self.actor_objective,
+            actor_gradient_mean: self.actor_gradient_mean,
+            identifier_error: &self.identifier_error,
+            identifier_updated: self.identifier_updated,
+            critic_weights: &self.critic_weights,
+            g_hat: &self.g_hat,
+            x_hat_next: &[],
+        }
+    }
+}
+
 /// controller → plant, an event.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
@@ -108,45 +191,6 @@ pub enum Side {
     Controller,
 }
 
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum RunState {
-    Started,
-    Finished,
-    Failed,
-    Stopped,
-    Diverged,
-}
-
-impl RunState {
-    /// The name on the wire (`"finished"`, …).
-    pub fn name(&self) -> &'static str {
-        match self {
-            RunState::Started => "started",
-            RunState::Finished => "finished",
-            RunState::Failed => "failed",
-            RunState::Stopped => "stopped",
-            RunState::Diverged => "diverged",
-        }
-    }
-}
-
-/// Loop statistics of the plant side.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
-pub struct LoopStats {
-    /// Steps whose command never arrived (timeout in lockstep, deadline in real time).
-    pub commands_missing: u64,
-    /// The longest run of consecutive missing commands.
-    pub max_consecutive_missing: u64,
-    /// Malformed or wrong-version payloads received for this run.
-    pub bad_payloads: u64,
-    /// Real time: steps whose command came after the deadline.
-    pub deadline_misses: u64,
-    /// Sensor publish → command arrival, microseconds.
-    pub latency_p50_us: Option<f64>,
-    pub latency_p99_us: Option<f64>,
-}
-
 /// both → anyone, an event.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct StatusEvent {
@@ -154,7 +198,9 @@ pub struct StatusEvent {
     pub v: u32,
     pub run: String,
     pub from: Side,
-    pub state: RunState,
+    /// `running` when a side starts the run (`started` is read as that),
+    /// then how it ended.
+    pub state: Phase,
     #[serde(default)]
     pub reason: Option<String>,
     /// Steps done so far.
@@ -211,6 +257,36 @@ pub struct RunReply {
     pub field: Option<String>,
     #[serde(default)]
     pub reason: Option<String>,
+}
+
+impl RunReply {
+    pub fn accepted(run: &str) -> Self {
+        Self {
+            v: VERSION,
+            run: run.to_string(),
+            accepted: true,
+            field: None,
+            reason: None,
+        }
+    }
+    pub fn rejected(run: &str, error: FieldError) -> Self {
+        Self {
+            v: VERSION,
+            run: run.to_string(),
+            accepted: false,
+            field: Some(error.field),
+            reason: Some(error.reason),
+        }
+    }
+    /// Why the plant refused the run, if it did.
+    pub fn rejection(&self) -> Option<FieldError> {
+        (!self.accepted).then(|| {
+            FieldError::new(
+                self.field.clone().unwrap_or_default(),
+                self.reason.clone().unwrap_or_default(),
+            )
+        })
+    }
 }
 
 #[derive(Debug, thiserror::Error)]

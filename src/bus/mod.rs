@@ -5,12 +5,10 @@
 
 pub mod bench;
 pub mod controller;
-pub mod embedded;
 pub mod keys;
 pub mod messages;
 pub mod plant;
 pub mod session;
 
-pub use embedded::{start_embedded, Embedded};
 pub use keys::KeySpace;
 pub use session::{BusConfig, BusError};

@@ -14,13 +14,16 @@ use zenoh::{Session, Wait as _};
 
 use super::keys::{check_chunk, KeySpace};
 use super::messages::{
-    decode, encode, CommandFrame, ControlCommand, ControlEvent, LoopStats, ModelInfo, ModelsReply,
-    RunReply, RunRequest, RunState, SensorFrame, Side, StatusEvent, TruthFrame, VERSION,
+    decode, encode, CommandFrame, ControlCommand, ControlEvent, ModelInfo, ModelsReply, RunReply,
+    RunRequest, SensorFrame, Side, StatusEvent, TruthFrame, VERSION,
 };
 use super::session::BusError;
+use crate::error::FieldError;
 use crate::link::LinkModel;
+use crate::observe::lock;
+use crate::run::{EndOfStep, Ending, LoopStats, Outcome, Phase};
 use crate::scenario::{all_scenarios, Mode, ResolvedRun, Scenario};
-use crate::sim::{divergence, PlantRunner};
+use crate::sim::PlantRunner;
 
 /// How patient the plant is with its controller.
 #[derive(Debug, Clone, Copy)]
@@ -67,13 +70,7 @@ pub fn model_infos() -> Vec<ModelInfo> {
 }
 
 fn rejection(run: &str, field: &str, reason: impl Into<String>) -> RunReply {
-    RunReply {
-        v: VERSION,
-        run: run.to_string(),
-        accepted: false,
-        field: Some(field.to_string()),
-        reason: Some(reason.into()),
-    }
+    RunReply::rejected(run, FieldError::new(field, reason))
 }
 
 /// Runs the plant service until `shutdown` resolves.
@@ -85,27 +82,20 @@ pub async fn serve_plant(
     counters: Arc<PlantCounters>,
     shutdown: impl Future<Output = ()>,
 ) -> Result<(), BusError> {
-    check_chunk("plant id", &id).map_err(|e| BusError::Protocol(e.to_string()))?;
+    check_chunk("plant id", &id)?;
     let models = model_infos();
     let models_reply = encode(&ModelsReply {
         v: VERSION,
         plant: id.clone(),
         models,
     });
-    let models_q = session
-        .declare_queryable(keys.models(&id))
-        .await
-        .map_err(BusError::zenoh)?;
-    let runs_q = session
-        .declare_queryable(keys.runs(&id))
-        .await
-        .map_err(BusError::zenoh)?;
+    let models_q = session.declare_queryable(keys.models(&id)).await?;
+    let runs_q = session.declare_queryable(keys.runs(&id)).await?;
     // Declared last: a controller that sees the token can query at once.
     let _token = session
         .liveliness()
         .declare_token(keys.alive_plant(&id))
-        .await
-        .map_err(BusError::zenoh)?;
+        .await?;
     let active: Arc<Mutex<HashMap<String, ActiveRun>>> = Arc::default();
     tracing::info!(plant = %id, prefix = keys.prefix(), "plant service up");
     tokio::pin!(shutdown);
@@ -140,7 +130,7 @@ pub async fn serve_plant(
             }
         }
     }
-    for (_, active_run) in active.lock().unwrap_or_else(|p| p.into_inner()).drain() {
+    for (_, active_run) in lock(&active).drain() {
         active_run.task.abort();
     }
     tracing::info!(plant = %id, "plant service down");
@@ -173,10 +163,10 @@ async fn start_run(
     }
     let resolved = match request.spec.resolve() {
         Ok(r) => r,
-        Err(e) => return rejection(&run, e.field_name(), e.to_string()),
+        Err(e) => return RunReply::rejected(&run, e),
     };
     let ending = {
-        let mut active = active.lock().unwrap_or_else(|p| p.into_inner());
+        let mut active = lock(active);
         active.retain(|_, r| !r.task.is_finished());
         match active.remove(&run) {
             // Its end is announced, so a controller may reuse the id at once:
@@ -205,17 +195,8 @@ async fn start_run(
     counters.runs_started.fetch_add(1, Ordering::Relaxed);
     let ended = channels.ended.clone();
     let task = tokio::spawn(run_plant(channels, resolved, options, run.clone()));
-    active
-        .lock()
-        .unwrap_or_else(|p| p.into_inner())
-        .insert(run.clone(), ActiveRun { task, ended });
-    RunReply {
-        v: VERSION,
-        run,
-        accepted: true,
-        field: None,
-        reason: None,
-    }
+    lock(active).insert(run.clone(), ActiveRun { task, ended });
+    RunReply::accepted(&run)
 }
 
 /// The keys one run uses on the plant side, declared before the run is accepted
@@ -243,17 +224,11 @@ impl RunChannels {
                 .declare_publisher(key)
                 .congestion_control(CongestionControl::Block)
                 .await
-                .map_err(BusError::zenoh)
+                .map_err(BusError::from)
         };
         Ok(Self {
-            commands: session
-                .declare_subscriber(keys.command(run))
-                .await
-                .map_err(BusError::zenoh)?,
-            control: session
-                .declare_subscriber(keys.control(run))
-                .await
-                .map_err(BusError::zenoh)?,
+            commands: session.declare_subscriber(keys.command(run)).await?,
+            control: session.declare_subscriber(keys.control(run)).await?,
             sensor: publisher(keys.sensor(run)).await?,
             truth: publisher(keys.truth(run)).await?,
             status: publisher(keys.status(run)).await?,
@@ -274,12 +249,14 @@ pub(crate) fn percentile(sorted: &[f64], p: f64) -> Option<f64> {
 /// How one step's wait for its command ended.
 enum Wait {
     Command(Vec<f64>),
+    /// The controller's command was not finite: the run ends here.
+    Diverged(String),
     Missing,
     Stop,
 }
 
 /// How a run ended on the plant side.
-type End = (RunState, Option<String>);
+type End = Ending;
 
 /// The plant side of one run between the bus waits: it makes the frames,
 /// judges the commands and keeps the loop statistics. The lockstep loop
@@ -290,6 +267,7 @@ struct PlantLoop<'a> {
     run_id: String,
     runner: PlantRunner<'a>,
     scenario: &'a Scenario,
+    end_of_step: EndOfStep,
     total_steps: usize,
     options: PlantOptions,
     realtime: bool,
@@ -313,6 +291,7 @@ impl<'a> PlantLoop<'a> {
             run_id,
             runner: PlantRunner::new(
                 plant,
+                &sc.reference,
                 &sc.x0,
                 sc.dt_s,
                 LinkModel::bernoulli(run.spec.gamma_s),
@@ -320,6 +299,7 @@ impl<'a> PlantLoop<'a> {
                 run.spec.seed,
             ),
             scenario: sc,
+            end_of_step: EndOfStep::new(sc.state_bound),
             total_steps: run.steps,
             options,
             realtime: run.spec.mode == Mode::Realtime,
@@ -330,7 +310,7 @@ impl<'a> PlantLoop<'a> {
         }
     }
 
-    fn status(&self, state: RunState, reason: Option<String>, stats: Option<LoopStats>) -> Vec<u8> {
+    fn status(&self, state: Phase, reason: Option<String>, stats: Option<LoopStats>) -> Vec<u8> {
         encode(&StatusEvent {
             v: VERSION,
             run: self.run_id.clone(),
@@ -374,19 +354,26 @@ impl<'a> PlantLoop<'a> {
             .map_err(|e| publish_failed("sensor", e))
     }
 
-    /// A payload on the command key: this step's command, or `None` (a late
-    /// answer to an earlier step is ignored, anything else is counted bad).
-    fn command_of(&mut self, payload: &[u8]) -> Option<Vec<f64>> {
+    /// A payload on the command key: this step's command (or the
+    /// controller's word that it diverged), or `None` (a late answer to an
+    /// earlier step is ignored, anything else is counted bad).
+    fn command_of(&mut self, payload: &[u8]) -> Option<Wait> {
         let k = self.runner.step() as u64;
         let n_u = self.scenario.controller.n_u;
         match decode::<CommandFrame>(payload) {
+            Ok(CommandFrame {
+                run,
+                step,
+                diverged: Some(reason),
+                ..
+            }) if run == self.run_id && step == k => Some(Wait::Diverged(reason)),
             Ok(c)
                 if c.run == self.run_id
                     && c.step == k
                     && c.u.len() == n_u
                     && c.u.iter().all(|u| u.is_finite()) =>
             {
-                Some(c.u)
+                Some(Wait::Command(c.u))
             }
             // A late answer to an earlier step: already counted as missing.
             Ok(c) if c.run == self.run_id && c.step < k => None,
@@ -420,9 +407,8 @@ impl<'a> PlantLoop<'a> {
     ) -> Result<Option<Vec<f64>>, End> {
         let (run_id, k) = (&self.run_id, self.runner.step());
         let command = match wait {
-            Wait::Stop => {
-                return Err((RunState::Stopped, Some("stopped by the controller".into())))
-            }
+            Wait::Stop => return Err(Ending::new(Outcome::Stopped, "stopped by the controller")),
+            Wait::Diverged(reason) => return Err(Ending::diverged(reason)),
             // A timer may fire late: a command after the deadline is a miss all the same.
             Wait::Command(_) if self.realtime && Instant::now() > deadline => {
                 tracing::debug!(run = %run_id, step = k, after_us = sent.elapsed().as_micros() as u64, "command after the deadline");
@@ -451,14 +437,11 @@ impl<'a> PlantLoop<'a> {
             }
         };
         if !self.realtime && self.consecutive_missing >= self.options.max_consecutive_missing {
-            return Err((
-                RunState::Failed,
-                Some(format!(
-                    "no command for {} consecutive steps ({} ms each): the controller is gone",
-                    self.consecutive_missing,
-                    self.options.command_timeout.as_millis()
-                )),
-            ));
+            return Err(Ending::failed(format!(
+                "no command for {} consecutive steps ({} ms each): the controller is gone",
+                self.consecutive_missing,
+                self.options.command_timeout.as_millis()
+            )));
         }
         Ok(command)
     }
@@ -466,49 +449,28 @@ impl<'a> PlantLoop<'a> {
     /// Applies the command, integrates and keeps the step's truth frame for
     /// publishing; `Err` when the run diverged.
     fn actuate(&mut self, command: Option<Vec<f64>>) -> Result<(), End> {
-        let sc = self.scenario;
-        let n_u = sc.controller.n_u;
-        let mut x_d = vec![0.0; sc.x0.len()];
-        sc.reference.value_into(self.runner.t_s(), &mut x_d);
         let truth = self.runner.actuate(command.as_deref());
-        let frame = TruthFrame {
-            v: VERSION,
-            run: self.run_id.clone(),
-            step: truth.step as u64,
-            t: truth.t_s,
-            x: truth.x.to_vec(),
-            x_d,
-            u_applied: truth.u_applied.to_vec(),
-            sensor_dropped: truth.sensor_dropped,
-            actuator_dropped: truth.actuator_dropped,
-            command_missing: command.is_none(),
-            g: truth.g.to_vec(),
-        };
-        self.pending_truth = Some(encode(&frame));
-        let u = command.unwrap_or_else(|| vec![0.0; n_u]);
-        match divergence(self.runner.x(), &u, sc.state_bound) {
-            Some(reason) => Err((RunState::Diverged, Some(reason))),
+        self.pending_truth = Some(encode(&TruthFrame::new(&self.run_id, &truth)));
+        match self.end_of_step.state(self.runner.x()) {
+            Some(reason) => Err(Ending::diverged(reason)),
             None => Ok(()),
         }
     }
 
     /// The run's last status event, with the loop statistics and the
     /// latency percentiles.
-    fn final_status(&mut self, (state, reason): End) -> Vec<u8> {
-        tracing::info!(run = %self.run_id, steps = self.runner.step(), ?state, "plant run ended");
+    fn final_status(&mut self, end: End) -> Vec<u8> {
+        tracing::info!(run = %self.run_id, steps = self.runner.step(), outcome = %end.outcome, "plant run ended");
         self.latencies_us.sort_by(f64::total_cmp);
         let mut stats = self.stats;
         stats.latency_p50_us = percentile(&self.latencies_us, 0.5);
         stats.latency_p99_us = percentile(&self.latencies_us, 0.99);
-        self.status(state, reason, Some(stats))
+        self.status(Phase::Ended(end.outcome), end.reason, Some(stats))
     }
 }
 
 fn publish_failed(what: &str, e: impl std::fmt::Display) -> End {
-    (
-        RunState::Failed,
-        Some(format!("publishing the {what} frame failed: {e}")),
-    )
+    Ending::failed(format!("publishing the {what} frame failed: {e}"))
 }
 
 /// How often a lockstep loop yields to the runtime; well below the capacity
@@ -529,15 +491,12 @@ async fn run_plant(ch: RunChannels, run: ResolvedRun, options: PlantOptions, run
     }
     let plant = run.scenario.plant.clone();
     let mut lp = PlantLoop::new(&run, &plant, options, run_id);
-    let _ = ch
-        .status
-        .put(lp.status(RunState::Started, None, None))
-        .await;
+    let _ = ch.status.put(lp.status(Phase::Running, None, None)).await;
     let timeout = tokio::time::sleep(options.command_timeout);
     tokio::pin!(timeout);
     let end = loop {
         if lp.runner.step() == lp.total_steps {
-            break (RunState::Finished, None);
+            break Ending::FINISHED;
         }
         if let Err(end) = lp.publish_step(&ch) {
             break end;
@@ -549,8 +508,8 @@ async fn run_plant(ch: RunChannels, run: ResolvedRun, options: PlantOptions, run
             tokio::select! {
                 sample = ch.commands.recv_async() => {
                     let Ok(sample) = sample else { break Wait::Missing };
-                    if let Some(u) = lp.command_of(&sample.payload().to_bytes()) {
-                        break Wait::Command(u);
+                    if let Some(wait) = lp.command_of(&sample.payload().to_bytes()) {
+                        break wait;
                     }
                 }
                 sample = ch.control.recv_async() => {
@@ -577,7 +536,7 @@ async fn run_plant(ch: RunChannels, run: ResolvedRun, options: PlantOptions, run
     };
     let end = match lp.pending_truth.take() {
         Some(truth) => match ch.truth.put(truth).await {
-            Err(e) if end.0 == RunState::Finished => publish_failed("truth", e),
+            Err(e) if end.outcome == Outcome::Finished => publish_failed("truth", e),
             _ => end,
         },
         None => end,
@@ -605,22 +564,16 @@ fn realtime_run(
 ) {
     let plant = run.scenario.plant.clone();
     let mut lp = PlantLoop::new(&run, &plant, options, run_id);
-    let _ = ch
-        .status
-        .put(lp.status(RunState::Started, None, None))
-        .wait();
+    let _ = ch.status.put(lp.status(Phase::Running, None, None)).wait();
     let step_period = Duration::from_secs_f64(run.scenario.dt_s);
     let started = Instant::now();
     let end = loop {
         let k = lp.runner.step();
         if k == lp.total_steps {
-            break (RunState::Finished, None);
+            break Ending::FINISHED;
         }
         if cancel.load(Ordering::Relaxed) {
-            break (
-                RunState::Stopped,
-                Some("the plant service is shutting down".into()),
-            );
+            break Ending::new(Outcome::Stopped, "the plant service is shutting down");
         }
         if let Err(end) = lp.publish_step(&ch) {
             break end;
@@ -640,8 +593,8 @@ fn realtime_run(
         if !matches!(wait, Wait::Stop) {
             // Ok(None): the deadline passed; Err: the subscriber is gone.
             while let Ok(Some(sample)) = ch.commands.recv_deadline(deadline) {
-                if let Some(u) = lp.command_of(&sample.payload().to_bytes()) {
-                    wait = Wait::Command(u);
+                if let Some(command) = lp.command_of(&sample.payload().to_bytes()) {
+                    wait = command;
                     break;
                 }
             }

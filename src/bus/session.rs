@@ -6,19 +6,38 @@ use std::path::PathBuf;
 
 use zenoh::{Config, Session};
 
+/// What can go wrong on the bus, with its cause.
 #[derive(Debug, thiserror::Error)]
 pub enum BusError {
-    #[error("zenoh config: {0}")]
-    Config(String),
+    /// A zenoh setting (a config file, an endpoint, the mode) zenoh refused.
+    #[error("zenoh config {setting}: {source}")]
+    Config {
+        setting: String,
+        #[source]
+        source: zenoh::Error,
+    },
+    /// A zenoh operation failed (open, declare, put, query).
     #[error("zenoh: {0}")]
-    Zenoh(String),
+    Zenoh(#[from] zenoh::Error),
+    /// An id or prefix that cannot be part of a key.
+    #[error(transparent)]
+    Key(#[from] super::keys::KeyError),
+    /// A payload from a peer that does not decode.
+    #[error("{what}: {source}")]
+    Codec {
+        what: String,
+        #[source]
+        source: super::messages::CodecError,
+    },
+    /// A peer that did not keep the contract (no answer, an error reply).
     #[error("{0}")]
     Protocol(String),
 }
 
 impl BusError {
-    pub fn zenoh(e: impl std::fmt::Display) -> Self {
-        BusError::Zenoh(e.to_string())
+    /// A zenoh error, its source kept (for `map_err`).
+    pub fn zenoh(e: zenoh::Error) -> Self {
+        BusError::Zenoh(e)
     }
 }
 
@@ -63,14 +82,19 @@ impl BusConfig {
 
     pub fn zenoh_config(&self) -> Result<Config, BusError> {
         let mut config = match &self.config_file {
-            Some(path) => Config::from_file(path)
-                .map_err(|e| BusError::Config(format!("{}: {e}", path.display())))?,
+            Some(path) => Config::from_file(path).map_err(|source| BusError::Config {
+                setting: path.display().to_string(),
+                source,
+            })?,
             None => Config::default(),
         };
         let set = |config: &mut Config, key: &str, value: String| {
             config
                 .insert_json5(key, &value)
-                .map_err(|e| BusError::Config(format!("{key} = {value}: {e}")))
+                .map_err(|source| BusError::Config {
+                    setting: format!("{key} = {value}"),
+                    source,
+                })
         };
         set(&mut config, "mode", "\"peer\"".into())?;
         set(
@@ -91,9 +115,7 @@ impl BusConfig {
     }
 
     pub async fn open(&self) -> Result<Session, BusError> {
-        zenoh::open(self.zenoh_config()?)
-            .await
-            .map_err(BusError::zenoh)
+        Ok(zenoh::open(self.zenoh_config()?).await?)
     }
 }
 
@@ -115,6 +137,6 @@ mod tests {
             config_file: Some("/nonexistent/zenoh.json5".into()),
             ..BusConfig::default()
         };
-        assert!(matches!(bad.zenoh_config(), Err(BusError::Config(_))));
+        assert!(matches!(bad.zenoh_config(), Err(BusError::Config { .. })));
     }
 }

@@ -2,7 +2,7 @@
 //! dashboard embedded as the default blueprint. This module is the only place
 //! that calls the Rerun API.
 //!
-//! A [`Recorder`] takes per-step samples of the plant side ([`TruthSample`])
+//! A [`Recorder`] takes per-step records of the plant side ([`TruthSample`])
 //! and of the controller side ([`ControllerSample`]) in any interleaving, buffers
 //! them in columns and writes one Rerun chunk per entity every [`CHUNK_STEPS`]
 //! steps (`send_columns`), never one log call per scalar. The file is written
@@ -28,7 +28,7 @@ use rerun::{
 };
 
 use crate::aic::Telemetry;
-use crate::bus::messages::{LoopStats, TelemetryFrame, TruthFrame};
+use crate::run::{LoopStats, Outcome};
 use crate::sim::RunMetrics;
 pub use dashboard::{Dashboard, EntityNames};
 
@@ -148,63 +148,13 @@ pub struct RecordingMeta {
     pub spec_json: String,
 }
 
-/// The plant side of one step (from a `truth` frame or the in-process loop).
-#[derive(Debug, Clone, Copy)]
-pub struct TruthSample<'a> {
-    pub step: u64,
-    pub t_s: f64,
-    pub x: &'a [f64],
-    pub x_d: &'a [f64],
-    pub u_applied: &'a [f64],
-    pub sensor_dropped: bool,
-    pub actuator_dropped: bool,
-    pub command_missing: bool,
-    /// True `g`, row-major `n_x × n_u`.
-    pub g: &'a [f64],
-}
-
-impl<'a> From<&'a TruthFrame> for TruthSample<'a> {
-    fn from(f: &'a TruthFrame) -> Self {
-        Self {
-            step: f.step,
-            t_s: f.t,
-            x: &f.x,
-            x_d: &f.x_d,
-            u_applied: &f.u_applied,
-            sensor_dropped: f.sensor_dropped,
-            actuator_dropped: f.actuator_dropped,
-            command_missing: f.command_missing,
-            g: &f.g,
-        }
-    }
-}
-
-/// The controller's telemetry of a step as it crossed the bus, viewed as the
-/// controller's own [`Telemetry`] (the frame does not carry `x̂_{k+1}`).
-pub fn telemetry_of(f: &TelemetryFrame) -> Telemetry<'_> {
-    Telemetry {
-        x_s: &f.x_s,
-        x_d: &f.x_d,
-        e: &f.e,
-        u: &f.u,
-        estimated: f.estimated,
-        td_error: f.td_error,
-        value: f.value,
-        actor_objective: f.actor_objective,
-        actor_gradient_mean: f.actor_gradient_mean,
-        identifier_error: &f.identifier_error,
-        identifier_updated: f.identifier_updated,
-        critic_weights: &f.critic_weights,
-        g_hat: &f.g_hat,
-        x_hat_next: &[],
-    }
-}
+/// The plant side of one step: the shared per-step record of the loop.
+pub type TruthSample<'a> = crate::sim::TruthView<'a>;
 
 /// How a run ended, for the last entries of its recording.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct RunEnd {
-    /// `finished`, `stopped`, `failed` or `diverged`.
-    pub state: String,
+    pub outcome: Outcome,
     pub reason: Option<String>,
     pub steps: u64,
     pub metrics: Option<RunMetrics>,
@@ -769,7 +719,7 @@ impl Recorder {
             .set_duration_secs("sim_time", last as f64 * self.meta.dt_s);
         let mut text = format!(
             "# Run `{}`: {} — {}\n\n",
-            self.meta.run, self.meta.scenario, end.state
+            self.meta.run, self.meta.scenario, end.outcome
         );
         if let Some(reason) = &end.reason {
             text += &format!("**Reason:** {reason}\n\n");
@@ -815,7 +765,7 @@ impl Recorder {
         self.rec
             .log("summary", &TextDocument::from_markdown(text))
             .map_err(RecordError::rerun)?;
-        let level = if end.state == "finished" {
+        let level = if end.outcome == Outcome::Finished {
             "INFO"
         } else {
             "WARN"
@@ -826,7 +776,7 @@ impl Recorder {
                 &TextLog::new(format!(
                     "run {} {} after {} steps{}",
                     self.meta.run,
-                    end.state,
+                    end.outcome,
                     end.steps,
                     end.reason
                         .as_deref()
@@ -938,8 +888,6 @@ fn heat(u: f64) -> [u8; 3] {
 /// [`SimRecorder::finish`].
 pub struct SimRecorder {
     recorder: Recorder,
-    x_d: Vec<f64>,
-    reference: crate::reference::ReferenceSpec,
     error: Option<RecordError>,
 }
 
@@ -961,8 +909,6 @@ impl SimRecorder {
         };
         Ok(Self {
             recorder: Recorder::create(path, meta)?,
-            x_d: vec![0.0; sc.x0.len()],
-            reference: sc.reference.clone(),
             error: None,
         })
     }
@@ -971,13 +917,9 @@ impl SimRecorder {
         if let Some(e) = self.error {
             return Err(e);
         }
-        let (state, reason) = match &result.outcome {
-            crate::sim::Outcome::Finished => ("finished", None),
-            crate::sim::Outcome::Diverged { reason, .. } => ("diverged", Some(reason.clone())),
-        };
         self.recorder.finish(&RunEnd {
-            state: state.into(),
-            reason,
+            outcome: result.ending.outcome,
+            reason: result.ending.reason.clone(),
             steps: result.trajectory.steps() as u64,
             metrics: Some(result.metrics),
             stats: None,
@@ -994,21 +936,9 @@ impl crate::sim::StepObserver for SimRecorder {
         if self.error.is_some() {
             return;
         }
-        self.reference.value_into(truth.t_s, &mut self.x_d);
-        let step = truth.step as u64;
-        let mut result = self.recorder.truth(TruthSample {
-            step,
-            t_s: truth.t_s,
-            x: truth.x,
-            x_d: &self.x_d,
-            u_applied: truth.u_applied,
-            sensor_dropped: truth.sensor_dropped,
-            actuator_dropped: truth.actuator_dropped,
-            command_missing: false,
-            g: truth.g,
-        });
+        let mut result = self.recorder.truth(*truth);
         if let (Ok(()), Some(tel)) = (&result, telemetry) {
-            result = self.recorder.controller(step, truth.t_s, tel);
+            result = self.recorder.controller(truth.step, truth.t_s, tel);
         }
         if let Err(e) = result {
             self.error = Some(e);
@@ -1121,9 +1051,11 @@ mod tests {
         assert!((cosines[1] - std::f64::consts::FRAC_1_SQRT_2).abs() < 1e-15);
         assert_eq!(r.alignment.steps, vec![0, 1]);
         r.finish(&RunEnd {
-            state: "stopped".into(),
+            outcome: Outcome::Stopped,
+            reason: None,
             steps: 2,
-            ..Default::default()
+            metrics: None,
+            stats: None,
         })
         .unwrap();
         std::fs::remove_dir_all(&dir).ok();

@@ -1,66 +1,20 @@
-//! The recorder as a bus component: subscribes to a run's `truth`,
-//! `telemetry` and `status` keys and writes the run's recording on a thread
-//! of its own, so that logging never delays the loop. It ends when the
-//! controller's final status arrives and every step it counts has been
-//! recorded (or a grace period passes), or when it is dropped.
+//! The recorder as an observer of the controller service ([`Recording`]): it
+//! hears every step of a run from the controller service — the plant's truth
+//! as the controller received it, the controller's telemetry as it computed
+//! it — and writes the run's recording on a thread of its own, so that
+//! logging never delays the loop. The file is complete on disk when the
+//! run's end has been told to it.
 
 use std::path::PathBuf;
 use std::sync::mpsc;
-use std::time::{Duration, Instant};
+use std::sync::{Arc, Mutex};
 
-use zenoh::Session;
-
-use super::{telemetry_of, RecordError, Recorder, RecordingMeta, RunEnd, TruthSample};
-use crate::bus::keys::KeySpace;
-use crate::bus::messages::{decode, RunState, Side, StatusEvent, TelemetryFrame, TruthFrame};
-use crate::bus::session::BusError;
-
-/// How long the recorder waits for frames still in flight after the final status.
-pub const DRAIN_GRACE: Duration = Duration::from_secs(2);
-
-/// The keys the recorder follows.
-#[derive(Debug, Clone, Copy)]
-enum Key {
-    Truth,
-    Telemetry,
-    Status,
-}
-
-enum Incoming {
-    /// A payload as it came off the bus: decoding it is the recorder
-    /// thread's work, not the receive callback's, which also steps the
-    /// controller.
-    Frame(Key, zenoh::bytes::ZBytes),
-    /// The run's end as the controller service saw it: the recorder must not
-    /// depend on the status event reaching it.
-    End(RunEnd),
-}
-
-enum Decoded {
-    Truth(TruthFrame),
-    Telemetry(TelemetryFrame),
-    Status(StatusEvent),
-}
-
-impl Decoded {
-    /// `None` for a payload that does not decode or belongs to another run.
-    fn of(key: Key, bytes: &[u8], run: &str) -> Option<Self> {
-        match key {
-            Key::Truth => decode::<TruthFrame>(bytes)
-                .ok()
-                .filter(|f| f.run == run)
-                .map(Self::Truth),
-            Key::Telemetry => decode::<TelemetryFrame>(bytes)
-                .ok()
-                .filter(|f| f.run == run)
-                .map(Self::Telemetry),
-            Key::Status => decode::<StatusEvent>(bytes)
-                .ok()
-                .filter(|f| f.run == run)
-                .map(Self::Status),
-        }
-    }
-}
+use super::{RecordError, Recorder, RecordingMeta, RunEnd};
+use crate::aic::Telemetry;
+use crate::bus::messages::{TelemetryFrame, TruthFrame};
+use crate::observe::{lock, ObserverError, RunObserver, RunStart, RunWatcher};
+use crate::run::{RecordingState, RunReport};
+use crate::sim::TruthView;
 
 /// What the recorder wrote.
 #[derive(Debug, Clone, PartialEq)]
@@ -68,151 +22,135 @@ pub struct RecordingSummary {
     pub path: PathBuf,
     pub truth_steps: u64,
     pub controller_steps: u64,
-    pub bad_payloads: u64,
 }
 
 #[derive(Debug, thiserror::Error)]
 pub enum RecorderError {
     #[error(transparent)]
     Record(#[from] RecordError),
-    #[error(transparent)]
-    Bus(#[from] BusError),
-    #[error("the recorder thread ended without a result")]
-    Lost,
+    #[error("the recorder thread of `{0}` ended without a result")]
+    Lost(String),
 }
 
-/// A recorder following one run on the bus.
+/// Records every run that asks to be recorded into `{runs_dir}/{run}/recording.rrd`.
+#[derive(Debug, Clone)]
+pub struct Recording {
+    pub runs_dir: PathBuf,
+}
+
+impl RunObserver for Recording {
+    fn name(&self) -> &'static str {
+        "recorder"
+    }
+    fn starting(&self, start: &RunStart<'_>) -> Result<Option<Arc<dyn RunWatcher>>, ObserverError> {
+        if !start.record {
+            return Ok(None);
+        }
+        let meta = RecordingMeta {
+            run: start.run.to_string(),
+            scenario: start.spec.scenario.clone(),
+            n_x: start.n_x(),
+            n_u: start.n_u(),
+            dt_s: start.resolved.scenario.dt_s,
+            total_steps: start.total_steps(),
+            spec_json: serde_json::to_string_pretty(start.spec)?,
+        };
+        let path = self.runs_dir.join(start.run).join("recording.rrd");
+        Ok(Some(Arc::new(RunRecorder::start(meta, path)?)))
+    }
+}
+
+/// What the recorder thread is told.
+enum Incoming {
+    Truth(TruthFrame),
+    Telemetry(TelemetryFrame),
+    /// A line for the run's event log at a step.
+    Event(u64, String),
+    End(RunEnd),
+}
+
+/// A recording being written on its own thread.
 pub struct RunRecorder {
-    subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    run: String,
     tx: mpsc::Sender<Incoming>,
-    thread: Option<std::thread::JoinHandle<Result<RecordingSummary, RecordError>>>,
+    thread: Mutex<Option<std::thread::JoinHandle<Result<RecordingSummary, RecordError>>>>,
 }
 
 impl RunRecorder {
-    /// Creates the file and subscribes; call before the run starts so that no
-    /// step is missed.
-    pub async fn start(
-        session: &Session,
-        keys: &KeySpace,
-        meta: RecordingMeta,
-        path: PathBuf,
-    ) -> Result<Self, RecorderError> {
+    /// Creates the file (as `….rrd.part`) and the thread that writes it.
+    pub fn start(meta: RecordingMeta, path: PathBuf) -> Result<Self, RecordError> {
         let run = meta.run.clone();
         let (tx, rx) = mpsc::channel::<Incoming>();
         let recorder = Recorder::create(&path, meta)?;
         let thread = std::thread::Builder::new()
             .name(format!("recorder-{run}"))
-            .spawn({
-                let run = run.clone();
-                move || record_loop(recorder, &run, rx)
-            })
+            .spawn(move || record_loop(recorder, rx))
             .map_err(|e| RecordError::io(&path, e))?;
-        let mut subscribers = Vec::new();
-        for (key, kind) in [
-            (keys.truth(&run), Key::Truth),
-            (keys.telemetry(&run), Key::Telemetry),
-            (keys.status(&run), Key::Status),
-        ] {
-            let tx = tx.clone();
-            let sub = session
-                .declare_subscriber(key)
-                .callback(move |sample| {
-                    let _ = tx.send(Incoming::Frame(kind, sample.payload().clone()));
-                })
-                .await
-                .map_err(BusError::zenoh)?;
-            subscribers.push(sub);
-        }
         Ok(Self {
-            subscribers,
+            run,
             tx,
-            thread: Some(thread),
+            thread: Mutex::new(Some(thread)),
         })
     }
 
-    /// Ends the recording with `end` (frames still in flight get [`DRAIN_GRACE`])
-    /// and waits until the file is complete.
-    pub async fn finish(mut self, end: RunEnd) -> Result<RecordingSummary, RecorderError> {
+    /// Ends the recording with `end` and waits until the file is complete.
+    pub fn finish(&self, end: RunEnd) -> Result<RecordingSummary, RecorderError> {
         let _ = self.tx.send(Incoming::End(end));
-        let thread = self.thread.take().ok_or(RecorderError::Lost)?;
-        let subscribers = std::mem::take(&mut self.subscribers);
-        tokio::task::spawn_blocking(move || {
-            let result = thread.join();
-            drop(subscribers);
-            result
-        })
-        .await
-        .map_err(|_| RecorderError::Lost)?
-        .map_err(|_| RecorderError::Lost)?
-        .map_err(RecorderError::from)
+        let lost = || RecorderError::Lost(self.run.clone());
+        let thread = lock(&self.thread).take().ok_or_else(lost)?;
+        Ok(thread.join().map_err(|_| lost())??)
+    }
+}
+
+impl RunWatcher for RunRecorder {
+    fn running(&self, plant: &str) {
+        let _ = self
+            .tx
+            .send(Incoming::Event(0, format!("running on plant `{plant}`")));
+    }
+    fn truth(&self, step: &TruthView<'_>) {
+        let _ = self
+            .tx
+            .send(Incoming::Truth(TruthFrame::new(&self.run, step)));
+    }
+    fn telemetry(&self, step: u64, t_s: f64, telemetry: &Telemetry<'_>) {
+        let frame = TelemetryFrame::new(&self.run, step, t_s, telemetry);
+        let _ = self.tx.send(Incoming::Telemetry(frame));
+    }
+    fn ended(&self, report: &mut RunReport) {
+        let end = RunEnd {
+            outcome: report.outcome,
+            reason: report.reason.clone(),
+            steps: report.steps,
+            metrics: report.metrics,
+            stats: report.plant_stats,
+        };
+        report.recording = Some(match self.finish(end) {
+            Ok(summary) => RecordingState::Written(summary.path),
+            Err(e) => {
+                tracing::warn!(run = %report.run, error = %e, "recording failed");
+                RecordingState::Failed(e.to_string())
+            }
+        });
     }
 }
 
 fn record_loop(
     mut recorder: Recorder,
-    run: &str,
     rx: mpsc::Receiver<Incoming>,
 ) -> Result<RecordingSummary, RecordError> {
-    let mut end: Option<RunEnd> = None;
-    let mut drain_until: Option<Instant> = None;
-    let mut bad = 0u64;
     let mut first_error: Option<RecordError> = None;
-    loop {
-        if let Some(e) = &end {
-            if recorder.truth_steps() >= e.steps && recorder.controller_steps() >= e.steps {
-                break;
-            }
-        }
-        let msg = match drain_until {
-            Some(until) => {
-                let left = until.saturating_duration_since(Instant::now());
-                match rx.recv_timeout(left) {
-                    Ok(m) => m,
-                    Err(_) => break,
-                }
-            }
-            None => match rx.recv() {
-                Ok(m) => m,
-                Err(_) => break,
-            },
-        };
+    let mut end = None;
+    // The controller service tells the end after every step it saw: what
+    // comes before it is the whole run.
+    while let Ok(msg) = rx.recv() {
         let result = match msg {
-            Incoming::Frame(key, bytes) => match Decoded::of(key, &bytes.to_bytes(), run) {
-                Some(Decoded::Truth(f)) => recorder.truth(TruthSample::from(&f)),
-                Some(Decoded::Telemetry(f)) => recorder.controller(f.step, f.t, &telemetry_of(&f)),
-                Some(Decoded::Status(s)) => {
-                    let line = format!(
-                        "{:?} side: {}{}",
-                        s.from,
-                        s.state.name(),
-                        s.reason
-                            .as_deref()
-                            .map(|r| format!(" ({r})"))
-                            .unwrap_or_default()
-                    );
-                    let logged = recorder.event(s.steps, &line);
-                    if s.from == Side::Controller && s.state != RunState::Started {
-                        end = Some(RunEnd {
-                            state: s.state.name().into(),
-                            reason: s.reason.clone(),
-                            steps: s.steps,
-                            metrics: s.metrics,
-                            stats: s.stats,
-                        });
-                        drain_until = Some(Instant::now() + DRAIN_GRACE);
-                    }
-                    logged
-                }
-                None => {
-                    bad += 1;
-                    Ok(())
-                }
-            },
+            Incoming::Truth(f) => recorder.truth(f.view()),
+            Incoming::Telemetry(f) => recorder.controller(f.step, f.t, &f.view()),
+            Incoming::Event(step, line) => recorder.event(step, &line),
             Incoming::End(e) => {
-                // The controller's own word wins over its status event.
                 end = Some(e);
-                drain_until.get_or_insert(Instant::now() + DRAIN_GRACE);
-                Ok(())
+                break;
             }
         };
         if let Err(e) = result {
@@ -221,8 +159,8 @@ fn record_loop(
         }
     }
     let end = end.unwrap_or_else(|| RunEnd {
-        state: "failed".into(),
-        reason: Some("the recorder stopped before the run ended".into()),
+        outcome: crate::run::Outcome::Failed,
+        reason: Some("the recorder was dropped before the run ended".into()),
         steps: recorder.truth_steps(),
         metrics: None,
         stats: None,
@@ -236,6 +174,5 @@ fn record_loop(
         path,
         truth_steps,
         controller_steps,
-        bad_payloads: bad,
     })
 }

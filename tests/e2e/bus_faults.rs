@@ -10,9 +10,10 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use aic_cosim::bus::controller::ControllerService;
-use aic_cosim::bus::messages::{decode, RunState, Side, StatusEvent};
+use aic_cosim::bus::messages::{decode, Side, StatusEvent};
 use aic_cosim::bus::plant::{serve_plant, PlantCounters, PlantOptions};
 use aic_cosim::bus::BusConfig;
+use aic_cosim::run::{Outcome, Phase};
 use aic_cosim::scenario::RunSpec;
 use aic_cosim::sim::simulate;
 use tokio::time::timeout;
@@ -109,7 +110,7 @@ async fn garbage_payloads_are_counted_and_change_nothing() {
         .unwrap()
         .unwrap();
     let report = timeout(WAIT, handle.wait()).await.unwrap();
-    assert_eq!(report.state, RunState::Stopped, "{:?}", report.reason);
+    assert_eq!(report.outcome, Outcome::Stopped, "{:?}", report.reason);
 
     // Every step the run made is the in-process run's step, to the bit.
     let reference = simulate(&spec.resolve().unwrap()).unwrap().trajectory;
@@ -145,8 +146,8 @@ async fn garbage_payloads_are_counted_and_change_nothing() {
         .unwrap()
         .unwrap();
     assert_eq!(
-        timeout(WAIT, again.wait()).await.unwrap().state,
-        RunState::Finished
+        timeout(WAIT, again.wait()).await.unwrap().outcome,
+        Outcome::Finished
     );
     stop_tx.send(()).unwrap();
     timeout(WAIT, plant).await.unwrap().unwrap().unwrap();
@@ -188,7 +189,7 @@ async fn a_killed_plant_fails_its_runs_within_two_seconds() {
     let killed = Instant::now();
     let report = timeout(WAIT, handle.wait()).await.unwrap();
     let after = killed.elapsed();
-    assert_eq!(report.state, RunState::Failed);
+    assert_eq!(report.outcome, Outcome::Failed);
     assert!(
         report
             .reason
@@ -261,7 +262,7 @@ async fn a_killed_controller_makes_the_plant_end_the_run() {
             .expect("no status")
             .unwrap();
         if let Ok(s) = decode::<StatusEvent>(&sample.payload().to_bytes()) {
-            if s.from == Side::Plant && s.state == RunState::Started {
+            if s.from == Side::Plant && s.state == Phase::Running {
                 break;
             }
         }
@@ -275,12 +276,12 @@ async fn a_killed_controller_makes_the_plant_end_the_run() {
             .expect("the plant never ended the run")
             .unwrap();
         if let Ok(s) = decode::<StatusEvent>(&sample.payload().to_bytes()) {
-            if s.from == Side::Plant && s.state != RunState::Started {
+            if s.from == Side::Plant && s.state.is_final() {
                 break s;
             }
         }
     };
-    assert_eq!(end.state, RunState::Failed, "{end:?}");
+    assert_eq!(end.state, Phase::Ended(Outcome::Failed), "{end:?}");
     assert!(
         end.reason
             .as_deref()
@@ -316,7 +317,7 @@ async fn stopping_a_run_frees_it_on_both_sides() {
         .unwrap()
         .unwrap();
     // A second run with the same id is refused while the first one runs.
-    let other = ControllerService::start(session.clone(), keys.clone(), "c2".into(), None)
+    let other = ControllerService::start(session.clone(), keys.clone(), "c2".into(), vec![], 1)
         .await
         .unwrap();
     let refused = timeout(WAIT, other.start_run(spec.clone(), Some("s1".into())))
@@ -330,7 +331,7 @@ async fn stopping_a_run_frees_it_on_both_sides() {
         .unwrap();
     let stopped_at = Instant::now();
     let report = timeout(WAIT, handle.wait()).await.unwrap();
-    assert_eq!(report.state, RunState::Stopped, "{:?}", report.reason);
+    assert_eq!(report.outcome, Outcome::Stopped, "{:?}", report.reason);
     assert!(stopped_at.elapsed() < Duration::from_secs(2));
     assert!(report.steps > 0 && report.steps < report.total_steps);
     assert!(
@@ -344,8 +345,51 @@ async fn stopping_a_run_frees_it_on_both_sides() {
         .unwrap()
         .unwrap();
     assert_eq!(
-        timeout(WAIT, again.wait()).await.unwrap().state,
-        RunState::Finished
+        timeout(WAIT, again.wait()).await.unwrap().outcome,
+        Outcome::Finished
     );
     plant.abort();
+}
+
+/// One end-of-step rule for both loops: a command that is not finite (here
+/// from a critic started at 1e308, whose TD error is inf − inf) ends the run
+/// `diverged` before it acts, in process and over the bus alike — with the
+/// same steps, to the bit. JSON cannot carry NaN: over the bus the
+/// controller says so in the command frame, and the plant ends the run.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_non_finite_command_ends_the_run_diverged_in_process_and_over_the_bus() {
+    let mut spec = RunSpec::new("simo", 1.0, 1.0, 0);
+    spec.duration = Some(2.0);
+    spec.controller = Some(aic_cosim::scenario::ControllerOverrides {
+        init_critic_diag: Some(vec![1e308, 1e308]),
+        ..Default::default()
+    });
+    let local = simulate(&spec.resolve().unwrap()).unwrap();
+    assert_eq!(
+        local.ending,
+        aic_cosim::run::Ending::diverged("non-finite command")
+    );
+    assert!(local.trajectory.steps() < 2000);
+
+    let keys = unique_keys("nonfinite");
+    let (plant_session, controller_session) = session_pair().await;
+    tokio::spawn(serve_plant(
+        plant_session,
+        keys.clone(),
+        "p1".into(),
+        PlantOptions::default(),
+        Arc::new(PlantCounters::default()),
+        std::future::pending(),
+    ));
+    let (controller, _) = controller_with_plant(controller_session, &keys).await;
+    let handle = timeout(WAIT, controller.start_run(spec, None))
+        .await
+        .unwrap()
+        .unwrap();
+    let report = timeout(WAIT, handle.wait()).await.unwrap();
+    assert_eq!(report.outcome, Outcome::Diverged, "{:?}", report.reason);
+    assert_eq!(report.reason.as_deref(), Some("non-finite command"));
+    assert_eq!(report.steps as usize, local.trajectory.steps());
+    assert_eq!(report.trajectory.digest(), local.trajectory.digest());
+    assert_eq!(report.plant_stats.unwrap().bad_payloads, 0);
 }

@@ -10,10 +10,10 @@ use crate::support;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use aic_cosim::bus::controller::{ControllerService, RunReport};
-use aic_cosim::bus::messages::RunState;
+use aic_cosim::bus::controller::ControllerService;
 use aic_cosim::bus::plant::{serve_plant, PlantCounters, PlantOptions};
 use aic_cosim::bus::KeySpace;
+use aic_cosim::run::{Outcome, RunReport};
 use aic_cosim::scenario::{Mode, RunSpec};
 use tokio::time::timeout;
 
@@ -79,7 +79,7 @@ async fn a_realtime_run_keeps_the_wall_clock_and_reports_its_loop() {
         .unwrap();
     let report = timeout(WAIT, handle.wait()).await.unwrap();
     let wall = started.elapsed();
-    assert_eq!(report.state, RunState::Finished, "{:?}", report.reason);
+    assert_eq!(report.outcome, Outcome::Finished, "{:?}", report.reason);
     assert_eq!(report.steps, 1000);
     // The plant steps on the clock: 1000 steps of 1 ms cannot take less than 1 s.
     assert!(wall >= Duration::from_secs(1), "took only {wall:?}");
@@ -103,7 +103,7 @@ async fn commands_after_their_deadline_are_actuator_drops() {
         .unwrap()
         .unwrap();
     let report = timeout(WAIT, handle.wait()).await.unwrap();
-    assert_eq!(report.state, RunState::Finished, "{:?}", report.reason);
+    assert_eq!(report.outcome, Outcome::Finished, "{:?}", report.reason);
     assert_eq!(report.steps, 2000);
     let stats = report.plant_stats.unwrap();
     assert!(
@@ -130,7 +130,7 @@ async fn a_realtime_run_stops_when_asked() {
         .unwrap()
         .unwrap();
     let report = timeout(WAIT, handle.wait()).await.unwrap();
-    assert_eq!(report.state, RunState::Stopped, "{:?}", report.reason);
+    assert_eq!(report.outcome, Outcome::Stopped, "{:?}", report.reason);
     assert!(report.steps >= 200 && report.steps < 600_000);
     assert!(
         asked.elapsed() < Duration::from_secs(5),

@@ -12,8 +12,9 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use aic_cosim::bus::controller::StartError;
-use aic_cosim::bus::messages::RunState;
 use aic_cosim::bus::BusConfig;
+use aic_cosim::error::FieldError;
+use aic_cosim::run::Outcome;
 use aic_cosim::scenario::RunSpec;
 use aic_cosim::sim::simulate;
 use tokio::time::timeout;
@@ -69,7 +70,7 @@ async fn a_python_plant_drives_the_rust_controller_to_the_same_bits() {
         .unwrap()
         .unwrap();
     let report = timeout(WAIT, handle.wait()).await.unwrap();
-    assert_eq!(report.state, RunState::Finished, "{:?}", report.reason);
+    assert_eq!(report.outcome, Outcome::Finished, "{:?}", report.reason);
     assert_eq!(report.plant, PLANT);
     assert_eq!(report.bad_payloads, 0);
     let stats = report.plant_stats.expect("the plant's loop statistics");
@@ -107,7 +108,7 @@ async fn a_python_plant_drives_the_rust_controller_to_the_same_bits() {
         .await
         .unwrap()
     {
-        Err(StartError::Rejected { field, reason }) => {
+        Err(StartError::Rejected(FieldError { field, reason })) => {
             assert_eq!(field, "gamma_s", "{reason}");
             assert!(reason.contains("no lossy links"), "{reason}");
         }
@@ -147,7 +148,7 @@ async fn a_python_plant_drives_the_rust_controller_to_the_same_bits() {
         .unwrap()
         .unwrap();
     let report = timeout(WAIT, handle.wait()).await.unwrap();
-    assert_eq!(report.state, RunState::Stopped, "{:?}", report.reason);
+    assert_eq!(report.outcome, Outcome::Stopped, "{:?}", report.reason);
     assert!(
         report.steps >= 200 && report.steps < 600_000,
         "{}",

@@ -12,12 +12,13 @@ use crate::support;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use aic_cosim::bus::messages::RunState;
-use aic_cosim::bus::{start_embedded, BusConfig};
+use aic_cosim::bus::BusConfig;
 use aic_cosim::record::dashboard::all_dashboards;
 use aic_cosim::record::{EntityNames, SimRecorder};
+use aic_cosim::run::Outcome;
 use aic_cosim::scenario::RunSpec;
 use aic_cosim::sim::{simulate, simulate_observed, Trajectory};
+use aic_cosim::wiring::start_embedded;
 use support::{read_back, rrd_verify, unique_keys, wait_for_steps};
 use tokio::time::timeout;
 
@@ -118,7 +119,7 @@ async fn bus_runs_record_whether_finished_or_stopped_half_way() {
     let embedded = start_embedded(&BusConfig::default(), keys, "p1", "c1", Some(dir.clone()))
         .await
         .unwrap();
-    let controller = &embedded.controller;
+    let controller = &embedded.controller.service;
 
     // Finished: the recording equals the in-process run of the same spec.
     let mut spec = RunSpec::new("mimo", 0.9, 0.9, 2);
@@ -133,8 +134,8 @@ async fn bus_runs_record_whether_finished_or_stopped_half_way() {
     })
     .await
     .unwrap();
-    assert_eq!(report.state, RunState::Finished, "{:?}", report.reason);
-    let path = report.recording.clone().expect("recorded").unwrap();
+    assert_eq!(report.outcome, Outcome::Finished, "{:?}", report.reason);
+    let path = written(&report.recording);
     assert_eq!(path, dir.join(&report.run).join("recording.rrd"));
     rrd_verify(&path);
     let reference = simulate(&spec.resolve().unwrap()).unwrap();
@@ -154,9 +155,9 @@ async fn bus_runs_record_whether_finished_or_stopped_half_way() {
         .unwrap()
         .unwrap();
     let stopped = timeout(WAIT, handle.wait()).await.unwrap();
-    assert_eq!(stopped.state, RunState::Stopped, "{:?}", stopped.reason);
+    assert_eq!(stopped.outcome, Outcome::Stopped, "{:?}", stopped.reason);
     assert!(stopped.steps >= 2000 && stopped.steps < stopped.total_steps);
-    let path = stopped.recording.clone().expect("recorded").unwrap();
+    let path = written(&stopped.recording);
     assert!(!path.with_extension("rrd.part").exists());
     rrd_verify(&path);
     assert_recording_matches(&path, "vsm", &stopped.trajectory);
@@ -205,40 +206,39 @@ fn checked_in_blueprints_hold_the_dashboards_views() {
     }
 }
 
-/// Payloads the recorder cannot use (garbage, another run's frames) are
-/// counted, the good ones recorded, and the file is still complete.
+/// Payloads on a run's truth key that the controller service cannot use
+/// (garbage, another run's frame, a wrong-sized state) are counted in the
+/// run's report and left out of its recording, which is still complete.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_recorder_counts_payloads_it_cannot_use() {
+async fn unusable_truth_payloads_are_counted_and_left_out_of_the_recording() {
     use aic_cosim::bus::messages::{encode, TruthFrame, VERSION};
-    use aic_cosim::record::service::RunRecorder;
-    use aic_cosim::record::{RecordingMeta, RunEnd};
     use zenoh::Wait;
 
-    let keys = unique_keys("recorder-bad");
-    let session = BusConfig::loopback(None, None).open().await.unwrap();
-    let path = scratch("recorder-bad").join("recording.rrd");
-    let meta = RecordingMeta {
-        run: "r1".into(),
-        scenario: "simo".into(),
-        n_x: 2,
-        n_u: 1,
-        dt_s: 0.001,
-        total_steps: 10,
-        spec_json: "{}".into(),
-    };
-    let recorder = timeout(
-        WAIT,
-        RunRecorder::start(&session, &keys, meta, path.clone()),
+    let dir = scratch("bad-truth");
+    let keys = unique_keys("bad-truth");
+    let embedded = start_embedded(
+        &BusConfig::default(),
+        keys.clone(),
+        "p1",
+        "c1",
+        Some(dir.clone()),
     )
     .await
-    .unwrap()
     .unwrap();
-    let truth = |run: &str, step: u64| TruthFrame {
+    let controller = &embedded.controller.service;
+    let mut long = RunSpec::new("simo", 0.8, 0.7, 4);
+    long.duration = Some(600.0);
+    let handle = timeout(WAIT, controller.start_run(long, None))
+        .await
+        .unwrap()
+        .unwrap();
+    wait_for_steps(&handle, 500).await;
+    let frame = |run: &str, x: Vec<f64>| TruthFrame {
         v: VERSION,
         run: run.into(),
-        step,
-        t: step as f64 * 0.001,
-        x: vec![0.1, 0.2],
+        step: 0,
+        t: 0.0,
+        x,
         x_d: vec![0.0, 0.0],
         u_applied: vec![0.5],
         sensor_dropped: false,
@@ -246,24 +246,34 @@ async fn the_recorder_counts_payloads_it_cannot_use() {
         command_missing: false,
         g: vec![0.0, 1.0],
     };
-    let put = |key: String, payload: Vec<u8>| session.put(key, payload).wait().unwrap();
-    put(keys.truth("r1"), encode(&truth("r1", 0)));
-    put(keys.truth("r1"), b"not json".to_vec());
-    put(keys.truth("r1"), encode(&truth("another-run", 1)));
-    put(keys.telemetry("r1"), b"{\"v\":1}".to_vec());
-    put(keys.status("r1"), vec![0xff, 0xfe]);
-    put(keys.truth("r1"), encode(&truth("r1", 1)));
-    // Local subscribers' callbacks run inside `put`: every frame is queued.
-    let end = RunEnd {
-        state: "stopped".into(),
-        reason: None,
-        steps: 2,
-        metrics: None,
-        stats: None,
+    let put = |payload: Vec<u8>| {
+        embedded
+            .session
+            .put(keys.truth(&handle.run), payload)
+            .wait()
+            .unwrap()
     };
-    let summary = timeout(WAIT, recorder.finish(end)).await.unwrap().unwrap();
-    assert_eq!(summary.bad_payloads, 4);
-    assert_eq!(summary.truth_steps, 2);
-    assert_eq!(summary.path, path);
+    put(b"not json".to_vec());
+    put(encode(&frame("another-run", vec![0.1, 0.2])));
+    put(encode(&frame(&handle.run, vec![0.1, 0.2, 0.3])));
+    timeout(WAIT, controller.stop_run(&handle.run))
+        .await
+        .unwrap()
+        .unwrap();
+    let report = timeout(WAIT, handle.wait()).await.unwrap();
+    assert_eq!(report.outcome, Outcome::Stopped, "{:?}", report.reason);
+    assert_eq!(report.bad_payloads, 3);
+    let path = written(&report.recording);
     rrd_verify(&path);
+    assert_recording_matches(&path, "simo", &report.trajectory);
+    embedded.shutdown().await.unwrap();
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The recording a run's report names, which must have been written.
+fn written(recording: &Option<aic_cosim::run::RecordingState>) -> PathBuf {
+    match recording {
+        Some(aic_cosim::run::RecordingState::Written(path)) => path.clone(),
+        other => panic!("no recording written: {other:?}"),
+    }
 }

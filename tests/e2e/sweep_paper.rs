@@ -6,8 +6,9 @@
 use std::time::Duration;
 
 use aic_cosim::api::{app, AppState};
-use aic_cosim::bus::{start_embedded, BusConfig, KeySpace};
+use aic_cosim::bus::{BusConfig, KeySpace};
 use aic_cosim::table::run_table;
+use aic_cosim::wiring::start_embedded;
 use axum::body::Body;
 use axum::http::Request;
 use tower::ServiceExt;
@@ -41,7 +42,7 @@ async fn the_paper_table_through_rest_equals_aic_table() {
     let embedded = start_embedded(&BusConfig::default(), keys, "p1", "c1", Some(dir.clone()))
         .await
         .unwrap();
-    let router = app(AppState::new(embedded.controller.clone()));
+    let router = app(AppState::new(&embedded.controller));
     let created = call(&router, "POST", "/sweeps", r#"{"max_concurrent": 4}"#).await;
     assert_eq!(created["total"], 50, "{created}");
     let id = created["id"].as_str().unwrap().to_string();

@@ -7,6 +7,7 @@ use aic_cosim::link::LinkModel;
 use aic_cosim::plants::Plant;
 use aic_cosim::reference::{ReferenceSpec, SignalSpec};
 use aic_cosim::rng::{stream, Stream};
+use aic_cosim::run::{EndOfStep, Ending};
 use aic_cosim::scenario::{scenario, RunSpec};
 use aic_cosim::sim::{run_loop, simulate, NoObserver};
 
@@ -56,12 +57,12 @@ fn the_same_controller_tracks_a_plant_it_was_never_told_about() {
         LinkModel::bernoulli(0.9),
         LinkModel::bernoulli(0.9),
         1,
-        1e3,
+        EndOfStep::new(1e3),
         &reference,
         Some(&mut controller),
         &mut NoObserver,
     );
-    assert_eq!(result.outcome.name(), "finished");
+    assert_eq!(result.ending, Ending::FINISHED);
     let m = result.metrics.tracking;
     assert!(m.settled, "never settled: {m:?}");
     assert!(m.pcte.nrmse < 0.05, "{m:?}");
@@ -80,7 +81,7 @@ fn the_same_controller_code_tracks_simo_and_mimo() {
         let run = RunSpec::new(name, 0.8, 0.7, 2).resolve().unwrap();
         let r = simulate(&run).unwrap();
         let m = r.metrics.tracking;
-        assert_eq!(r.outcome.name(), "finished", "{name}");
+        assert_eq!(r.ending, Ending::FINISHED, "{name}");
         assert!(m.pcte.nrmse < 0.05 && m.pcte.pcc > 0.99, "{name}: {m:?}");
     }
 }

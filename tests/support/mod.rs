@@ -220,7 +220,8 @@ pub async fn controller_with_plant(
             session,
             keys.clone(),
             "c1".into(),
-            None,
+            vec![],
+            1,
         ),
     )
     .await

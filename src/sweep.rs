@@ -1,0 +1,705 @@
+//! Sweeps: a grid of scenarios × dropout pairs × seeds, run by one grid
+//! runner ([`run_grid`]) over an [`Executor`] — in process ([`InProcess`],
+//! what `aic table` uses) or over the bus through the controller service
+//! ([`OverTheBus`], what `POST /sweeps` uses) — and aggregated into the
+//! paper's table shape by one function ([`aggregate`]). A [`Sweep`] keeps its
+//! view in the registry (`runs/sweeps/{id}/sweep.json`, rewritten as each run
+//! ends), so a finished sweep is served again after a restart; one that was
+//! cut short by a restart is marked failed with the reason ([`Sweeps::load`]).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::bus::controller::ControllerService;
+use crate::error::FieldError;
+use crate::observe::lock;
+use crate::record::SweepRecorder;
+use crate::registry::{self, RegistryError};
+use crate::run::{Ending, Outcome, Phase};
+use crate::scenario::RunSpec;
+use crate::sim::{simulate, RunMetrics, Trajectory};
+use crate::table::{aggregate_metrics, TableRow, PAPER_PAIRS};
+
+pub const MAX_SWEEP_RUNS: usize = 1000;
+pub const MAX_CONCURRENT: usize = 16;
+
+fn paper_scenarios() -> Vec<String> {
+    vec!["simo".into(), "mimo".into()]
+}
+fn paper_pairs() -> Vec<[f64; 2]> {
+    PAPER_PAIRS.iter().map(|&(s, c)| [s, c]).collect()
+}
+fn five() -> usize {
+    5
+}
+fn four() -> usize {
+    4
+}
+
+/// A sweep: every field has the paper's table as its default (`POST /sweeps {}`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SweepSpec {
+    #[serde(default = "paper_scenarios")]
+    pub scenarios: Vec<String>,
+    /// Dropout pairs `[γ̄_s, γ̄_c]`.
+    #[serde(default = "paper_pairs")]
+    pub pairs: Vec<[f64; 2]>,
+    /// Repetitions per cell, seeds `first_seed … first_seed + reps − 1`.
+    #[serde(default = "five")]
+    pub reps: usize,
+    #[serde(default)]
+    pub first_seed: u64,
+    /// Seconds per run; each scenario's horizon when absent.
+    #[serde(default)]
+    pub duration: Option<f64>,
+    /// Runs at once.
+    #[serde(default = "four")]
+    pub max_concurrent: usize,
+    /// Record every run (a Rerun file each); off by default to save disk.
+    #[serde(default)]
+    pub record: bool,
+}
+
+impl SweepSpec {
+    /// The paper's Table "tab:eval1": SIMO and MIMO × its five pairs × `reps` seeds.
+    pub fn paper(reps: usize, first_seed: u64) -> Self {
+        Self {
+            scenarios: paper_scenarios(),
+            pairs: paper_pairs(),
+            reps,
+            first_seed,
+            duration: None,
+            max_concurrent: four(),
+            record: false,
+        }
+    }
+
+    /// The grid's run specs, scenario-major, then pair, then seed; checked,
+    /// a bad value named by its place in the sweep spec.
+    pub fn run_specs(&self) -> Result<Vec<RunSpec>, FieldError> {
+        if self.scenarios.is_empty() {
+            return Err(FieldError::new(
+                "scenarios",
+                "must name at least one scenario",
+            ));
+        }
+        if self.pairs.is_empty() {
+            return Err(FieldError::new(
+                "pairs",
+                "must hold at least one [gamma_s, gamma_c]",
+            ));
+        }
+        if self.reps == 0 {
+            return Err(FieldError::new("reps", "must be ≥ 1"));
+        }
+        if self.max_concurrent == 0 || self.max_concurrent > MAX_CONCURRENT {
+            return Err(FieldError::new(
+                "max_concurrent",
+                format!(
+                    "must be in 1..={MAX_CONCURRENT}, got {}",
+                    self.max_concurrent
+                ),
+            ));
+        }
+        let total = self
+            .scenarios
+            .len()
+            .saturating_mul(self.pairs.len())
+            .saturating_mul(self.reps);
+        if total > MAX_SWEEP_RUNS {
+            return Err(FieldError::new(
+                "reps",
+                format!("the grid has {total} runs; at most {MAX_SWEEP_RUNS}"),
+            ));
+        }
+        let mut specs = Vec::with_capacity(total);
+        for (si, scenario) in self.scenarios.iter().enumerate() {
+            for (pi, [gs, gc]) in self.pairs.iter().enumerate() {
+                for rep in 0..self.reps as u64 {
+                    let mut spec = RunSpec::new(scenario, *gs, *gc, self.first_seed + rep);
+                    spec.duration = self.duration;
+                    spec.resolve().map_err(|e| {
+                        let field = match e.field.as_str() {
+                            "scenario" => format!("scenarios[{si}]"),
+                            "gamma_s" => format!("pairs[{pi}][0]"),
+                            "gamma_c" => format!("pairs[{pi}][1]"),
+                            other => other.to_string(),
+                        };
+                        e.at(field)
+                    })?;
+                    specs.push(spec);
+                }
+            }
+        }
+        Ok(specs)
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum SweepState {
+    Running,
+    Finished,
+    /// The service stopped before every run ended (see `reason`).
+    Failed,
+}
+
+/// One run of a sweep.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct SweepRun {
+    pub scenario: String,
+    pub gamma_s: f64,
+    pub gamma_c: f64,
+    pub seed: u64,
+    /// The run's id once it has started (bus runs only).
+    pub id: Option<String>,
+    pub state: Phase,
+    /// Why it did not finish, when it did not.
+    #[serde(default)]
+    pub reason: Option<String>,
+    pub metrics: Option<RunMetrics>,
+}
+
+impl SweepRun {
+    /// A run of the grid not yet started.
+    pub fn queued(spec: &RunSpec) -> Self {
+        Self {
+            scenario: spec.scenario.clone(),
+            gamma_s: spec.gamma_s,
+            gamma_c: spec.gamma_c,
+            seed: spec.seed,
+            id: None,
+            state: Phase::Queued,
+            reason: None,
+            metrics: None,
+        }
+    }
+    /// Takes in how the run ended.
+    pub fn ended(&mut self, run: &CellRun) {
+        self.state = Phase::Ended(run.ending.outcome);
+        self.reason = run.ending.reason.clone();
+        if run.id.is_some() {
+            self.id = run.id.clone();
+        }
+        self.metrics = run.metrics;
+    }
+}
+
+/// A sweep as `GET /sweeps/{id}` shows it and `sweep.json` keeps it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct SweepView {
+    pub id: String,
+    pub state: SweepState,
+    /// Why the sweep failed, when it did.
+    #[serde(default)]
+    pub reason: Option<String>,
+    pub spec: SweepSpec,
+    pub total: usize,
+    pub done: usize,
+    /// Runs that ended other than `finished`.
+    pub failed: usize,
+    pub runs: Vec<SweepRun>,
+    /// Per scenario, one row per dropout pair (as `aic table --json`), over
+    /// the cells whose runs have all ended.
+    pub table: BTreeMap<String, Vec<TableRow>>,
+    /// The sweep's Rerun recording (each run's metrics, the table), once finished.
+    pub recording: Option<String>,
+}
+
+/// What an executor gives back for one run of a grid.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CellRun {
+    pub id: Option<String>,
+    pub ending: Ending,
+    /// `None` when no step was done.
+    pub metrics: Option<RunMetrics>,
+    pub trajectory: Trajectory,
+}
+
+impl CellRun {
+    fn not_started(reason: String) -> Self {
+        Self {
+            id: None,
+            ending: Ending::failed(reason),
+            metrics: None,
+            trajectory: Trajectory::default(),
+        }
+    }
+}
+
+/// Runs one spec of a grid, blocking until it ends. `started(id)` is called
+/// once the run has an id (bus runs), before it ends.
+pub trait Executor: Sync {
+    fn run(&self, spec: &RunSpec, started: &dyn Fn(&str)) -> CellRun;
+}
+
+/// Runs each spec in this process ([`simulate`]).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct InProcess;
+
+impl Executor for InProcess {
+    fn run(&self, spec: &RunSpec, _started: &dyn Fn(&str)) -> CellRun {
+        match spec
+            .resolve()
+            .map_err(|e| e.to_string())
+            .and_then(|run| simulate(&run).map_err(|e| e.to_string()))
+        {
+            Ok(result) => CellRun {
+                id: None,
+                ending: result.ending,
+                metrics: Some(result.metrics),
+                trajectory: result.trajectory,
+            },
+            Err(reason) => CellRun::not_started(reason),
+        }
+    }
+}
+
+/// Runs each spec over the bus through a controller service, from the
+/// grid's own threads (each blocks on the runtime for its run).
+pub struct OverTheBus {
+    pub runtime: tokio::runtime::Handle,
+    pub controller: Arc<ControllerService>,
+    /// Whether each run is recorded.
+    pub record: bool,
+}
+
+impl Executor for OverTheBus {
+    fn run(&self, spec: &RunSpec, started: &dyn Fn(&str)) -> CellRun {
+        self.runtime.block_on(async {
+            match self
+                .controller
+                .start_run_with(spec.clone(), None, self.record)
+                .await
+            {
+                Ok(handle) => {
+                    started(&handle.run);
+                    let report = handle.wait().await;
+                    CellRun {
+                        id: Some(report.run.clone()),
+                        ending: report.ending(),
+                        metrics: report.metrics,
+                        trajectory: report.trajectory,
+                    }
+                }
+                Err(e) => {
+                    tracing::warn!(error = %e, "a sweep run did not start");
+                    CellRun::not_started(format!("did not start: {e}"))
+                }
+            }
+        })
+    }
+}
+
+/// Runs `f` on every item over `threads` threads, keeping the items' order;
+/// `progress(done, total)` is called after each item.
+pub fn parallel_map<T: Sync, R: Send>(
+    items: &[T],
+    threads: usize,
+    f: impl Fn(&T) -> R + Sync,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Vec<R> {
+    let next = AtomicUsize::new(0);
+    let done = AtomicUsize::new(0);
+    let results: Mutex<Vec<Option<R>>> = Mutex::new((0..items.len()).map(|_| None).collect());
+    std::thread::scope(|s| {
+        for _ in 0..threads.max(1).min(items.len().max(1)) {
+            s.spawn(|| loop {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                if i >= items.len() {
+                    break;
+                }
+                let r = f(&items[i]);
+                lock(&results)[i] = Some(r);
+                progress(done.fetch_add(1, Ordering::Relaxed) + 1, items.len());
+            });
+        }
+    });
+    results
+        .into_inner()
+        .unwrap_or_else(|p| p.into_inner())
+        .into_iter()
+        .map(|r| r.expect("every item was run"))
+        .collect()
+}
+
+/// The one grid runner: every spec through `executor`, at most `concurrent`
+/// at once, the longest runs first so that no thread is left with a long
+/// tail. `started(i, id)` and `done(i, run)` are told per spec index `i` as
+/// they happen; the results come back in the specs' order.
+pub fn run_grid(
+    specs: &[RunSpec],
+    concurrent: usize,
+    executor: &dyn Executor,
+    started: &(dyn Fn(usize, &str) + Sync),
+    done: &(dyn Fn(usize, &CellRun) + Sync),
+) -> Vec<CellRun> {
+    let cost = |spec: &RunSpec| {
+        spec.resolve()
+            .map_or(0, |r| r.steps * r.controller.actor_hidden)
+    };
+    let mut order: Vec<usize> = (0..specs.len()).collect();
+    order.sort_by_key(|&i| std::cmp::Reverse(cost(&specs[i])));
+    let results = parallel_map(
+        &order,
+        concurrent,
+        |&i| {
+            let run = executor.run(&specs[i], &|id| started(i, id));
+            done(i, &run);
+            run
+        },
+        &|_, _| {},
+    );
+    let mut by_index: Vec<Option<CellRun>> = (0..specs.len()).map(|_| None).collect();
+    for (i, run) in order.into_iter().zip(results) {
+        by_index[i] = Some(run);
+    }
+    by_index
+        .into_iter()
+        .map(|r| r.expect("every spec was run"))
+        .collect()
+}
+
+/// The table of a sweep's runs, one row per scenario and pair, over the
+/// cells whose runs have all ended with metrics (`aic table` is this too).
+pub fn aggregate(spec: &SweepSpec, runs: &[SweepRun]) -> BTreeMap<String, Vec<TableRow>> {
+    let mut table = BTreeMap::new();
+    for scenario in &spec.scenarios {
+        let mut rows = Vec::new();
+        for [gs, gc] in &spec.pairs {
+            let cell: Vec<&SweepRun> = runs
+                .iter()
+                .filter(|r| &r.scenario == scenario && r.gamma_s == *gs && r.gamma_c == *gc)
+                .collect();
+            let ended: Vec<(RunMetrics, bool)> = cell
+                .iter()
+                .filter_map(|r| r.metrics.map(|m| (m, r.state == Phase::FINISHED)))
+                .collect();
+            if !cell.iter().all(|r| r.state.is_final()) || ended.is_empty() {
+                continue;
+            }
+            let mut run_spec = RunSpec::new(scenario, *gs, *gc, 0);
+            run_spec.duration = spec.duration;
+            let duration_s = run_spec.resolve().map_or(0.0, |r| r.scenario.duration_s);
+            rows.push(aggregate_metrics(*gs, *gc, &ended, duration_s));
+        }
+        table.insert(scenario.clone(), rows);
+    }
+    table
+}
+
+/// The aggregated table as markdown, for the sweep recording's text panel.
+fn table_markdown(id: &str, table: &BTreeMap<String, Vec<TableRow>>) -> String {
+    let mut md = format!("# Sweep `{id}`\n\n");
+    for (system, rows) in table {
+        md += &format!("## {}\n\n| γ̄_s | γ̄_c | OTE NRMSE mean | OTE PCC mean | PCTE NRMSE mean | PCTE PCC mean | settle s mean |\n|---|---|---|---|---|---|---|\n", system.to_uppercase());
+        for r in rows {
+            md += &format!(
+                "| {} | {} | {:.4} | {:.4} | {:.4} | {:.4} | {:.3} |\n",
+                r.gamma_s,
+                r.gamma_c,
+                r.ote.nrmse.mean,
+                r.ote.pcc.mean,
+                r.pcte.nrmse.mean,
+                r.pcte.pcc.mean,
+                r.settle_s.mean
+            );
+        }
+        md += "\n";
+    }
+    md
+}
+
+/// A sweep's folder in the registry: `{runs_dir}/sweeps/{id}/` with
+/// `sweep.json` (its view) and `recording.rrd`.
+#[derive(Debug, Clone)]
+pub struct SweepDir {
+    pub dir: PathBuf,
+}
+
+impl SweepDir {
+    pub fn new(runs_dir: &Path, id: &str) -> Self {
+        Self {
+            dir: runs_dir.join("sweeps").join(id),
+        }
+    }
+    pub fn view_path(&self) -> PathBuf {
+        self.dir.join("sweep.json")
+    }
+    pub fn recording_path(&self) -> PathBuf {
+        self.dir.join("recording.rrd")
+    }
+    pub fn write(&self, view: &SweepView) -> Result<(), RegistryError> {
+        registry::create_dir(&self.dir)?;
+        registry::write_json(&self.view_path(), view)
+    }
+    pub fn read(&self) -> Result<SweepView, RegistryError> {
+        registry::read_json(&self.view_path())
+    }
+}
+
+/// One sweep of a service: its view, kept in its folder as it changes.
+pub struct Sweep {
+    view: Mutex<SweepView>,
+    dir: Option<SweepDir>,
+}
+
+impl Sweep {
+    /// The current view, with the table over the cells that have ended.
+    pub fn view(&self) -> SweepView {
+        let mut v = lock(&self.view).clone();
+        if v.state == SweepState::Running {
+            v.table = aggregate(&v.spec, &v.runs);
+        }
+        v
+    }
+
+    fn update(&self, change: impl FnOnce(&mut SweepView)) {
+        let mut view = lock(&self.view);
+        change(&mut view);
+        if let Some(dir) = &self.dir {
+            if let Err(e) = dir.write(&view) {
+                tracing::warn!(sweep = %view.id, error = %e, "writing the sweep");
+            }
+        }
+    }
+
+    /// Runs the whole grid through `executor` (blocking), then records and
+    /// aggregates it.
+    pub fn run(&self, specs: &[RunSpec], executor: &dyn Executor) {
+        let (sweep_id, spec) = {
+            let v = lock(&self.view);
+            (v.id.clone(), v.spec.clone())
+        };
+        let recorder = self.dir.as_ref().and_then(|dir| {
+            SweepRecorder::create(
+                &dir.recording_path(),
+                &sweep_id,
+                &serde_json::to_string_pretty(&spec).unwrap_or_default(),
+            )
+            .map_err(|e| tracing::warn!(sweep = %sweep_id, error = %e, "cannot record the sweep"))
+            .ok()
+        });
+        let recorder = Mutex::new(recorder);
+        run_grid(
+            specs,
+            spec.max_concurrent,
+            executor,
+            &|i, id| {
+                self.update(|v| {
+                    v.runs[i].id = Some(id.to_string());
+                    v.runs[i].state = Phase::Running;
+                })
+            },
+            &|i, run| {
+                self.update(|v| {
+                    let r = &mut v.runs[i];
+                    r.ended(run);
+                    let label = format!(
+                        "{} γ̄_s={} γ̄_c={} seed={} → {} ({})",
+                        r.scenario,
+                        r.gamma_s,
+                        r.gamma_c,
+                        r.seed,
+                        r.state,
+                        r.id.as_deref().unwrap_or("in process")
+                    );
+                    if let Some(rec) = lock(&recorder).as_mut() {
+                        if let Err(e) = rec.run(i, &r.scenario, &label, r.metrics.as_ref()) {
+                            tracing::warn!(error = %e, "recording a sweep run");
+                        }
+                    }
+                    let failed = r.state != Phase::FINISHED;
+                    v.done += 1;
+                    if failed {
+                        v.failed += 1;
+                    }
+                })
+            },
+        );
+        let table = {
+            let v = lock(&self.view);
+            aggregate(&v.spec, &v.runs)
+        };
+        let recording = lock(&recorder)
+            .take()
+            .map(|r| r.finish(&table_markdown(&sweep_id, &table)))
+            .and_then(|written| match written {
+                Ok(path) => Some(path.display().to_string()),
+                Err(e) => {
+                    tracing::warn!(sweep = %sweep_id, error = %e, "finishing the sweep recording");
+                    None
+                }
+            });
+        self.update(|v| {
+            v.table = table;
+            v.recording = recording;
+            v.state = SweepState::Finished;
+        });
+    }
+}
+
+/// The sweeps of a service, kept in `{runs_dir}/sweeps/` when it has one.
+#[derive(Default)]
+pub struct Sweeps {
+    next: AtomicU64,
+    runs_dir: Option<PathBuf>,
+    sweeps: Mutex<BTreeMap<String, Arc<Sweep>>>,
+}
+
+impl Sweeps {
+    /// The sweeps in `runs_dir` (none without one). A sweep that was running
+    /// when its service stopped is marked failed, with its finished runs
+    /// kept: starting it again reruns the grid as a new sweep.
+    pub fn load(runs_dir: Option<PathBuf>) -> Self {
+        let mut sweeps = BTreeMap::new();
+        if let Some(entries) = runs_dir
+            .as_ref()
+            .and_then(|d| std::fs::read_dir(d.join("sweeps")).ok())
+        {
+            for entry in entries.filter_map(Result::ok) {
+                let dir = SweepDir { dir: entry.path() };
+                let Ok(mut view) = dir.read() else { continue };
+                if view.state == SweepState::Running {
+                    view.state = SweepState::Failed;
+                    view.reason = Some(format!(
+                        "the service stopped after {} of {} runs",
+                        view.done, view.total
+                    ));
+                    for r in view.runs.iter_mut().filter(|r| !r.state.is_final()) {
+                        r.state = Phase::Ended(Outcome::Failed);
+                        r.reason = Some("the service stopped before it ended".into());
+                    }
+                    view.table = aggregate(&view.spec, &view.runs);
+                    if let Err(e) = dir.write(&view) {
+                        tracing::warn!(sweep = %view.id, error = %e, "marking the sweep failed");
+                    }
+                }
+                let id = view.id.clone();
+                let sweep = Sweep {
+                    view: Mutex::new(view),
+                    dir: Some(dir),
+                };
+                sweeps.insert(id, Arc::new(sweep));
+            }
+        }
+        Self {
+            next: AtomicU64::new(0),
+            runs_dir,
+            sweeps: Mutex::new(sweeps),
+        }
+    }
+
+    pub fn get(&self, id: &str) -> Option<Arc<Sweep>> {
+        lock(&self.sweeps).get(id).cloned()
+    }
+
+    /// Every sweep's view, newest first.
+    pub fn list(&self) -> Vec<SweepView> {
+        let mut views: Vec<SweepView> = lock(&self.sweeps).values().map(|s| s.view()).collect();
+        views.reverse();
+        views
+    }
+
+    /// A new sweep of `spec`, queued (nothing runs until [`Sweep::run`]), with its grid.
+    pub fn create(&self, spec: SweepSpec) -> Result<(Arc<Sweep>, Vec<RunSpec>), FieldError> {
+        let specs = spec.run_specs()?;
+        let n = self.next.fetch_add(1, Ordering::Relaxed) + 1;
+        let id = format!("sweep-{}-{n}", registry::now_unix_ms());
+        let view = SweepView {
+            id: id.clone(),
+            state: SweepState::Running,
+            reason: None,
+            total: specs.len(),
+            done: 0,
+            failed: 0,
+            runs: specs.iter().map(SweepRun::queued).collect(),
+            table: BTreeMap::new(),
+            recording: None,
+            spec,
+        };
+        let dir = self.runs_dir.as_deref().map(|d| SweepDir::new(d, &id));
+        let sweep = Arc::new(Sweep {
+            view: Mutex::new(view),
+            dir,
+        });
+        sweep.update(|_| {});
+        lock(&self.sweeps).insert(id, sweep.clone());
+        Ok((sweep, specs))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parallel_map_keeps_order_and_reports_progress() {
+        let items: Vec<u64> = (0..50).collect();
+        let calls = AtomicUsize::new(0);
+        let out = parallel_map(&items, 3, |x| x * x, &|_, total| {
+            assert_eq!(total, 50);
+            calls.fetch_add(1, Ordering::Relaxed);
+        });
+        assert_eq!(out, items.iter().map(|x| x * x).collect::<Vec<_>>());
+        assert_eq!(calls.load(Ordering::Relaxed), 50);
+    }
+
+    #[test]
+    fn bad_sweep_specs_name_their_place() {
+        let mut spec = SweepSpec::paper(2, 0);
+        spec.pairs[1][0] = 1.5;
+        assert_eq!(spec.run_specs().unwrap_err().field, "pairs[1][0]");
+        let mut spec = SweepSpec::paper(2, 0);
+        spec.scenarios.push("nope".into());
+        assert_eq!(spec.run_specs().unwrap_err().field, "scenarios[2]");
+        let spec = SweepSpec::paper(1000, 0);
+        assert_eq!(spec.run_specs().unwrap_err().field, "reps");
+        assert_eq!(SweepSpec::paper(3, 7).run_specs().unwrap().len(), 30);
+    }
+
+    /// Runs a short grid in process and keeps it; a second service on the
+    /// same folder serves it again; a sweep cut short is marked failed.
+    #[test]
+    fn sweeps_are_kept_in_the_registry_and_survive_a_restart() {
+        let dir = std::env::temp_dir().join(format!("aic-sweep-unit-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let mut spec = SweepSpec::paper(1, 0);
+        spec.pairs.truncate(2);
+        spec.duration = Some(0.5);
+        let sweeps = Sweeps::load(Some(dir.clone()));
+        let (sweep, specs) = sweeps.create(spec.clone()).unwrap();
+        sweep.run(&specs, &InProcess);
+        let done = sweep.view();
+        assert_eq!(done.state, SweepState::Finished);
+        assert_eq!((done.total, done.done, done.failed), (4, 4, 0));
+        assert_eq!(done.table["simo"].len(), 2);
+        assert!(done.recording.is_some());
+        // The same numbers as running each spec alone.
+        for (run, spec) in done.runs.iter().zip(&specs) {
+            let alone = simulate(&spec.resolve().unwrap()).unwrap();
+            assert_eq!(run.metrics, Some(alone.metrics));
+        }
+        let (cut, _) = sweeps.create(spec).unwrap();
+        cut.update(|v| {
+            v.runs[0].state = Phase::FINISHED;
+            v.done = 1;
+        });
+
+        let again = Sweeps::load(Some(dir.clone()));
+        assert_eq!(again.get(&done.id).unwrap().view(), done);
+        let failed = again.get(&lock(&cut.view).id).unwrap().view();
+        assert_eq!(failed.state, SweepState::Failed);
+        assert!(failed.reason.unwrap().contains("after 1 of 4 runs"));
+        assert_eq!(failed.runs[0].state, Phase::FINISHED);
+        assert_eq!(failed.runs[1].state, Phase::Ended(Outcome::Failed));
+        assert_eq!(again.list().len(), 2);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
