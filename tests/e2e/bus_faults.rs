@@ -20,7 +20,8 @@ use tokio::time::timeout;
 use zenoh::qos::CongestionControl;
 
 use support::{
-    controller_with_plant, free_port, session_pair, unique_keys, wait_for_steps, Service,
+    controller_with_plant, free_port, plant_and_controller, session_pair, unique_keys,
+    wait_for_steps, Service,
 };
 
 const AIC: &str = env!("CARGO_BIN_EXE_aic");
@@ -372,16 +373,7 @@ async fn a_non_finite_command_ends_the_run_diverged_in_process_and_over_the_bus(
     assert!(local.trajectory.steps() < 2000);
 
     let keys = unique_keys("nonfinite");
-    let (plant_session, controller_session) = session_pair().await;
-    tokio::spawn(serve_plant(
-        plant_session,
-        keys.clone(),
-        "p1".into(),
-        PlantOptions::default(),
-        Arc::new(PlantCounters::default()),
-        std::future::pending(),
-    ));
-    let (controller, _) = controller_with_plant(controller_session, &keys).await;
+    let (controller, _plant) = plant_and_controller(&keys).await;
     let handle = timeout(WAIT, controller.start_run(spec, None))
         .await
         .unwrap()

@@ -7,37 +7,15 @@
 
 use crate::support;
 
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use aic_cosim::bus::controller::ControllerService;
-use aic_cosim::bus::plant::{serve_plant, PlantCounters, PlantOptions};
-use aic_cosim::bus::KeySpace;
 use aic_cosim::run::{Outcome, RunReport};
 use aic_cosim::scenario::{Mode, RunSpec};
 use tokio::time::timeout;
 
-use support::{controller_with_plant, session_pair, unique_keys, wait_for_steps};
+use support::{plant_and_controller, unique_keys, wait_for_steps};
 
 const WAIT: Duration = Duration::from_secs(60);
-
-/// A plant service on its own session and a controller connected to it.
-async fn services(keys: &KeySpace) -> (Arc<ControllerService>, tokio::sync::oneshot::Sender<()>) {
-    let (plant_session, session) = session_pair().await;
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    tokio::spawn(serve_plant(
-        plant_session,
-        keys.clone(),
-        "p1".into(),
-        PlantOptions::default(),
-        Arc::new(PlantCounters::default()),
-        async {
-            let _ = stop_rx.await;
-        },
-    ));
-    let (controller, _) = controller_with_plant(session, keys).await;
-    (controller, stop_tx)
-}
 
 fn realtime(duration_s: f64, dt_s: Option<f64>) -> RunSpec {
     let mut spec = RunSpec::new("simo", 1.0, 1.0, 0);
@@ -71,7 +49,7 @@ fn check_misses_are_drops(report: &RunReport) {
 async fn a_realtime_run_keeps_the_wall_clock_and_reports_its_loop() {
     let _calm = crate::support::heavy().await;
     let keys = unique_keys("rt");
-    let (controller, _plant) = services(&keys).await;
+    let (controller, _plant) = plant_and_controller(&keys).await;
     let started = Instant::now();
     let handle = timeout(WAIT, controller.start_run(realtime(1.0, None), None))
         .await
@@ -96,7 +74,7 @@ async fn a_realtime_run_keeps_the_wall_clock_and_reports_its_loop() {
 async fn commands_after_their_deadline_are_actuator_drops() {
     let _calm = crate::support::heavy().await;
     let keys = unique_keys("rtmiss");
-    let (controller, _plant) = services(&keys).await;
+    let (controller, _plant) = plant_and_controller(&keys).await;
     // 5 µs steps: no loopback round trip is that fast, so nearly every command is late.
     let handle = timeout(WAIT, controller.start_run(realtime(0.01, Some(5e-6)), None))
         .await
@@ -118,7 +96,7 @@ async fn commands_after_their_deadline_are_actuator_drops() {
 async fn a_realtime_run_stops_when_asked() {
     let _calm = crate::support::heavy().await;
     let keys = unique_keys("rtstop");
-    let (controller, _plant) = services(&keys).await;
+    let (controller, _plant) = plant_and_controller(&keys).await;
     let handle = timeout(WAIT, controller.start_run(realtime(600.0, None), None))
         .await
         .unwrap()

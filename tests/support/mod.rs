@@ -235,6 +235,31 @@ pub async fn controller_with_plant(
     (controller, alive)
 }
 
+/// A plant service (the built-in models, default options) on a session of
+/// its own and a controller service connected to it; the plant stops when
+/// the sender is dropped or sent to.
+pub async fn plant_and_controller(
+    keys: &aic_cosim::bus::KeySpace,
+) -> (
+    std::sync::Arc<aic_cosim::bus::controller::ControllerService>,
+    tokio::sync::oneshot::Sender<()>,
+) {
+    let (plant_session, session) = session_pair().await;
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    tokio::spawn(aic_cosim::bus::plant::serve_plant(
+        plant_session,
+        keys.clone(),
+        "p1".into(),
+        aic_cosim::bus::plant::PlantOptions::default(),
+        Default::default(),
+        async {
+            let _ = stop_rx.await;
+        },
+    ));
+    let (controller, _) = controller_with_plant(session, keys).await;
+    (controller, stop_tx)
+}
+
 /// Waits (at most a minute) until a run has made `steps` steps.
 pub async fn wait_for_steps(handle: &aic_cosim::bus::controller::RunHandle, steps: u64) {
     use aic_cosim::bus::controller::RunProgress;
