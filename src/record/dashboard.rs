@@ -102,7 +102,19 @@ pub fn application_id(scenario: &str) -> String {
     format!("aic-cosim-{scenario}")
 }
 
-/// Names of a scenario's states and inputs, used in entity paths and legends.
+// The roots of the entity tree that more than one path hangs from.
+const ERRORS: &str = "error";
+const LINKS: &str = "links";
+const CRITIC: &str = "critic";
+const ACTOR: &str = "actor";
+const IDENTIFIER: &str = "identifier";
+const ERROR_PLANE: &str = "error_plane";
+const METRICS: &str = "metrics";
+const EVENTS: &str = "events";
+
+/// Names of a scenario's states and inputs, used in legends,
+/// and every entity path of a run's recording: the recorder writes these
+/// paths and the dashboard shows them, so both come from here.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EntityNames {
     pub scenario: String,
@@ -135,20 +147,122 @@ impl EntityNames {
         }
     }
 
+    /// The group of state `i`'s tracking signals (one panel each).
     pub fn tracking(&self, i: usize) -> String {
         format!("tracking/{}", self.states[i])
     }
-    pub fn error(&self, i: usize) -> String {
-        format!("error/{}", self.states[i])
+    /// State `i` as the plant has it.
+    pub fn tracking_actual(&self, i: usize) -> String {
+        format!("{}/actual", self.tracking(i))
     }
+    /// The reference of state `i`.
+    pub fn tracking_reference(&self, i: usize) -> String {
+        format!("{}/reference", self.tracking(i))
+    }
+    /// State `i` as the controller used it (measured or estimated).
+    pub fn tracking_controller_view(&self, i: usize) -> String {
+        format!("{}/controller_view", self.tracking(i))
+    }
+    /// The group of every tracking error.
+    pub fn error_group(&self) -> String {
+        ERRORS.into()
+    }
+    /// The tracking error of state `i`.
+    pub fn error(&self, i: usize) -> String {
+        format!("{ERRORS}/{}", self.states[i])
+    }
+    /// The group of input `j`'s signals.
     pub fn control(&self, j: usize) -> String {
         format!("control/{}", self.inputs[j])
     }
-    pub fn identifier_error(&self, i: usize) -> String {
-        format!("identifier/error/{}", self.states[i])
+    /// Input `j` as the controller computed it.
+    pub fn control_computed(&self, j: usize) -> String {
+        format!("{}/computed", self.control(j))
+    }
+    /// Input `j` as the plant applied it.
+    pub fn control_applied(&self, j: usize) -> String {
+        format!("{}/applied", self.control(j))
+    }
+    /// The group of the link events.
+    pub fn link_group(&self) -> String {
+        LINKS.into()
+    }
+    pub fn links_sensor_dropped(&self) -> String {
+        format!("{LINKS}/sensor_dropped")
+    }
+    pub fn links_actuator_dropped(&self) -> String {
+        format!("{LINKS}/actuator_dropped")
+    }
+    pub fn links_command_missing(&self) -> String {
+        format!("{LINKS}/command_missing")
+    }
+    pub fn links_state_estimated(&self) -> String {
+        format!("{LINKS}/state_estimated")
+    }
+    pub fn critic_td_error(&self) -> String {
+        format!("{CRITIC}/td_error")
+    }
+    pub fn critic_value(&self) -> String {
+        format!("{CRITIC}/value")
+    }
+    /// The group of every critic weight.
+    pub fn critic_weight_group(&self) -> String {
+        format!("{CRITIC}/weights")
     }
     pub fn critic_weight(&self, k: usize) -> String {
-        format!("critic/weights/{}", self.critic_weights[k])
+        format!("{}/{}", self.critic_weight_group(), self.critic_weights[k])
+    }
+    pub fn actor_objective(&self) -> String {
+        format!("{ACTOR}/objective")
+    }
+    pub fn actor_gradient_mean(&self) -> String {
+        format!("{ACTOR}/gradient_mean")
+    }
+    /// The group of the identifier's errors `x − x̂`.
+    pub fn identifier_error_group(&self) -> String {
+        format!("{IDENTIFIER}/error")
+    }
+    pub fn identifier_error(&self, i: usize) -> String {
+        format!("{}/{}", self.identifier_error_group(), self.states[i])
+    }
+    /// `cos(ĝ, g)` per step.
+    pub fn identifier_alignment(&self) -> String {
+        format!("{IDENTIFIER}/alignment")
+    }
+    /// The `(e₁, e₂)` plane: the path, the current point and the origin.
+    pub fn error_plane(&self) -> String {
+        ERROR_PLANE.into()
+    }
+    /// The marker at `e = 0`.
+    pub fn error_plane_reference(&self) -> String {
+        format!("{ERROR_PLANE}/reference")
+    }
+    /// The error at the last flushed step.
+    pub fn error_plane_now(&self) -> String {
+        format!("{ERROR_PLANE}/now")
+    }
+    /// The path's strip number `segment` (one per chunk).
+    pub fn error_plane_path(&self, segment: u64) -> String {
+        format!("{ERROR_PLANE}/path/{segment:05}")
+    }
+    pub fn value_surface(&self) -> String {
+        "value_surface".into()
+    }
+    /// The run's spec, then its end and metrics, as text.
+    pub fn summary(&self) -> String {
+        "summary".into()
+    }
+    /// The group of the final metrics.
+    pub fn metric_group(&self) -> String {
+        METRICS.into()
+    }
+    /// A final metric, `name` one of [`super::METRIC_NAMES`] or `alignment`.
+    pub fn metric(&self, name: &str) -> String {
+        format!("{METRICS}/{name}")
+    }
+    /// The text log of status events.
+    pub fn events(&self) -> String {
+        EVENTS.into()
     }
 
     /// The run dashboard of this scenario.
@@ -161,7 +275,7 @@ impl EntityNames {
                 )
             })
             .collect();
-        tracking.push(series("Tracking errors x − x_d", "error"));
+        tracking.push(series("Tracking errors x − x_d", &self.error_group()));
         let mut control: Vec<Panel> = (0..self.inputs.len())
             .map(|j| {
                 series(
@@ -172,36 +286,39 @@ impl EntityNames {
             .collect();
         control.push(series(
             "Dropouts (sensor, actuator, missing command)",
-            "links",
+            &self.link_group(),
         ));
         let learning = vec![
-            series("Critic TD error δ", "critic/td_error"),
-            series("Estimated value V̂(ê)", "critic/value"),
-            series("Critic weights", "critic/weights"),
-            series("Actor objective J_a", "actor/objective"),
-            series("Mean actor gradient", "actor/gradient_mean"),
-            series("Identifier error x − x̂", "identifier/error"),
-            series("Identifier alignment cos(ĝ, g)", "identifier/alignment"),
+            series("Critic TD error δ", &self.critic_td_error()),
+            series("Estimated value V̂(ê)", &self.critic_value()),
+            series("Critic weights", &self.critic_weight_group()),
+            series("Actor objective J_a", &self.actor_objective()),
+            series("Mean actor gradient", &self.actor_gradient_mean()),
+            series("Identifier error x − x̂", &self.identifier_error_group()),
+            series(
+                "Identifier alignment cos(ĝ, g)",
+                &self.identifier_alignment(),
+            ),
         ];
         let planes = vec![
             Panel::Spatial2d {
                 name: "Error trajectory (e₁, e₂)".into(),
-                origin: "error_plane".into(),
+                origin: self.error_plane(),
             },
             Panel::Spatial3d {
                 name: "Value surface V̂ over (e₁, e₂)".into(),
-                origin: "value_surface".into(),
+                origin: self.value_surface(),
             },
         ];
         let summary = vec![
             Panel::Text {
                 name: "Run summary".into(),
-                origin: "summary".into(),
+                origin: self.summary(),
             },
-            series("Final metrics", "metrics"),
+            series("Final metrics", &self.metric_group()),
             Panel::TextLog {
                 name: "Events".into(),
-                origin: "events".into(),
+                origin: self.events(),
             },
         ];
         let mut tabs = vec![
@@ -239,22 +356,37 @@ impl EntityNames {
 /// The application id of sweep recordings.
 pub const SWEEP_APPLICATION_ID: &str = "aic-cosim-sweep";
 
+/// Every entity path of a sweep's recording, for the recorder and the
+/// dashboard alike.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SweepEntityNames;
+
+impl SweepEntityNames {
+    /// A final metric of the runs of one system, against the run's index.
+    pub fn metric(&self, system: &str, metric: &str) -> String {
+        format!("sweep/{system}/{metric}")
+    }
+    /// The sweep's spec while it runs, then the aggregated table.
+    pub fn table(&self) -> String {
+        "table".into()
+    }
+    /// One line per ended run.
+    pub fn events(&self) -> String {
+        EVENTS.into()
+    }
+}
+
 /// The sweep dashboard: per system, each metric against the cell index, and
 /// the aggregated table as text.
 pub fn sweep_dashboard() -> Dashboard {
-    let metrics = super::METRIC_NAMES;
+    let names = SweepEntityNames;
     let mut tabs = Vec::new();
     for system in crate::scenario::SCENARIO_NAMES {
         tabs.push(Tab {
             name: system.to_uppercase(),
-            panels: metrics
+            panels: super::METRIC_NAMES
                 .iter()
-                .map(|m| {
-                    series(
-                        &format!("{system}: {m} per run"),
-                        &format!("sweep/{system}/{m}"),
-                    )
-                })
+                .map(|m| series(&format!("{system}: {m} per run"), &names.metric(system, m)))
                 .collect(),
         });
     }
@@ -263,11 +395,11 @@ pub fn sweep_dashboard() -> Dashboard {
         panels: vec![
             Panel::Text {
                 name: "Aggregated table".into(),
-                origin: "table".into(),
+                origin: names.table(),
             },
             Panel::TextLog {
                 name: "Runs".into(),
-                origin: "events".into(),
+                origin: names.events(),
             },
         ],
     });

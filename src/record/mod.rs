@@ -30,7 +30,7 @@ use rerun::{
 use crate::aic::Telemetry;
 use crate::bus::messages::{LoopStats, TelemetryFrame, TruthFrame};
 use crate::sim::RunMetrics;
-pub use dashboard::{Dashboard, EntityNames};
+pub use dashboard::{Dashboard, EntityNames, SweepEntityNames};
 
 /// Steps buffered before they go out as one chunk per entity.
 pub const CHUNK_STEPS: usize = 1000;
@@ -39,6 +39,9 @@ pub const VALUE_SURFACE_SNAPSHOTS: u64 = 20;
 /// Grid points per side of the value surface.
 const SURFACE_GRID: usize = 21;
 
+/// Why a recording, a blueprint or a dashboard file could not be written.
+/// Each variant names what failed and keeps the underlying error as its
+/// source; the message repeats the cause because callers pass it on as text.
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
     #[error("{path}: {source}")]
@@ -46,8 +49,52 @@ pub enum RecordError {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("rerun: {0}")]
-    Rerun(String),
+    #[error("{id:?} is not a Rerun application id: {source}")]
+    ApplicationId {
+        id: String,
+        source: rerun::external::re_log_types::InvalidApplicationIdError,
+    },
+    #[error("opening a recording stream into {path}: {source}")]
+    OpenFile {
+        path: PathBuf,
+        source: rerun::RecordingStreamError,
+    },
+    #[error("opening a recording stream in memory: {source}")]
+    OpenMemory { source: rerun::RecordingStreamError },
+    #[error("sending the blueprint of {application_id}: {source}")]
+    Blueprint {
+        application_id: String,
+        source: rerun::RecordingStreamError,
+    },
+    #[error("logging {entity}: {source}")]
+    Log {
+        entity: String,
+        source: rerun::RecordingStreamError,
+    },
+    #[error("serialising the values of {entity}: {source}")]
+    Serialize {
+        entity: String,
+        source: rerun::SerializationError,
+    },
+    #[error("flushing the recording into {path}: {source}")]
+    Flush {
+        path: PathBuf,
+        source: rerun::sink::SinkFlushError,
+    },
+    #[error("encoding the blueprint file of {application_id}: {source}")]
+    Encode {
+        application_id: String,
+        source: rerun::external::re_log_encoding::EncodeError,
+    },
+    /// A sample whose vectors do not have the lengths the recording was
+    /// created for (a frame from a mismatched peer): the step is not recorded.
+    #[error("step {step}: {what} has {found} values where the recording has {expected}")]
+    SampleShape {
+        step: u64,
+        what: &'static str,
+        expected: usize,
+        found: usize,
+    },
 }
 
 impl RecordError {
@@ -57,8 +104,44 @@ impl RecordError {
             source,
         }
     }
-    fn rerun(e: impl std::fmt::Display) -> Self {
-        Self::Rerun(e.to_string())
+    /// The error of logging to `entity`, for `map_err`.
+    fn log(entity: &str) -> impl FnOnce(rerun::RecordingStreamError) -> Self + '_ {
+        move |source| Self::Log {
+            entity: entity.to_string(),
+            source,
+        }
+    }
+    /// The error of serialising the values of `entity`, for `map_err`.
+    fn serialize(entity: &str) -> impl FnOnce(rerun::SerializationError) -> Self + '_ {
+        move |source| Self::Serialize {
+            entity: entity.to_string(),
+            source,
+        }
+    }
+    fn blueprint(application_id: &str) -> impl FnOnce(rerun::RecordingStreamError) -> Self + '_ {
+        move |source| Self::Blueprint {
+            application_id: application_id.to_string(),
+            source,
+        }
+    }
+}
+
+/// Checks that a sample's vector has the length the recording was made for.
+fn check_len(
+    step: u64,
+    what: &'static str,
+    values: &[f64],
+    expected: usize,
+) -> Result<(), RecordError> {
+    if values.len() == expected {
+        Ok(())
+    } else {
+        Err(RecordError::SampleShape {
+            step,
+            what,
+            expected,
+            found: values.len(),
+        })
     }
 }
 
@@ -77,7 +160,12 @@ const AS_DEFAULT: rerun::blueprint::BlueprintActivation = rerun::blueprint::Blue
 };
 
 fn app_id(id: &str) -> Result<rerun::external::re_log_types::ApplicationId, RecordError> {
-    rerun::external::re_log_types::ApplicationId::try_new(id).map_err(RecordError::rerun)
+    rerun::external::re_log_types::ApplicationId::try_new(id).map_err(|source| {
+        RecordError::ApplicationId {
+            id: id.to_string(),
+            source,
+        }
+    })
 }
 
 /// Opens `path.rrd.part` for writing a recording whose default blueprint is
@@ -94,17 +182,23 @@ fn open_rrd(
     let rec = rerun::RecordingStreamBuilder::new(app_id(&dashboard.application_id)?)
         .recording_id(recording_id)
         .save(&part_path)
-        .map_err(RecordError::rerun)?;
+        .map_err(|source| RecordError::OpenFile {
+            path: part_path.clone(),
+            source,
+        })?;
     dashboard
         .blueprint()
         .send(&rec, AS_DEFAULT)
-        .map_err(RecordError::rerun)?;
+        .map_err(RecordError::blueprint(&dashboard.application_id))?;
     Ok((rec, part_path))
 }
 
 /// Flushes and closes a recording opened by [`open_rrd`] and gives it its name.
 fn close_rrd(rec: RecordingStream, part_path: &Path, path: &Path) -> Result<PathBuf, RecordError> {
-    rec.flush_blocking().map_err(RecordError::rerun)?;
+    rec.flush_blocking().map_err(|source| RecordError::Flush {
+        path: part_path.to_path_buf(),
+        source,
+    })?;
     // Dropping the last handle closes the sink, which writes the footer.
     drop(rec);
     std::fs::rename(part_path, path).map_err(|e| RecordError::io(path, e))?;
@@ -121,18 +215,21 @@ pub(crate) fn blueprint_file_bytes(
     let (carrier, storage) = rerun::RecordingStreamBuilder::new(app_id(application_id)?)
         .blueprint()
         .memory()
-        .map_err(RecordError::rerun)?;
+        .map_err(|source| RecordError::OpenMemory { source })?;
     let carrier_store = carrier.store_info().map(|i| i.store_id);
     blueprint
         .send(&carrier, AS_DEFAULT)
-        .map_err(RecordError::rerun)?;
+        .map_err(RecordError::blueprint(application_id))?;
     // The carrier stream announces an empty store of its own: leave it out.
     let messages: Vec<_> = storage
         .take()
         .into_iter()
         .filter(|m| Some(m.store_id()) != carrier_store.as_ref())
         .collect();
-    Encoder::encode(messages.into_iter().map(Ok)).map_err(RecordError::rerun)
+    Encoder::encode(messages.into_iter().map(Ok)).map_err(|source| RecordError::Encode {
+        application_id: application_id.to_string(),
+        source,
+    })
 }
 
 /// What a recording is of.
@@ -211,95 +308,380 @@ pub struct RunEnd {
     pub stats: Option<LoopStats>,
 }
 
-/// Scalar columns that share their steps (one chunk per entity on flush).
+/// The steps buffered for a set of columns, each with its simulated time.
 #[derive(Debug, Default)]
-struct ColumnGroup {
-    steps: Vec<i64>,
-    times_s: Vec<f64>,
-    entities: Vec<(String, Vec<f64>)>,
-}
-
-impl ColumnGroup {
-    fn new(entities: impl IntoIterator<Item = String>) -> Self {
-        Self {
-            steps: Vec::with_capacity(CHUNK_STEPS),
-            times_s: Vec::with_capacity(CHUNK_STEPS),
-            entities: entities
-                .into_iter()
-                .map(|e| (e, Vec::with_capacity(CHUNK_STEPS)))
-                .collect(),
-        }
-    }
-    fn push_time(&mut self, step: u64, t_s: f64) {
-        self.steps.push(step as i64);
-        self.times_s.push(t_s);
-    }
-    fn len(&self) -> usize {
-        self.steps.len()
-    }
-    fn flush(&mut self, rec: &RecordingStream) -> Result<(), RecordError> {
-        if self.steps.is_empty() {
-            return Ok(());
-        }
-        let step_col = TimeColumn::new_sequence("step", self.steps.drain(..));
-        let time_col = TimeColumn::new_duration_secs("sim_time", self.times_s.drain(..));
-        for (entity, values) in &mut self.entities {
-            if values.is_empty() {
-                continue;
-            }
-            let columns = Scalars::new(values.drain(..))
-                .columns_of_unit_batches()
-                .map_err(RecordError::rerun)?;
-            rec.send_columns(
-                entity.as_str(),
-                [step_col.clone(), time_col.clone()],
-                columns,
-            )
-            .map_err(RecordError::rerun)?;
-        }
-        Ok(())
-    }
-}
-
-/// Sparse events (a dropout at some steps): one scalar entity each.
-#[derive(Debug)]
-struct EventColumn {
-    entity: String,
-    level: f64,
+struct StepTimes {
     steps: Vec<i64>,
     times_s: Vec<f64>,
 }
 
-impl EventColumn {
-    fn new(entity: &str, level: f64) -> Self {
+impl StepTimes {
+    fn with_capacity(capacity: usize) -> Self {
         Self {
-            entity: entity.into(),
-            level,
-            steps: Vec::new(),
-            times_s: Vec::new(),
+            steps: Vec::with_capacity(capacity),
+            times_s: Vec::with_capacity(capacity),
         }
     }
     fn push(&mut self, step: u64, t_s: f64) {
         self.steps.push(step as i64);
         self.times_s.push(t_s);
     }
-    fn flush(&mut self, rec: &RecordingStream) -> Result<(), RecordError> {
+    fn len(&self) -> usize {
+        self.steps.len()
+    }
+    fn last_step(&self) -> Option<i64> {
+        self.steps.last().copied()
+    }
+    /// Empties the buffer into the `step` and `sim_time` columns of a chunk;
+    /// `None` when nothing is buffered.
+    fn take(&mut self) -> Option<[TimeColumn; 2]> {
         if self.steps.is_empty() {
-            return Ok(());
+            return None;
         }
-        let n = self.steps.len();
+        Some([
+            TimeColumn::new_sequence("step", self.steps.drain(..)),
+            TimeColumn::new_duration_secs("sim_time", self.times_s.drain(..)),
+        ])
+    }
+}
+
+/// One scalar signal: the entity it is written to and its values at the
+/// buffered steps of the set it belongs to.
+#[derive(Debug)]
+struct Column {
+    entity: String,
+    values: Vec<f64>,
+}
+
+impl Column {
+    fn new(entity: String) -> Self {
+        Self {
+            entity,
+            values: Vec::with_capacity(CHUNK_STEPS),
+        }
+    }
+    fn push(&mut self, value: f64) {
+        self.values.push(value);
+    }
+    /// Sends the buffered values as one chunk at `times`.
+    fn send(&mut self, rec: &RecordingStream, times: &[TimeColumn; 2]) -> Result<(), RecordError> {
+        let columns = Scalars::new(self.values.drain(..))
+            .columns_of_unit_batches()
+            .map_err(RecordError::serialize(&self.entity))?;
+        rec.send_columns(self.entity.as_str(), times.clone(), columns)
+            .map_err(RecordError::log(&self.entity))
+    }
+}
+
+/// Sends every column of a set at the set's buffered steps.
+fn send_set<'a>(
+    rec: &RecordingStream,
+    times: &mut StepTimes,
+    columns: impl IntoIterator<Item = &'a mut Column>,
+) -> Result<(), RecordError> {
+    let Some(times) = times.take() else {
+        return Ok(());
+    };
+    columns.into_iter().try_for_each(|c| c.send(rec, &times))
+}
+
+/// Sparse events (a dropout at some steps): a scalar at a fixed level, so
+/// that the kinds of event sit on separate rows of one plot.
+#[derive(Debug)]
+struct EventColumn {
+    entity: String,
+    level: f64,
+    times: StepTimes,
+}
+
+impl EventColumn {
+    fn new(entity: String, level: f64) -> Self {
+        Self {
+            entity,
+            level,
+            times: StepTimes::default(),
+        }
+    }
+    fn push(&mut self, step: u64, t_s: f64) {
+        self.times.push(step, t_s);
+    }
+    fn flush(&mut self, rec: &RecordingStream) -> Result<(), RecordError> {
+        let n = self.times.len();
+        let Some(times) = self.times.take() else {
+            return Ok(());
+        };
         let columns = Scalars::new(std::iter::repeat_n(self.level, n))
             .columns_of_unit_batches()
-            .map_err(RecordError::rerun)?;
-        rec.send_columns(
-            self.entity.as_str(),
-            [
-                TimeColumn::new_sequence("step", self.steps.drain(..)),
-                TimeColumn::new_duration_secs("sim_time", self.times_s.drain(..)),
-            ],
-            columns,
-        )
-        .map_err(RecordError::rerun)
+            .map_err(RecordError::serialize(&self.entity))?;
+        rec.send_columns(self.entity.as_str(), times, columns)
+            .map_err(RecordError::log(&self.entity))
+    }
+}
+
+/// The plant side's signals of one state.
+#[derive(Debug)]
+struct StateTruthColumns {
+    actual: Column,
+    reference: Column,
+    error: Column,
+}
+
+/// The plant side's signal of one input.
+#[derive(Debug)]
+struct InputTruthColumns {
+    applied: Column,
+}
+
+/// Everything a recording takes from the plant side per step.
+#[derive(Debug)]
+struct TruthColumns {
+    times: StepTimes,
+    states: Vec<StateTruthColumns>,
+    inputs: Vec<InputTruthColumns>,
+    sensor_dropped: EventColumn,
+    actuator_dropped: EventColumn,
+    command_missing: EventColumn,
+}
+
+impl TruthColumns {
+    fn new(names: &EntityNames) -> Self {
+        Self {
+            times: StepTimes::with_capacity(CHUNK_STEPS),
+            states: (0..names.states.len())
+                .map(|i| StateTruthColumns {
+                    actual: Column::new(names.tracking_actual(i)),
+                    reference: Column::new(names.tracking_reference(i)),
+                    error: Column::new(names.error(i)),
+                })
+                .collect(),
+            inputs: (0..names.inputs.len())
+                .map(|j| InputTruthColumns {
+                    applied: Column::new(names.control_applied(j)),
+                })
+                .collect(),
+            // Levels keep the three kinds of dropout on separate rows.
+            sensor_dropped: EventColumn::new(names.links_sensor_dropped(), 1.0),
+            actuator_dropped: EventColumn::new(names.links_actuator_dropped(), 2.0),
+            command_missing: EventColumn::new(names.links_command_missing(), 3.0),
+        }
+    }
+
+    /// Fails, recording nothing, when the sample's vectors do not fit.
+    fn push(&mut self, s: &TruthSample<'_>) -> Result<(), RecordError> {
+        let (n_x, n_u) = (self.states.len(), self.inputs.len());
+        check_len(s.step, "x", s.x, n_x)?;
+        check_len(s.step, "x_d", s.x_d, n_x)?;
+        check_len(s.step, "u_applied", s.u_applied, n_u)?;
+        self.times.push(s.step, s.t_s);
+        for (state, (x, x_d)) in self.states.iter_mut().zip(s.x.iter().zip(s.x_d)) {
+            state.actual.push(*x);
+            state.reference.push(*x_d);
+            state.error.push(x - x_d);
+        }
+        for (input, u) in self.inputs.iter_mut().zip(s.u_applied) {
+            input.applied.push(*u);
+        }
+        for (happened, events) in [
+            (s.sensor_dropped, &mut self.sensor_dropped),
+            (s.actuator_dropped, &mut self.actuator_dropped),
+            (s.command_missing, &mut self.command_missing),
+        ] {
+            if happened {
+                events.push(s.step, s.t_s);
+            }
+        }
+        Ok(())
+    }
+
+    fn flush(&mut self, rec: &RecordingStream) -> Result<(), RecordError> {
+        let states = self
+            .states
+            .iter_mut()
+            .flat_map(|s| [&mut s.actual, &mut s.reference, &mut s.error]);
+        let inputs = self.inputs.iter_mut().map(|i| &mut i.applied);
+        send_set(rec, &mut self.times, states.chain(inputs))?;
+        self.sensor_dropped.flush(rec)?;
+        self.actuator_dropped.flush(rec)?;
+        self.command_missing.flush(rec)
+    }
+
+    /// Every entity the set writes.
+    #[cfg(test)]
+    fn entities(&self) -> Vec<&str> {
+        let states = self
+            .states
+            .iter()
+            .flat_map(|s| [&s.actual, &s.reference, &s.error]);
+        let inputs = self.inputs.iter().map(|i| &i.applied);
+        let events = [
+            &self.sensor_dropped,
+            &self.actuator_dropped,
+            &self.command_missing,
+        ];
+        states
+            .chain(inputs)
+            .map(|c| c.entity.as_str())
+            .chain(events.map(|e| e.entity.as_str()))
+            .collect()
+    }
+}
+
+/// The controller side's signals of one state.
+#[derive(Debug)]
+struct StateControllerColumns {
+    controller_view: Column,
+    identifier_error: Column,
+}
+
+/// The controller side's signal of one input.
+#[derive(Debug)]
+struct InputControllerColumns {
+    computed: Column,
+}
+
+/// Everything a recording takes from the controller's telemetry per step.
+#[derive(Debug)]
+struct ControllerColumns {
+    times: StepTimes,
+    states: Vec<StateControllerColumns>,
+    inputs: Vec<InputControllerColumns>,
+    td_error: Column,
+    value: Column,
+    actor_objective: Column,
+    actor_gradient_mean: Column,
+    critic_weights: Vec<Column>,
+    state_estimated: EventColumn,
+}
+
+impl ControllerColumns {
+    fn new(names: &EntityNames) -> Self {
+        Self {
+            times: StepTimes::with_capacity(CHUNK_STEPS),
+            states: (0..names.states.len())
+                .map(|i| StateControllerColumns {
+                    controller_view: Column::new(names.tracking_controller_view(i)),
+                    identifier_error: Column::new(names.identifier_error(i)),
+                })
+                .collect(),
+            inputs: (0..names.inputs.len())
+                .map(|j| InputControllerColumns {
+                    computed: Column::new(names.control_computed(j)),
+                })
+                .collect(),
+            td_error: Column::new(names.critic_td_error()),
+            value: Column::new(names.critic_value()),
+            actor_objective: Column::new(names.actor_objective()),
+            actor_gradient_mean: Column::new(names.actor_gradient_mean()),
+            critic_weights: (0..names.critic_weights.len())
+                .map(|k| Column::new(names.critic_weight(k)))
+                .collect(),
+            // Below the dropouts' levels: an estimate follows a lost sample.
+            state_estimated: EventColumn::new(names.links_state_estimated(), 0.5),
+        }
+    }
+
+    /// Fails, recording nothing, when the telemetry's vectors do not fit.
+    fn push(&mut self, step: u64, t_s: f64, s: &Telemetry<'_>) -> Result<(), RecordError> {
+        let (n_x, n_u) = (self.states.len(), self.inputs.len());
+        check_len(step, "x_s", s.x_s, n_x)?;
+        check_len(step, "identifier_error", s.identifier_error, n_x)?;
+        check_len(step, "u", s.u, n_u)?;
+        check_len(
+            step,
+            "critic_weights",
+            s.critic_weights,
+            self.critic_weights.len(),
+        )?;
+        self.times.push(step, t_s);
+        for (state, (x_s, x_tilde)) in self
+            .states
+            .iter_mut()
+            .zip(s.x_s.iter().zip(s.identifier_error))
+        {
+            state.controller_view.push(*x_s);
+            state.identifier_error.push(*x_tilde);
+        }
+        for (input, u) in self.inputs.iter_mut().zip(s.u) {
+            input.computed.push(*u);
+        }
+        self.td_error.push(s.td_error);
+        self.value.push(s.value);
+        self.actor_objective.push(s.actor_objective);
+        self.actor_gradient_mean.push(s.actor_gradient_mean);
+        for (column, w) in self.critic_weights.iter_mut().zip(s.critic_weights) {
+            column.push(*w);
+        }
+        if s.estimated {
+            self.state_estimated.push(step, t_s);
+        }
+        Ok(())
+    }
+
+    fn flush(&mut self, rec: &RecordingStream) -> Result<(), RecordError> {
+        let states = self
+            .states
+            .iter_mut()
+            .flat_map(|s| [&mut s.controller_view, &mut s.identifier_error]);
+        let inputs = self.inputs.iter_mut().map(|i| &mut i.computed);
+        let learning = [
+            &mut self.td_error,
+            &mut self.value,
+            &mut self.actor_objective,
+            &mut self.actor_gradient_mean,
+        ];
+        let columns = states
+            .chain(inputs)
+            .chain(learning)
+            .chain(self.critic_weights.iter_mut());
+        send_set(rec, &mut self.times, columns)?;
+        self.state_estimated.flush(rec)
+    }
+
+    /// Every entity the set writes.
+    #[cfg(test)]
+    fn entities(&self) -> Vec<&str> {
+        let states = self
+            .states
+            .iter()
+            .flat_map(|s| [&s.controller_view, &s.identifier_error]);
+        let inputs = self.inputs.iter().map(|i| &i.computed);
+        let learning = [
+            &self.td_error,
+            &self.value,
+            &self.actor_objective,
+            &self.actor_gradient_mean,
+        ];
+        states
+            .chain(inputs)
+            .chain(learning)
+            .chain(&self.critic_weights)
+            .map(|c| c.entity.as_str())
+            .chain([self.state_estimated.entity.as_str()])
+            .collect()
+    }
+}
+
+/// `cos(ĝ, g)` at the steps where both sides' `g` are known: its own steps,
+/// since a step's truth and telemetry arrive apart.
+#[derive(Debug)]
+struct AlignmentColumn {
+    times: StepTimes,
+    alignment: Column,
+}
+
+impl AlignmentColumn {
+    fn new(names: &EntityNames) -> Self {
+        Self {
+            times: StepTimes::with_capacity(CHUNK_STEPS),
+            alignment: Column::new(names.identifier_alignment()),
+        }
+    }
+    fn push(&mut self, step: u64, t_s: f64, cosine: f64) {
+        self.times.push(step, t_s);
+        self.alignment.push(cosine);
+    }
+    fn flush(&mut self, rec: &RecordingStream) -> Result<(), RecordError> {
+        send_set(rec, &mut self.times, [&mut self.alignment])
     }
 }
 
@@ -310,10 +692,9 @@ pub struct Recorder {
     meta: RecordingMeta,
     part_path: PathBuf,
     path: PathBuf,
-    truth: ColumnGroup,
-    controller: ColumnGroup,
-    alignment: ColumnGroup,
-    events: [EventColumn; 4],
+    truth: TruthColumns,
+    controller: ControllerColumns,
+    alignment: AlignmentColumn,
     /// `g` of truth steps not yet matched with a controller step, and vice versa.
     g_pending: VecDeque<(u64, Vec<f64>)>,
     g_hat_pending: VecDeque<(u64, Vec<f64>)>,
@@ -346,51 +727,15 @@ impl Recorder {
     pub fn create(path: &Path, meta: RecordingMeta) -> Result<Self, RecordError> {
         let names = EntityNames::new(&meta.scenario, meta.n_x, meta.n_u);
         let (rec, part_path) = open_rrd(path, &names.dashboard(), &meta.run)?;
-        let (n_x, n_u) = (meta.n_x, meta.n_u);
-        let mut truth_entities = Vec::new();
-        for i in 0..n_x {
-            truth_entities.push(format!("{}/actual", names.tracking(i)));
-            truth_entities.push(format!("{}/reference", names.tracking(i)));
-            truth_entities.push(names.error(i));
-        }
-        for j in 0..n_u {
-            truth_entities.push(format!("{}/applied", names.control(j)));
-        }
-        let mut controller_entities = Vec::new();
-        for i in 0..n_x {
-            controller_entities.push(format!("{}/controller_view", names.tracking(i)));
-            controller_entities.push(names.identifier_error(i));
-        }
-        for j in 0..n_u {
-            controller_entities.push(format!("{}/computed", names.control(j)));
-        }
-        controller_entities.extend(
-            [
-                "critic/td_error",
-                "critic/value",
-                "actor/objective",
-                "actor/gradient_mean",
-            ]
-            .map(String::from),
-        );
-        for k in 0..names.critic_weights.len() {
-            controller_entities.push(names.critic_weight(k));
-        }
         let surface_every = (meta.total_steps / VALUE_SURFACE_SNAPSHOTS).max(1);
         let mut recorder = Self {
             rec,
             meta,
             part_path,
             path: path.to_path_buf(),
-            truth: ColumnGroup::new(truth_entities),
-            controller: ColumnGroup::new(controller_entities),
-            alignment: ColumnGroup::new(["identifier/alignment".to_string()]),
-            events: [
-                EventColumn::new("links/sensor_dropped", 1.0),
-                EventColumn::new("links/actuator_dropped", 2.0),
-                EventColumn::new("links/command_missing", 3.0),
-                EventColumn::new("links/state_estimated", 0.5),
-            ],
+            truth: TruthColumns::new(&names),
+            controller: ControllerColumns::new(&names),
+            alignment: AlignmentColumn::new(&names),
             g_pending: VecDeque::new(),
             g_hat_pending: VecDeque::new(),
             path_segment: Vec::new(),
@@ -438,7 +783,7 @@ impl Recorder {
                     .with_colors([color])
                     .with_widths([width]),
             )
-            .map_err(RecordError::rerun)
+            .map_err(RecordError::log(entity))
     }
 
     fn points(&self, entity: &str, name: &str, color: [u8; 3]) -> Result<(), RecordError> {
@@ -450,7 +795,7 @@ impl Recorder {
                     .with_colors([color])
                     .with_marker_sizes([2.0]),
             )
-            .map_err(RecordError::rerun)
+            .map_err(RecordError::log(entity))
     }
 
     /// Names and colours of every series, once, as static data.
@@ -460,20 +805,15 @@ impl Recorder {
         for i in 0..self.meta.n_x {
             let s = &n.states[i];
             let c = PALETTE[i % PALETTE.len()];
+            self.lines(&n.tracking_actual(i), &format!("{s} (plant)"), c, 2.0)?;
             self.lines(
-                &format!("{}/actual", n.tracking(i)),
-                &format!("{s} (plant)"),
-                c,
-                2.0,
-            )?;
-            self.lines(
-                &format!("{}/reference", n.tracking(i)),
+                &n.tracking_reference(i),
                 &format!("{s}_d (reference)"),
                 grey,
                 1.5,
             )?;
             self.lines(
-                &format!("{}/controller_view", n.tracking(i)),
+                &n.tracking_controller_view(i),
                 &format!("{s} as the controller saw it"),
                 [c[0] / 2 + 100, c[1] / 2 + 100, c[2] / 2 + 100],
                 1.0,
@@ -484,36 +824,34 @@ impl Recorder {
         for j in 0..self.meta.n_u {
             let u = &n.inputs[j];
             let c = PALETTE[(j + 3) % PALETTE.len()];
-            self.lines(
-                &format!("{}/computed", n.control(j)),
-                &format!("{u} computed"),
-                c,
-                1.5,
-            )?;
-            self.lines(
-                &format!("{}/applied", n.control(j)),
-                &format!("{u} applied"),
-                grey,
-                1.0,
-            )?;
+            self.lines(&n.control_computed(j), &format!("{u} computed"), c, 1.5)?;
+            self.lines(&n.control_applied(j), &format!("{u} applied"), grey, 1.0)?;
         }
-        self.points("links/sensor_dropped", "sensor sample lost", [214, 39, 40])?;
         self.points(
-            "links/actuator_dropped",
+            &n.links_sensor_dropped(),
+            "sensor sample lost",
+            [214, 39, 40],
+        )?;
+        self.points(
+            &n.links_actuator_dropped(),
             "command not applied",
             [255, 127, 14],
         )?;
         self.points(
-            "links/command_missing",
+            &n.links_command_missing(),
             "command never arrived",
             [148, 103, 189],
         )?;
-        self.points("links/state_estimated", "state estimated", [31, 119, 180])?;
-        self.lines("critic/td_error", "δ", PALETTE[3], 1.0)?;
-        self.lines("critic/value", "V̂(ê)", PALETTE[0], 1.5)?;
-        self.lines("actor/objective", "J_a", PALETTE[4], 1.0)?;
-        self.lines("actor/gradient_mean", "mean ∂J_a/∂W", PALETTE[5], 1.0)?;
-        self.lines("identifier/alignment", "cos(ĝ, g)", PALETTE[2], 1.5)?;
+        self.points(
+            &n.links_state_estimated(),
+            "state estimated",
+            [31, 119, 180],
+        )?;
+        self.lines(&n.critic_td_error(), "δ", PALETTE[3], 1.0)?;
+        self.lines(&n.critic_value(), "V̂(ê)", PALETTE[0], 1.5)?;
+        self.lines(&n.actor_objective(), "J_a", PALETTE[4], 1.0)?;
+        self.lines(&n.actor_gradient_mean(), "mean ∂J_a/∂W", PALETTE[5], 1.0)?;
+        self.lines(&n.identifier_alignment(), "cos(ĝ, g)", PALETTE[2], 1.5)?;
         for k in 0..n.critic_weights.len() {
             let w = &n.critic_weights[k];
             self.lines(&n.critic_weight(k), w, PALETTE[k % PALETTE.len()], 1.5)?;
@@ -526,18 +864,20 @@ impl Recorder {
             self.meta.dt_s,
             self.meta.spec_json
         );
+        let summary = n.summary();
         self.rec
-            .log_static("summary", &TextDocument::from_markdown(spec))
-            .map_err(RecordError::rerun)?;
+            .log_static(summary.as_str(), &TextDocument::from_markdown(spec))
+            .map_err(RecordError::log(&summary))?;
+        let origin = n.error_plane_reference();
         self.rec
             .log_static(
-                "error_plane/reference",
+                origin.as_str(),
                 &Points2D::new([[0.0f32, 0.0]])
                     .with_radii([0.004])
                     .with_colors([[0u8, 0, 0]])
                     .with_labels(["e = 0"]),
             )
-            .map_err(RecordError::rerun)
+            .map_err(RecordError::log(&origin))
     }
 
     /// Records the plant side of a step. Steps come in order; a repeated or
@@ -546,33 +886,9 @@ impl Recorder {
         if self.last_truth_step.is_some_and(|l| s.step <= l) {
             return Ok(());
         }
+        self.truth.push(&s)?;
         self.last_truth_step = Some(s.step);
         self.truth_steps += 1;
-        self.truth.push_time(s.step, s.t_s);
-        let mut col = self.truth.entities.iter_mut();
-        for i in 0..self.meta.n_x {
-            col.next().expect("sized at creation").1.push(s.x[i]);
-            col.next().expect("sized at creation").1.push(s.x_d[i]);
-            col.next()
-                .expect("sized at creation")
-                .1
-                .push(s.x[i] - s.x_d[i]);
-        }
-        for j in 0..self.meta.n_u {
-            col.next()
-                .expect("sized at creation")
-                .1
-                .push(s.u_applied[j]);
-        }
-        if s.sensor_dropped {
-            self.events[0].push(s.step, s.t_s);
-        }
-        if s.actuator_dropped {
-            self.events[1].push(s.step, s.t_s);
-        }
-        if s.command_missing {
-            self.events[2].push(s.step, s.t_s);
-        }
         if self.meta.n_x >= 2 {
             let e1 = s.x[0] - s.x_d[0];
             let e2 = s.x[1] - s.x_d[1];
@@ -581,7 +897,7 @@ impl Recorder {
         }
         self.g_pending.push_back((s.step, s.g.to_vec()));
         self.match_alignment();
-        if self.truth.len() >= CHUNK_STEPS {
+        if self.truth.times.len() >= CHUNK_STEPS {
             self.flush_truth()?;
         }
         Ok(())
@@ -597,43 +913,17 @@ impl Recorder {
         if self.last_controller_step.is_some_and(|l| step <= l) {
             return Ok(());
         }
+        self.controller.push(step, t_s, s)?;
         self.last_controller_step = Some(step);
         self.controller_steps += 1;
-        self.controller.push_time(step, t_s);
-        let mut col = self.controller.entities.iter_mut();
-        for i in 0..self.meta.n_x {
-            col.next().expect("sized at creation").1.push(s.x_s[i]);
-            col.next()
-                .expect("sized at creation")
-                .1
-                .push(s.identifier_error[i]);
-        }
-        for j in 0..self.meta.n_u {
-            col.next().expect("sized at creation").1.push(s.u[j]);
-        }
-        for v in [
-            s.td_error,
-            s.value,
-            s.actor_objective,
-            s.actor_gradient_mean,
-        ] {
-            col.next().expect("sized at creation").1.push(v);
-        }
-        for w in s.critic_weights {
-            col.next().expect("sized at creation").1.push(*w);
-        }
-        if s.estimated {
-            self.events[3].push(step, t_s);
-        }
         self.g_hat_pending.push_back((step, s.g_hat.to_vec()));
         self.match_alignment();
         if step.is_multiple_of(self.surface_every) && self.meta.n_x >= 2 {
             self.value_surface(step, t_s, s.critic_weights)?;
         }
-        if self.controller.len() >= CHUNK_STEPS {
+        if self.controller.times.len() >= CHUNK_STEPS {
             self.controller.flush(&self.rec)?;
             self.alignment.flush(&self.rec)?;
-            self.events[3].flush(&self.rec)?;
         }
         Ok(())
     }
@@ -651,11 +941,13 @@ impl Recorder {
                     self.g_hat_pending.pop_front();
                 }
                 std::cmp::Ordering::Equal => {
-                    let (step, g) = self.g_pending.pop_front().expect("front exists");
-                    let (_, g_hat) = self.g_hat_pending.pop_front().expect("front exists");
+                    let (Some((step, g)), Some((_, g_hat))) =
+                        (self.g_pending.pop_front(), self.g_hat_pending.pop_front())
+                    else {
+                        break;
+                    };
                     if let Some(cos) = crate::metrics::cosine(&g_hat, &g) {
-                        self.alignment.push_time(step, step as f64 * self.meta.dt_s);
-                        self.alignment.entities[0].1.push(cos);
+                        self.alignment.push(step, step as f64 * self.meta.dt_s, cos);
                     }
                 }
             }
@@ -663,35 +955,33 @@ impl Recorder {
     }
 
     fn flush_truth(&mut self) -> Result<(), RecordError> {
-        let last = self.truth.steps.last().copied();
+        let last = self.truth.times.last_step();
         self.truth.flush(&self.rec)?;
-        for e in &mut self.events[..3] {
-            e.flush(&self.rec)?;
-        }
-        if let (Some(step), false) = (last, self.path_segment.is_empty()) {
+        if let (Some(step), Some(&end)) = (last, self.path_segment.last()) {
             // One strip per chunk, each its own entity: scrubbing the time line
             // shows the path up to that chunk.
             self.rec.set_time_sequence("step", step);
             self.rec
                 .set_duration_secs("sim_time", step as f64 * self.meta.dt_s);
             let segment = std::mem::take(&mut self.path_segment);
-            let end = *segment.last().expect("not empty");
+            let strip = self.names.error_plane_path(self.path_segment_index);
             self.rec
                 .log(
-                    format!("error_plane/path/{:05}", self.path_segment_index),
-                    &LineStrips2D::new([segment.clone()])
+                    strip.as_str(),
+                    &LineStrips2D::new([segment])
                         .with_colors([PALETTE[0]])
                         .with_radii([0.002]),
                 )
-                .map_err(RecordError::rerun)?;
+                .map_err(RecordError::log(&strip))?;
+            let now = self.names.error_plane_now();
             self.rec
                 .log(
-                    "error_plane/now",
+                    now.as_str(),
                     &Points2D::new([end])
                         .with_radii([0.006])
                         .with_colors([PALETTE[3]]),
                 )
-                .map_err(RecordError::rerun)?;
+                .map_err(RecordError::log(&now))?;
             self.path_segment_index += 1;
             // The next strip starts where this one ended: no gaps.
             self.path_segment.push(end);
@@ -741,14 +1031,15 @@ impl Recorder {
         }
         self.rec.set_time_sequence("step", step as i64);
         self.rec.set_duration_secs("sim_time", t_s);
+        let surface = self.names.value_surface();
         self.rec
             .log(
-                "value_surface",
+                surface.as_str(),
                 &Mesh3D::new(positions)
                     .with_triangle_indices(triangles)
                     .with_vertex_colors(colors),
             )
-            .map_err(RecordError::rerun)
+            .map_err(RecordError::log(&surface))
     }
 
     /// Writes what is buffered, the run's end and final metrics, closes the
@@ -757,7 +1048,6 @@ impl Recorder {
         self.flush_truth()?;
         self.controller.flush(&self.rec)?;
         self.alignment.flush(&self.rec)?;
-        self.events[3].flush(&self.rec)?;
         // At or after every event already logged, so that each entity stays in order.
         let last = self
             .last_truth_step
@@ -794,10 +1084,10 @@ impl Recorder {
             );
             let alignment = m.alignment.map(|a| ("alignment", a));
             for (name, v) in metric_scalars(m).chain(alignment) {
-                let entity = format!("metrics/{name}");
+                let entity = self.names.metric(name);
                 self.rec
                     .log(entity.as_str(), &Scalars::single(v))
-                    .map_err(RecordError::rerun)?;
+                    .map_err(RecordError::log(&entity))?;
                 self.points(&entity, name, PALETTE[0])?;
             }
         }
@@ -812,17 +1102,19 @@ impl Recorder {
                 s.latency_p99_us.map_or("n/a".into(), |v| format!("{v:.0}")),
             );
         }
+        let summary = self.names.summary();
         self.rec
-            .log("summary", &TextDocument::from_markdown(text))
-            .map_err(RecordError::rerun)?;
+            .log(summary.as_str(), &TextDocument::from_markdown(text))
+            .map_err(RecordError::log(&summary))?;
         let level = if end.state == "finished" {
             "INFO"
         } else {
             "WARN"
         };
+        let events = self.names.events();
         self.rec
             .log(
-                "events",
+                events.as_str(),
                 &TextLog::new(format!(
                     "run {} {} after {} steps{}",
                     self.meta.run,
@@ -835,7 +1127,7 @@ impl Recorder {
                 ))
                 .with_level(level),
             )
-            .map_err(RecordError::rerun)?;
+            .map_err(RecordError::log(&events))?;
         let Self {
             rec,
             part_path,
@@ -850,9 +1142,13 @@ impl Recorder {
         self.rec.set_time_sequence("step", step as i64);
         self.rec
             .set_duration_secs("sim_time", step as f64 * self.meta.dt_s);
+        let events = self.names.events();
         self.rec
-            .log("events", &TextLog::new(text.to_string()).with_level("INFO"))
-            .map_err(RecordError::rerun)
+            .log(
+                events.as_str(),
+                &TextLog::new(text.to_string()).with_level("INFO"),
+            )
+            .map_err(RecordError::log(&events))
     }
 }
 
@@ -868,13 +1164,14 @@ pub struct SweepRecorder {
 impl SweepRecorder {
     pub fn create(path: &Path, sweep_id: &str, spec_json: &str) -> Result<Self, RecordError> {
         let (rec, part_path) = open_rrd(path, &dashboard::sweep_dashboard(), sweep_id)?;
+        let table = SweepEntityNames.table();
         rec.log_static(
-            "table",
+            table.as_str(),
             &TextDocument::from_markdown(format!(
                 "# Sweep `{sweep_id}`\n\nRunning.\n\n```json\n{spec_json}\n```\n"
             )),
         )
-        .map_err(RecordError::rerun)?;
+        .map_err(RecordError::log(&table))?;
         Ok(Self {
             rec,
             part_path,
@@ -893,27 +1190,30 @@ impl SweepRecorder {
         self.rec.set_time_sequence("run", index as i64);
         if let Some(m) = metrics {
             for (name, v) in metric_scalars(m) {
+                let entity = SweepEntityNames.metric(scenario, name);
                 self.rec
-                    .log(format!("sweep/{scenario}/{name}"), &Scalars::single(v))
-                    .map_err(RecordError::rerun)?;
+                    .log(entity.as_str(), &Scalars::single(v))
+                    .map_err(RecordError::log(&entity))?;
             }
         }
+        let events = SweepEntityNames.events();
         self.rec
             .log(
-                "events",
+                events.as_str(),
                 &TextLog::new(format!("run {index}: {label}")).with_level("INFO"),
             )
-            .map_err(RecordError::rerun)
+            .map_err(RecordError::log(&events))
     }
 
     /// Writes the table text, closes the file and moves it to its name.
     pub fn finish(self, table_markdown: &str) -> Result<PathBuf, RecordError> {
+        let table = SweepEntityNames.table();
         self.rec
             .log(
-                "table",
+                table.as_str(),
                 &TextDocument::from_markdown(table_markdown.to_string()),
             )
-            .map_err(RecordError::rerun)?;
+            .map_err(RecordError::log(&table))?;
         let Self {
             rec,
             part_path,
@@ -1040,6 +1340,173 @@ fn metric_scalars(m: &RunMetrics) -> impl Iterator<Item = (&'static str, f64)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::collections::BTreeSet;
+
+    /// The entities a recording file holds data for at some step: a style or
+    /// a note logged once as static data shows nothing in a time panel.
+    fn timed_entities(path: &Path) -> BTreeSet<String> {
+        use rerun::external::re_log_encoding::DecoderApp;
+        use rerun::external::re_log_types::{LogMsg, StoreKind};
+        let file = std::io::BufReader::new(std::fs::File::open(path).unwrap());
+        let mut entities = BTreeSet::new();
+        for msg in DecoderApp::decode_lazy(file) {
+            if let LogMsg::ArrowMsg(store, arrow) = msg.unwrap() {
+                let chunk = rerun::log::Chunk::from_arrow_msg(&arrow).unwrap();
+                if store.kind() == StoreKind::Recording && !chunk.is_static() {
+                    entities.insert(chunk.entity_path().to_string());
+                }
+            }
+        }
+        entities
+    }
+
+    /// The panels of `dashboard` with no written entity at or under their
+    /// origin (or one of their contents).
+    fn panels_showing_nothing(dashboard: &Dashboard, written: &BTreeSet<String>) -> Vec<String> {
+        let shows = |path: &str| {
+            let path = format!("/{path}");
+            written
+                .iter()
+                .any(|e| *e == path || e.starts_with(&format!("{path}/")))
+        };
+        let mut empty = Vec::new();
+        for panel in dashboard.tabs.iter().flat_map(|t| &t.panels) {
+            let contents = match panel {
+                dashboard::Panel::TimeSeries { contents, .. } => contents.as_slice(),
+                _ => &[],
+            };
+            for path in std::iter::once(panel.origin()).chain(contents.iter().map(String::as_str)) {
+                if !shows(path) {
+                    empty.push(format!("{}: {path}", panel.name()));
+                }
+            }
+        }
+        empty
+    }
+
+    #[test]
+    fn no_two_columns_share_an_entity() {
+        for sc in crate::scenario::all_scenarios() {
+            let names = EntityNames::new(&sc.name, sc.x0.len(), sc.controller.n_u);
+            let truth = TruthColumns::new(&names);
+            let controller = ControllerColumns::new(&names);
+            let alignment = AlignmentColumn::new(&names);
+            let all: Vec<&str> = truth
+                .entities()
+                .into_iter()
+                .chain(controller.entities())
+                .chain([alignment.alignment.entity.as_str()])
+                .collect();
+            let distinct: BTreeSet<&str> = all.iter().copied().collect();
+            assert_eq!(distinct.len(), all.len(), "{}: {all:?}", sc.name);
+            // Three per state and one per input from the plant, two per state,
+            // one per input, four learning signals and the weights from the
+            // controller, the alignment and four kinds of event.
+            let (n_x, n_u) = (names.states.len(), names.inputs.len());
+            let expected = 3 * n_x + n_u + 2 * n_x + n_u + 4 + names.critic_weights.len() + 1 + 4;
+            assert_eq!(all.len(), expected, "{}", sc.name);
+        }
+    }
+
+    #[test]
+    fn every_run_dashboard_panel_shows_what_the_recorder_writes() {
+        let dir = std::env::temp_dir().join(format!("aic-rec-panels-{}", std::process::id()));
+        for scenario in crate::scenario::SCENARIO_NAMES {
+            let path = dir.join(format!("{scenario}.rrd"));
+            let mut run = crate::scenario::RunSpec::new(scenario, 0.8, 0.7, 3)
+                .resolve()
+                .unwrap();
+            run.steps = 400;
+            let mut rec = SimRecorder::new(&path, &run, scenario).unwrap();
+            let result = crate::sim::simulate_observed(&run, &mut rec).unwrap();
+            let dashboard = rec.recorder.names().dashboard();
+            rec.finish(&result).unwrap();
+            let written = timed_entities(&path);
+            assert!(written.len() > 20, "{scenario}: {written:?}");
+            let empty = panels_showing_nothing(&dashboard, &written);
+            assert!(empty.is_empty(), "{scenario}: {empty:?} of {written:?}");
+        }
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn every_sweep_dashboard_panel_shows_what_the_sweep_recorder_writes() {
+        let dir = std::env::temp_dir().join(format!("aic-rec-sweep-{}", std::process::id()));
+        let path = dir.join("sweep.rrd");
+        let mut run = crate::scenario::RunSpec::new("simo", 0.8, 0.7, 3)
+            .resolve()
+            .unwrap();
+        run.steps = 200;
+        let mut metrics = crate::sim::simulate(&run).unwrap().metrics;
+        // Every metric, the settle time too, has a panel.
+        metrics.tracking.settle_s = Some(1.0);
+        let mut rec = SweepRecorder::create(&path, "unit", "{}").unwrap();
+        for (index, system) in crate::scenario::SCENARIO_NAMES.iter().enumerate() {
+            rec.run(index, system, system, Some(&metrics)).unwrap();
+        }
+        rec.finish("| table |").unwrap();
+        let written = timed_entities(&path);
+        let empty = panels_showing_nothing(&dashboard::sweep_dashboard(), &written);
+        assert!(empty.is_empty(), "{empty:?} of {written:?}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_sample_of_the_wrong_shape_is_refused_not_recorded() {
+        let dir = std::env::temp_dir().join(format!("aic-rec-shape-{}", std::process::id()));
+        let meta = RecordingMeta {
+            run: "s".into(),
+            scenario: "simo".into(),
+            n_x: 2,
+            n_u: 1,
+            dt_s: 0.01,
+            total_steps: 3,
+            spec_json: "{}".into(),
+        };
+        let mut r = Recorder::create(&dir.join("s.rrd"), meta).unwrap();
+        let short = TruthSample {
+            step: 0,
+            t_s: 0.0,
+            x: &[1.0],
+            x_d: &[0.5, 0.5],
+            u_applied: &[0.1],
+            sensor_dropped: false,
+            actuator_dropped: false,
+            command_missing: false,
+            g: &[0.0, 1.0],
+        };
+        let err = r.truth(short).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                RecordError::SampleShape {
+                    what: "x",
+                    expected: 2,
+                    found: 1,
+                    ..
+                }
+            ),
+            "{err}"
+        );
+        assert_eq!(r.truth_steps(), 0);
+        assert_eq!(r.truth.times.len(), 0);
+        assert!(r.truth.states.iter().all(|s| s.actual.values.is_empty()));
+        r.finish(&RunEnd {
+            state: "stopped".into(),
+            ..Default::default()
+        })
+        .unwrap();
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn rerun_errors_keep_their_cause() {
+        use std::error::Error as _;
+        let err = app_id("").unwrap_err();
+        assert!(err.to_string().contains("\"\""), "{err}");
+        let cause = err.source().expect("a source");
+        assert_eq!(cause.to_string(), "Application ID must not be empty");
+    }
 
     #[test]
     fn heat_ramp_ends_at_its_colours() {
@@ -1115,11 +1582,11 @@ mod tests {
         r.truth(truth(1)).unwrap(); // a repeat is ignored
         r.controller(1, 0.01, &tel(&[1.0, 1.0])).unwrap();
         assert_eq!(r.truth_steps(), 2);
-        let cosines = &r.alignment.entities[0].1;
+        let cosines = &r.alignment.alignment.values;
         assert_eq!(cosines.len(), 2);
         assert_eq!(cosines[0], 1.0);
         assert!((cosines[1] - std::f64::consts::FRAC_1_SQRT_2).abs() < 1e-15);
-        assert_eq!(r.alignment.steps, vec![0, 1]);
+        assert_eq!(r.alignment.times.steps, vec![0, 1]);
         r.finish(&RunEnd {
             state: "stopped".into(),
             steps: 2,

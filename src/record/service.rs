@@ -77,8 +77,27 @@ pub enum RecorderError {
     Record(#[from] RecordError),
     #[error(transparent)]
     Bus(#[from] BusError),
-    #[error("the recorder thread ended without a result")]
+    #[error("starting the recorder thread: {0}")]
+    Spawn(#[source] std::io::Error),
+    /// A panic's payload is no error value: its message is all there is.
+    #[error("the recorder thread panicked: {0}")]
+    Panicked(String),
+    #[error("waiting for the recorder thread: {0}")]
+    Join(#[from] tokio::task::JoinError),
+    #[error("the recorder thread was already waited for")]
     Lost,
+}
+
+impl RecorderError {
+    fn panicked(payload: Box<dyn std::any::Any + Send>) -> Self {
+        let message = match payload.downcast::<String>() {
+            Ok(message) => *message,
+            Err(payload) => payload
+                .downcast_ref::<&str>()
+                .map_or_else(|| "(no message)".to_string(), |m| m.to_string()),
+        };
+        Self::Panicked(message)
+    }
 }
 
 /// A recorder following one run on the bus.
@@ -106,7 +125,7 @@ impl RunRecorder {
                 let run = run.clone();
                 move || record_loop(recorder, &run, rx)
             })
-            .map_err(|e| RecordError::io(&path, e))?;
+            .map_err(RecorderError::Spawn)?;
         let mut subscribers = Vec::new();
         for (key, kind) in [
             (keys.truth(&run), Key::Truth),
@@ -141,9 +160,8 @@ impl RunRecorder {
             drop(subscribers);
             result
         })
-        .await
-        .map_err(|_| RecorderError::Lost)?
-        .map_err(|_| RecorderError::Lost)?
+        .await?
+        .map_err(RecorderError::panicked)?
         .map_err(RecorderError::from)
     }
 }
