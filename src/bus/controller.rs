@@ -387,6 +387,7 @@ impl ControllerService {
             let truth_side = Arc::new(TruthSide {
                 run: run.clone(),
                 n_x,
+                n_u,
                 trajectory: Mutex::new(Trajectory::with_capacity(n_x, n_u, resolved.steps)),
                 bad: AtomicU64::new(0),
                 awaited_steps: AtomicU64::new(u64::MAX),
@@ -548,6 +549,7 @@ impl SensorSide {
 struct TruthSide {
     run: String,
     n_x: usize,
+    n_u: usize,
     trajectory: Mutex<Trajectory>,
     bad: AtomicU64,
     /// The step count the plant reported at its end (`u64::MAX` before that):
@@ -565,7 +567,10 @@ impl TruthSide {
             Ok(f)
                 if f.run == self.run
                     && f.step == trajectory.steps() as u64
-                    && f.x.len() == self.n_x =>
+                    && f.x.len() == self.n_x
+                    && f.x_d.len() == self.n_x
+                    && f.u_applied.len() == self.n_u
+                    && f.g.len() == self.n_x * self.n_u =>
             {
                 let step = f.view();
                 trajectory.push_truth(&step);

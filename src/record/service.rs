@@ -28,8 +28,25 @@ pub struct RecordingSummary {
 pub enum RecorderError {
     #[error(transparent)]
     Record(#[from] RecordError),
-    #[error("the recorder thread of `{0}` ended without a result")]
+    #[error("starting the recorder thread: {0}")]
+    Spawn(#[source] std::io::Error),
+    /// A panic's payload is no error value: its message is all there is.
+    #[error("the recorder thread panicked: {0}")]
+    Panicked(String),
+    #[error("the recorder thread of `{0}` was already waited for")]
     Lost(String),
+}
+
+impl RecorderError {
+    fn panicked(payload: Box<dyn std::any::Any + Send>) -> Self {
+        let message = match payload.downcast::<String>() {
+            Ok(message) => *message,
+            Err(payload) => payload
+                .downcast_ref::<&str>()
+                .map_or_else(|| "(no message)".to_string(), |m| m.to_string()),
+        };
+        Self::Panicked(message)
+    }
 }
 
 /// Records every run that asks to be recorded into `{runs_dir}/{run}/recording.rrd`.
@@ -78,14 +95,14 @@ pub struct RunRecorder {
 
 impl RunRecorder {
     /// Creates the file (as `….rrd.part`) and the thread that writes it.
-    pub fn start(meta: RecordingMeta, path: PathBuf) -> Result<Self, RecordError> {
+    pub fn start(meta: RecordingMeta, path: PathBuf) -> Result<Self, RecorderError> {
         let run = meta.run.clone();
         let (tx, rx) = mpsc::channel::<Incoming>();
         let recorder = Recorder::create(&path, meta)?;
         let thread = std::thread::Builder::new()
             .name(format!("recorder-{run}"))
             .spawn(move || record_loop(recorder, rx))
-            .map_err(|e| RecordError::io(&path, e))?;
+            .map_err(RecorderError::Spawn)?;
         Ok(Self {
             run,
             tx,
@@ -96,9 +113,10 @@ impl RunRecorder {
     /// Ends the recording with `end` and waits until the file is complete.
     pub fn finish(&self, end: RunEnd) -> Result<RecordingSummary, RecorderError> {
         let _ = self.tx.send(Incoming::End(end));
-        let lost = || RecorderError::Lost(self.run.clone());
-        let thread = lock(&self.thread).take().ok_or_else(lost)?;
-        Ok(thread.join().map_err(|_| lost())??)
+        let thread = lock(&self.thread)
+            .take()
+            .ok_or_else(|| RecorderError::Lost(self.run.clone()))?;
+        Ok(thread.join().map_err(RecorderError::panicked)??)
     }
 }
 
