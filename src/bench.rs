@@ -27,7 +27,7 @@ pub fn median(samples: &mut [f64]) -> f64 {
 }
 
 /// Per-scenario figures.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct ScenarioBench {
     /// Median nanoseconds per controller step over a whole run's samples.
     pub step_ns: f64,
@@ -92,7 +92,7 @@ pub fn bench_scenario(scenario: &str, repeats: usize) -> Result<ScenarioBench, B
 }
 
 /// A whole in-process run with and without recording it.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct RecordingBench {
     /// Median wall milliseconds without a recording.
     pub run_ms: f64,

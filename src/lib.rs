@@ -20,6 +20,9 @@
 //! - [`api`]: the REST API (axum): runs, sweeps, recordings, OpenAPI.
 //! - [`record`]: Rerun recordings of runs and the dashboards (blueprints);
 //!   the only module that calls the Rerun API.
+//! - [`demo`]: the main job, `aic demo`: every scenario over the embedded bus, checked against `sim`.
+//! - [`jobs`]: what `aic`'s commands do beyond one library call (a recorded run, the REST API, …).
+//! - [`report`]: the typed `--json` documents of `aic`, their schemas, text and CSV printers.
 //!
 //! The core never reads a plant's `f` or `g` from the controller side: the
 //! controller is driven only by (possibly missing) state samples.
@@ -31,12 +34,15 @@ pub mod aic;
 pub mod api;
 pub mod bench;
 pub mod bus;
+pub mod demo;
+pub mod jobs;
 pub mod link;
 pub mod metrics;
 pub mod plants;
 pub mod record;
 pub mod reference;
 pub mod registry;
+pub mod report;
 pub mod rng;
 pub mod scenario;
 pub mod sim;

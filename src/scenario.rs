@@ -17,7 +17,7 @@ use crate::reference::{ReferenceSpec, SignalSpec};
 /// Longest run a spec may ask for, in steps (bounds memory and wall time).
 pub const MAX_STEPS: usize = 10_000_000;
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Scenario {
     pub name: String,
     pub description: String,

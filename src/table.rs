@@ -152,7 +152,7 @@ pub fn paper_rows(system: &str) -> Option<&'static [PaperRow; 5]> {
 }
 
 /// Frequency behaviour of one VSM run.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct VsmCase {
     /// max |ω − 50 Hz| over the run.
     pub max_dev_hz: f64,
@@ -193,7 +193,7 @@ impl VsmCase {
 }
 
 /// The VSM case: the machine without control and with AIC.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct VsmTable {
     pub no_control: VsmCase,
     /// The worst over the repetitions (largest deviations, latest settle).
@@ -203,7 +203,7 @@ pub struct VsmTable {
 }
 
 /// Everything `aic table` prints.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Table {
     pub systems: std::collections::BTreeMap<String, Vec<TableRow>>,
     pub vsm: VsmTable,

@@ -43,7 +43,7 @@ pub use mlp::{bipolar_sigmoid, MlpPass, SigmoidMlp};
 /// Everything the controller is configured with. Learning rates are per second
 /// of simulated time where the update is a time derivative in the paper, so a
 /// scenario keeps its behaviour when `dt_s` changes.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct AicConfig {
     pub n_x: usize,
     pub n_u: usize,

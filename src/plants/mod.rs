@@ -25,7 +25,7 @@ pub trait Plant: Send + Sync {
 }
 
 /// The built-in models, by name.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(tag = "model", rename_all = "lowercase")]
 pub enum PlantModel {
     Simo,

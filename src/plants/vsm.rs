@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use super::Plant;
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct VsmParams {
     /// Virtual inertia (p.u. power per Hz/s): small, so the machine is fragile.
     pub h: f64,

@@ -1,17 +1,38 @@
 //! `schemas/` is generated from the Rust types (`aic schemas`); this fails
-//! when the checked-in files drift from the code.
+//! when the checked-in files drift from the code: a schema that changed, one
+//! that is missing, and in `schemas/cli/` one that no document has any more.
 
-use aic_cosim::bus::messages::schema_files;
+use std::collections::BTreeSet;
+use std::path::Path;
+
+fn check_dir(dir: &str, files: Vec<(String, String)>) {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join(dir);
+    for (name, text) in &files {
+        let on_disk = std::fs::read_to_string(root.join(name))
+            .unwrap_or_else(|_| panic!("{dir}/{name} is missing: run `cargo run -- schemas`"));
+        assert!(
+            &on_disk == text,
+            "{dir}/{name} drifted from the code: run `cargo run -- schemas`"
+        );
+    }
+}
 
 #[test]
 fn checked_in_schemas_match_the_code() {
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("schemas");
-    for (name, text) in schema_files() {
-        let on_disk = std::fs::read_to_string(dir.join(&name))
-            .unwrap_or_else(|_| panic!("schemas/{name} is missing: run `cargo run -- schemas`"));
+    check_dir("schemas", aic_cosim::bus::messages::schema_files());
+}
+
+#[test]
+fn checked_in_cli_schemas_match_the_code() {
+    let files = aic_cosim::report::schema_files();
+    let generated: BTreeSet<String> = files.iter().map(|(name, _)| name.clone()).collect();
+    check_dir("schemas/cli", files);
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("schemas/cli");
+    for entry in std::fs::read_dir(&dir).expect("schemas/cli exists") {
+        let name = entry.unwrap().file_name().to_string_lossy().into_owned();
         assert!(
-            on_disk == text,
-            "schemas/{name} drifted from the code: run `cargo run -- schemas`"
+            generated.contains(&name),
+            "schemas/cli/{name} is no document's schema any more: delete it"
         );
     }
 }

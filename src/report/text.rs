@@ -1,0 +1,256 @@
+//! What the `aic` commands print for people, without `--json`: the same
+//! documents as [`super`], laid out for a terminal, beside the paper's
+//! numbers where the paper has them.
+
+use std::io::{self, Write};
+
+use super::{BenchReport, ControllerRunsReport, RealtimeBench};
+use crate::bus::bench::BusRound;
+use crate::demo::DemoRun;
+use crate::jobs::SimulateOutcome;
+use crate::metrics::Stat;
+use crate::table::{paper_rows, Table, TableRow};
+
+/// The line after `aic demo`'s runs when it recorded them.
+pub const OPEN_RECORDINGS_HINT: &str =
+    "Open a recording in the Rerun viewer: `pip install rerun-sdk==0.36.3`, then `rerun <path>`.";
+
+fn seconds_or_never(s: Option<f64>) -> String {
+    s.map_or("never".into(), |s| format!("{s:.3} s"))
+}
+
+/// `aic simulate`.
+pub fn simulate(out: &mut impl Write, done: &SimulateOutcome) -> io::Result<()> {
+    let r = &done.report;
+    writeln!(
+        out,
+        "{} γ̄_s={} γ̄_c={} seed={}: {} after {} of {} steps",
+        r.scenario, r.gamma_s, r.gamma_c, r.seed, r.outcome, done.steps_run, r.steps
+    )?;
+    let m = &r.metrics.tracking;
+    writeln!(
+        out,
+        "  OTE   NRMSE {:.4}  PCC {:.4}",
+        m.ote.nrmse, m.ote.pcc
+    )?;
+    writeln!(
+        out,
+        "  PCTE  NRMSE {:.4}  PCC {:.4}",
+        m.pcte.nrmse, m.pcte.pcc
+    )?;
+    match m.settle_s {
+        Some(s) => writeln!(out, "  settle time {s:.3} s")?,
+        None => writeln!(out, "  never settled (PCTE over the last half)")?,
+    }
+    if let Some(al) = r.metrics.alignment {
+        writeln!(out, "  identifier alignment cos(ĝ, g) {al:.3}")?;
+    }
+    Ok(())
+}
+
+/// `aic controller --run …` without `--json`: one run per line, each a
+/// [`BusRunReport`](super::BusRunReport) document.
+pub fn runs_as_lines(out: &mut impl Write, report: &ControllerRunsReport) -> io::Result<()> {
+    for run in &report.runs {
+        serde_json::to_writer(&mut *out, run)?;
+        writeln!(out)?;
+    }
+    Ok(())
+}
+
+/// One run of `aic demo`, printed as soon as it ends.
+pub fn demo_run(out: &mut impl Write, demo: &DemoRun) -> io::Result<()> {
+    let r = &demo.report.run;
+    let summary = match &demo.vsm {
+        Some(v) => format!(
+            "max |ω−50| {:.3} Hz, last quarter {:.4} Hz, inside 50 ± 0.05 Hz from {}",
+            v.max_dev_hz,
+            v.final_dev_hz,
+            seconds_or_never(v.settle_s)
+        ),
+        None => {
+            let m = r.metrics.map(|m| m.tracking);
+            format!(
+                "OTE NRMSE {:.4}, PCTE NRMSE {:.4}, settle {}",
+                m.map_or(f64::NAN, |m| m.ote.nrmse),
+                m.map_or(f64::NAN, |m| m.pcte.nrmse),
+                seconds_or_never(m.and_then(|m| m.settle_s))
+            )
+        }
+    };
+    writeln!(
+        out,
+        "{} γ̄_s={} γ̄_c={} seed={}: {} after {} steps in {:.2} s over the bus; {summary}; {} `aic simulate`",
+        r.scenario,
+        r.gamma_s,
+        r.gamma_c,
+        r.seed,
+        r.outcome,
+        r.steps,
+        demo.wall_s,
+        if demo.report.matches_simulate {
+            "bit-identical to"
+        } else {
+            "DIFFERENT from"
+        },
+    )?;
+    if let Some(path) = r.recording_path() {
+        writeln!(out, "  recording: {path}")?;
+    }
+    Ok(())
+}
+
+/// `aic bench`.
+pub fn bench(out: &mut impl Write, b: &BenchReport) -> io::Result<()> {
+    writeln!(
+        out,
+        "controller step (median of {} replays of a whole run):",
+        b.repeats
+    )?;
+    let systems = [("simo", &b.step_ns.simo), ("mimo", &b.step_ns.mimo)];
+    let steps = [b.steps.simo, b.steps.mimo];
+    for ((name, step_ns), steps) in systems.into_iter().zip(steps) {
+        writeln!(out, "  {name}  {step_ns:8.1} ns/step  ({steps} steps)")?;
+    }
+    writeln!(
+        out,
+        "whole in-process run (plant + links + controller + metrics):"
+    )?;
+    writeln!(out, "  simo  {:8.2} ms", b.run_ms.simo)?;
+    writeln!(out, "  mimo  {:8.2} ms", b.run_ms.mimo)?;
+    writeln!(out, "the same run recorded to a Rerun file (in process):")?;
+    for (name, r) in [("simo", b.recording.simo), ("mimo", b.recording.mimo)] {
+        writeln!(
+            out,
+            "  {name}  {:8.2} ms vs {:.2} ms plain: {:.2}×, {:.0} bytes per 1000 steps",
+            r.recorded_run_ms, r.run_ms, r.ratio, r.bytes_per_1000_steps
+        )?;
+    }
+    Ok(())
+}
+
+/// The progress line of one round of `aic bench --bus` (1-based `round`).
+pub fn bus_round(round: usize, repeats: usize, concurrent_runs: usize, r: &BusRound) -> String {
+    format!(
+        "round {round}/{repeats}: ping-pong {:.0}/s, {concurrent_runs} at once {:.0}/s ({:.2}×); lockstep {:.0} steps/s ({:.2}×), recorded ({:.2}× the time), {concurrent_runs} concurrent {:.0} steps/s ({:.2}×)",
+        r.pingpong_per_s,
+        r.concurrent_pingpong_per_s,
+        r.concurrent_pingpong_per_s / r.pingpong_per_s,
+        r.lockstep_steps_per_s,
+        r.lockstep_steps_per_s / r.pingpong_per_s,
+        r.lockstep_steps_per_s / r.recorded_lockstep_steps_per_s,
+        r.concurrent_steps_per_s,
+        r.concurrent_steps_per_s / r.lockstep_steps_per_s,
+    )
+}
+
+/// The progress lines of `aic bench --bus`'s real-time run and of the paced
+/// ping-pong around it (`paced_round_trips` of them).
+pub fn bus_realtime(rt: &RealtimeBench, paced_round_trips: usize) -> [String; 2] {
+    [
+        format!(
+            "real time at 1 ms: {} deadline misses in {} steps, latency p50 {:?} µs, p99 {:?} µs",
+            rt.deadline_misses, rt.steps, rt.latency_p50_us, rt.latency_p99_us
+        ),
+        format!(
+            "ping-pong paced at 1 ms (around that run): {} late of {}, p50 {:?} µs, p99 {:?} µs",
+            rt.pingpong_late, paced_round_trips, rt.pingpong_p50_us, rt.pingpong_p99_us
+        ),
+    ]
+}
+
+/// `aic table`'s progress on stderr: `done` of `total` runs, on one line
+/// rewritten about twenty times.
+pub fn table_progress(out: &mut impl Write, done: usize, total: usize) -> io::Result<()> {
+    if done == total || done.is_multiple_of((total / 20).max(1)) {
+        write!(out, "\r[table] {done}/{total} runs")?;
+    }
+    if done == total {
+        writeln!(out)?;
+    }
+    Ok(())
+}
+
+/// `aic table`: ours beside the paper's, per system and dropout pair, then the VSM case.
+pub fn table(out: &mut impl Write, t: &Table) -> io::Result<()> {
+    for (sys, rows) in &t.systems {
+        let paper = paper_rows(sys);
+        writeln!(
+            out,
+            "\n{} — {} seeds per pair (ours | paper)",
+            sys.to_uppercase(),
+            t.reps
+        )?;
+        writeln!(
+            out,
+            "{:<12} {:>4} {:>22} {:>22} {:>22} {:>22} {:>16}",
+            "γ̄_s/γ̄_c", "", "OTE NRMSE", "OTE PCC", "PCTE NRMSE", "PCTE PCC", "settle s (mean)"
+        )?;
+        for (i, row) in rows.iter().enumerate() {
+            let p = paper.map(|p| p[i]);
+            let label = format!("{}/{}", row.gamma_s, row.gamma_c);
+            let stats: [(&str, fn(&Stat) -> f64); 3] =
+                [("MAX", |s| s.max), ("MEAN", |s| s.mean), ("STD", |s| s.std)];
+            for (name, pick) in stats {
+                let cell = |ours: f64, theirs: Option<f64>| match theirs {
+                    Some(v) => format!("{ours:.4} | {v:.4}"),
+                    None => format!("{ours:.4}"),
+                };
+                // The paper gives the settle time's mean only.
+                let settle = if name == "MEAN" {
+                    cell(row.settle_s.mean, p.map(|p| p.settle_s))
+                } else {
+                    String::new()
+                };
+                writeln!(
+                    out,
+                    "{:<12} {:>4} {:>22} {:>22} {:>22} {:>22} {:>16}",
+                    if name == "MAX" { label.as_str() } else { "" },
+                    name,
+                    cell(pick(&row.ote.nrmse), p.map(|p| pick(&p.ote.nrmse))),
+                    cell(pick(&row.ote.pcc), p.map(|p| pick(&p.ote.pcc))),
+                    cell(pick(&row.pcte.nrmse), p.map(|p| pick(&p.pcte.nrmse))),
+                    cell(pick(&row.pcte.pcc), p.map(|p| pick(&p.pcte.pcc))),
+                    settle
+                )?;
+            }
+            warn_row(out, row)?;
+        }
+    }
+    let v = &t.vsm;
+    writeln!(
+        out,
+        "\nVSM — power step beyond P_max at t = 0; band 50 ± 0.05 Hz"
+    )?;
+    writeln!(
+        out,
+        "  no control:        max |ω−50| {:.3} Hz, last quarter {:.3} Hz, settles {}",
+        v.no_control.max_dev_hz,
+        v.no_control.final_dev_hz,
+        seconds_or_never(v.no_control.settle_s)
+    )?;
+    writeln!(out,
+        "  AIC γ̄_s {} γ̄_c {}: max |ω−50| {:.3} Hz, last quarter {:.4} Hz, settles {} (worst of {} seeds)",
+        v.gamma_s,
+        v.gamma_c,
+        v.aic.max_dev_hz,
+        v.aic.final_dev_hz,
+        seconds_or_never(v.aic.settle_s),
+        t.reps
+    )?;
+    writeln!(out, "\n{:.2} s wall", t.wall_s)?;
+    Ok(())
+}
+
+/// Under a row whose runs diverged or never settled: how many, since the
+/// statistics above count them too.
+fn warn_row(out: &mut impl Write, row: &TableRow) -> io::Result<()> {
+    if row.diverged > 0 || row.unsettled > 0 {
+        writeln!(
+            out,
+            "{:<12} {} diverged, {} never settled (counted with the full run time)",
+            "", row.diverged, row.unsettled
+        )?;
+    }
+    Ok(())
+}
