@@ -3,7 +3,7 @@
 //! (the types of `aic_cosim::report`); logs and progress go to stderr.
 
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Context, Result};

@@ -107,9 +107,10 @@ pub fn bench(out: &mut impl Write, b: &BenchReport) -> io::Result<()> {
         "controller step (median of {} replays of a whole run):",
         b.repeats
     )?;
-    let systems = [("simo", &b.step_ns.simo), ("mimo", &b.step_ns.mimo)];
-    let steps = [b.steps.simo, b.steps.mimo];
-    for ((name, step_ns), steps) in systems.into_iter().zip(steps) {
+    for (name, step_ns, steps) in [
+        ("simo", b.step_ns.simo, b.steps.simo),
+        ("mimo", b.step_ns.mimo, b.steps.mimo),
+    ] {
         writeln!(out, "  {name}  {step_ns:8.1} ns/step  ({steps} steps)")?;
     }
     writeln!(
