@@ -149,6 +149,7 @@ pub struct ControllerRunsReport {
 
 /// One figure for each of the two benchmarked systems.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[schemars(rename = "PerSystem_of_{T}")]
 pub struct PerSystem<T> {
     pub simo: T,
     pub mimo: T,
@@ -381,8 +382,19 @@ mod tests {
     }
 
     const BUS_RUN_KEYS: [&str; 13] = [
-        "scenario", "gamma_s", "gamma_c", "seed", "run", "plant", "outcome", "reason", "steps",
-        "metrics", "stats", "digest", "recording",
+        "scenario",
+        "gamma_s",
+        "gamma_c",
+        "seed",
+        "run",
+        "plant",
+        "outcome",
+        "reason",
+        "steps",
+        "metrics",
+        "stats",
+        "digest",
+        "recording",
     ];
 
     #[test]
@@ -658,7 +670,13 @@ mod tests {
     fn every_document_has_a_schema_file() {
         let names: BTreeSet<String> = schema_files().into_iter().map(|(n, _)| n).collect();
         for doc in [
-            "simulate", "bus_run", "demo", "controller_runs", "bench", "bus_bench", "table",
+            "simulate",
+            "bus_run",
+            "demo",
+            "controller_runs",
+            "bench",
+            "bus_bench",
+            "table",
             "scenarios",
         ] {
             assert!(names.contains(&format!("{doc}.schema.json")), "{doc}");
