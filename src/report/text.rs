@@ -172,6 +172,9 @@ pub fn table_progress(out: &mut impl Write, done: usize, total: usize) -> io::Re
     Ok(())
 }
 
+/// One of a [`Stat`]'s figures.
+type StatPick = fn(&Stat) -> f64;
+
 /// `aic table`: ours beside the paper's, per system and dropout pair, then the VSM case.
 pub fn table(out: &mut impl Write, t: &Table) -> io::Result<()> {
     for (sys, rows) in &t.systems {
@@ -190,7 +193,7 @@ pub fn table(out: &mut impl Write, t: &Table) -> io::Result<()> {
         for (i, row) in rows.iter().enumerate() {
             let p = paper.map(|p| p[i]);
             let label = format!("{}/{}", row.gamma_s, row.gamma_c);
-            let stats: [(&str, fn(&Stat) -> f64); 3] =
+            let stats: [(&str, StatPick); 3] =
                 [("MAX", |s| s.max), ("MEAN", |s| s.mean), ("STD", |s| s.std)];
             for (name, pick) in stats {
                 let cell = |ours: f64, theirs: Option<f64>| match theirs {
