@@ -30,6 +30,12 @@
 //! - [`api`]: the REST API (axum).
 //! - [`table`]: the paper's Table "tab:eval1" and the VSM case.
 //! - [`bench`]: the timing harness behind `aic bench` and `cargo bench`.
+//! - [`demo`]: the main job, `aic demo`: every scenario over the embedded
+//!   bus, checked against `sim`.
+//! - [`jobs`]: what `aic`'s commands do beyond one library call (a recorded
+//!   run, the REST API, …).
+//! - [`report`]: the typed `--json` documents of `aic`, their schemas, text
+//!   and CSV printers.
 //!
 //! The controller never reads a plant's `f` or `g`: it is driven only by
 //! (possibly missing) state samples.
@@ -41,7 +47,9 @@ pub mod aic;
 pub mod api;
 pub mod bench;
 pub mod bus;
+pub mod demo;
 pub mod error;
+pub mod jobs;
 pub mod link;
 pub mod metrics;
 pub mod observe;
@@ -49,6 +57,7 @@ pub mod plants;
 pub mod record;
 pub mod reference;
 pub mod registry;
+pub mod report;
 pub mod rng;
 pub mod run;
 pub mod scenario;

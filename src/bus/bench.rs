@@ -5,6 +5,8 @@
 //! beside the runs, in the same process and the same minute: one stream
 //! flat out (the lockstep bound), many streams at once (the concurrency
 //! bound) and one stream paced on a clock (the real-time bound).
+//!
+//! [`crate::bench::bus`] measures the runs beside them (`aic bench --bus`).
 
 use std::collections::HashMap;
 use std::future::Future;

@@ -3,6 +3,8 @@
 //! of repeated measurements taken in one process, so ratios between them are
 //! meaningful on a busy machine.
 
+pub mod bus;
+
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
@@ -27,7 +29,7 @@ pub fn median(samples: &mut [f64]) -> f64 {
 }
 
 /// Per-scenario figures.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct ScenarioBench {
     /// Median nanoseconds per controller step over a whole run's samples.
     pub step_ns: f64,
@@ -92,7 +94,7 @@ pub fn bench_scenario(scenario: &str, repeats: usize) -> Result<ScenarioBench, B
 }
 
 /// A whole in-process run with and without recording it.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct RecordingBench {
     /// Median wall milliseconds without a recording.
     pub run_ms: f64,
