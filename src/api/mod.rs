@@ -3,7 +3,11 @@
 //! router, so that tests drive it without a socket; [`serve`] hosts it.
 //!
 //! Handlers are thin: they validate, call [`ControllerService`], and read the
-//! run registry ([`crate::registry`]). Every failure is an [`ApiError`].
+//! run registry ([`crate::registry`]). Every failure is an [`ApiError`], and
+//! so is every rejection before a handler runs: bodies, query strings and path
+//! parameters come through [`ApiJson`], [`ApiQuery`] and [`ApiPath`], which
+//! name the offending field; an unknown route is a JSON 404, a method a route
+//! lacks a JSON 405 with `Allow`; [`error::json_errors`] catches the rest.
 
 pub mod error;
 pub mod openapi;
@@ -12,8 +16,11 @@ pub mod sweeps;
 use std::sync::Arc;
 
 use axum::body::{Body, Bytes};
-use axum::extract::{FromRequest, Path, Query, Request, State};
-use axum::http::{header, StatusCode};
+use axum::extract::path::ErrorKind as PathErrorKind;
+use axum::extract::rejection::{PathRejection, QueryRejection};
+use axum::extract::{FromRequest, FromRequestParts, Path, Query, Request, State};
+use axum::http::request::Parts;
+use axum::http::{header, Method, StatusCode, Uri};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
@@ -59,7 +66,15 @@ pub fn app(state: AppState) -> Router {
         .route("/sweeps/{id}", get(sweeps::get_sweep))
         .route("/openapi.json", get(openapi_json))
         .route("/healthz", get(healthz))
+        // After every route: it is set on the routes registered so far.
+        .method_not_allowed_fallback(|method: Method, uri: Uri| async move {
+            ApiError::MethodNotAllowed(format!(
+                "{} does not answer {method}; the `Allow` header lists what it does",
+                uri.path()
+            ))
+        })
         .fallback(|| async { ApiError::NotFound("no such endpoint; see GET /openapi.json".into()) })
+        .layer(axum::middleware::map_response(error::json_errors))
         .with_state(state)
 }
 
@@ -74,17 +89,109 @@ pub async fn serve(
         .await
 }
 
-/// A JSON body: not JSON → 400; JSON that does not fit `T` → 422 naming the field.
+/// A JSON body: not declared as JSON → 415; over the body limit → 413; not
+/// JSON → 400; JSON that does not fit `T` → 422 naming the field.
 pub struct ApiJson<T>(pub T);
 
 impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for ApiJson<T> {
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
-        let bytes = Bytes::from_request(req, state)
-            .await
-            .map_err(|e| ApiError::MalformedJson(e.to_string()))?;
+        let content_type = req
+            .headers()
+            .get(header::CONTENT_TYPE)
+            .map(|v| String::from_utf8_lossy(v.as_bytes()).into_owned());
+        if !content_type
+            .as_deref()
+            .is_some_and(error::is_json_content_type)
+        {
+            return Err(ApiError::UnsupportedMediaType(format!(
+                "the body must be JSON, sent with `Content-Type: application/json` (got {})",
+                content_type.map_or("no Content-Type".into(), |c| format!("`{c}`"))
+            )));
+        }
+        let bytes = Bytes::from_request(req, state).await.map_err(|e| {
+            if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
+                ApiError::PayloadTooLarge(e.body_text())
+            } else {
+                ApiError::MalformedJson(e.body_text())
+            }
+        })?;
         parse_body(&bytes).map(ApiJson)
+    }
+}
+
+/// Query parameters: a parameter that does not parse as its type → 422
+/// naming it.
+pub struct ApiQuery<T>(pub T);
+
+impl<S: Send + Sync, T: DeserializeOwned> FromRequestParts<S> for ApiQuery<T> {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, _state: &S) -> Result<Self, Self::Rejection> {
+        Query::<T>::try_from_uri(&parts.uri)
+            .map(|Query(value)| ApiQuery(value))
+            .map_err(|rejection| match rejection {
+                QueryRejection::FailedToDeserializeQueryString(e) => {
+                    // The source is serde's message, without axum's preamble.
+                    let message = std::error::Error::source(&e)
+                        .map_or_else(|| e.body_text(), |inner| inner.to_string());
+                    let (field, detail) = split_parameter(&message);
+                    ApiError::invalid(field, detail)
+                }
+                other => ApiError::BadRequest(other.body_text()),
+            })
+    }
+}
+
+/// Splits a query deserialisation message into the parameter it blames and
+/// why. `serde_path_to_error` puts the parameter first (`limit: invalid
+/// digit found in string`); serde itself names an unknown, missing or
+/// repeated one in backticks (``duplicate field `limit` ``).
+fn split_parameter(message: &str) -> (String, String) {
+    let named = ["unknown field", "missing field", "duplicate field"]
+        .iter()
+        .any(|p| message.starts_with(p))
+        .then(|| message.split('`').nth(1))
+        .flatten();
+    if let Some(name) = named {
+        return (name.to_string(), message.to_string());
+    }
+    match message.split_once(": ") {
+        Some((path, why))
+            if !path.is_empty()
+                && path
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.')) =>
+        {
+            (path.to_string(), why.to_string())
+        }
+        _ => ("query".to_string(), message.to_string()),
+    }
+}
+
+/// Path parameters: a segment that does not decode or parse (`%FF` is no
+/// UTF-8) → 422 naming the parameter.
+pub struct ApiPath<T>(pub T);
+
+impl<S: Send + Sync, T: DeserializeOwned + Send> FromRequestParts<S> for ApiPath<T> {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, Self::Rejection> {
+        match Path::<T>::from_request_parts(parts, state).await {
+            Ok(Path(value)) => Ok(ApiPath(value)),
+            Err(PathRejection::FailedToDeserializePathParams(e)) => {
+                let field = match e.kind() {
+                    PathErrorKind::ParseErrorAtKey { key, .. }
+                    | PathErrorKind::InvalidUtf8InPathParam { key }
+                    | PathErrorKind::DeserializeError { key, .. } => key.clone(),
+                    _ => "path".to_string(),
+                };
+                Err(ApiError::invalid(field, e.body_text()))
+            }
+            // The route has no such parameter: a bug here, not the caller's.
+            Err(other) => Err(ApiError::Internal(other.body_text())),
+        }
     }
 }
 
@@ -171,7 +278,7 @@ pub struct RunList {
     pub next_offset: Option<usize>,
 }
 
-/// Paging of `GET /runs`.
+/// Paging of `GET /runs` (unknown parameters are ignored).
 #[derive(Debug, Clone, Deserialize, JsonSchema)]
 pub struct Paging {
     #[serde(default)]
@@ -268,7 +375,7 @@ async fn create_run(
 
 async fn list_runs(
     State(state): State<AppState>,
-    Query(paging): Query<Paging>,
+    ApiQuery(paging): ApiQuery<Paging>,
 ) -> Result<Json<RunList>, ApiError> {
     let limit = paging.limit.unwrap_or(DEFAULT_PAGE);
     if limit == 0 || limit > MAX_PAGE {
@@ -291,13 +398,14 @@ async fn list_runs(
         total,
         offset,
         limit,
-        next_offset: (offset + limit < total).then_some(offset + limit),
+        // Saturating: any `offset` up to `usize::MAX` is a valid (empty) page.
+        next_offset: (offset.saturating_add(limit) < total).then_some(offset + limit),
     }))
 }
 
 async fn get_run(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
 ) -> Result<Json<RunView>, ApiError> {
     check_id(&id)?;
     run_view(&state, &id).map(Json)
@@ -305,7 +413,7 @@ async fn get_run(
 
 async fn stop_run(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
 ) -> Result<(StatusCode, Json<StopAccepted>), ApiError> {
     check_id(&id)?;
     let view = run_view(&state, &id)?;
@@ -339,7 +447,7 @@ async fn stop_run(
 
 async fn get_recording(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
 ) -> Result<Response, ApiError> {
     check_id(&id)?;
     let view = run_view(&state, &id)?;

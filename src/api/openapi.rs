@@ -2,16 +2,22 @@
 //! response types (their JSON Schemas come from schemars, JSON Schema 2020-12,
 //! which is OpenAPI 3.1's dialect) and the route table [`ROUTES`]. A test
 //! checks that every route here answers in the router and that
-//! `schemas/openapi.json` is this document.
+//! `schemas/openapi.json` is this document; CI fuzzes `aic up` against it
+//! with schemathesis (`.ci/run`), so every status an operation can answer is
+//! listed, and the request schemas carry the bounds the server checks: a
+//! request inside them is refused only for what JSON Schema cannot say (a
+//! grid too large, controller overrides that do not fit the plant, a
+//! duration of more steps than a run may have).
 
 use schemars::generate::SchemaSettings;
 use schemars::{JsonSchema, SchemaGenerator};
 use serde_json::{json, Map, Value};
 
 use super::error::ErrorBody;
+use super::sweeps::{MAX_CONCURRENT, MAX_SWEEP_RUNS};
 use super::sweeps::{SweepCreated, SweepSpec, SweepView};
 use super::{Health, RunCreated, RunList, RunView, StopAccepted};
-use crate::scenario::RunSpec;
+use crate::scenario::{RunSpec, MAX_STEPS, SCENARIO_NAMES};
 
 /// A documented route.
 pub struct Route {
@@ -26,6 +32,11 @@ pub struct Route {
     pub errors: &'static [u16],
 }
 
+/// What reading a JSON body can answer: not JSON (400), too large (413), not
+/// declared JSON (415), a bad field (422); the run or sweep then needs a
+/// runs folder (500) and a live plant (503).
+const BODY_ERRORS: &[u16] = &[400, 413, 415, 422, 500, 503];
+
 pub const ROUTES: &[Route] = &[
     Route {
         method: "post",
@@ -33,7 +44,7 @@ pub const ROUTES: &[Route] = &[
         summary: "Start a run from a RunSpec",
         body: Some("RunSpec"),
         ok: (201, Some("RunCreated"), "application/json"),
-        errors: &[400, 422, 503],
+        errors: BODY_ERRORS,
     },
     Route {
         method: "get",
@@ -41,7 +52,7 @@ pub const ROUTES: &[Route] = &[
         summary: "List runs, newest first (`offset`, `limit`)",
         body: None,
         ok: (200, Some("RunList"), "application/json"),
-        errors: &[422],
+        errors: &[422, 500],
     },
     Route {
         method: "get",
@@ -49,7 +60,7 @@ pub const ROUTES: &[Route] = &[
         summary: "A run's state, progress and, once ended, metrics",
         body: None,
         ok: (200, Some("RunView"), "application/json"),
-        errors: &[404],
+        errors: &[404, 422, 500],
     },
     Route {
         method: "post",
@@ -57,7 +68,7 @@ pub const ROUTES: &[Route] = &[
         summary: "Stop a running run",
         body: None,
         ok: (202, Some("StopAccepted"), "application/json"),
-        errors: &[404, 409, 503],
+        errors: &[404, 409, 422, 500, 503],
     },
     Route {
         method: "get",
@@ -65,7 +76,7 @@ pub const ROUTES: &[Route] = &[
         summary: "The run's Rerun recording (.rrd), once it has ended",
         body: None,
         ok: (200, None, "application/vnd.rerun.rrd"),
-        errors: &[404, 409],
+        errors: &[404, 409, 422, 500],
     },
     Route {
         method: "get",
@@ -81,7 +92,7 @@ pub const ROUTES: &[Route] = &[
         summary: "Start a sweep: scenarios × dropout pairs × seeds (default: the paper's table)",
         body: Some("SweepSpec"),
         ok: (201, Some("SweepCreated"), "application/json"),
-        errors: &[400, 422, 503],
+        errors: BODY_ERRORS,
     },
     Route {
         method: "get",
@@ -89,7 +100,9 @@ pub const ROUTES: &[Route] = &[
         summary: "A sweep's progress and aggregated table",
         body: None,
         ok: (200, Some("SweepView"), "application/json"),
-        errors: &[404],
+        // 400: its handler takes axum's own `Path`, whose rejection
+        // `error::json_errors` answers as `bad_request`.
+        errors: &[400, 404, 422],
     },
     Route {
         method: "get",
@@ -114,13 +127,91 @@ fn reason(status: u16) -> &'static str {
         200 => "OK",
         201 => "Created",
         202 => "Accepted",
-        400 => "Malformed JSON",
+        400 => "Malformed request: the body is not JSON, or a parameter cannot be decoded",
         404 => "Not found",
         409 => "Conflict with the run's state",
-        422 => "A field is invalid (named in `field`)",
+        413 => "The body is larger than the server takes",
+        415 => "The body is not sent as `Content-Type: application/json`",
+        422 => "A field or parameter is invalid (named in `field`)",
+        500 => "The service cannot serve this (e.g. it keeps no runs folder)",
         503 => "No plant service alive, or the bus is down",
         _ => "Error",
     }
+}
+
+/// The `{id}` of a run or sweep: what a key chunk of the bus may hold
+/// ([`crate::bus::keys::check_chunk`]); any other id is a 404.
+fn id_parameter() -> Value {
+    json!({
+        "name": "id",
+        "in": "path",
+        "required": true,
+        "schema": { "type": "string", "minLength": 1, "maxLength": 128, "pattern": "^[^/*$?#\\s]+$" }
+    })
+}
+
+/// The query parameters of `GET /runs`.
+fn paging_parameters() -> Value {
+    json!([
+        { "name": "offset", "in": "query", "required": false,
+          "description": "Runs to skip, newest first (default 0)",
+          "schema": { "type": "integer", "minimum": 0, "maximum": usize::MAX } },
+        { "name": "limit", "in": "query", "required": false,
+          "description": format!("Runs per page (default {})", super::DEFAULT_PAGE),
+          "schema": { "type": "integer", "minimum": 1, "maximum": super::MAX_PAGE } }
+    ])
+}
+
+/// Adds `bounds` to the schema of `property` of `schemas[name]`.
+fn bound(schemas: &mut Map<String, Value>, name: &str, property: &str, bounds: Value) {
+    let target = schemas
+        .get_mut(name)
+        .and_then(|s| s.get_mut("properties"))
+        .and_then(|p| p.get_mut(property))
+        .and_then(Value::as_object_mut);
+    if let (Some(target), Value::Object(bounds)) = (target, bounds) {
+        target.extend(bounds);
+    }
+}
+
+/// The bounds that `RunSpec::resolve` and `SweepSpec::run_specs` check,
+/// written into the request schemas (schemars knows the types, not the
+/// ranges). A `dt` is at most 1 s, so `duration` (of at most `MAX_STEPS`
+/// steps) is at most `MAX_STEPS` s.
+fn bound_request_schemas(schemas: &mut Map<String, Value>) {
+    let probability = json!({ "minimum": 0.0, "maximum": 1.0 });
+    let seconds = json!({ "exclusiveMinimum": 0.0, "maximum": MAX_STEPS as f64 });
+    bound(schemas, "RunSpec", "scenario", json!({ "enum": SCENARIO_NAMES }));
+    bound(schemas, "RunSpec", "gamma_s", probability.clone());
+    bound(schemas, "RunSpec", "gamma_c", probability.clone());
+    bound(schemas, "RunSpec", "seed", json!({ "maximum": u64::MAX }));
+    bound(schemas, "RunSpec", "dt", json!({ "exclusiveMinimum": 0.0, "maximum": 1.0 }));
+    bound(schemas, "RunSpec", "duration", seconds.clone());
+    bound(
+        schemas,
+        "SweepSpec",
+        "scenarios",
+        json!({ "minItems": 1, "maxItems": MAX_SWEEP_RUNS, "items": { "type": "string", "enum": SCENARIO_NAMES } }),
+    );
+    bound(
+        schemas,
+        "SweepSpec",
+        "pairs",
+        json!({
+            "minItems": 1,
+            "maxItems": MAX_SWEEP_RUNS,
+            "items": { "type": "array", "items": { "type": "number", "minimum": 0.0, "maximum": 1.0 }, "minItems": 2, "maxItems": 2 }
+        }),
+    );
+    bound(schemas, "SweepSpec", "reps", json!({ "minimum": 1, "maximum": MAX_SWEEP_RUNS }));
+    bound(schemas, "SweepSpec", "first_seed", json!({ "maximum": u64::MAX }));
+    bound(schemas, "SweepSpec", "duration", seconds);
+    bound(
+        schemas,
+        "SweepSpec",
+        "max_concurrent",
+        json!({ "minimum": 1, "maximum": MAX_CONCURRENT }),
+    );
 }
 
 fn schema_ref(name: &str) -> Value {
@@ -152,6 +243,7 @@ pub fn document() -> Value {
     add::<ErrorBody>(&mut generator, "ErrorBody", &mut inline);
     let mut schemas: Map<String, Value> = generator.take_definitions(true).into_iter().collect();
     schemas.extend(inline);
+    bound_request_schemas(&mut schemas);
 
     let mut paths = Map::new();
     for r in ROUTES {
@@ -169,18 +261,9 @@ pub fn document() -> Value {
             )),
         );
         if r.path.contains("{id}") {
-            op.insert(
-                "parameters".into(),
-                json!([{ "name": "id", "in": "path", "required": true, "schema": { "type": "string" } }]),
-            );
+            op.insert("parameters".into(), json!([id_parameter()]));
         } else if r.method == "get" && r.path == "/runs" {
-            op.insert(
-                "parameters".into(),
-                json!([
-                    { "name": "offset", "in": "query", "schema": { "type": "integer", "minimum": 0 } },
-                    { "name": "limit", "in": "query", "schema": { "type": "integer", "minimum": 1, "maximum": super::MAX_PAGE } }
-                ]),
-            );
+            op.insert("parameters".into(), paging_parameters());
         }
         if let Some(body) = r.body {
             op.insert(

@@ -5,7 +5,7 @@
 use std::time::Duration;
 
 use axum::body::Body;
-use axum::http::{Method, Request, StatusCode};
+use axum::http::{header, HeaderMap, Method, Request, StatusCode};
 use serde_json::{json, Value};
 use tower::ServiceExt;
 
@@ -65,15 +65,53 @@ async fn call(
         .header("content-type", "application/json")
         .body(body.map_or_else(Body::empty, |b| Body::from(b.to_string())))
         .unwrap();
+    let (status, _, bytes) = send(router, request).await;
+    (status, bytes)
+}
+
+async fn send(router: &Router, request: Request<Body>) -> (StatusCode, HeaderMap, Vec<u8>) {
     let response = tokio::time::timeout(Duration::from_secs(60), router.clone().oneshot(request))
         .await
         .expect("the handler answers in time")
         .unwrap();
     let status = response.status();
+    let headers = response.headers().clone();
     let bytes = axum::body::to_bytes(response.into_body(), usize::MAX)
         .await
         .unwrap();
-    (status, bytes.to_vec())
+    (status, headers, bytes.to_vec())
+}
+
+/// Sends `request` and checks that the answer has `status` and is the JSON
+/// error shape with code `error`; the body.
+async fn rejected(
+    router: &Router,
+    request: Request<Body>,
+    status: StatusCode,
+    error: &str,
+) -> (HeaderMap, Value) {
+    let what = format!("{} {}", request.method(), request.uri());
+    let (got, headers, bytes) = send(router, request).await;
+    let text = String::from_utf8_lossy(&bytes).to_string();
+    assert_eq!(got, status, "{what}: {text}");
+    assert_eq!(
+        headers.get(header::CONTENT_TYPE).unwrap(),
+        "application/json",
+        "{what}: {text}"
+    );
+    let body: ErrorBody =
+        serde_json::from_slice(&bytes).unwrap_or_else(|e| panic!("{what}: {e}: {text}"));
+    assert_eq!(body.error, error, "{what}: {text}");
+    assert!(!body.detail.is_empty(), "{what}");
+    (headers, serde_json::from_slice(&bytes).unwrap())
+}
+
+fn request(method: Method, uri: &str) -> Request<Body> {
+    Request::builder()
+        .method(method)
+        .uri(uri)
+        .body(Body::empty())
+        .unwrap()
 }
 
 async fn call_json(
@@ -422,4 +460,231 @@ async fn openapi_is_served_checked_in_and_covers_every_route() {
             );
         }
     }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_query_and_path_parameters_are_named() {
+    let h = harness("params", false).await;
+    let cases = [
+        ("/runs?offset=null", "offset"),
+        ("/runs?offset=-1", "offset"),
+        ("/runs?offset=1.5", "offset"),
+        ("/runs?offset=", "offset"),
+        ("/runs?offset=18446744073709551616", "offset"),
+        ("/runs?limit=abc", "limit"),
+        ("/runs?limit=0", "limit"),
+        ("/runs?limit=501", "limit"),
+        ("/runs?limit=1&limit=2", "limit"),
+        ("/runs/%FF", "id"),
+        ("/runs/%FF/stop", "id"),
+        ("/runs/%C3%28/recording", "id"),
+    ];
+    for (uri, field) in cases {
+        let method = if uri.ends_with("/stop") {
+            Method::POST
+        } else {
+            Method::GET
+        };
+        let (_, body) = rejected(
+            &h.router,
+            request(method, uri),
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid_field",
+        )
+        .await;
+        assert_eq!(body["field"], field, "{uri}: {body}");
+    }
+    // The sweep handler takes axum's own `Path`: its rejection still answers JSON.
+    let (status, _, bytes) = send(&h.router, request(Method::GET, "/sweeps/%FF")).await;
+    assert!(
+        matches!(status.as_u16(), 400 | 422),
+        "{status}: {}",
+        String::from_utf8_lossy(&bytes)
+    );
+    let body: ErrorBody = serde_json::from_slice(&bytes).unwrap();
+    assert!(!body.detail.is_empty());
+    // Parameters the API does not know are ignored, and the largest offset is an empty page.
+    let (status, page) = call_json(
+        &h.router,
+        Method::GET,
+        "/runs?colour=red&offset=18446744073709551615",
+        None,
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK, "{page}");
+    assert_eq!(page["next_offset"], Value::Null);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn unknown_routes_methods_and_bodies_answer_json() {
+    let h = harness("routing", false).await;
+    rejected(
+        &h.router,
+        request(Method::GET, "/no/such/endpoint"),
+        StatusCode::NOT_FOUND,
+        "not_found",
+    )
+    .await;
+    for (method, uri, allowed) in [
+        (Method::DELETE, "/runs", "GET,HEAD,POST"),
+        (Method::PUT, "/runs/nope", "GET,HEAD"),
+        (Method::GET, "/runs/nope/stop", "POST"),
+        (Method::PATCH, "/sweeps", "POST"),
+        (Method::POST, "/healthz", "GET,HEAD"),
+    ] {
+        let (headers, _) = rejected(
+            &h.router,
+            request(method.clone(), uri),
+            StatusCode::METHOD_NOT_ALLOWED,
+            "method_not_allowed",
+        )
+        .await;
+        assert_eq!(
+            headers.get(header::ALLOW).unwrap(),
+            allowed,
+            "{method} {uri}"
+        );
+    }
+    let post = |content_type: Option<&str>, body: Body| {
+        let mut builder = Request::builder().method(Method::POST).uri("/runs");
+        if let Some(c) = content_type {
+            builder = builder.header(header::CONTENT_TYPE, c);
+        }
+        builder.body(body).unwrap()
+    };
+    let spec = || Body::from(r#"{"scenario": "simo"}"#);
+    for content_type in [None, Some("text/plain"), Some("application/jsonx")] {
+        let (_, body) = rejected(
+            &h.router,
+            post(content_type, spec()),
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            "unsupported_media_type",
+        )
+        .await;
+        assert!(body["field"].is_null(), "{body}");
+    }
+    // Over axum's 2 MB default body limit.
+    let huge = format!(r#"{{"scenario": "{}"}}"#, "x".repeat(3 << 20));
+    rejected(
+        &h.router,
+        post(Some("application/json"), Body::from(huge)),
+        StatusCode::PAYLOAD_TOO_LARGE,
+        "payload_too_large",
+    )
+    .await;
+    // A JSON media type with parameters or a `+json` suffix is JSON: the
+    // spec is read (and refused only for want of a plant).
+    for content_type in ["application/json; charset=utf-8", "application/merge-patch+json"] {
+        let (status, _, bytes) = send(&h.router, post(Some(content_type), spec())).await;
+        assert_eq!(
+            status,
+            StatusCode::SERVICE_UNAVAILABLE,
+            "{content_type}: {}",
+            String::from_utf8_lossy(&bytes)
+        );
+    }
+}
+
+#[tokio::test]
+async fn plain_text_errors_are_answered_again_as_json() {
+    let router = Router::new()
+        .route(
+            "/teapot",
+            axum::routing::get(|| async {
+                (
+                    StatusCode::IM_A_TEAPOT,
+                    [(header::ALLOW, "GET")],
+                    "short and stout",
+                )
+            }),
+        )
+        .route(
+            "/fine",
+            axum::routing::get(|| async { (StatusCode::CREATED, "plain success stays") }),
+        )
+        .layer(axum::middleware::map_response(error::json_errors));
+    let (headers, body) = rejected(
+        &router,
+        request(Method::GET, "/teapot"),
+        StatusCode::IM_A_TEAPOT,
+        "bad_request",
+    )
+    .await;
+    assert_eq!(body["detail"], "short and stout");
+    assert_eq!(headers.get(header::ALLOW).unwrap(), "GET", "headers are kept");
+    let (status, headers, bytes) = send(&router, request(Method::GET, "/fine")).await;
+    assert_eq!(status, StatusCode::CREATED);
+    assert_eq!(bytes, b"plain success stays");
+    assert!(headers
+        .get(header::CONTENT_TYPE)
+        .is_some_and(|c| c.to_str().unwrap().starts_with("text/plain")));
+}
+
+#[test]
+fn query_messages_name_their_parameter() {
+    for (message, field, detail) in [
+        (
+            "limit: invalid digit found in string",
+            "limit",
+            "invalid digit found in string",
+        ),
+        (
+            "duplicate field `offset`",
+            "offset",
+            "duplicate field `offset`",
+        ),
+        (
+            "invalid type: string \"x\", expected usize",
+            "query",
+            "invalid type: string \"x\", expected usize",
+        ),
+    ] {
+        assert_eq!(
+            split_parameter(message),
+            (field.to_string(), detail.to_string()),
+            "{message}"
+        );
+    }
+}
+
+#[test]
+fn every_documented_error_is_the_error_shape_and_every_parameter_is_bounded() {
+    let doc = openapi::document();
+    for route in openapi::ROUTES {
+        let op = &doc["paths"][route.path][route.method];
+        for status in route.errors {
+            let schema = &op["responses"][status.to_string()]["content"]["application/json"]
+                ["schema"]["$ref"];
+            let expected = if route.path == "/healthz" {
+                "#/components/schemas/Health"
+            } else {
+                "#/components/schemas/ErrorBody"
+            };
+            assert_eq!(schema, expected, "{} {} {status}", route.method, route.path);
+        }
+        if route.body.is_some() {
+            for status in [400, 413, 415, 422] {
+                assert!(
+                    route.errors.contains(&status),
+                    "{} {} reads a body: {status} is documented",
+                    route.method,
+                    route.path
+                );
+            }
+        }
+        for parameter in op["parameters"].as_array().into_iter().flatten() {
+            let schema = &parameter["schema"];
+            assert!(
+                schema["maximum"].is_number() || schema["maxLength"].is_number(),
+                "{} {}: {parameter}",
+                route.method,
+                route.path
+            );
+        }
+    }
+    let run_spec = &doc["components"]["schemas"]["RunSpec"]["properties"];
+    assert_eq!(run_spec["gamma_s"]["maximum"], 1.0);
+    assert_eq!(run_spec["scenario"]["enum"], json!(crate::scenario::SCENARIO_NAMES));
+    let sweep_spec = &doc["components"]["schemas"]["SweepSpec"]["properties"];
+    assert_eq!(sweep_spec["max_concurrent"]["maximum"], sweeps::MAX_CONCURRENT);
 }
