@@ -398,8 +398,8 @@ async fn list_runs(
         total,
         offset,
         limit,
-        // Saturating: any `offset` up to `usize::MAX` is a valid (empty) page.
-        next_offset: (offset.saturating_add(limit) < total).then_some(offset + limit),
+        // Checked: any `offset` up to `usize::MAX` is a valid (empty) page.
+        next_offset: offset.checked_add(limit).filter(|&next| next < total),
     }))
 }
 

@@ -539,11 +539,16 @@ async fn unknown_routes_methods_and_bodies_answer_json() {
             "method_not_allowed",
         )
         .await;
-        assert_eq!(
-            headers.get(header::ALLOW).unwrap(),
-            allowed,
-            "{method} {uri}"
-        );
+        let mut got: Vec<&str> = headers
+            .get(header::ALLOW)
+            .unwrap()
+            .to_str()
+            .unwrap()
+            .split(',')
+            .map(str::trim)
+            .collect();
+        got.sort_unstable();
+        assert_eq!(got.join(","), allowed, "{method} {uri}");
     }
     let post = |content_type: Option<&str>, body: Body| {
         let mut builder = Request::builder().method(Method::POST).uri("/runs");
