@@ -184,9 +184,15 @@ impl From<crate::bus::controller::StartError> for ApiError {
     fn from(e: crate::bus::controller::StartError) -> Self {
         use crate::bus::controller::StartError as S;
         match e {
-            S::NoPlant(_) | S::PlantNotAlive(_) => ApiError::Unavailable(format!(
+            S::NoPlant(_) => ApiError::Unavailable(format!(
                 "{e}: start one with `aic plant` (or `aic up`), or name a live one in `plant`"
             )),
+            // Some plant is alive, just not the one named: the request names
+            // the wrong thing, which retrying as it is will not mend.
+            S::PlantNotAlive(_) => ApiError::invalid(
+                "plant",
+                format!("{e}: name a live one (`GET /healthz` lists them) or leave `plant` out"),
+            ),
             S::Rejected { field, reason } => ApiError::InvalidField {
                 field,
                 detail: reason,

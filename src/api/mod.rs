@@ -62,7 +62,7 @@ pub fn app(state: AppState) -> Router {
         .route("/runs/{id}/stop", post(stop_run))
         .route("/runs/{id}/recording", get(get_recording))
         .route("/scenarios", get(list_scenarios))
-        .route("/sweeps", post(sweeps::create_sweep))
+        .route("/sweeps", post(create_sweep))
         .route("/sweeps/{id}", get(sweeps::get_sweep))
         .route("/openapi.json", get(openapi_json))
         .route("/healthz", get(healthz))
@@ -371,6 +371,29 @@ async fn create_run(
             plant: handle.plant,
         }),
     ))
+}
+
+/// `POST /sweeps`, first refusing a grid whose last seed, `first_seed + reps
+/// − 1`, is past `u64::MAX`: `SweepSpec::run_specs` adds the seeds unchecked,
+/// which overflows (a panic in a debug build). The check belongs there; it is
+/// here until the sweeps move into the library.
+async fn create_sweep(
+    state: State<AppState>,
+    ApiJson(spec): ApiJson<sweeps::SweepSpec>,
+) -> Result<(StatusCode, Json<sweeps::SweepCreated>), ApiError> {
+    let reps_checked_there = (1..=sweeps::MAX_SWEEP_RUNS).contains(&spec.reps);
+    if reps_checked_there && spec.first_seed.checked_add(spec.reps as u64 - 1).is_none() {
+        return Err(ApiError::invalid(
+            "first_seed",
+            format!(
+                "the seeds first_seed … first_seed + reps − 1 must be ≤ {}; got first_seed {} and reps {}",
+                u64::MAX,
+                spec.first_seed,
+                spec.reps
+            ),
+        ));
+    }
+    sweeps::create_sweep(state, ApiJson(spec)).await
 }
 
 async fn list_runs(

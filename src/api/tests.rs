@@ -183,6 +183,15 @@ async fn bad_run_specs_are_refused_with_the_field_named() {
         assert_eq!(body["field"], field, "{spec}: {body}");
         assert!(!body["detail"].as_str().unwrap().is_empty());
     }
+    let (status, body) = call_json(
+        &h.router,
+        Method::POST,
+        "/runs",
+        Some(r#"{"scenario": "simo", "plant": "no-such-plant"}"#),
+    )
+    .await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{body}");
+    assert_eq!(body["field"], "plant", "{body}");
     // Nothing was started by any of them.
     let (_, list) = call_json(&h.router, Method::GET, "/runs", None).await;
     assert_eq!(list["total"], 0);
@@ -374,6 +383,16 @@ async fn a_sweep_aggregates_like_the_table() {
     .await;
     assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
     assert_eq!(body["field"], "colour");
+    // Seeds past u64::MAX are refused, not overflowed.
+    let (status, body) = call_json(
+        &h.router,
+        Method::POST,
+        "/sweeps",
+        Some(r#"{"reps": 5, "first_seed": 18446744073709551614}"#),
+    )
+    .await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{body}");
+    assert_eq!(body["field"], "first_seed");
 
     let grid = r#"{"scenarios": ["simo", "mimo"], "pairs": [[1, 0.8], [0.8, 0.7]], "reps": 2, "first_seed": 3, "duration": 2.0, "max_concurrent": 4}"#;
     let (status, created) = call_json(&h.router, Method::POST, "/sweeps", Some(grid)).await;
