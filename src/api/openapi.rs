@@ -14,8 +14,8 @@ use schemars::{JsonSchema, SchemaGenerator};
 use serde_json::{json, Map, Value};
 
 use super::error::ErrorBody;
-use super::sweeps::{MAX_CONCURRENT, MAX_SWEEP_RUNS};
 use super::sweeps::{SweepCreated, SweepSpec, SweepView};
+use super::sweeps::{MAX_CONCURRENT, MAX_SWEEP_RUNS};
 use super::{Health, RunCreated, RunList, RunView, StopAccepted};
 use crate::scenario::{RunSpec, MAX_STEPS, SCENARIO_NAMES};
 
@@ -181,11 +181,21 @@ fn bound(schemas: &mut Map<String, Value>, name: &str, property: &str, bounds: V
 fn bound_request_schemas(schemas: &mut Map<String, Value>) {
     let probability = json!({ "minimum": 0.0, "maximum": 1.0 });
     let seconds = json!({ "exclusiveMinimum": 0.0, "maximum": MAX_STEPS as f64 });
-    bound(schemas, "RunSpec", "scenario", json!({ "enum": SCENARIO_NAMES }));
+    bound(
+        schemas,
+        "RunSpec",
+        "scenario",
+        json!({ "enum": SCENARIO_NAMES }),
+    );
     bound(schemas, "RunSpec", "gamma_s", probability.clone());
     bound(schemas, "RunSpec", "gamma_c", probability.clone());
     bound(schemas, "RunSpec", "seed", json!({ "maximum": u64::MAX }));
-    bound(schemas, "RunSpec", "dt", json!({ "exclusiveMinimum": 0.0, "maximum": 1.0 }));
+    bound(
+        schemas,
+        "RunSpec",
+        "dt",
+        json!({ "exclusiveMinimum": 0.0, "maximum": 1.0 }),
+    );
     bound(schemas, "RunSpec", "duration", seconds.clone());
     bound(
         schemas,
@@ -203,8 +213,18 @@ fn bound_request_schemas(schemas: &mut Map<String, Value>) {
             "items": { "type": "array", "items": { "type": "number", "minimum": 0.0, "maximum": 1.0 }, "minItems": 2, "maxItems": 2 }
         }),
     );
-    bound(schemas, "SweepSpec", "reps", json!({ "minimum": 1, "maximum": MAX_SWEEP_RUNS }));
-    bound(schemas, "SweepSpec", "first_seed", json!({ "maximum": u64::MAX }));
+    bound(
+        schemas,
+        "SweepSpec",
+        "reps",
+        json!({ "minimum": 1, "maximum": MAX_SWEEP_RUNS }),
+    );
+    bound(
+        schemas,
+        "SweepSpec",
+        "first_seed",
+        json!({ "maximum": u64::MAX }),
+    );
     bound(schemas, "SweepSpec", "duration", seconds);
     bound(
         schemas,

@@ -598,7 +598,10 @@ async fn unknown_routes_methods_and_bodies_answer_json() {
     .await;
     // A JSON media type with parameters or a `+json` suffix is JSON: the
     // spec is read (and refused only for want of a plant).
-    for content_type in ["application/json; charset=utf-8", "application/merge-patch+json"] {
+    for content_type in [
+        "application/json; charset=utf-8",
+        "application/merge-patch+json",
+    ] {
         let (status, _, bytes) = send(&h.router, post(Some(content_type), spec())).await;
         assert_eq!(
             status,
@@ -635,7 +638,11 @@ async fn plain_text_errors_are_answered_again_as_json() {
     )
     .await;
     assert_eq!(body["detail"], "short and stout");
-    assert_eq!(headers.get(header::ALLOW).unwrap(), "GET", "headers are kept");
+    assert_eq!(
+        headers.get(header::ALLOW).unwrap(),
+        "GET",
+        "headers are kept"
+    );
     let (status, headers, bytes) = send(&router, request(Method::GET, "/fine")).await;
     assert_eq!(status, StatusCode::CREATED);
     assert_eq!(bytes, b"plain success stays");
@@ -708,7 +715,13 @@ fn every_documented_error_is_the_error_shape_and_every_parameter_is_bounded() {
     }
     let run_spec = &doc["components"]["schemas"]["RunSpec"]["properties"];
     assert_eq!(run_spec["gamma_s"]["maximum"], 1.0);
-    assert_eq!(run_spec["scenario"]["enum"], json!(crate::scenario::SCENARIO_NAMES));
+    assert_eq!(
+        run_spec["scenario"]["enum"],
+        json!(crate::scenario::SCENARIO_NAMES)
+    );
     let sweep_spec = &doc["components"]["schemas"]["SweepSpec"]["properties"];
-    assert_eq!(sweep_spec["max_concurrent"]["maximum"], sweeps::MAX_CONCURRENT);
+    assert_eq!(
+        sweep_spec["max_concurrent"]["maximum"],
+        sweeps::MAX_CONCURRENT
+    );
 }
