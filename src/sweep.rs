@@ -107,6 +107,17 @@ impl SweepSpec {
                 ),
             ));
         }
+        if self.first_seed.checked_add(self.reps as u64 - 1).is_none() {
+            return Err(FieldError::new(
+                "first_seed",
+                format!(
+                    "the seeds first_seed … first_seed + reps − 1 must be ≤ {}; got first_seed {} and reps {}",
+                    u64::MAX,
+                    self.first_seed,
+                    self.reps
+                ),
+            ));
+        }
         let total = self
             .scenarios
             .len()
@@ -661,6 +672,12 @@ mod tests {
         assert_eq!(spec.run_specs().unwrap_err().field, "scenarios[2]");
         let spec = SweepSpec::paper(1000, 0);
         assert_eq!(spec.run_specs().unwrap_err().field, "reps");
+        let spec = SweepSpec::paper(5, u64::MAX - 1);
+        assert_eq!(spec.run_specs().unwrap_err().field, "first_seed");
+        assert_eq!(
+            SweepSpec::paper(2, u64::MAX - 1).run_specs().unwrap().len(),
+            20
+        );
         assert_eq!(SweepSpec::paper(3, 7).run_specs().unwrap().len(), 30);
     }
 

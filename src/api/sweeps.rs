@@ -3,15 +3,15 @@
 //! ([`OverTheBus`]) and keeps it in the registry. The paper's table is the
 //! default grid: `POST /sweeps {}`.
 
-use axum::extract::{Path, State};
+use axum::extract::State;
 use axum::http::StatusCode;
 use axum::Json;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use super::{ApiError, ApiJson, AppState};
+use super::{ApiError, ApiJson, ApiPath, AppState};
 use crate::sweep::OverTheBus;
-pub use crate::sweep::{SweepSpec, SweepView};
+pub use crate::sweep::{SweepSpec, SweepView, MAX_CONCURRENT, MAX_SWEEP_RUNS};
 
 /// The answer to `POST /sweeps`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -66,7 +66,7 @@ pub async fn create_sweep(
 
 pub async fn get_sweep(
     State(state): State<AppState>,
-    Path(id): Path<String>,
+    ApiPath(id): ApiPath<String>,
 ) -> Result<Json<SweepView>, ApiError> {
     let sweep = state
         .sweeps
