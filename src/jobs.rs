@@ -45,7 +45,8 @@ pub enum JobError {
     Record {
         what: &'static str,
         path: PathBuf,
-        source: RecordError,
+        // Boxed: rerun's errors are large, and every job returns this type.
+        source: Box<RecordError>,
     },
     #[error("writing {}", path.display())]
     Write {
@@ -181,7 +182,7 @@ fn simulate_recorded(run: &ResolvedRun, path: &Path) -> Result<RunResult, JobErr
         move |source| JobError::Record {
             what,
             path: path.to_path_buf(),
-            source,
+            source: Box::new(source),
         }
     };
     let id = path
