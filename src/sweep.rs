@@ -292,11 +292,13 @@ impl Executor for OverTheBus {
                 Ok(handle) => {
                     started(&handle.run);
                     let report = handle.wait().await;
+                    // A sweep keeps metrics, not trajectories: up to a
+                    // thousand runs of them would stay in memory to its end.
                     CellRun {
                         id: Some(report.run.clone()),
                         ending: report.ending(),
                         metrics: report.metrics,
-                        trajectory: report.trajectory,
+                        trajectory: Trajectory::default(),
                     }
                 }
                 Err(e) => {
@@ -519,7 +521,11 @@ impl Sweep {
                         r.gamma_c,
                         r.seed,
                         r.state,
-                        r.id.as_deref().unwrap_or("in process")
+                        r.id.as_deref().unwrap_or(if r.metrics.is_some() {
+                            "in process"
+                        } else {
+                            "not started"
+                        })
                     );
                     if let Some(rec) = lock(&recorder).as_mut() {
                         if let Err(e) = rec.run(i, &r.scenario, &label, r.metrics.as_ref()) {

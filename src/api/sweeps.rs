@@ -39,7 +39,8 @@ pub async fn create_sweep(
         .await
         .map_err(|e| ApiError::Unavailable(e.to_string()))?;
     if alive.is_empty() {
-        return Err(crate::bus::controller::StartError::NoPlant("the bus".into()).into());
+        let prefix = state.controller.keys().prefix().to_string();
+        return Err(crate::bus::controller::StartError::NoPlant(prefix).into());
     }
     let record = spec.record;
     let (sweep, specs) = state.sweeps.create(spec)?;

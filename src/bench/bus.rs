@@ -122,7 +122,7 @@ async fn bus_round(
     let concurrent_pingpong_per_s =
         concurrent_pingpong_per_s(session, keys, CONCURRENT_RUNS, 1000).await?;
     let (lockstep_steps_per_s, _) = timed_run(controller, single(), false).await?;
-    // The same run recorded: the recorder subscribes like any other component.
+    // The same run recorded: the recorder observes it like any other run.
     let (recorded_lockstep_steps_per_s, recorded) = timed_run(controller, single(), true).await?;
     let recording_bytes_per_1000_steps = match &recorded.recording {
         Some(RecordingState::Written(p)) => {

@@ -67,7 +67,7 @@ pub async fn serve_pong(
             let Some(stream) = sample.key_expr().as_str().strip_prefix(&ping_prefix) else {
                 return;
             };
-            let mut publishers = publishers.lock().unwrap_or_else(|p| p.into_inner());
+            let mut publishers = crate::observe::lock(&publishers);
             if !publishers.contains_key(stream) {
                 match pong_session
                     .declare_publisher(format!("{pong_prefix}{stream}"))

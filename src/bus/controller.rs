@@ -134,7 +134,8 @@ pub struct ControllerService {
     session: Session,
     keys: KeySpace,
     id: String,
-    runs: Mutex<HashMap<String, RunHandle>>,
+    /// The runs of this service that have not ended.
+    runs: Arc<Mutex<HashMap<String, RunHandle>>>,
     next_run: AtomicU64,
     pub counters: Arc<ControllerCounters>,
     observers: Vec<Arc<dyn RunObserver>>,
@@ -160,7 +161,7 @@ impl ControllerService {
             session,
             keys,
             id,
-            runs: Mutex::default(),
+            runs: Arc::default(),
             next_run: AtomicU64::new(first_run_number),
             counters: Arc::default(),
             observers,
@@ -172,12 +173,9 @@ impl ControllerService {
         &self.id
     }
 
-    /// Runs of this service that have not ended.
-    pub fn active_runs(&self) -> usize {
-        lock(&self.runs)
-            .values()
-            .filter(|h| matches!(h.progress(), RunProgress::Running { .. }))
-            .count()
+    /// The key space it speaks.
+    pub fn keys(&self) -> &KeySpace {
+        &self.keys
     }
 
     /// The ids of the plant services whose liveliness token is up.
@@ -249,7 +247,7 @@ impl ControllerService {
             .await
     }
 
-    /// The handle of a run this service started.
+    /// The handle of a run this service started and that has not ended.
     pub fn run(&self, run: &str) -> Option<RunHandle> {
         lock(&self.runs).get(run).cloned()
     }
@@ -442,11 +440,18 @@ impl ControllerService {
         };
         lock(&self.runs).insert(run.clone(), handle.clone());
         self.counters.runs_started.fetch_add(1, Ordering::Relaxed);
-        let counters = self.counters.clone();
-        let n = (n_x, n_u, resolved.steps);
-        tokio::spawn(drive_run(
-            channels, run, plant, n, report_tx, counters, watchers,
-        ));
+        let task = RunTask {
+            run,
+            plant,
+            n_x,
+            n_u,
+            total_steps: resolved.steps,
+            report_tx,
+            counters: self.counters.clone(),
+            watchers,
+            runs: self.runs.clone(),
+        };
+        tokio::spawn(drive_run(channels, task));
         Ok(handle)
     }
 
@@ -530,6 +535,8 @@ impl SensorSide {
             return;
         }
         if command.diverged.is_some() {
+            // The run ends here: nothing after this step is the controller's.
+            self.closed = true;
             self.steps_done.store(self.next_step, Ordering::Relaxed);
             return;
         }
@@ -607,15 +614,32 @@ const TRUTH_GRACE: Duration = Duration::from_secs(2);
 /// A plant that is alive but sends nothing for this long has hung.
 pub const SENSOR_SILENCE: Duration = Duration::from_secs(10);
 
-async fn drive_run(
-    ch: ControllerChannels,
+/// What the task that drives one run owns besides its channels.
+struct RunTask {
     run: String,
     plant: String,
-    (n_x, n_u, total_steps): (usize, usize, usize),
+    n_x: usize,
+    n_u: usize,
+    total_steps: usize,
     report_tx: watch::Sender<Option<Box<RunReport>>>,
     counters: Arc<ControllerCounters>,
     watchers: Watchers,
-) {
+    /// The service's runs, which forget this one when it has ended.
+    runs: Arc<Mutex<HashMap<String, RunHandle>>>,
+}
+
+async fn drive_run(ch: ControllerChannels, task: RunTask) {
+    let RunTask {
+        run,
+        plant,
+        n_x,
+        n_u,
+        total_steps,
+        report_tx,
+        counters,
+        watchers,
+        runs,
+    } = task;
     let truth = ch.truth_side.clone();
     let mut watchdog = tokio::time::interval(Duration::from_millis(250));
     let mut plant_final: Option<StatusEvent> = None;
@@ -682,12 +706,14 @@ async fn drive_run(
             std::mem::take(&mut side.g_hats),
         )
     };
-    // Only the steps the plant reported are part of the run.
+    // Only the steps the plant reported are part of the run. A step the
+    // plant did without a command of this controller's (its non-finite
+    // command came after the plant's timeout) has no computed command: NaN.
     let steps = trajectory.steps();
     trajectory.u = commands;
-    trajectory.u.truncate(steps * n_u);
+    trajectory.u.resize(steps * n_u, f64::NAN);
     trajectory.g_hat = g_hats;
-    trajectory.g_hat.truncate(steps * n_x * n_u);
+    trajectory.g_hat.resize(steps * n_x * n_u, f64::NAN);
     let metrics = (steps > 0).then(|| RunMetrics::of(&trajectory));
     let ending = match (failure, &plant_final) {
         (Some(f), _) => Ending::failed(f),
@@ -726,16 +752,29 @@ async fn drive_run(
     let _ = ch.status.put(encode(&event)).await;
     tracing::info!(run = %run, steps, outcome = %report.outcome, "controller run ended");
     // The observers may block (a recording is complete on disk when its
-    // watcher returns): off the runtime's workers.
+    // watcher returns): off the runtime's workers. One that panics is
+    // logged; the others and whoever waits for the run still hear of its end.
+    let ended_run = run.clone();
     let report = tokio::task::spawn_blocking(move || {
-        watchers.each(|w| w.ended(&mut report));
+        watchers.each(|w| {
+            let told =
+                std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| w.ended(&mut report)));
+            if told.is_err() {
+                tracing::error!(run = %ended_run, "an observer panicked on the run's end");
+            }
+        });
         report
     })
-    .await;
-    match report {
-        Ok(report) => {
-            report_tx.send_replace(Some(Box::new(report)));
-        }
-        Err(e) => tracing::error!(run = %run, error = %e, "an observer of the run's end panicked"),
-    }
+    .await
+    .unwrap_or_else(|e| {
+        RunReport::without_steps(
+            &run,
+            "",
+            Ending::failed(format!("the run's end was lost: {e}")),
+        )
+    });
+    report_tx.send_replace(Some(Box::new(report)));
+    // Whoever holds the handle keeps the report; the service forgets the run
+    // (a sweep's runs would otherwise keep every trajectory for good).
+    lock(&runs).remove(&run);
 }

@@ -355,18 +355,20 @@ impl<'a> PlantLoop<'a> {
     }
 
     /// A payload on the command key: this step's command (or the
-    /// controller's word that it diverged), or `None` (a late answer to an
-    /// earlier step is ignored, anything else is counted bad).
+    /// controller's word that it diverged, even for an earlier step), or
+    /// `None` (a late command for an earlier step is ignored, anything else
+    /// is counted bad).
     fn command_of(&mut self, payload: &[u8]) -> Option<Wait> {
         let k = self.runner.step() as u64;
         let n_u = self.scenario.controller.n_u;
         match decode::<CommandFrame>(payload) {
+            // Late or not: the controller has stopped computing commands.
             Ok(CommandFrame {
                 run,
                 step,
                 diverged: Some(reason),
                 ..
-            }) if run == self.run_id && step == k => Some(Wait::Diverged(reason)),
+            }) if run == self.run_id && step <= k => Some(Wait::Diverged(reason)),
             Ok(c)
                 if c.run == self.run_id
                     && c.step == k

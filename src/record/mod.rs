@@ -12,9 +12,10 @@
 //!
 //! Timelines: `step` (sequence) and `sim_time` (duration, `k Δt`).
 //!
-//! [`service`] subscribes to a run's bus keys and feeds a recorder; the
-//! in-process `aic simulate --record` feeds the same recorder through
-//! [`SimRecorder`], a [`crate::sim::StepObserver`].
+//! [`service`] is the recorder as an observer of the controller service (it
+//! is told every step of a bus run); the in-process `aic simulate --record`
+//! feeds the same recorder through [`SimRecorder`], a
+//! [`crate::sim::StepObserver`].
 
 pub mod dashboard;
 pub mod service;

@@ -84,6 +84,8 @@ enum Incoming {
     /// A line for the run's event log at a step.
     Event(u64, String),
     End(RunEnd),
+    /// The run never started: no file is left.
+    Discard,
 }
 
 /// A recording being written on its own thread.
@@ -121,6 +123,9 @@ impl RunRecorder {
 }
 
 impl RunWatcher for RunRecorder {
+    fn refused(&self) {
+        let _ = self.tx.send(Incoming::Discard);
+    }
     fn running(&self, plant: &str) {
         let _ = self
             .tx
@@ -169,6 +174,16 @@ fn record_loop(
             Incoming::End(e) => {
                 end = Some(e);
                 break;
+            }
+            Incoming::Discard => {
+                let part = recorder.path().with_extension("rrd.part");
+                drop(recorder);
+                std::fs::remove_file(&part).map_err(|e| RecordError::io(&part, e))?;
+                return Ok(RecordingSummary {
+                    path: part,
+                    truth_steps: 0,
+                    controller_steps: 0,
+                });
             }
         };
         if let Err(e) = result {

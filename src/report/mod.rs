@@ -14,8 +14,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::bench::{bench_recording, bench_scenario, BenchError, RecordingBench};
-use crate::bus::messages::LoopStats;
-use crate::run::{Outcome, RecordingState, RunReport};
+use crate::run::{LoopStats, Outcome, RecordingState, RunReport};
 use crate::scenario::{RunSpec, Scenario};
 use crate::sim::{RunMetrics, RunResult};
 use crate::table::Table;

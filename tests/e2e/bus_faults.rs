@@ -317,14 +317,33 @@ async fn stopping_a_run_frees_it_on_both_sides() {
         .await
         .unwrap()
         .unwrap();
-    // A second run with the same id is refused while the first one runs.
-    let other = ControllerService::start(session.clone(), keys.clone(), "c2".into(), vec![], 1)
-        .await
-        .unwrap();
+    // A second run with the same id is refused while the first one runs, and
+    // the refused run leaves no files behind (nor its recording).
+    let runs_dir = std::env::temp_dir().join(format!("{}-runs", keys.prefix()));
+    let other = aic_cosim::wiring::start_controller(
+        session.clone(),
+        keys.clone(),
+        "c2",
+        Some(runs_dir.clone()),
+    )
+    .await
+    .unwrap()
+    .service;
     let refused = timeout(WAIT, other.start_run(spec.clone(), Some("s1".into())))
         .await
         .unwrap();
     assert!(refused.is_err(), "a duplicate run id was accepted");
+    let leftovers = || std::fs::read_dir(&runs_dir).map_or(0, |d| d.count());
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while leftovers() > 0 && Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert_eq!(
+        leftovers(),
+        0,
+        "a refused run left files in {}",
+        runs_dir.display()
+    );
     tokio::time::sleep(Duration::from_millis(200)).await;
     timeout(WAIT, controller.stop_run("s1"))
         .await
@@ -349,7 +368,12 @@ async fn stopping_a_run_frees_it_on_both_sides() {
         timeout(WAIT, again.wait()).await.unwrap().outcome,
         Outcome::Finished
     );
+    let state = aic_cosim::registry::RunDir::new(&runs_dir, "s1")
+        .state()
+        .unwrap();
+    assert_eq!(state.state, Phase::FINISHED);
     plant.abort();
+    std::fs::remove_dir_all(&runs_dir).ok();
 }
 
 /// One end-of-step rule for both loops: a command that is not finite (here

@@ -5,6 +5,8 @@
 use std::collections::BTreeSet;
 use std::path::Path;
 
+/// Every generated file is in `dir` as generated, and every `*.schema.json`
+/// there is one of them.
 fn check_dir(dir: &str, files: Vec<(String, String)>) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join(dir);
     for (name, text) in &files {
@@ -13,6 +15,14 @@ fn check_dir(dir: &str, files: Vec<(String, String)>) {
         assert!(
             &on_disk == text,
             "{dir}/{name} drifted from the code: run `cargo run -- schemas`"
+        );
+    }
+    let generated: BTreeSet<&str> = files.iter().map(|(name, _)| name.as_str()).collect();
+    for entry in std::fs::read_dir(&root).expect("the schemas folder exists") {
+        let name = entry.unwrap().file_name().to_string_lossy().into_owned();
+        assert!(
+            !name.ends_with(".schema.json") || generated.contains(name.as_str()),
+            "{dir}/{name} is no type's schema any more: delete it"
         );
     }
 }
@@ -24,15 +34,5 @@ fn checked_in_schemas_match_the_code() {
 
 #[test]
 fn checked_in_cli_schemas_match_the_code() {
-    let files = aic_cosim::report::schema_files();
-    let generated: BTreeSet<String> = files.iter().map(|(name, _)| name.clone()).collect();
-    check_dir("schemas/cli", files);
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("schemas/cli");
-    for entry in std::fs::read_dir(&dir).expect("schemas/cli exists") {
-        let name = entry.unwrap().file_name().to_string_lossy().into_owned();
-        assert!(
-            generated.contains(&name),
-            "schemas/cli/{name} is no document's schema any more: delete it"
-        );
-    }
+    check_dir("schemas/cli", aic_cosim::report::schema_files());
 }
