@@ -9,7 +9,6 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use aic_cosim::bus::controller::ControllerService;
 use aic_cosim::bus::messages::{decode, Side, StatusEvent};
 use aic_cosim::bus::plant::{serve_plant, PlantCounters, PlantOptions};
 use aic_cosim::bus::BusConfig;
@@ -20,7 +19,7 @@ use tokio::time::timeout;
 use zenoh::qos::CongestionControl;
 
 use support::{
-    controller_with_plant, free_port, plant_and_controller, session_pair, unique_keys,
+    controller_with_plant, free_port, plant_and_controller, session_pair, start, unique_keys,
     wait_for_steps, Service,
 };
 
@@ -142,10 +141,7 @@ async fn garbage_payloads_are_counted_and_change_nothing() {
     // Still serving: a second run starts and finishes.
     let mut short = RunSpec::new("vsm", 1.0, 1.0, 1);
     short.duration = Some(0.5);
-    let again = timeout(WAIT, controller.start_run(short, None))
-        .await
-        .unwrap()
-        .unwrap();
+    let again = start(&controller, short).await;
     assert_eq!(
         timeout(WAIT, again.wait()).await.unwrap().outcome,
         Outcome::Finished
@@ -181,10 +177,7 @@ async fn a_killed_plant_fails_its_runs_within_two_seconds() {
     let (controller, _) = controller_with_plant(session, &keys).await;
     let mut spec = RunSpec::new("simo", 1.0, 1.0, 0);
     spec.duration = Some(600.0);
-    let handle = timeout(WAIT, controller.start_run(spec, None))
-        .await
-        .unwrap()
-        .unwrap();
+    let handle = start(&controller, spec).await;
     wait_for_steps(&handle, 500).await;
     plant.0.kill().unwrap();
     let killed = Instant::now();
@@ -398,10 +391,7 @@ async fn a_non_finite_command_ends_the_run_diverged_in_process_and_over_the_bus(
 
     let keys = unique_keys("nonfinite");
     let (controller, _plant) = plant_and_controller(&keys).await;
-    let handle = timeout(WAIT, controller.start_run(spec, None))
-        .await
-        .unwrap()
-        .unwrap();
+    let handle = start(&controller, spec).await;
     let report = timeout(WAIT, handle.wait()).await.unwrap();
     assert_eq!(report.outcome, Outcome::Diverged, "{:?}", report.reason);
     assert_eq!(report.reason.as_deref(), Some("non-finite command"));

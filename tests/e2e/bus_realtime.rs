@@ -13,7 +13,7 @@ use aic_cosim::run::{Outcome, RunReport};
 use aic_cosim::scenario::{Mode, RunSpec};
 use tokio::time::timeout;
 
-use support::{plant_and_controller, unique_keys, wait_for_steps};
+use support::{plant_and_controller, start, stop_and_wait, unique_keys, wait_for_steps};
 
 const WAIT: Duration = Duration::from_secs(60);
 
@@ -51,10 +51,7 @@ async fn a_realtime_run_keeps_the_wall_clock_and_reports_its_loop() {
     let keys = unique_keys("rt");
     let (controller, _plant) = plant_and_controller(&keys).await;
     let started = Instant::now();
-    let handle = timeout(WAIT, controller.start_run(realtime(1.0, None), None))
-        .await
-        .unwrap()
-        .unwrap();
+    let handle = start(&controller, realtime(1.0, None)).await;
     let report = timeout(WAIT, handle.wait()).await.unwrap();
     let wall = started.elapsed();
     assert_eq!(report.outcome, Outcome::Finished, "{:?}", report.reason);
@@ -76,10 +73,7 @@ async fn commands_after_their_deadline_are_actuator_drops() {
     let keys = unique_keys("rtmiss");
     let (controller, _plant) = plant_and_controller(&keys).await;
     // 5 µs steps: no loopback round trip is that fast, so nearly every command is late.
-    let handle = timeout(WAIT, controller.start_run(realtime(0.01, Some(5e-6)), None))
-        .await
-        .unwrap()
-        .unwrap();
+    let handle = start(&controller, realtime(0.01, Some(5e-6))).await;
     let report = timeout(WAIT, handle.wait()).await.unwrap();
     assert_eq!(report.outcome, Outcome::Finished, "{:?}", report.reason);
     assert_eq!(report.steps, 2000);
@@ -97,17 +91,10 @@ async fn a_realtime_run_stops_when_asked() {
     let _calm = crate::support::heavy().await;
     let keys = unique_keys("rtstop");
     let (controller, _plant) = plant_and_controller(&keys).await;
-    let handle = timeout(WAIT, controller.start_run(realtime(600.0, None), None))
-        .await
-        .unwrap()
-        .unwrap();
+    let handle = start(&controller, realtime(600.0, None)).await;
     wait_for_steps(&handle, 200).await;
     let asked = Instant::now();
-    timeout(WAIT, controller.stop_run(&handle.run))
-        .await
-        .unwrap()
-        .unwrap();
-    let report = timeout(WAIT, handle.wait()).await.unwrap();
+    let report = stop_and_wait(&controller, handle).await;
     assert_eq!(report.outcome, Outcome::Stopped, "{:?}", report.reason);
     assert!(report.steps >= 200 && report.steps < 600_000);
     assert!(

@@ -19,7 +19,9 @@ use aic_cosim::scenario::RunSpec;
 use aic_cosim::sim::simulate;
 use tokio::time::timeout;
 
-use support::{controller_with_plant, free_port, unique_keys, venv, wait_for_steps, Service};
+use support::{
+    controller_with_plant, free_port, start, unique_keys, venv, wait_for_steps, Service,
+};
 
 const WAIT: Duration = Duration::from_secs(60);
 const PLANT: &str = "py-plant";
@@ -65,10 +67,7 @@ async fn a_python_plant_drives_the_rust_controller_to_the_same_bits() {
     // A lockstep run with no dropouts: the Python plant's own RK4 and reference.
     let mut spec = RunSpec::new("simo", 1.0, 1.0, 3);
     spec.duration = Some(2.0);
-    let handle = timeout(WAIT, controller.start_run(spec.clone(), None))
-        .await
-        .unwrap()
-        .unwrap();
+    let handle = start(&controller, spec.clone()).await;
     let report = timeout(WAIT, handle.wait()).await.unwrap();
     assert_eq!(report.outcome, Outcome::Finished, "{:?}", report.reason);
     assert_eq!(report.plant, PLANT);
@@ -137,10 +136,7 @@ async fn a_python_plant_drives_the_rust_controller_to_the_same_bits() {
     // Stopping a run reaches the Python plant's control key.
     let mut long = RunSpec::new("simo", 1.0, 1.0, 4);
     long.duration = Some(600.0);
-    let handle = timeout(WAIT, controller.start_run(long, None))
-        .await
-        .unwrap()
-        .unwrap();
+    let handle = start(&controller, long).await;
     let run = handle.run.clone();
     wait_for_steps(&handle, 200).await;
     timeout(WAIT, controller.stop_run(&run))

@@ -19,7 +19,7 @@ use aic_cosim::run::Outcome;
 use aic_cosim::scenario::RunSpec;
 use aic_cosim::sim::{simulate, simulate_observed, Trajectory};
 use aic_cosim::wiring::start_embedded;
-use support::{read_back, rrd_verify, unique_keys, wait_for_steps};
+use support::{read_back, rrd_verify, start, stop_and_wait, unique_keys, wait_for_steps};
 use tokio::time::timeout;
 
 const WAIT: Duration = Duration::from_secs(120);
@@ -145,16 +145,9 @@ async fn bus_runs_record_whether_finished_or_stopped_half_way() {
     // Stopped half way: still a valid file, up to the last step.
     let mut long = RunSpec::new("vsm", 0.8, 0.7, 1);
     long.duration = Some(600.0);
-    let handle = timeout(WAIT, controller.start_run(long, None))
-        .await
-        .unwrap()
-        .unwrap();
+    let handle = start(controller, long).await;
     wait_for_steps(&handle, 2000).await;
-    timeout(WAIT, controller.stop_run(&handle.run))
-        .await
-        .unwrap()
-        .unwrap();
-    let stopped = timeout(WAIT, handle.wait()).await.unwrap();
+    let stopped = stop_and_wait(controller, handle).await;
     assert_eq!(stopped.outcome, Outcome::Stopped, "{:?}", stopped.reason);
     assert!(stopped.steps >= 2000 && stopped.steps < stopped.total_steps);
     let path = written(&stopped.recording);
@@ -228,10 +221,7 @@ async fn unusable_truth_payloads_are_counted_and_left_out_of_the_recording() {
     let controller = &embedded.controller.service;
     let mut long = RunSpec::new("simo", 0.8, 0.7, 4);
     long.duration = Some(600.0);
-    let handle = timeout(WAIT, controller.start_run(long, None))
-        .await
-        .unwrap()
-        .unwrap();
+    let handle = start(controller, long).await;
     wait_for_steps(&handle, 500).await;
     let frame = |run: &str, x: Vec<f64>| TruthFrame {
         v: VERSION,
@@ -256,11 +246,7 @@ async fn unusable_truth_payloads_are_counted_and_left_out_of_the_recording() {
     put(b"not json".to_vec());
     put(encode(&frame("another-run", vec![0.1, 0.2])));
     put(encode(&frame(&handle.run, vec![0.1, 0.2, 0.3])));
-    timeout(WAIT, controller.stop_run(&handle.run))
-        .await
-        .unwrap()
-        .unwrap();
-    let report = timeout(WAIT, handle.wait()).await.unwrap();
+    let report = stop_and_wait(controller, handle).await;
     assert_eq!(report.outcome, Outcome::Stopped, "{:?}", report.reason);
     assert_eq!(report.bad_payloads, 3);
     let path = written(&report.recording);

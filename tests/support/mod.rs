@@ -260,6 +260,32 @@ pub async fn plant_and_controller(
     (controller, stop_tx)
 }
 
+/// Starts `spec` on `controller` (at most a minute to be accepted).
+pub async fn start(
+    controller: &std::sync::Arc<aic_cosim::bus::controller::ControllerService>,
+    spec: aic_cosim::scenario::RunSpec,
+) -> aic_cosim::bus::controller::RunHandle {
+    tokio::time::timeout(Duration::from_secs(60), controller.start_run(spec, None))
+        .await
+        .expect("the run started within a minute")
+        .unwrap()
+}
+
+/// Asks the plant to stop a run and waits (at most a minute) for its report.
+pub async fn stop_and_wait(
+    controller: &std::sync::Arc<aic_cosim::bus::controller::ControllerService>,
+    handle: aic_cosim::bus::controller::RunHandle,
+) -> aic_cosim::run::RunReport {
+    let wait = Duration::from_secs(60);
+    tokio::time::timeout(wait, controller.stop_run(&handle.run))
+        .await
+        .expect("the stop went out within a minute")
+        .unwrap();
+    tokio::time::timeout(wait, handle.wait())
+        .await
+        .expect("the stopped run ended within a minute")
+}
+
 /// Waits (at most a minute) until a run has made `steps` steps.
 pub async fn wait_for_steps(handle: &aic_cosim::bus::controller::RunHandle, steps: u64) {
     use aic_cosim::bus::controller::RunProgress;
