@@ -42,7 +42,7 @@ pub enum BusBenchError {
     #[error("the recorded bench run has no recording: {0}")]
     NoRecording(String),
     #[error("a concurrent bench run's task: {0}")]
-    Task(String),
+    Task(#[from] tokio::task::JoinError),
 }
 
 fn io_error(what: &'static str) -> impl FnOnce(std::io::Error) -> BusBenchError {
@@ -141,11 +141,7 @@ async fn bus_round(
         .collect();
     let mut steps = 0;
     for task in tasks {
-        steps += task
-            .await
-            .map_err(|e| BusBenchError::Task(e.to_string()))??
-            .1
-            .steps;
+        steps += task.await.map_err(BusBenchError::Task)??.1.steps;
     }
     Ok(BusRound {
         pingpong_per_s,

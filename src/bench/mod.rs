@@ -44,8 +44,9 @@ pub enum BenchError {
     Spec(#[from] SpecError),
     #[error(transparent)]
     Sim(#[from] SimError),
+    /// Boxed: rerun's errors are large.
     #[error("recording: {0}")]
-    Record(String),
+    Record(#[source] Box<crate::record::RecordError>),
 }
 
 /// Times the controller of `scenario` on the sensor samples of a real run at
@@ -123,11 +124,11 @@ pub fn bench_recording(scenario: &str, repeats: usize) -> Result<RecordingBench,
 
         let started = Instant::now();
         let mut recorder = crate::record::SimRecorder::new(&path, &run, "bench")
-            .map_err(|e| BenchError::Record(e.to_string()))?;
+            .map_err(|e| BenchError::Record(Box::new(e)))?;
         let result = crate::sim::simulate_observed(&run, &mut recorder)?;
         recorder
             .finish(&result)
-            .map_err(|e| BenchError::Record(e.to_string()))?;
+            .map_err(|e| BenchError::Record(Box::new(e)))?;
         recorded.push(started.elapsed().as_secs_f64() * 1e3);
         bytes = std::fs::metadata(&path).map_or(0, |m| m.len());
     }
