@@ -65,3 +65,16 @@ pub mod sim;
 pub mod sweep;
 pub mod table;
 pub mod wiring;
+
+/// Schema files as checked in (`aic schemas`): `{name}.schema.json` and the
+/// schema as pretty JSON, newline-terminated.
+pub fn schema_files(schemas: Vec<(&'static str, schemars::Schema)>) -> Vec<(String, String)> {
+    schemas
+        .into_iter()
+        .map(|(name, schema)| {
+            // Plain data with string keys: serialising it cannot fail.
+            let text = serde_json::to_string_pretty(&schema).expect("schemas serialise") + "\n";
+            (format!("{name}.schema.json"), text)
+        })
+        .collect()
+}

@@ -336,13 +336,7 @@ pub fn schemas() -> Vec<(&'static str, schemars::Schema)> {
 
 /// The files of `schemas/`: name and pretty JSON text, newline-terminated.
 pub fn schema_files() -> Vec<(String, String)> {
-    schemas()
-        .into_iter()
-        .map(|(name, schema)| {
-            let text = serde_json::to_string_pretty(&schema).expect("schemas serialise") + "\n";
-            (format!("{name}.schema.json"), text)
-        })
-        .collect()
+    crate::schema_files(schemas())
 }
 
 #[cfg(test)]

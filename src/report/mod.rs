@@ -268,16 +268,7 @@ pub fn schemas() -> Vec<(&'static str, schemars::Schema)> {
 
 /// The files of `schemas/cli/`: name and pretty JSON text, newline-terminated.
 pub fn schema_files() -> Vec<(String, String)> {
-    schemas()
-        .into_iter()
-        .map(|(name, schema)| {
-            // `{:#}` is serde_json's pretty printer, and cannot fail on a value.
-            (
-                format!("{name}.schema.json"),
-                format!("{:#}\n", schema.as_value()),
-            )
-        })
-        .collect()
+    crate::schema_files(schemas())
 }
 
 #[cfg(test)]
