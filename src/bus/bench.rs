@@ -83,8 +83,7 @@ pub async fn serve_pong(
             }
             let _ = publishers[stream].put(sample.payload().clone()).wait();
         })
-        .await
-        .map_err(BusError::zenoh)?;
+        .await?;
     shutdown.await;
     Ok(())
 }
@@ -97,25 +96,16 @@ struct Pinger {
 
 impl Pinger {
     async fn declare(session: &Session, keys: &KeySpace, stream: usize) -> Result<Self, BusError> {
-        let pongs = session
-            .declare_subscriber(pong_key(keys, stream))
-            .await
-            .map_err(BusError::zenoh)?;
+        let pongs = session.declare_subscriber(pong_key(keys, stream)).await?;
         let ping = session
             .declare_publisher(ping_key(keys, stream))
             .congestion_control(CongestionControl::Block)
-            .await
-            .map_err(BusError::zenoh)?;
+            .await?;
         // A ping put before the pong server's subscriber is known here goes
         // nowhere; the pong server learns of `pongs` before the first ping,
         // which follows it on the same link.
         let since = Instant::now();
-        while !ping
-            .matching_status()
-            .await
-            .map_err(BusError::zenoh)?
-            .matching()
-        {
+        while !ping.matching_status().await?.matching() {
             if since.elapsed() > PONG_TIMEOUT {
                 return Err(BusError::Protocol(format!(
                     "no pong server on {} within {PONG_TIMEOUT:?}",
@@ -128,7 +118,7 @@ impl Pinger {
     }
 
     async fn round_trip(&self) -> Result<(), BusError> {
-        self.ping.put(PAYLOAD).await.map_err(BusError::zenoh)?;
+        self.ping.put(PAYLOAD).await?;
         tokio::time::timeout(PONG_TIMEOUT, self.pongs.recv_async())
             .await
             .map_err(|_| no_pong())?
@@ -235,7 +225,7 @@ pub async fn paced_pingpong(
         let started = Instant::now();
         for k in 0..round_trips {
             let sent = Instant::now();
-            pinger.ping.put(PAYLOAD).wait().map_err(BusError::zenoh)?;
+            pinger.ping.put(PAYLOAD).wait()?;
             let next_tick = started + period * (k as u32 + 1);
             let on_time = pinger
                 .pongs

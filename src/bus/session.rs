@@ -34,13 +34,6 @@ pub enum BusError {
     Protocol(String),
 }
 
-impl BusError {
-    /// A zenoh error, its source kept (for `map_err`).
-    pub fn zenoh(e: zenoh::Error) -> Self {
-        BusError::Zenoh(e)
-    }
-}
-
 /// Where a session listens and connects.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct BusConfig {
