@@ -215,6 +215,8 @@ pub struct RunReport {
     /// `None` when no step was done.
     pub metrics: Option<RunMetrics>,
     pub plant_stats: Option<LoopStats>,
+    /// What the links did, as the plant reported it.
+    pub links: Option<crate::sim::LinksStats>,
     /// Payloads of this run the controller side could not use.
     pub bad_payloads: u64,
     /// The run's recording, when it was recorded.
@@ -234,6 +236,7 @@ impl RunReport {
             trajectory: Trajectory::default(),
             metrics: None,
             plant_stats: None,
+            links: None,
             bad_payloads: 0,
             recording: None,
         }

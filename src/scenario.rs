@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::aic::AicConfig;
 pub use crate::error::FieldError;
+use crate::link::LinkSpec;
 use crate::plants::{Plant, PlantModel, VsmParams};
 use crate::reference::{ReferenceSpec, SignalSpec};
 
@@ -93,6 +94,8 @@ fn simo() -> Scenario {
             actor_bias: true,
             identifier_bias: true,
             u_max: Some(15.7),
+            delay_compensation: true,
+            actuator_delay_steps: 0,
         },
     }
 }
@@ -139,6 +142,8 @@ fn mimo() -> Scenario {
             actor_bias: true,
             identifier_bias: true,
             u_max: Some(421.0),
+            delay_compensation: true,
+            actuator_delay_steps: 0,
         },
     }
 }
@@ -192,6 +197,8 @@ fn vsm() -> Scenario {
             actor_bias: true,
             identifier_bias: true,
             u_max: Some(17.4),
+            delay_compensation: true,
+            actuator_delay_steps: 0,
         },
     }
 }
@@ -232,6 +239,10 @@ pub struct ControllerOverrides {
     pub actor_bias: Option<bool>,
     pub identifier_bias: Option<bool>,
     pub u_max: Option<f64>,
+    pub delay_compensation: Option<bool>,
+    /// The actuator delay the controller assumes; the actuator link's
+    /// `delay_steps + jitter_steps / 2` when absent.
+    pub actuator_delay_steps: Option<u32>,
 }
 
 impl ControllerOverrides {
@@ -259,7 +270,9 @@ impl ControllerOverrides {
             identifier_origin,
             actor_normalized,
             actor_bias,
-            identifier_bias
+            identifier_bias,
+            delay_compensation,
+            actuator_delay_steps
         );
         if let Some(u) = self.u_max {
             c.u_max = Some(u);
@@ -300,6 +313,40 @@ pub struct RunSpec {
     pub open_loop: bool,
     #[serde(default)]
     pub controller: Option<ControllerOverrides>,
+    /// The two links' models (loss, then delay). An absent link is Bernoulli
+    /// with `gamma_s`/`gamma_c` and no delay; a link given here replaces that
+    /// shorthand, which must then stay at its default 1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub links: Option<LinksSpec>,
+}
+
+/// What a run spec says of its links; see [`RunSpec::links`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct LinksSpec {
+    /// Plant → controller.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sensor: Option<LinkSpec>,
+    /// Controller → plant.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub actuator: Option<LinkSpec>,
+}
+
+/// The two links a run uses, resolved from its spec.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct NetworkLinks {
+    pub sensor: LinkSpec,
+    pub actuator: LinkSpec,
+}
+
+impl NetworkLinks {
+    /// Both links Bernoulli without delay (the paper's).
+    pub fn bernoulli(gamma_s: f64, gamma_c: f64) -> Self {
+        Self {
+            sensor: LinkSpec::bernoulli(gamma_s),
+            actuator: LinkSpec::bernoulli(gamma_c),
+        }
+    }
 }
 
 impl RunSpec {
@@ -315,7 +362,51 @@ impl RunSpec {
             plant: None,
             open_loop: false,
             controller: None,
+            links: None,
         }
+    }
+
+    /// The spec with these link models instead of the Bernoulli shorthand.
+    pub fn with_links(mut self, links: NetworkLinks) -> Self {
+        self.gamma_s = 1.0;
+        self.gamma_c = 1.0;
+        self.links = Some(LinksSpec {
+            sensor: Some(links.sensor),
+            actuator: Some(links.actuator),
+        });
+        self
+    }
+
+    /// The links this spec asks for, each checked, with errors named
+    /// `links.sensor.…` / `links.actuator.…`.
+    pub fn resolve_links(&self) -> Result<NetworkLinks, SpecError> {
+        for (field, p) in [("gamma_s", self.gamma_s), ("gamma_c", self.gamma_c)] {
+            if !(0.0..=1.0).contains(&p) {
+                return Err(FieldError::new(
+                    field,
+                    format!("must be in [0, 1], got {p}"),
+                ));
+            }
+        }
+        let given = self.links.clone().unwrap_or_default();
+        let one = |name: &str, shorthand: (&str, f64), given: Option<LinkSpec>| match given {
+            None => Ok(LinkSpec::bernoulli(shorthand.1)),
+            Some(_) if shorthand.1 != 1.0 => Err(FieldError::new(
+                shorthand.0,
+                format!(
+                    "give the {name} link either as `{}` or as `links.{name}`, not both",
+                    shorthand.0
+                ),
+            )),
+            Some(spec) => spec.validate().map(|()| spec).map_err(|e| {
+                let field = format!("links.{name}.{}", e.field);
+                e.at(field)
+            }),
+        };
+        Ok(NetworkLinks {
+            sensor: one("sensor", ("gamma_s", self.gamma_s), given.sensor)?,
+            actuator: one("actuator", ("gamma_c", self.gamma_c), given.actuator)?,
+        })
     }
 
     /// Checks the spec and resolves it against its scenario preset.
@@ -330,14 +421,7 @@ impl RunSpec {
                 ),
             )
         })?;
-        for (field, p) in [("gamma_s", self.gamma_s), ("gamma_c", self.gamma_c)] {
-            if !(0.0..=1.0).contains(&p) {
-                return Err(FieldError::new(
-                    field,
-                    format!("must be in [0, 1], got {p}"),
-                ));
-            }
-        }
+        let links = self.resolve_links()?;
         if let Some(dt) = self.dt {
             if !(dt.is_finite() && dt > 0.0) {
                 return Err(FieldError::new(
@@ -371,8 +455,10 @@ impl RunSpec {
         }
         let mut controller = sc.controller.clone();
         controller.dt_s = sc.dt_s;
-        controller.gamma_s = self.gamma_s;
-        controller.gamma_c = self.gamma_c;
+        controller.gamma_s = links.sensor.delivery_probability();
+        controller.gamma_c = links.actuator.delivery_probability();
+        controller.actuator_delay_steps =
+            links.actuator.delay_steps() + links.actuator.jitter_steps() / 2;
         if let Some(o) = &self.controller {
             o.apply(&mut controller);
         }
@@ -387,6 +473,7 @@ impl RunSpec {
         }
         Ok(ResolvedRun {
             spec: self.clone(),
+            links,
             steps: steps as usize,
             controller,
             scenario: sc,
@@ -399,6 +486,7 @@ impl RunSpec {
 #[derive(Debug, Clone, PartialEq)]
 pub struct ResolvedRun {
     pub spec: RunSpec,
+    pub links: NetworkLinks,
     pub scenario: Scenario,
     pub controller: AicConfig,
     pub steps: usize,

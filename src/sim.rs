@@ -7,15 +7,59 @@
 //! sensor frame (`None` when the sensor link dropped it), takes the command
 //! (or a lost command) and integrates. The controller only sees the frame.
 
-use crate::aic::{Controller, Telemetry};
-use crate::link::{Link, LinkModel};
+use crate::aic::{Controller, Sample, Telemetry};
+use crate::link::{Fate, Link, LinkSpec, LinkStats};
 use crate::metrics::{alignment, TrackingMetrics};
 use crate::plants::{Plant, Rk4};
 use crate::reference::ReferenceSpec;
 use crate::rng::{stream, Stream};
 use crate::run::{EndOfStep, Ending};
-use crate::scenario::ResolvedRun;
+use crate::scenario::{NetworkLinks, ResolvedRun};
 use serde::{Deserialize, Serialize};
+
+/// What a run's two links did ([`LinkStats`] each).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct LinksStats {
+    pub sensor: LinkStats,
+    pub actuator: LinkStats,
+}
+
+/// The packets a link has in flight, by the step they were sent: a ring of
+/// `delay_steps + jitter_steps + 1` slots of `width` numbers each, so the
+/// link itself carries only the step (and a packet arriving late is read
+/// from here). A slot may hold nothing (a step without a command).
+#[derive(Debug, Clone)]
+struct SentRing {
+    width: usize,
+    values: Vec<f64>,
+    present: Vec<bool>,
+}
+
+impl SentRing {
+    fn new(spec: &LinkSpec, width: usize) -> Self {
+        let slots = spec.delay_steps() as usize + spec.jitter_steps() as usize + 1;
+        Self {
+            width,
+            values: vec![0.0; slots * width],
+            present: vec![false; slots],
+        }
+    }
+    fn slot(&self, step: u64) -> usize {
+        (step % self.present.len() as u64) as usize
+    }
+    fn put(&mut self, step: u64, value: Option<&[f64]>) {
+        let i = self.slot(step);
+        self.present[i] = value.is_some();
+        if let Some(v) = value {
+            self.values[i * self.width..(i + 1) * self.width].copy_from_slice(v);
+        }
+    }
+    /// The value sent at `step` (at most `slots − 1` steps ago).
+    fn get(&self, step: u64) -> Option<&[f64]> {
+        let i = self.slot(step);
+        self.present[i].then(|| &self.values[i * self.width..(i + 1) * self.width])
+    }
+}
 
 /// The plant side of one run: state, integrator and both links.
 pub struct PlantRunner<'p> {
@@ -26,12 +70,17 @@ pub struct PlantRunner<'p> {
     rk4: Rk4,
     sensor_link: Link,
     actuator_link: Link,
+    sensor_sent: SentRing,
+    actuator_sent: SentRing,
     dt_s: f64,
     step: usize,
     u_applied: Vec<f64>,
     g: Vec<f64>,
     x_before: Vec<f64>,
-    sensor_delivered: bool,
+    /// The sample the sensor link delivered this step: its step and its state.
+    sensor_delivery: Option<u64>,
+    sensor_sample: Vec<f64>,
+    sensor_lost: bool,
 }
 
 /// What the plant side knows of one step after applying its command: the
@@ -47,12 +96,24 @@ pub struct TruthView<'a> {
     /// The reference at `t_s`.
     pub x_d: &'a [f64],
     pub u_applied: &'a [f64],
+    /// No fresh sample reached the controller this step.
     pub sensor_dropped: bool,
+    /// No fresh command reached the plant this step (it applied zero).
     pub actuator_dropped: bool,
     /// The command did not arrive at all (lockstep timeout, real-time deadline).
     pub command_missing: bool,
     /// True input matrix `g(t, x)`, row-major `n_x × n_u`, for identifier alignment.
     pub g: &'a [f64],
+    /// The sensor link's loss stage dropped this step's sample (with delay
+    /// this differs from `sensor_dropped`: a sample may arrive later, and a
+    /// step may get none because none is due).
+    pub sensor_lost: bool,
+    /// The actuator link's loss stage dropped this step's command.
+    pub actuator_lost: bool,
+    /// How many steps the sample delivered this step travelled (0 when none).
+    pub sensor_delay_steps: u64,
+    /// How many steps the command applied this step travelled (0 when none).
+    pub actuator_delay_steps: u64,
 }
 
 impl<'p> PlantRunner<'p> {
@@ -61,8 +122,7 @@ impl<'p> PlantRunner<'p> {
         reference: &'p ReferenceSpec,
         x0: &[f64],
         dt_s: f64,
-        sensor: LinkModel,
-        actuator: LinkModel,
+        links: NetworkLinks,
         seed: u64,
     ) -> Self {
         Self {
@@ -71,14 +131,18 @@ impl<'p> PlantRunner<'p> {
             x: x0.to_vec(),
             x_d: vec![0.0; x0.len()],
             rk4: Rk4::new(plant.n_x(), plant.n_u()),
-            sensor_link: Link::sensor(sensor, seed),
-            actuator_link: Link::actuator(actuator, seed),
+            sensor_link: Link::sensor(links.sensor, seed),
+            actuator_link: Link::actuator(links.actuator, seed),
+            sensor_sent: SentRing::new(&links.sensor, plant.n_x()),
+            actuator_sent: SentRing::new(&links.actuator, plant.n_u()),
             dt_s,
             step: 0,
             u_applied: vec![0.0; plant.n_u()],
             g: vec![0.0; plant.n_x() * plant.n_u()],
             x_before: x0.to_vec(),
-            sensor_delivered: true,
+            sensor_delivery: None,
+            sensor_sample: x0.to_vec(),
+            sensor_lost: false,
         }
     }
 
@@ -94,25 +158,45 @@ impl<'p> PlantRunner<'p> {
         &self.x
     }
 
-    /// The sensor frame of the current step: the state, or `None` if the sensor
-    /// link lost it. Draws the sensor link once.
-    pub fn sense(&mut self) -> Option<&[f64]> {
-        self.sensor_delivered = self.sensor_link.delivers();
-        self.sensor_delivered.then_some(self.x.as_slice())
+    /// What the sensor link delivers to the controller this step: the
+    /// freshest sample that arrived, with its age, or `None` (lost, or
+    /// nothing new due). Sends this step's state into the link first.
+    pub fn sense(&mut self) -> Option<Sample<'_>> {
+        let k = self.step as u64;
+        self.sensor_sent.put(k, Some(&self.x));
+        self.sensor_lost = self.sensor_link.send(k, ()) == Fate::Lost;
+        self.sensor_delivery = self.sensor_link.receive(k).map(|d| d.sent_step);
+        let measured = self.sensor_delivery?;
+        let x = self.sensor_sent.get(measured)?;
+        self.sensor_sample.copy_from_slice(x);
+        Some(Sample {
+            x: &self.sensor_sample,
+            age_steps: k - measured,
+        })
     }
 
-    /// Applies the command of the current step (`None`: it never came), draws
-    /// the actuator link, integrates to the next step and reports the step.
+    /// Sends the command of the current step (`None`: it never came) into
+    /// the actuator link, applies what the link delivers (zero when nothing
+    /// fresh arrives, as after a dropout in the paper), integrates to the
+    /// next step and reports the step.
     pub fn actuate(&mut self, command: Option<&[f64]>) -> TruthView<'_> {
-        let delivered = self.actuator_link.delivers();
-        match command {
-            Some(u) if delivered && u.len() == self.u_applied.len() => {
-                self.u_applied.copy_from_slice(u)
+        let k = self.step as u64;
+        let n_u = self.u_applied.len();
+        self.actuator_sent
+            .put(k, command.filter(|u| u.len() == n_u));
+        let actuator_lost = self.actuator_link.send(k, ()) == Fate::Lost;
+        let delivery = self.actuator_link.receive(k).map(|d| d.sent_step);
+        let applied = delivery.and_then(|sent| self.actuator_sent.get(sent).map(|u| (sent, u)));
+        let actuator_delay_steps = match applied {
+            Some((sent, u)) => {
+                self.u_applied.copy_from_slice(u);
+                k - sent
             }
-            // Actuator dropout applies u = 0 (paper).
-            _ => self.u_applied.fill(0.0),
-        }
-        let actuator_dropped = !(delivered && command.is_some());
+            None => {
+                self.u_applied.fill(0.0);
+                0
+            }
+        };
         let t_s = self.t_s();
         self.reference.value_into(t_s, &mut self.x_d);
         self.plant.g(t_s, &self.x, &mut self.g);
@@ -121,15 +205,27 @@ impl<'p> PlantRunner<'p> {
             .step(self.plant, t_s, self.dt_s, &mut self.x, &self.u_applied);
         self.step += 1;
         TruthView {
-            step: self.step as u64 - 1,
+            step: k,
             t_s,
             x: &self.x_before,
             x_d: &self.x_d,
             u_applied: &self.u_applied,
-            sensor_dropped: !self.sensor_delivered,
-            actuator_dropped,
+            sensor_dropped: self.sensor_delivery.is_none(),
+            actuator_dropped: applied.is_none(),
             command_missing: command.is_none(),
             g: &self.g,
+            sensor_lost: self.sensor_lost,
+            actuator_lost,
+            sensor_delay_steps: self.sensor_delivery.map_or(0, |m| k - m),
+            actuator_delay_steps,
+        }
+    }
+
+    /// What both links did so far.
+    pub fn link_stats(&self) -> LinksStats {
+        LinksStats {
+            sensor: self.sensor_link.stats(),
+            actuator: self.actuator_link.stats(),
         }
     }
 }
@@ -236,6 +332,7 @@ impl RunMetrics {
 pub struct RunResult {
     /// `finished`, or `diverged` with the reason (nothing else ends a run in process).
     pub ending: Ending,
+    pub links: LinksStats,
     pub trajectory: Trajectory,
     pub metrics: RunMetrics,
 }
@@ -272,8 +369,7 @@ pub fn simulate_observed(
         &sc.x0,
         sc.dt_s,
         run.steps,
-        LinkModel::bernoulli(run.spec.gamma_s),
-        LinkModel::bernoulli(run.spec.gamma_c),
+        run.links,
         run.spec.seed,
         EndOfStep::new(sc.state_bound),
         &sc.reference,
@@ -289,8 +385,7 @@ pub fn run_loop(
     x0: &[f64],
     dt_s: f64,
     steps: usize,
-    sensor: LinkModel,
-    actuator: LinkModel,
+    links: NetworkLinks,
     seed: u64,
     end_of_step: EndOfStep,
     reference: &ReferenceSpec,
@@ -298,22 +393,15 @@ pub fn run_loop(
     observer: &mut dyn StepObserver,
 ) -> RunResult {
     let (n_x, n_u) = (plant.n_x(), plant.n_u());
-    let mut runner = PlantRunner::new(plant, reference, x0, dt_s, sensor, actuator, seed);
+    let mut runner = PlantRunner::new(plant, reference, x0, dt_s, links, seed);
     let mut tr = Trajectory::with_capacity(n_x, n_u, steps);
-    let mut sample = vec![0.0; n_x];
     let mut command = vec![0.0; n_u];
     let mut ending = Ending::FINISHED;
     for _ in 0..steps {
         let t_s = runner.t_s();
-        let delivered = match runner.sense() {
-            Some(x) => {
-                sample.copy_from_slice(x);
-                true
-            }
-            None => false,
-        };
+        let sample = runner.sense();
         if let Some(c) = controller.as_deref_mut() {
-            command.copy_from_slice(c.step(t_s, delivered.then_some(sample.as_slice())));
+            command.copy_from_slice(c.step_sample(t_s, sample));
         }
         if let Some(reason) = end_of_step.command(&command) {
             ending = Ending::diverged(reason);
@@ -338,6 +426,7 @@ pub fn run_loop(
     let metrics = RunMetrics::of(&tr);
     RunResult {
         ending,
+        links: runner.link_stats(),
         trajectory: tr,
         metrics,
     }

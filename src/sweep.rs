@@ -22,7 +22,7 @@ use crate::record::SweepRecorder;
 use crate::registry::{self, RegistryError};
 use crate::run::{Ending, Outcome, Phase};
 use crate::scenario::RunSpec;
-use crate::sim::{simulate, RunMetrics, Trajectory};
+use crate::sim::{simulate, LinksStats, RunMetrics, Trajectory};
 use crate::table::{aggregate_metrics, TableRow, PAPER_PAIRS};
 
 pub const MAX_SWEEP_RUNS: usize = 1000;
@@ -231,6 +231,8 @@ pub struct CellRun {
     /// `None` when no step was done.
     pub metrics: Option<RunMetrics>,
     pub trajectory: Trajectory,
+    /// What the links did (`None` when the run did not start, or its plant did not say).
+    pub links: Option<LinksStats>,
 }
 
 impl CellRun {
@@ -240,6 +242,7 @@ impl CellRun {
             ending: Ending::failed(reason),
             metrics: None,
             trajectory: Trajectory::default(),
+            links: None,
         }
     }
 }
@@ -266,6 +269,7 @@ impl Executor for InProcess {
                 ending: result.ending,
                 metrics: Some(result.metrics),
                 trajectory: result.trajectory,
+                links: Some(result.links),
             },
             Err(reason) => CellRun::not_started(reason),
         }
@@ -299,6 +303,7 @@ impl Executor for OverTheBus {
                         ending: report.ending(),
                         metrics: report.metrics,
                         trajectory: Trajectory::default(),
+                        links: report.links,
                     }
                 }
                 Err(e) => {

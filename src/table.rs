@@ -311,6 +311,7 @@ pub fn run_table(
             ending: cell.ending,
             trajectory: cell.trajectory,
             metrics,
+            links: cell.links.unwrap_or_default(),
         });
     }
     let paper_runs: Vec<SweepRun> = specs[..at]
@@ -323,6 +324,7 @@ pub fn run_table(
                 ending: r.ending.clone(),
                 metrics: Some(r.metrics),
                 trajectory: Trajectory::default(),
+                links: Some(r.links),
             });
             run
         })

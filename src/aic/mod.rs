@@ -96,6 +96,44 @@ pub struct AicConfig {
     /// Bound on each command component, applied after the actor (`None`: no bound).
     #[serde(default)]
     pub u_max: Option<f64>,
+    /// Compensate network delay: a sample that arrives `a` steps after it was
+    /// measured is rolled forward with the identifier through the commands
+    /// applied since, to the step the new command will act on (the present
+    /// plus `actuator_delay_steps`), and the identifier learns from it at the
+    /// step it was measured. Off, a delayed sample is taken as the present
+    /// state and commands as applied at once (what a delay-unaware controller
+    /// does). Nothing changes for a run without delay.
+    #[serde(default = "yes")]
+    pub delay_compensation: bool,
+    /// The actuator link's delay the controller assumes, in steps: a command
+    /// sent at step `k` acts at `k + actuator_delay_steps`. Only used with
+    /// `delay_compensation`; 0..=2000.
+    #[serde(default)]
+    pub actuator_delay_steps: u32,
+}
+
+fn yes() -> bool {
+    true
+}
+
+/// The oldest sample, in steps, the controller still uses: the longest delay
+/// plus jitter a link may have. An older sample counts as lost.
+pub const MAX_SAMPLE_AGE_STEPS: u64 =
+    crate::link::MAX_DELAY_STEPS as u64 + crate::link::MAX_JITTER_STEPS as u64;
+
+/// What crossed the sensor link this step: the state measured `age_steps`
+/// steps ago (0: measured at this step).
+#[derive(Debug, Clone, Copy)]
+pub struct Sample<'a> {
+    pub x: &'a [f64],
+    pub age_steps: u64,
+}
+
+impl<'a> Sample<'a> {
+    /// A sample measured at the present step.
+    pub fn fresh(x: &'a [f64]) -> Self {
+        Self { x, age_steps: 0 }
+    }
 }
 
 /// A controller configuration that cannot work, named by its field.
@@ -180,6 +218,12 @@ impl AicConfig {
                 return Err(invalid("u_max", "must be a finite number > 0"));
             }
         }
+        if u64::from(self.actuator_delay_steps) > MAX_SAMPLE_AGE_STEPS {
+            return Err(invalid(
+                "actuator_delay_steps",
+                format!("must be at most {MAX_SAMPLE_AGE_STEPS} steps"),
+            ));
+        }
         Ok(())
     }
 }
@@ -212,6 +256,69 @@ pub struct Telemetry<'a> {
     pub g_hat: &'a [f64],
     /// The expected next state `x̂_{k+1}`.
     pub x_hat_next: &'a [f64],
+    /// How many steps before this one the sample used this step was
+    /// measured (0 when it was fresh or none arrived).
+    pub sample_age_steps: u64,
+    /// With delay compensation, once a delay was seen: the controller's
+    /// estimate of the plant's state at this step, rolled forward from the
+    /// freshest sample (`x_s` is the state at the step the command acts on).
+    /// Empty otherwise.
+    pub x_present: &'a [f64],
+}
+
+/// What delay compensation remembers, per step `j` of the controller's own
+/// count: its estimate of the plant state at `j` and the command it sent at
+/// `j`. A ring long enough for the oldest usable sample
+/// ([`MAX_SAMPLE_AGE_STEPS`]) plus the actuator delay.
+#[derive(Debug, Clone)]
+struct History {
+    n_x: usize,
+    n_u: usize,
+    len: u64,
+    x: Vec<f64>,
+    u: Vec<f64>,
+    /// The first step whose state estimate was written.
+    x_from: Option<u64>,
+    /// Whether a sample arrived late or commands act late: from then on the
+    /// present estimate differs from what the controller acts on.
+    delayed: bool,
+}
+
+impl History {
+    fn new(n_x: usize, n_u: usize, actuator_delay_steps: u32) -> Self {
+        let len = MAX_SAMPLE_AGE_STEPS + u64::from(actuator_delay_steps) + 3;
+        Self {
+            n_x,
+            n_u,
+            len,
+            x: vec![0.0; len as usize * n_x],
+            u: vec![0.0; len as usize * n_u],
+            x_from: None,
+            delayed: actuator_delay_steps > 0,
+        }
+    }
+    fn slot(&self, step: u64) -> usize {
+        (step % self.len) as usize
+    }
+    /// The state estimate of `step`, if one was written (callers stay within
+    /// the ring's length of the newest step).
+    fn x(&self, step: u64) -> Option<&[f64]> {
+        let i = self.slot(step) * self.n_x;
+        (self.x_from.is_some_and(|from| step >= from)).then(|| &self.x[i..i + self.n_x])
+    }
+    fn set_x(&mut self, step: u64, x: &[f64]) {
+        let i = self.slot(step) * self.n_x;
+        self.x[i..i + self.n_x].copy_from_slice(x);
+        self.x_from = Some(self.x_from.map_or(step, |from| from.min(step)));
+    }
+    fn u(&self, step: u64) -> &[f64] {
+        let i = self.slot(step) * self.n_u;
+        &self.u[i..i + self.n_u]
+    }
+    fn set_u(&mut self, step: u64, u: &[f64]) {
+        let i = self.slot(step) * self.n_u;
+        self.u[i..i + self.n_u].copy_from_slice(u);
+    }
 }
 
 /// Scratch and caches of one step; sized once at construction.
@@ -250,6 +357,9 @@ struct Workspace {
     x_tilde: DVector<f64>,
     psi: DVector<f64>,
     g_hat_row_major: Vec<f64>,
+    /// Delay compensation's scratch: a state and the input applied with it.
+    roll_x: DVector<f64>,
+    roll_u: DVector<f64>,
 }
 
 impl Workspace {
@@ -287,6 +397,8 @@ impl Workspace {
             x_tilde: DVector::zeros(nx),
             psi: DVector::zeros(critic::basis_len(nx)),
             g_hat_row_major: vec![0.0; nx * nu],
+            roll_x: DVector::zeros(nx),
+            roll_u: DVector::zeros(nu),
         }
     }
 }
@@ -308,6 +420,13 @@ pub struct Controller {
     value: f64,
     actor_objective: f64,
     actor_gradient_mean: f64,
+    /// Steps taken so far: the index of the next step.
+    steps_taken: u64,
+    /// `Some` with delay compensation on.
+    history: Option<History>,
+    /// The step the freshest sample used was measured at.
+    freshest_measured: Option<u64>,
+    sample_age_steps: u64,
 }
 
 impl Controller {
@@ -345,6 +464,9 @@ impl Controller {
         fill_uniform(&mut identifier.w, config.init_identifier_w, weight_rng);
         let critic = QuadraticCritic::diagonal(&config.init_critic_diag);
         let ws = Workspace::new(&config);
+        let history = config
+            .delay_compensation
+            .then(|| History::new(nx, nu, config.actuator_delay_steps));
         Ok(Self {
             config,
             reference,
@@ -359,6 +481,10 @@ impl Controller {
             value: 0.0,
             actor_objective: 0.0,
             actor_gradient_mean: 0.0,
+            steps_taken: 0,
+            history,
+            freshest_measured: None,
+            sample_age_steps: 0,
         })
     }
 
@@ -370,40 +496,73 @@ impl Controller {
         &self.reference
     }
 
-    /// One control step at time `t_s` with what the sensor link delivered.
-    /// Returns the command `û` to send. Allocation-free.
-    ///
-    /// A sample of the wrong length is treated as lost (the caller validates
-    /// frames; the controller must not panic on them).
+    /// One control step at time `t_s` with a sample measured at this step
+    /// (or `None`: it was lost). Returns the command `û` to send.
     pub fn step(&mut self, t_s: f64, sample: Option<&[f64]>) -> &[f64] {
-        let sample =
-            sample.filter(|x| x.len() == self.config.n_x && x.iter().all(|v| v.is_finite()));
+        self.step_sample(t_s, sample.map(Sample::fresh))
+    }
+
+    /// One control step at time `t_s` (the controller's next step, counted
+    /// from 0) with what the sensor link delivered: a sample and its age, or
+    /// `None`. Returns the command `û` to send. Allocation-free.
+    ///
+    /// A sample of the wrong length, with a non-finite entry, older than
+    /// [`MAX_SAMPLE_AGE_STEPS`] or than the step, or (with delay
+    /// compensation) not newer than the freshest one used is treated as lost:
+    /// the caller validates frames; the controller must not panic on them.
+    pub fn step_sample(&mut self, t_s: f64, sample: Option<Sample<'_>>) -> &[f64] {
+        let k = self.steps_taken;
+        let sample = sample.filter(|s| {
+            s.x.len() == self.config.n_x
+                && s.x.iter().all(|v| v.is_finite())
+                && s.age_steps <= k.min(MAX_SAMPLE_AGE_STEPS)
+        });
+        let actuator_delay = match &self.history {
+            Some(_) => u64::from(self.config.actuator_delay_steps),
+            None => 0,
+        };
+        // The step the command of this step acts on, and its time.
+        let acting_step = k + actuator_delay;
+        let acting_t_s = t_s + actuator_delay as f64 * self.config.dt_s;
         self.identifier_updated = false;
-        if let Some(x) = sample {
-            if self.has_prediction {
-                for j in 0..self.config.n_x {
-                    self.ws.x_tilde[j] = x[j] - self.ws.x_hat_next[j];
+        self.sample_age_steps = 0;
+        match sample {
+            Some(s) if self.history.is_some() && (s.age_steps > 0 || actuator_delay > 0) => {
+                let measured = k - s.age_steps;
+                if self.freshest_measured.is_some_and(|m| measured <= m) {
+                    self.predict_or_assume(acting_t_s);
+                } else {
+                    self.compensate(s.x, measured, acting_step);
+                    self.sample_age_steps = s.age_steps;
+                    self.freshest_measured = Some(measured);
+                    self.estimated = false;
                 }
-                self.identifier_gradient();
-                self.apply_identifier_update();
-                self.identifier_updated = true;
             }
-            self.ws.x_s.as_mut_slice().copy_from_slice(x);
-            self.estimated = false;
-        } else {
-            self.estimated = true;
-            if self.has_prediction {
-                self.ws.x_s.copy_from(&self.ws.x_hat_next);
-            } else {
-                // Nothing is known yet: act as if on the reference, which commands zero.
-                self.reference.value_into(t_s, self.ws.x_s.as_mut_slice());
+            Some(s) => {
+                let x = s.x;
+                if self.has_prediction {
+                    for j in 0..self.config.n_x {
+                        self.ws.x_tilde[j] = x[j] - self.ws.x_hat_next[j];
+                    }
+                    self.identifier_gradient();
+                    self.apply_identifier_update();
+                    self.identifier_updated = true;
+                }
+                self.ws.x_s.as_mut_slice().copy_from_slice(x);
+                self.estimated = false;
+                self.sample_age_steps = s.age_steps;
+                self.freshest_measured = Some(k - s.age_steps);
             }
+            None => self.predict_or_assume(acting_t_s),
         }
         if !self.identifier_updated {
             self.ws.x_tilde.fill(0.0);
         }
+        if let Some(h) = &mut self.history {
+            h.set_x(acting_step, self.ws.x_s.as_slice());
+        }
 
-        self.forward(t_s);
+        self.forward(acting_t_s);
         self.actor_gradient();
         let n_grad = (self.ws.grad_actor_w.len() + self.ws.grad_actor_v.len()) as f64;
         self.actor_gradient_mean =
@@ -427,7 +586,95 @@ impl Controller {
         self.ws.x_hat_next.copy_from(&self.ws.x_hat_u);
         self.ws.x_hat_next.axpy(1.0 - g, &self.ws.x_hat_0, g);
         self.has_prediction = true;
+        if let Some(h) = &mut self.history {
+            h.set_u(k, self.ws.u.as_slice());
+            h.set_x(acting_step + 1, self.ws.x_hat_next.as_slice());
+        }
+        self.steps_taken += 1;
         self.ws.u.as_slice()
+    }
+
+    /// No usable sample: act on the prediction made last step, or, before any,
+    /// as if on the reference (which commands zero).
+    fn predict_or_assume(&mut self, acting_t_s: f64) {
+        self.estimated = true;
+        if self.has_prediction {
+            self.ws.x_s.copy_from(&self.ws.x_hat_next);
+        } else {
+            self.reference
+                .value_into(acting_t_s, self.ws.x_s.as_mut_slice());
+        }
+    }
+
+    /// A sample measured at step `measured`, before the present or with
+    /// commands acting late: the identifier learns from it against its
+    /// one-step prediction from the estimate of the step before (treated as
+    /// given, as a lost sample's estimate is), then the sample is rolled
+    /// forward through the commands applied since, to `acting_step`, into
+    /// `x_s`. The estimates along the way replace the older ones.
+    fn compensate(&mut self, x: &[f64], measured: u64, acting_step: u64) {
+        let Some(mut history) = self.history.take() else {
+            return;
+        };
+        history.delayed = true;
+        let actuator_delay = u64::from(self.config.actuator_delay_steps);
+        let applied =
+            |h: &History, step: u64, u: &mut DVector<f64>| match step.checked_sub(actuator_delay) {
+                Some(sent) => u.as_mut_slice().copy_from_slice(h.u(sent)),
+                None => u.fill(0.0),
+            };
+        if let (true, Some(before)) = (self.has_prediction, measured.checked_sub(1)) {
+            if let Some(x_before) = history.x(before) {
+                self.ws.roll_x.as_mut_slice().copy_from_slice(x_before);
+                applied(&history, before, &mut self.ws.roll_u);
+                self.identifier_branches();
+                let g = self.config.gamma_c;
+                for j in 0..self.config.n_x {
+                    let predicted = g * self.ws.x_hat_u[j] + (1.0 - g) * self.ws.x_hat_0[j];
+                    self.ws.x_tilde[j] = x[j] - predicted;
+                }
+                self.identifier_gradient();
+                self.apply_identifier_update();
+                self.identifier_updated = true;
+            }
+        }
+        history.set_x(measured, x);
+        self.ws.roll_x.as_mut_slice().copy_from_slice(x);
+        let g = self.config.gamma_c;
+        for step in measured..acting_step {
+            applied(&history, step, &mut self.ws.roll_u);
+            self.identifier_branches();
+            self.ws.roll_x.copy_from(&self.ws.x_hat_u);
+            self.ws.roll_x.axpy(1.0 - g, &self.ws.x_hat_0, g);
+            history.set_x(step + 1, self.ws.roll_x.as_slice());
+        }
+        self.ws.x_s.copy_from(&self.ws.roll_x);
+        self.history = Some(history);
+    }
+
+    /// The identifier's one-step prediction from `ws.roll_x` with the input
+    /// `ws.roll_u` and with none, into the passes and `x̂⁺` of both branches
+    /// (the caches the identifier's gradient reads).
+    fn identifier_branches(&mut self) {
+        let c = &self.config;
+        let ws = &mut self.ws;
+        let nx = c.n_x;
+        for j in 0..nx {
+            let shifted = ws.roll_x[j] - c.identifier_origin.get(j).copied().unwrap_or(0.0);
+            ws.xbar_u[j] = shifted;
+            ws.xbar_0[j] = shifted;
+        }
+        for i in 0..c.n_u {
+            ws.xbar_u[nx + i] = ws.roll_u[i];
+            ws.xbar_0[nx + i] = 0.0;
+        }
+        self.identifier.forward(&ws.xbar_u, &mut ws.id_pass_u);
+        self.identifier.forward(&ws.xbar_0, &mut ws.id_pass_0);
+        for j in 0..nx {
+            let drift = c.a_c[j] * ws.xbar_u[j];
+            ws.x_hat_u[j] = ws.roll_x[j] + c.dt_s * (drift + ws.id_pass_u.output[j]);
+            ws.x_hat_0[j] = ws.roll_x[j] + c.dt_s * (drift + ws.id_pass_0.output[j]);
+        }
     }
 
     /// Steps 2–5 without learning: observation error, actor, identifier for
@@ -451,21 +698,12 @@ impl Controller {
             ws.u.apply(|u| *u = u.clamp(-u_max, u_max));
         }
 
+        ws.roll_x.copy_from(&ws.x_s);
+        ws.roll_u.copy_from(&ws.u);
+        self.identifier_branches();
+        let c = &self.config;
+        let ws = &mut self.ws;
         for j in 0..nx {
-            let shifted = ws.x_s[j] - c.identifier_origin.get(j).copied().unwrap_or(0.0);
-            ws.xbar_u[j] = shifted;
-            ws.xbar_0[j] = shifted;
-        }
-        for i in 0..c.n_u {
-            ws.xbar_u[nx + i] = ws.u[i];
-            ws.xbar_0[nx + i] = 0.0;
-        }
-        self.identifier.forward(&ws.xbar_u, &mut ws.id_pass_u);
-        self.identifier.forward(&ws.xbar_0, &mut ws.id_pass_0);
-        for j in 0..nx {
-            let drift = c.a_c[j] * ws.xbar_u[j];
-            ws.x_hat_u[j] = ws.x_s[j] + c.dt_s * (drift + ws.id_pass_u.output[j]);
-            ws.x_hat_0[j] = ws.x_s[j] + c.dt_s * (drift + ws.id_pass_0.output[j]);
             ws.e_next_u[j] = ws.x_hat_u[j] - ws.x_d_next[j];
             ws.e_next_0[j] = ws.x_hat_0[j] - ws.x_d_next[j];
         }
@@ -595,6 +833,11 @@ impl Controller {
             critic_weights: self.critic.w.as_slice(),
             g_hat: &self.ws.g_hat_row_major,
             x_hat_next: self.ws.x_hat_next.as_slice(),
+            sample_age_steps: self.sample_age_steps,
+            x_present: match &self.history {
+                Some(h) if h.delayed => h.x(self.steps_taken.saturating_sub(1)).unwrap_or(&[]),
+                _ => &[],
+            },
         }
     }
 

@@ -33,6 +33,8 @@ fn config(n_x: usize, n_u: usize) -> AicConfig {
         actor_bias: true,
         identifier_bias: true,
         u_max: Some(50.0),
+        delay_compensation: true,
+        actuator_delay_steps: 0,
     }
 }
 

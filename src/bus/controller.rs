@@ -515,7 +515,13 @@ impl SensorSide {
         };
         self.next_step += 1;
         self.last_frame = std::time::Instant::now();
-        let u = self.controller.step(frame.t, frame.x.as_deref());
+        if frame.measured_step.is_some_and(|m| m > frame.step) {
+            // A sample from the future breaks the contract: counted, and the
+            // step goes on as if it was lost.
+            self.bad += 1;
+            self.counters.bad_payloads.fetch_add(1, Ordering::Relaxed);
+        }
+        let u = self.controller.step_sample(frame.t, frame.sample());
         // The end-of-step rule, as in process: a non-finite command ends the
         // run before it acts; the plant is told so in place of the command.
         let diverged = self.end_of_step.command(u);
@@ -735,6 +741,7 @@ async fn drive_run(ch: ControllerChannels, task: RunTask) {
         trajectory,
         metrics,
         plant_stats: plant_final.as_ref().and_then(|p| p.stats),
+        links: plant_final.as_ref().and_then(|p| p.links),
         bad_payloads: bad,
         recording: None,
     };
@@ -748,6 +755,7 @@ async fn drive_run(ch: ControllerChannels, task: RunTask) {
         total_steps: total_steps as u64,
         metrics,
         stats: report.plant_stats,
+        links: report.links,
     };
     let _ = ch.status.put(encode(&event)).await;
     tracing::info!(run = %run, steps, outcome = %report.outcome, "controller run ended");

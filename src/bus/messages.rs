@@ -7,12 +7,12 @@ use schemars::JsonSchema;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
-use crate::aic::Telemetry;
+use crate::aic::{Sample, Telemetry};
 use crate::error::FieldError;
 use crate::reference::ReferenceSpec;
 pub use crate::run::{LoopStats, Phase};
 use crate::scenario::RunSpec;
-use crate::sim::{RunMetrics, TruthView};
+use crate::sim::{LinksStats, RunMetrics, TruthView};
 
 /// The version every message carries in `"v"`.
 pub const VERSION: u32 = 1;
@@ -21,7 +21,8 @@ fn version() -> u32 {
     VERSION
 }
 
-/// plant → controller, one per step: the sample, or `null` when the sensor link lost it.
+/// plant → controller, one per step: the sample the sensor link delivers
+/// at this step, or `null` when none does (lost, or nothing new due).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct SensorFrame {
     #[serde(default = "version")]
@@ -29,7 +30,22 @@ pub struct SensorFrame {
     pub run: String,
     pub step: u64,
     pub t: f64,
+    /// The step at which `x` was measured, when the link delayed it (so it
+    /// is below `step`); absent when `x` was measured at `step`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub measured_step: Option<u64>,
     pub x: Option<Vec<f64>>,
+}
+
+impl SensorFrame {
+    /// The sample as the controller takes it; `None` when there is none or
+    /// `measured_step` is after `step` (a frame that breaks the contract).
+    pub fn sample(&self) -> Option<Sample<'_>> {
+        let age_steps = self
+            .step
+            .checked_sub(self.measured_step.unwrap_or(self.step))?;
+        self.x.as_deref().map(|x| Sample { x, age_steps })
+    }
 }
 
 /// controller → plant, one per step.
@@ -66,6 +82,24 @@ pub struct TruthFrame {
     pub command_missing: bool,
     /// True input matrix `g(t, x)`, row-major `n_x × n_u`, for identifier alignment.
     pub g: Vec<f64>,
+    /// The sensor link's loss stage dropped this step's sample; absent when
+    /// that is `sensor_dropped` (a link without delay).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sensor_lost: Option<bool>,
+    /// The actuator link's loss stage dropped this step's command; absent
+    /// when that is `actuator_dropped`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub actuator_lost: Option<bool>,
+    /// Steps the sample delivered at this step travelled; 0 when absent.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub sensor_delay_steps: u64,
+    /// Steps the command applied at this step travelled; 0 when absent.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub actuator_delay_steps: u64,
+}
+
+fn is_zero(n: &u64) -> bool {
+    *n == 0
 }
 
 impl TruthFrame {
@@ -82,6 +116,11 @@ impl TruthFrame {
             actuator_dropped: step.actuator_dropped,
             command_missing: step.command_missing,
             g: step.g.to_vec(),
+            sensor_lost: (step.sensor_lost != step.sensor_dropped).then_some(step.sensor_lost),
+            actuator_lost: (step.actuator_lost != step.actuator_dropped)
+                .then_some(step.actuator_lost),
+            sensor_delay_steps: step.sensor_delay_steps,
+            actuator_delay_steps: step.actuator_delay_steps,
         }
     }
     /// The frame as the plant side's per-step record.
@@ -96,6 +135,10 @@ impl TruthFrame {
             actuator_dropped: self.actuator_dropped,
             command_missing: self.command_missing,
             g: &self.g,
+            sensor_lost: self.sensor_lost.unwrap_or(self.sensor_dropped),
+            actuator_lost: self.actuator_lost.unwrap_or(self.actuator_dropped),
+            sensor_delay_steps: self.sensor_delay_steps,
+            actuator_delay_steps: self.actuator_delay_steps,
         }
     }
 }
@@ -123,6 +166,13 @@ pub struct TelemetryFrame {
     pub critic_weights: Vec<f64>,
     /// `ĝ`, row-major `n_x × n_u`.
     pub g_hat: Vec<f64>,
+    /// Age in steps of the sample used this step; 0 when absent.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub sample_age_steps: u64,
+    /// The delay-compensated estimate of the present state (see the
+    /// controller's telemetry); absent without delay.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub x_present: Vec<f64>,
 }
 
 impl TelemetryFrame {
@@ -145,6 +195,8 @@ impl TelemetryFrame {
             identifier_updated: tel.identifier_updated,
             critic_weights: tel.critic_weights.to_vec(),
             g_hat: tel.g_hat.to_vec(),
+            sample_age_steps: tel.sample_age_steps,
+            x_present: tel.x_present.to_vec(),
         }
     }
     /// The frame as the controller's own [`Telemetry`] (it does not carry `x̂_{k+1}`).
@@ -164,6 +216,8 @@ impl TelemetryFrame {
             critic_weights: &self.critic_weights,
             g_hat: &self.g_hat,
             x_hat_next: &[],
+            sample_age_steps: self.sample_age_steps,
+            x_present: &self.x_present,
         }
     }
 }
@@ -211,6 +265,10 @@ pub struct StatusEvent {
     pub metrics: Option<RunMetrics>,
     #[serde(default)]
     pub stats: Option<LoopStats>,
+    /// What the run's links did (the plant's final event, and the
+    /// controller's after it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub links: Option<LinksStats>,
 }
 
 /// One model a plant service simulates.
@@ -358,6 +416,7 @@ mod tests {
             run: "r".into(),
             step: 3,
             t: 0.003,
+            measured_step: None,
             x: Some(xs.to_vec()),
         };
         let back: SensorFrame = decode(&encode(&frame)).unwrap();
@@ -373,6 +432,7 @@ mod tests {
             run: "r".into(),
             step: 0,
             t: 0.0,
+            measured_step: None,
             x: None,
         };
         assert_eq!(

@@ -19,7 +19,6 @@ use super::messages::{
 };
 use super::session::BusError;
 use crate::error::FieldError;
-use crate::link::LinkModel;
 use crate::observe::lock;
 use crate::run::{EndOfStep, Ending, LoopStats, Outcome, Phase};
 use crate::scenario::{all_scenarios, Mode, ResolvedRun, Scenario};
@@ -294,8 +293,7 @@ impl<'a> PlantLoop<'a> {
                 &sc.reference,
                 &sc.x0,
                 sc.dt_s,
-                LinkModel::bernoulli(run.spec.gamma_s),
-                LinkModel::bernoulli(run.spec.gamma_c),
+                run.links,
                 run.spec.seed,
             ),
             scenario: sc,
@@ -320,18 +318,25 @@ impl<'a> PlantLoop<'a> {
             steps: self.runner.step() as u64,
             total_steps: self.total_steps as u64,
             metrics: None,
+            links: stats.is_some().then(|| self.runner.link_stats()),
             stats,
         })
     }
 
     /// The sensor frame of the current step (draws the sensor link).
     fn sensor_frame(&mut self) -> Vec<u8> {
+        let step = self.runner.step() as u64;
+        let t = self.runner.t_s();
+        let sample = self.runner.sense();
         let frame = SensorFrame {
             v: VERSION,
             run: self.run_id.clone(),
-            step: self.runner.step() as u64,
-            t: self.runner.t_s(),
-            x: self.runner.sense().map(<[f64]>::to_vec),
+            step,
+            t,
+            measured_step: sample
+                .filter(|s| s.age_steps > 0)
+                .map(|s| step - s.age_steps),
+            x: sample.map(|s| s.x.to_vec()),
         };
         encode(&frame)
     }

@@ -1405,6 +1405,10 @@ mod tests {
             actuator_dropped: false,
             command_missing: false,
             g: &[0.0, 1.0],
+            sensor_lost: false,
+            actuator_lost: false,
+            sensor_delay_steps: 0,
+            actuator_delay_steps: 0,
         };
         let err = r.truth(short).unwrap_err();
         assert!(
@@ -1493,6 +1497,10 @@ mod tests {
             actuator_dropped: false,
             command_missing: false,
             g: &g,
+            sensor_lost: step == 1,
+            actuator_lost: false,
+            sensor_delay_steps: 0,
+            actuator_delay_steps: 0,
         };
         let tel = |g_hat: &'static [f64]| Telemetry {
             x_s: &[1.0, 2.0],
@@ -1509,6 +1517,8 @@ mod tests {
             critic_weights: &[1.0, 0.0, 1.0],
             g_hat,
             x_hat_next: &[],
+            sample_age_steps: 0,
+            x_present: &[],
         };
         r.controller(0, 0.0, &tel(&[0.0, 2.0])).unwrap();
         r.truth(truth(0)).unwrap();

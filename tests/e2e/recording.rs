@@ -235,6 +235,10 @@ async fn unusable_truth_payloads_are_counted_and_left_out_of_the_recording() {
         actuator_dropped: false,
         command_missing: false,
         g: vec![0.0, 1.0],
+        sensor_lost: None,
+        actuator_lost: None,
+        sensor_delay_steps: 0,
+        actuator_delay_steps: 0,
     };
     let put = |payload: Vec<u8>| {
         embedded

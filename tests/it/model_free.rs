@@ -3,11 +3,11 @@
 //! controller code tracks SIMO, MIMO and a plant that exists only in this test.
 
 use aic_cosim::aic::Controller;
-use aic_cosim::link::LinkModel;
 use aic_cosim::plants::Plant;
 use aic_cosim::reference::{ReferenceSpec, SignalSpec};
 use aic_cosim::rng::{stream, Stream};
 use aic_cosim::run::{EndOfStep, Ending};
+use aic_cosim::scenario::NetworkLinks;
 use aic_cosim::scenario::{scenario, RunSpec};
 use aic_cosim::sim::{run_loop, simulate, NoObserver};
 
@@ -54,8 +54,7 @@ fn the_same_controller_tracks_a_plant_it_was_never_told_about() {
         &[0.6, -0.4],
         preset.dt_s,
         steps,
-        LinkModel::bernoulli(0.9),
-        LinkModel::bernoulli(0.9),
+        NetworkLinks::bernoulli(0.9, 0.9),
         1,
         EndOfStep::new(1e3),
         &reference,
