@@ -163,6 +163,7 @@ mod tests {
                 steps: 10,
                 metrics: None,
                 stats: None,
+                links: None,
                 digest: "0".into(),
                 recording,
             },

@@ -70,6 +70,8 @@ pub enum JobError {
     NoThreads,
     #[error(transparent)]
     Table(#[from] TableError),
+    #[error("the network table's grid")]
+    Grid(#[source] crate::error::FieldError),
 }
 
 /// Resolves on Ctrl-C, the services' shutdown signal; at once if the signal
@@ -89,6 +91,15 @@ pub fn init_logging(default: &str) {
         .try_init();
 }
 
+/// `--threads`: all cores when `None`.
+fn threads(requested: Option<usize>) -> Result<usize, JobError> {
+    match requested {
+        Some(0) => Err(JobError::NoThreads),
+        Some(n) => Ok(n),
+        None => Ok(std::thread::available_parallelism().map_or(1, |n| n.get())),
+    }
+}
+
 /// `aic table`: [`run_table`](crate::table::run_table) on `threads` threads,
 /// all cores when `None`.
 pub fn run_table(
@@ -97,14 +108,25 @@ pub fn run_table(
     threads: Option<usize>,
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<Table, JobError> {
-    let threads = match threads {
-        Some(0) => return Err(JobError::NoThreads),
-        Some(n) => n,
-        None => std::thread::available_parallelism().map_or(1, |n| n.get()),
-    };
+    let threads = self::threads(threads)?;
     Ok(crate::table::run_table(
         reps, first_seed, threads, progress,
     )?)
+}
+
+/// `aic network`: [`run_network`](crate::network::run_network) on `threads`
+/// threads, all cores when `None`.
+pub fn run_network(
+    reps: usize,
+    first_seed: u64,
+    threads: Option<usize>,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<crate::network::NetworkTable, JobError> {
+    if reps == 0 {
+        return Err(JobError::Table(TableError::NoReps));
+    }
+    let threads = self::threads(threads)?;
+    crate::network::run_network(reps, first_seed, threads, progress).map_err(JobError::Grid)
 }
 
 /// Writes every file of `schemas/` into `out` (the bus messages and the run
@@ -155,8 +177,6 @@ pub struct SimulateJob {
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimulateOutcome {
     pub report: SimulateReport,
-    /// How far the run got (`report.steps` is what it asked for).
-    pub steps_run: usize,
 }
 
 pub fn run_simulate(job: &SimulateJob) -> Result<SimulateOutcome, JobError> {
@@ -172,8 +192,7 @@ pub fn run_simulate(job: &SimulateJob) -> Result<SimulateOutcome, JobError> {
         })?;
     }
     Ok(SimulateOutcome {
-        report: SimulateReport::new(&job.spec, run.steps, &result),
-        steps_run: result.trajectory.steps(),
+        report: SimulateReport::new(&run, &result),
     })
 }
 

@@ -6,7 +6,8 @@
 //! - [`aic`]: the controller (actor, identifier, critic, one `step`) and its
 //!   gradients, each checked against finite differences.
 //! - [`plants`]: SIMO, MIMO and VSM plants with RK4 integration.
-//! - [`link`]: seeded packet-loss models of the sensor and actuator links.
+//! - [`link`]: seeded models of the sensor and actuator links: loss
+//!   (Bernoulli, Gilbert–Elliott), then delay with jitter.
 //! - [`metrics`]: NRMSE, PCC, settle time, OTE/PCTE, identifier alignment,
 //!   statistics over repetitions.
 //! - [`run`]: a run's life — [`run::Phase`], [`run::Outcome`], the end-of-step
@@ -28,7 +29,8 @@
 //! - [`record`]: Rerun recordings and the dashboards (blueprints); the only
 //!   module that calls the Rerun API.
 //! - [`api`]: the REST API (axum).
-//! - [`table`]: the paper's Table "tab:eval1" and the VSM case.
+//! - [`table`]: the paper's Table "tab:eval1" and the VSM case; [`network`]:
+//!   the same systems under bursty loss, delay and jitter (`aic network`).
 //! - [`bench`]: the timing harness behind `aic bench` and `cargo bench`.
 //! - [`demo`]: the main job, `aic demo`: every scenario over the embedded
 //!   bus, checked against `sim`.
@@ -52,6 +54,7 @@ pub mod error;
 pub mod jobs;
 pub mod link;
 pub mod metrics;
+pub mod network;
 pub mod observe;
 pub mod plants;
 pub mod record;

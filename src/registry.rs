@@ -38,6 +38,10 @@ pub struct RunRecord {
 pub struct RunOutcome {
     pub metrics: Option<RunMetrics>,
     pub stats: Option<LoopStats>,
+    /// What the sensor and actuator links did (absent from older runs, and
+    /// when the plant did not say).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub links: Option<crate::sim::LinksStats>,
     /// Bit-level digest of the trajectory (equal digests: equal runs).
     pub digest: String,
 }
@@ -287,6 +291,7 @@ impl RunWatcher for RunFilesWatcher {
         let outcome = RunOutcome {
             metrics: report.metrics,
             stats: report.plant_stats,
+            links: report.links,
             digest: report.trajectory.digest(),
         };
         if let Err(e) = self.dir.write_outcome(&outcome) {

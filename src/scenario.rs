@@ -561,4 +561,54 @@ mod tests {
         }
         assert!(serde_json::from_str::<RunSpec>(r#"{"scenario":"simo","gama_s":1}"#).is_err());
     }
+
+    #[test]
+    fn links_resolve_into_the_controller_and_bad_ones_name_their_field() {
+        let spec: RunSpec = serde_json::from_str(
+            r#"{"scenario": "mimo", "links": {
+                "sensor": {"model": "gilbert_elliott", "p_gb": 0.05, "p_bg": 0.2,
+                           "loss_good": 0.0, "loss_bad": 1.0},
+                "actuator": {"model": "bernoulli", "gamma": 0.8, "delay_steps": 20, "jitter_steps": 5}}}"#,
+        )
+        .unwrap();
+        let run = spec.resolve().unwrap();
+        assert!((run.controller.gamma_s - 0.8).abs() < 1e-12);
+        assert_eq!(run.controller.gamma_c, 0.8);
+        assert_eq!(run.controller.actuator_delay_steps, 22);
+        assert!(run.controller.delay_compensation);
+        // The shorthand is the Bernoulli link without delay.
+        let plain = RunSpec::new("simo", 0.8, 0.7, 0).resolve().unwrap();
+        assert_eq!(plain.links, NetworkLinks::bernoulli(0.8, 0.7));
+        let cases: [(&str, &str); 5] = [
+            (
+                r#"{"scenario":"simo","links":{"sensor":{"model":"bernoulli","gamma":1.5}}}"#,
+                "links.sensor.gamma",
+            ),
+            (
+                r#"{"scenario":"simo","links":{"actuator":{"model":"delay","delay_steps":5000}}}"#,
+                "links.actuator.delay_steps",
+            ),
+            (
+                r#"{"scenario":"simo","links":{"sensor":{"model":"gilbert_elliott","p_gb":-1,"p_bg":0.2,"loss_good":0,"loss_bad":1}}}"#,
+                "links.sensor.p_gb",
+            ),
+            (
+                r#"{"scenario":"simo","gamma_s":0.8,"links":{"sensor":{"model":"delay","delay_steps":5}}}"#,
+                "gamma_s",
+            ),
+            (
+                r#"{"scenario":"simo","controller":{"actuator_delay_steps":5000}}"#,
+                "controller.actuator_delay_steps",
+            ),
+        ];
+        for (json, field) in cases {
+            let spec: RunSpec = serde_json::from_str(json).unwrap();
+            let err = spec.resolve().unwrap_err();
+            assert_eq!(err.field, field, "{json}: {err}");
+        }
+        assert!(serde_json::from_str::<RunSpec>(
+            r#"{"scenario":"simo","links":{"sensor":{"model":"bernoulli","gamma":1,"gama":1}}}"#
+        )
+        .is_err());
+    }
 }

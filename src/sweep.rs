@@ -17,11 +17,12 @@ use serde::{Deserialize, Serialize};
 
 use crate::bus::controller::ControllerService;
 use crate::error::FieldError;
+use crate::link::LinkSpec;
 use crate::observe::lock;
 use crate::record::SweepRecorder;
 use crate::registry::{self, RegistryError};
 use crate::run::{Ending, Outcome, Phase};
-use crate::scenario::RunSpec;
+use crate::scenario::{ControllerOverrides, NetworkLinks, RunSpec};
 use crate::sim::{simulate, LinksStats, RunMetrics, Trajectory};
 use crate::table::{aggregate_metrics, TableRow, PAPER_PAIRS};
 
@@ -64,6 +65,63 @@ pub struct SweepSpec {
     /// Record every run (a Rerun file each); off by default to save disk.
     #[serde(default)]
     pub record: bool,
+    /// Network conditions, one grid cell each, in place of `pairs` (which
+    /// must then stay at its default): named link models for both links,
+    /// with delay compensation on or off.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub links: Vec<SweepLinks>,
+}
+
+/// One network condition of a sweep: a cell of its grid.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SweepLinks {
+    /// The condition's label in the table, unique in the sweep (1..=64 characters).
+    pub name: String,
+    pub sensor: LinkSpec,
+    pub actuator: LinkSpec,
+    /// The controller's `delay_compensation` (on when absent).
+    #[serde(default = "yes")]
+    pub delay_compensation: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+/// One cell of a sweep's grid, before its seeds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Cell<'a> {
+    /// A dropout pair: Bernoulli links without delay.
+    Pair(f64, f64),
+    Links(&'a SweepLinks),
+}
+
+impl Cell<'_> {
+    fn spec(&self, scenario: &str, seed: u64, duration: Option<f64>) -> RunSpec {
+        let mut spec = match *self {
+            Cell::Pair(gs, gc) => RunSpec::new(scenario, gs, gc, seed),
+            Cell::Links(l) => {
+                let mut spec = RunSpec::new(scenario, 1.0, 1.0, seed).with_links(NetworkLinks {
+                    sensor: l.sensor,
+                    actuator: l.actuator,
+                });
+                spec.controller = Some(ControllerOverrides {
+                    delay_compensation: Some(l.delay_compensation),
+                    ..ControllerOverrides::default()
+                });
+                spec
+            }
+        };
+        spec.duration = duration;
+        spec
+    }
+    fn network(&self) -> Option<&str> {
+        match self {
+            Cell::Pair(..) => None,
+            Cell::Links(l) => Some(&l.name),
+        }
+    }
 }
 
 impl SweepSpec {
@@ -77,7 +135,61 @@ impl SweepSpec {
             duration: None,
             max_concurrent: four(),
             record: false,
+            links: Vec::new(),
         }
+    }
+
+    /// The runs of `specs` (what [`Self::run_specs`] gave) as queued, each
+    /// with its cell's network condition.
+    pub fn queued_runs(&self, specs: &[RunSpec]) -> Vec<SweepRun> {
+        let cells = self.cells();
+        specs
+            .iter()
+            .enumerate()
+            .map(|(i, spec)| {
+                let cell = cells.get((i / self.reps.max(1)) % cells.len().max(1));
+                SweepRun::queued(spec, cell.and_then(Cell::network))
+            })
+            .collect()
+    }
+
+    /// The grid's cells: the network conditions when there are any, else the pairs.
+    fn cells(&self) -> Vec<Cell<'_>> {
+        if self.links.is_empty() {
+            self.pairs
+                .iter()
+                .map(|&[gs, gc]| Cell::Pair(gs, gc))
+                .collect()
+        } else {
+            self.links.iter().map(Cell::Links).collect()
+        }
+    }
+
+    fn check_links(&self) -> Result<(), FieldError> {
+        if self.links.is_empty() {
+            return Ok(());
+        }
+        if self.pairs != paper_pairs() {
+            return Err(FieldError::new(
+                "pairs",
+                "give the grid's cells either as `pairs` or as `links`, not both",
+            ));
+        }
+        for (i, l) in self.links.iter().enumerate() {
+            if l.name.is_empty() || l.name.chars().count() > 64 {
+                return Err(FieldError::new(
+                    format!("links[{i}].name"),
+                    "must be 1..=64 characters",
+                ));
+            }
+            if self.links[..i].iter().any(|other| other.name == l.name) {
+                return Err(FieldError::new(
+                    format!("links[{i}].name"),
+                    format!("`{}` names two conditions", l.name),
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// The grid's run specs, scenario-major, then pair, then seed; checked,
@@ -95,6 +207,8 @@ impl SweepSpec {
                 "must hold at least one [gamma_s, gamma_c]",
             ));
         }
+        self.check_links()?;
+        let cells = self.cells();
         if self.reps == 0 {
             return Err(FieldError::new("reps", "must be ≥ 1"));
         }
@@ -121,7 +235,7 @@ impl SweepSpec {
         let total = self
             .scenarios
             .len()
-            .saturating_mul(self.pairs.len())
+            .saturating_mul(cells.len())
             .saturating_mul(self.reps);
         if total > MAX_SWEEP_RUNS {
             return Err(FieldError::new(
@@ -131,16 +245,19 @@ impl SweepSpec {
         }
         let mut specs = Vec::with_capacity(total);
         for (si, scenario) in self.scenarios.iter().enumerate() {
-            for (pi, [gs, gc]) in self.pairs.iter().enumerate() {
+            for (ci, cell) in cells.iter().enumerate() {
                 for rep in 0..self.reps as u64 {
-                    let mut spec = RunSpec::new(scenario, *gs, *gc, self.first_seed + rep);
-                    spec.duration = self.duration;
+                    let spec = cell.spec(scenario, self.first_seed + rep, self.duration);
                     spec.resolve().map_err(|e| {
-                        let field = match e.field.as_str() {
-                            "scenario" => format!("scenarios[{si}]"),
-                            "gamma_s" => format!("pairs[{pi}][0]"),
-                            "gamma_c" => format!("pairs[{pi}][1]"),
-                            other => other.to_string(),
+                        let field = match (e.field.as_str(), cell) {
+                            ("scenario", _) => format!("scenarios[{si}]"),
+                            ("gamma_s", Cell::Pair(..)) => format!("pairs[{ci}][0]"),
+                            ("gamma_c", Cell::Pair(..)) => format!("pairs[{ci}][1]"),
+                            (other, Cell::Links(_)) => match other.strip_prefix("links.") {
+                                Some(rest) => format!("links[{ci}].{rest}"),
+                                None => other.to_string(),
+                            },
+                            (other, _) => other.to_string(),
                         };
                         e.at(field)
                     })?;
@@ -165,8 +282,14 @@ pub enum SweepState {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct SweepRun {
     pub scenario: String,
+    /// The sensor link's long-run delivery probability.
     pub gamma_s: f64,
+    /// The actuator link's long-run delivery probability.
     pub gamma_c: f64,
+    /// The network condition (`links[].name`) of the run's cell, in a sweep
+    /// of conditions.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub network: Option<String>,
     pub seed: u64,
     /// The run's id once it has started (bus runs only).
     pub id: Option<String>,
@@ -179,11 +302,20 @@ pub struct SweepRun {
 
 impl SweepRun {
     /// A run of the grid not yet started.
-    pub fn queued(spec: &RunSpec) -> Self {
+    pub fn queued(spec: &RunSpec, network: Option<&str>) -> Self {
+        let (gamma_s, gamma_c) = spec
+            .resolve_links()
+            .map_or((spec.gamma_s, spec.gamma_c), |l| {
+                (
+                    l.sensor.delivery_probability(),
+                    l.actuator.delivery_probability(),
+                )
+            });
         Self {
             scenario: spec.scenario.clone(),
-            gamma_s: spec.gamma_s,
-            gamma_c: spec.gamma_c,
+            gamma_s,
+            gamma_c,
+            network: network.map(str::to_string),
             seed: spec.seed,
             id: None,
             state: Phase::Queued,
@@ -390,22 +522,32 @@ pub fn aggregate(spec: &SweepSpec, runs: &[SweepRun]) -> BTreeMap<String, Vec<Ta
     let mut table = BTreeMap::new();
     for scenario in &spec.scenarios {
         let mut rows = Vec::new();
-        for [gs, gc] in &spec.pairs {
-            let cell: Vec<&SweepRun> = runs
+        for cell in spec.cells() {
+            let network = cell.network();
+            let in_cell = |r: &&SweepRun| match cell {
+                Cell::Pair(gs, gc) => r.network.is_none() && r.gamma_s == gs && r.gamma_c == gc,
+                Cell::Links(l) => r.network.as_deref() == Some(l.name.as_str()),
+            };
+            let cell_runs: Vec<&SweepRun> = runs
                 .iter()
-                .filter(|r| &r.scenario == scenario && r.gamma_s == *gs && r.gamma_c == *gc)
+                .filter(|r| &r.scenario == scenario)
+                .filter(in_cell)
                 .collect();
-            let ended: Vec<(RunMetrics, bool)> = cell
+            let ended: Vec<(RunMetrics, bool)> = cell_runs
                 .iter()
                 .filter_map(|r| r.metrics.map(|m| (m, r.state == Phase::FINISHED)))
                 .collect();
-            if !cell.iter().all(|r| r.state.is_final()) || ended.is_empty() {
+            if !cell_runs.iter().all(|r| r.state.is_final()) || ended.is_empty() {
                 continue;
             }
-            let mut run_spec = RunSpec::new(scenario, *gs, *gc, 0);
-            run_spec.duration = spec.duration;
+            let run_spec = cell.spec(scenario, 0, spec.duration);
             let duration_s = run_spec.resolve().map_or(0.0, |r| r.scenario.duration_s);
-            rows.push(aggregate_metrics(*gs, *gc, &ended, duration_s));
+            let (gs, gc) = cell_runs
+                .first()
+                .map_or((1.0, 1.0), |r| (r.gamma_s, r.gamma_c));
+            let mut row = aggregate_metrics(gs, gc, &ended, duration_s);
+            row.network = network.map(str::to_string);
+            rows.push(row);
         }
         table.insert(scenario.clone(), rows);
     }
@@ -416,17 +558,19 @@ pub fn aggregate(spec: &SweepSpec, runs: &[SweepRun]) -> BTreeMap<String, Vec<Ta
 fn table_markdown(id: &str, table: &BTreeMap<String, Vec<TableRow>>) -> String {
     let mut md = format!("# Sweep `{id}`\n\n");
     for (system, rows) in table {
-        md += &format!("## {}\n\n| γ̄_s | γ̄_c | OTE NRMSE mean | OTE PCC mean | PCTE NRMSE mean | PCTE PCC mean | settle s mean |\n|---|---|---|---|---|---|---|\n", system.to_uppercase());
+        md += &format!("## {}\n\n| network | γ̄_s | γ̄_c | OTE NRMSE mean | OTE PCC mean | PCTE NRMSE mean | PCTE PCC mean | settle s mean | diverged |\n|---|---|---|---|---|---|---|---|---|\n", system.to_uppercase());
         for r in rows {
             md += &format!(
-                "| {} | {} | {:.4} | {:.4} | {:.4} | {:.4} | {:.3} |\n",
+                "| {} | {} | {} | {:.4} | {:.4} | {:.4} | {:.4} | {:.3} | {} |\n",
+                r.network.as_deref().unwrap_or("bernoulli"),
                 r.gamma_s,
                 r.gamma_c,
                 r.ote.nrmse.mean,
                 r.ote.pcc.mean,
                 r.pcte.nrmse.mean,
                 r.pcte.pcc.mean,
-                r.settle_s.mean
+                r.settle_s.mean,
+                r.diverged
             );
         }
         md += "\n";
@@ -519,8 +663,12 @@ impl Sweep {
                 self.update(|v| {
                     let r = &mut v.runs[i];
                     r.ended(run);
+                    let network = r
+                        .network
+                        .as_ref()
+                        .map_or(String::new(), |n| format!(" [{n}]"));
                     let label = format!(
-                        "{} γ̄_s={} γ̄_c={} seed={} → {} ({})",
+                        "{}{network} γ̄_s={} γ̄_c={} seed={} → {} ({})",
                         r.scenario,
                         r.gamma_s,
                         r.gamma_c,
@@ -641,7 +789,7 @@ impl Sweeps {
             total: specs.len(),
             done: 0,
             failed: 0,
-            runs: specs.iter().map(SweepRun::queued).collect(),
+            runs: spec.queued_runs(&specs),
             table: BTreeMap::new(),
             recording: None,
             spec,

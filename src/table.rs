@@ -37,6 +37,9 @@ pub struct AccuracyStats {
 /// One column (dropout pair) of the table for one system.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct TableRow {
+    /// The network condition of the row, in a sweep of conditions.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub network: Option<String>,
     pub gamma_s: f64,
     pub gamma_c: f64,
     pub ote: AccuracyStats,
@@ -245,6 +248,7 @@ pub fn aggregate_metrics(
         Stat::of(&runs.iter().map(|(m, _)| f(m)).collect::<Vec<_>>())
     };
     TableRow {
+        network: None,
         gamma_s,
         gamma_c,
         ote: AccuracyStats {
@@ -318,7 +322,7 @@ pub fn run_table(
         .iter()
         .zip(&results)
         .map(|(spec, r)| {
-            let mut run = SweepRun::queued(spec);
+            let mut run = SweepRun::queued(spec, None);
             run.ended(&crate::sweep::CellRun {
                 id: None,
                 ending: r.ending.clone(),

@@ -32,6 +32,8 @@ enum Command {
     Simulate(SimulateArgs),
     /// The paper's Table "tab:eval1" (5 dropout pairs × seeds × SIMO/MIMO) and the VSM case.
     Table(TableArgs),
+    /// SIMO, MIMO and VSM under bursty loss, delay and jitter, delay compensation on and off.
+    Network(TableArgs),
     /// Speed of the controller step and of whole in-process runs.
     Bench(BenchArgs),
     /// Every scenario preset with all its parameters, as JSON.
@@ -252,6 +254,7 @@ fn run(command: Command) -> Result<()> {
     match command {
         Command::Simulate(a) => cmd_simulate(a),
         Command::Table(a) => cmd_table(a),
+        Command::Network(a) => cmd_network(a),
         Command::Bench(a) => cmd_bench(a),
         Command::Demo(a) => block_on(cmd_demo(a)),
         Command::Up(a) => block_on(cmd_up(a)),
@@ -377,6 +380,12 @@ fn cmd_simulate(a: SimulateArgs) -> Result<()> {
         eprintln!("recording: {path} (open with `rerun {path}`)");
     }
     emit(a.json, &done.report, |out| text::simulate(out, &done))
+}
+
+fn cmd_network(a: TableArgs) -> Result<()> {
+    let progress = |done, total| drop(text::table_progress(&mut std::io::stderr(), done, total));
+    let table = jobs::run_network(a.reps, a.seed, a.threads, &progress)?;
+    emit(a.json, &table, |out| text::network(out, &table))
 }
 
 fn cmd_table(a: TableArgs) -> Result<()> {

@@ -627,13 +627,7 @@ impl Controller {
             if let Some(x_before) = history.x(before) {
                 self.ws.roll_x.as_mut_slice().copy_from_slice(x_before);
                 applied(&history, before, &mut self.ws.roll_u);
-                self.identifier_branches();
-                let g = self.config.gamma_c;
-                for j in 0..self.config.n_x {
-                    let predicted = g * self.ws.x_hat_u[j] + (1.0 - g) * self.ws.x_hat_0[j];
-                    self.ws.x_tilde[j] = x[j] - predicted;
-                }
-                self.identifier_gradient();
+                self.late_identifier_gradient(x);
                 self.apply_identifier_update();
                 self.identifier_updated = true;
             }
@@ -650,6 +644,20 @@ impl Controller {
         }
         self.ws.x_s.copy_from(&self.ws.roll_x);
         self.history = Some(history);
+    }
+
+    /// ∂L/∂Ŵ_i and ∂L/∂V̂_i (as [`Self::identifier_gradient`]) for a sample `x`
+    /// that arrived late, against the identifier's expected one-step
+    /// prediction from the state `ws.roll_x` of the step before it with the
+    /// input `ws.roll_u` applied then; sets `x̃`.
+    fn late_identifier_gradient(&mut self, x: &[f64]) {
+        self.identifier_branches();
+        let g = self.config.gamma_c;
+        for j in 0..self.config.n_x {
+            let predicted = g * self.ws.x_hat_u[j] + (1.0 - g) * self.ws.x_hat_0[j];
+            self.ws.x_tilde[j] = x[j] - predicted;
+        }
+        self.identifier_gradient();
     }
 
     /// The identifier's one-step prediction from `ws.roll_x` with the input

@@ -260,3 +260,145 @@ fn config_errors_name_the_field() {
     cfg.gamma_c = 1.1;
     assert_eq!(cfg.validate().unwrap_err().field, "gamma_c");
 }
+
+/// The identifier's gradient for a sample that arrived late, taken against
+/// the prediction from an older state and the input applied then (not the
+/// cached passes of the last step): central differences of its loss.
+#[test]
+fn late_sample_identifier_gradient_matches_finite_difference() {
+    let mut c = controller(2, 2);
+    // Caches of a step at some other state, which the late gradient must not use.
+    set_state(&mut c, &[-0.4, 0.9]);
+    c.forward(0.7);
+    let (x_before, u_before, x_late) = ([0.3, -0.6], [1.5, -0.7], [0.35, -0.52]);
+    let loss = |c: &Controller| {
+        let mut c = c.clone();
+        c.ws.roll_x.as_mut_slice().copy_from_slice(&x_before);
+        c.ws.roll_u.as_mut_slice().copy_from_slice(&u_before);
+        c.identifier_branches();
+        let g = c.config.gamma_c;
+        (0..2)
+            .map(|j| {
+                let x_hat = g * c.ws.x_hat_u[j] + (1.0 - g) * c.ws.x_hat_0[j];
+                let x_tilde = x_late[j] - x_hat;
+                0.5 * x_tilde * x_tilde * (-1.0 / (c.config.a_c[j] * c.config.dt_s))
+            })
+            .sum::<f64>()
+    };
+    c.ws.roll_x.as_mut_slice().copy_from_slice(&x_before);
+    c.ws.roll_u.as_mut_slice().copy_from_slice(&u_before);
+    c.late_identifier_gradient(&x_late);
+    let (gw, gv) = (c.ws.grad_id_w.clone(), c.ws.grad_id_v.clone());
+    assert!(gw.norm() > 1e-6 && gv.norm() > 1e-6);
+    for idx in 0..gw.len() {
+        let (mut p, mut m) = (c.clone(), c.clone());
+        p.identifier.w[idx] += H;
+        m.identifier.w[idx] -= H;
+        assert_close((loss(&p) - loss(&m)) / (2.0 * H), gw[idx], "late ∂L/∂W_i");
+    }
+    for idx in 0..gv.len() {
+        let (mut p, mut m) = (c.clone(), c.clone());
+        p.identifier.v[idx] += H;
+        m.identifier.v[idx] -= H;
+        assert_close((loss(&p) - loss(&m)) / (2.0 * H), gv[idx], "late ∂L/∂V_i");
+    }
+}
+
+/// Samples measured at the present step take the controller's one path
+/// whether delay compensation is on or off: the same commands to the bit.
+#[test]
+fn without_delay_compensation_changes_nothing() {
+    let mut on = controller(2, 1);
+    let mut off_config = on.config.clone();
+    off_config.delay_compensation = false;
+    let mut off = Controller::new(
+        off_config,
+        on.reference.clone(),
+        &mut stream(11, Stream::ControllerWeights),
+    )
+    .unwrap();
+    off.critic = on.critic.clone();
+    for k in 0..300 {
+        let t = k as f64 * 0.05;
+        let x = [0.5 * (0.3 * t).sin(), 0.2 * t.cos()];
+        let sample = (k % 4 != 1).then_some(&x[..]);
+        let a = on.step(t, sample).to_vec();
+        let b = off.step(t, sample).to_vec();
+        assert_eq!(a, b, "step {k}");
+    }
+}
+
+/// A late sample is rolled forward with the identifier through the commands
+/// applied since (sent `actuator_delay_steps` before), to the step the new
+/// command acts on; an older or stale one counts as lost.
+#[test]
+fn late_samples_are_rolled_forward_and_stale_ones_are_lost() {
+    let mut config = config(2, 1);
+    // No learning in the identifier, so a roll by hand sees the same weights.
+    config.eta_identifier_w = 0.0;
+    config.eta_identifier_v = 0.0;
+    config.rho = 0.0;
+    config.actuator_delay_steps = 2;
+    let reference = ReferenceSpec::new(vec![SignalSpec::sin(1.0, 1.0, 0.3); 2]);
+    let mut c =
+        Controller::new(config, reference, &mut stream(5, Stream::ControllerWeights)).unwrap();
+    let dt = c.config.dt_s;
+    let mut sent = Vec::new();
+    for k in 0..6 {
+        sent.push(c.step(k as f64 * dt, None)[0]);
+    }
+    // At step 6, the state measured at step 3.
+    let x3 = [0.2, -0.1];
+    let mut by_hand = c.clone();
+    sent.push(
+        c.step_sample(
+            6.0 * dt,
+            Some(Sample {
+                x: &x3,
+                age_steps: 3,
+            }),
+        )[0],
+    );
+    let mut x = x3.to_vec();
+    let g = by_hand.config.gamma_c;
+    let mut present = Vec::new();
+    // From step 3 to the acting step 6 + 2, with the command sent 2 steps before each.
+    for step in 3..8usize {
+        if step == 6 {
+            present = x.clone();
+        }
+        let applied = if step >= 2 { sent[step - 2] } else { 0.0 };
+        by_hand.ws.roll_x.as_mut_slice().copy_from_slice(&x);
+        by_hand.ws.roll_u[0] = applied;
+        by_hand.identifier_branches();
+        for j in 0..2 {
+            x[j] = g * by_hand.ws.x_hat_u[j] + (1.0 - g) * by_hand.ws.x_hat_0[j];
+        }
+    }
+    let tel = c.telemetry();
+    assert_eq!(tel.x_s, &x[..]);
+    assert_eq!(tel.x_present, &present[..]);
+    assert_eq!(tel.sample_age_steps, 3);
+    assert!(!tel.estimated);
+    // A sample measured before the one used (step 2 < 3) is stale: lost.
+    c.step_sample(
+        7.0 * dt,
+        Some(Sample {
+            x: &[9.0, 9.0],
+            age_steps: 5,
+        }),
+    );
+    let tel = c.telemetry();
+    assert!(tel.estimated && !tel.identifier_updated);
+    // So is one older than the controller's steps, or beyond the longest delay.
+    for age_steps in [9, MAX_SAMPLE_AGE_STEPS + 1] {
+        c.step_sample(
+            8.0 * dt,
+            Some(Sample {
+                x: &[9.0, 9.0],
+                age_steps,
+            }),
+        );
+        assert!(c.telemetry().estimated, "age {age_steps}");
+    }
+}

@@ -729,3 +729,63 @@ fn every_documented_error_is_the_error_shape_and_every_parameter_is_bounded() {
         sweeps::MAX_CONCURRENT
     );
 }
+
+/// A sweep of network conditions (`links`) over the bus aggregates per
+/// condition exactly as the same grid in process; bad conditions are named.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_sweep_of_network_conditions_aggregates_like_in_process() {
+    let h = harness("netsweep", true).await;
+    for (body, field) in [
+        (
+            r#"{"links": [{"name": "a", "sensor": {"model": "bernoulli", "gamma": 2}, "actuator": {"model": "delay"}}]}"#,
+            "links[0].sensor.gamma",
+        ),
+        (
+            r#"{"links": [{"name": "a", "sensor": {"model": "delay"}, "actuator": {"model": "delay"}}, {"name": "a", "sensor": {"model": "delay"}, "actuator": {"model": "delay"}}]}"#,
+            "links[1].name",
+        ),
+        (
+            r#"{"pairs": [[1, 1]], "links": [{"name": "a", "sensor": {"model": "delay"}, "actuator": {"model": "delay"}}]}"#,
+            "pairs",
+        ),
+    ] {
+        let (status, err) = call_json(&h.router, Method::POST, "/sweeps", Some(body)).await;
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{err}");
+        assert_eq!(err["field"], field, "{err}");
+    }
+    let grid = r#"{"scenarios": ["simo"], "reps": 2, "first_seed": 1, "duration": 1.5, "links": [
+        {"name": "burst", "sensor": {"model": "gilbert_elliott", "p_gb": 0.05, "p_bg": 0.2, "loss_good": 0, "loss_bad": 1},
+         "actuator": {"model": "bernoulli", "gamma": 0.9, "delay_steps": 4}},
+        {"name": "delay off", "sensor": {"model": "delay", "delay_steps": 10, "jitter_steps": 3},
+         "actuator": {"model": "delay", "delay_steps": 10}, "delay_compensation": false}]}"#;
+    let (status, created) = call_json(&h.router, Method::POST, "/sweeps", Some(grid)).await;
+    assert_eq!(status, StatusCode::CREATED, "{created}");
+    assert_eq!(created["total"], 4);
+    let id = created["id"].as_str().unwrap();
+    let sweep = tokio::time::timeout(Duration::from_secs(120), async {
+        loop {
+            let (_, s) = call_json(&h.router, Method::GET, &format!("/sweeps/{id}"), None).await;
+            if s["state"] == "finished" {
+                return s;
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    })
+    .await
+    .unwrap();
+    assert_eq!(sweep["done"], 4, "{sweep}");
+    assert_eq!(sweep["runs"][0]["network"], "burst");
+    let spec: crate::sweep::SweepSpec = serde_json::from_value(sweep["spec"].clone()).unwrap();
+    let specs = spec.run_specs().unwrap();
+    let mut runs = spec.queued_runs(&specs);
+    for (run, spec) in runs.iter_mut().zip(&specs) {
+        run.ended(&crate::sweep::Executor::run(
+            &crate::sweep::InProcess,
+            spec,
+            &|_| {},
+        ));
+    }
+    let expected = crate::sweep::aggregate(&spec, &runs);
+    assert_eq!(sweep["table"], serde_json::to_value(&expected).unwrap());
+    assert_eq!(sweep["table"]["simo"][1]["network"], "delay off");
+}

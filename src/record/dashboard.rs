@@ -196,6 +196,25 @@ impl EntityNames {
     pub fn links_command_missing(&self) -> String {
         format!("{LINKS}/command_missing")
     }
+    /// The delay of each late sample, at its arrival.
+    pub fn links_sensor_delay(&self) -> String {
+        format!("{LINKS}/sensor_delay_steps")
+    }
+    pub fn links_actuator_delay(&self) -> String {
+        format!("{LINKS}/actuator_delay_steps")
+    }
+    /// The length of each burst of lost samples, at its first step.
+    pub fn links_sensor_burst(&self) -> String {
+        format!("{LINKS}/sensor_burst_steps")
+    }
+    pub fn links_actuator_burst(&self) -> String {
+        format!("{LINKS}/actuator_burst_steps")
+    }
+    /// The controller's estimate of state `i` at the present step, when it
+    /// compensates a delay.
+    pub fn tracking_present_estimate(&self, i: usize) -> String {
+        format!("{}/present_estimate", self.tracking(i))
+    }
     pub fn links_state_estimated(&self) -> String {
         format!("{LINKS}/state_estimated")
     }
@@ -285,7 +304,7 @@ impl EntityNames {
             })
             .collect();
         control.push(series(
-            "Dropouts (sensor, actuator, missing command)",
+            "Dropouts (sensor, actuator, missing command), delays and loss bursts (steps)",
             &self.link_group(),
         ));
         let learning = vec![

@@ -257,6 +257,8 @@ pub struct RunEnd {
     pub steps: u64,
     pub metrics: Option<RunMetrics>,
     pub stats: Option<LoopStats>,
+    /// What the links did, when known.
+    pub links: Option<crate::sim::LinksStats>,
 }
 
 /// The steps buffered for a set of columns, each with its simulated time.
@@ -337,12 +339,14 @@ fn send_set<'a>(
 }
 
 /// Sparse events (a dropout at some steps): a scalar at a fixed level, so
-/// that the kinds of event sit on separate rows of one plot.
+/// that the kinds of event sit on separate rows of one plot, or with a
+/// value of its own (a delay, a burst's length).
 #[derive(Debug)]
 struct EventColumn {
     entity: String,
     level: f64,
     times: StepTimes,
+    values: Vec<f64>,
 }
 
 impl EventColumn {
@@ -351,21 +355,70 @@ impl EventColumn {
             entity,
             level,
             times: StepTimes::default(),
+            values: Vec::new(),
         }
     }
     fn push(&mut self, step: u64, t_s: f64) {
+        self.push_value(step, t_s, self.level);
+    }
+    fn push_value(&mut self, step: u64, t_s: f64, value: f64) {
         self.times.push(step, t_s);
+        self.values.push(value);
     }
     fn flush(&mut self, rec: &RecordingStream) -> Result<(), RecordError> {
-        let n = self.times.len();
         let Some(times) = self.times.take() else {
             return Ok(());
         };
-        let columns = Scalars::new(std::iter::repeat_n(self.level, n))
+        let columns = Scalars::new(self.values.drain(..))
             .columns_of_unit_batches()
             .map_err(RecordError::serialize(&self.entity))?;
         rec.send_columns(self.entity.as_str(), times, columns)
             .map_err(RecordError::log(&self.entity))
+    }
+}
+
+/// One link's delays and loss bursts as events: each delivery that took
+/// longer than a step, at its arrival, valued by its delay; each burst of
+/// consecutive losses, at its first step, valued by its length (logged when
+/// it ends, or when the recording does).
+#[derive(Debug)]
+struct LinkEvents {
+    delay: EventColumn,
+    burst: EventColumn,
+    /// The burst going on: its first step and time, and its length so far.
+    open_burst: Option<(u64, f64, u64)>,
+}
+
+impl LinkEvents {
+    fn new(delay_entity: String, burst_entity: String) -> Self {
+        Self {
+            delay: EventColumn::new(delay_entity, 0.0),
+            burst: EventColumn::new(burst_entity, 0.0),
+            open_burst: None,
+        }
+    }
+    fn push(&mut self, step: u64, t_s: f64, lost: bool, delay_steps: u64) {
+        if delay_steps > 0 {
+            self.delay.push_value(step, t_s, delay_steps as f64);
+        }
+        match (lost, &mut self.open_burst) {
+            (true, Some((_, _, length))) => *length += 1,
+            (true, None) => self.open_burst = Some((step, t_s, 1)),
+            (false, _) => self.close_burst(),
+        }
+    }
+    fn close_burst(&mut self) {
+        if let Some((step, t_s, length)) = self.open_burst.take() {
+            self.burst.push_value(step, t_s, length as f64);
+        }
+    }
+    fn flush(&mut self, rec: &RecordingStream) -> Result<(), RecordError> {
+        self.delay.flush(rec)?;
+        self.burst.flush(rec)
+    }
+    #[cfg(test)]
+    fn entities(&self) -> [&str; 2] {
+        [self.delay.entity.as_str(), self.burst.entity.as_str()]
     }
 }
 
@@ -392,6 +445,8 @@ struct TruthColumns {
     sensor_dropped: EventColumn,
     actuator_dropped: EventColumn,
     command_missing: EventColumn,
+    sensor_events: LinkEvents,
+    actuator_events: LinkEvents,
 }
 
 impl TruthColumns {
@@ -414,6 +469,11 @@ impl TruthColumns {
             sensor_dropped: EventColumn::new(names.links_sensor_dropped(), 1.0),
             actuator_dropped: EventColumn::new(names.links_actuator_dropped(), 2.0),
             command_missing: EventColumn::new(names.links_command_missing(), 3.0),
+            sensor_events: LinkEvents::new(names.links_sensor_delay(), names.links_sensor_burst()),
+            actuator_events: LinkEvents::new(
+                names.links_actuator_delay(),
+                names.links_actuator_burst(),
+            ),
         }
     }
 
@@ -441,7 +501,17 @@ impl TruthColumns {
                 events.push(s.step, s.t_s);
             }
         }
+        self.sensor_events
+            .push(s.step, s.t_s, s.sensor_lost, s.sensor_delay_steps);
+        self.actuator_events
+            .push(s.step, s.t_s, s.actuator_lost, s.actuator_delay_steps);
         Ok(())
+    }
+
+    /// Logs the bursts still going on: the recording ends.
+    fn close_bursts(&mut self) {
+        self.sensor_events.close_burst();
+        self.actuator_events.close_burst();
     }
 
     fn flush(&mut self, rec: &RecordingStream) -> Result<(), RecordError> {
@@ -453,7 +523,9 @@ impl TruthColumns {
         send_set(rec, &mut self.times, states.chain(inputs))?;
         self.sensor_dropped.flush(rec)?;
         self.actuator_dropped.flush(rec)?;
-        self.command_missing.flush(rec)
+        self.command_missing.flush(rec)?;
+        self.sensor_events.flush(rec)?;
+        self.actuator_events.flush(rec)
     }
 
     /// Every entity the set writes.
@@ -473,6 +545,8 @@ impl TruthColumns {
             .chain(inputs)
             .map(|c| c.entity.as_str())
             .chain(events.map(|e| e.entity.as_str()))
+            .chain(self.sensor_events.entities())
+            .chain(self.actuator_events.entities())
             .collect()
     }
 }
@@ -502,6 +576,9 @@ struct ControllerColumns {
     actor_gradient_mean: Column,
     critic_weights: Vec<Column>,
     state_estimated: EventColumn,
+    /// The delay-compensated present state, at the steps it is sent.
+    present_times: StepTimes,
+    present: Vec<Column>,
 }
 
 impl ControllerColumns {
@@ -528,6 +605,10 @@ impl ControllerColumns {
                 .collect(),
             // Below the dropouts' levels: an estimate follows a lost sample.
             state_estimated: EventColumn::new(names.links_state_estimated(), 0.5),
+            present_times: StepTimes::default(),
+            present: (0..names.states.len())
+                .map(|i| Column::new(names.tracking_present_estimate(i)))
+                .collect(),
         }
     }
 
@@ -543,6 +624,9 @@ impl ControllerColumns {
             s.critic_weights,
             self.critic_weights.len(),
         )?;
+        if !s.x_present.is_empty() {
+            check_len(step, "x_present", s.x_present, n_x)?;
+        }
         self.times.push(step, t_s);
         for (state, (x_s, x_tilde)) in self
             .states
@@ -565,6 +649,12 @@ impl ControllerColumns {
         if s.estimated {
             self.state_estimated.push(step, t_s);
         }
+        if !s.x_present.is_empty() {
+            self.present_times.push(step, t_s);
+            for (column, x) in self.present.iter_mut().zip(s.x_present) {
+                column.push(*x);
+            }
+        }
         Ok(())
     }
 
@@ -585,6 +675,7 @@ impl ControllerColumns {
             .chain(learning)
             .chain(self.critic_weights.iter_mut());
         send_set(rec, &mut self.times, columns)?;
+        send_set(rec, &mut self.present_times, self.present.iter_mut())?;
         self.state_estimated.flush(rec)
     }
 
@@ -606,6 +697,7 @@ impl ControllerColumns {
             .chain(inputs)
             .chain(learning)
             .chain(&self.critic_weights)
+            .chain(&self.present)
             .map(|c| c.entity.as_str())
             .chain([self.state_estimated.entity.as_str()])
             .collect()
@@ -996,6 +1088,7 @@ impl Recorder {
     /// Writes what is buffered, the run's end and final metrics, closes the
     /// file and moves it to its final name.
     pub fn finish(mut self, end: &RunEnd) -> Result<PathBuf, RecordError> {
+        self.truth.close_bursts();
         self.flush_truth()?;
         self.controller.flush(&self.rec)?;
         self.alignment.flush(&self.rec)?;
@@ -1052,6 +1145,21 @@ impl Recorder {
                 s.latency_p50_us.map_or("n/a".into(), |v| format!("{v:.0}")),
                 s.latency_p99_us.map_or("n/a".into(), |v| format!("{v:.0}")),
             );
+        }
+        if let Some(links) = &end.links {
+            text += "\n| link | sent | lost | mean burst | late | out of order | stale | mean delay (steps) |\n|---|---|---|---|---|---|---|---|\n";
+            for (name, l) in [("sensor", &links.sensor), ("actuator", &links.actuator)] {
+                text += &format!(
+                    "| {name} | {} | {} | {:.2} | {} | {} | {} | {:.2} |\n",
+                    l.sent,
+                    l.lost,
+                    l.mean_burst_length,
+                    l.late,
+                    l.out_of_order,
+                    l.stale,
+                    l.mean_delay_steps
+                );
+            }
         }
         let summary = self.names.summary();
         self.rec
@@ -1224,6 +1332,7 @@ impl SimRecorder {
             steps: result.trajectory.steps() as u64,
             metrics: Some(result.metrics),
             stats: None,
+            links: Some(result.links),
         })
     }
 }
@@ -1330,13 +1439,50 @@ mod tests {
                 .collect();
             let distinct: BTreeSet<&str> = all.iter().copied().collect();
             assert_eq!(distinct.len(), all.len(), "{}: {all:?}", sc.name);
-            // Three per state and one per input from the plant, two per state,
-            // one per input, four learning signals and the weights from the
-            // controller, the alignment and four kinds of event.
+            // Three per state and one per input from the plant, three per
+            // state (with the present estimate), one per input, four learning
+            // signals and the weights from the controller, the alignment, four
+            // kinds of event and each link's delays and bursts.
             let (n_x, n_u) = (names.states.len(), names.inputs.len());
-            let expected = 3 * n_x + n_u + 2 * n_x + n_u + 4 + names.critic_weights.len() + 1 + 4;
+            let expected =
+                3 * n_x + n_u + 3 * n_x + n_u + 4 + names.critic_weights.len() + 1 + 4 + 4;
             assert_eq!(all.len(), expected, "{}", sc.name);
         }
+    }
+
+    #[test]
+    fn a_delayed_bursty_run_records_its_delays_bursts_and_present_estimates() {
+        let dir = std::env::temp_dir().join(format!("aic-rec-delay-{}", std::process::id()));
+        let path = dir.join("delayed.rrd");
+        let links = crate::scenario::NetworkLinks {
+            sensor: crate::network::bursty(0.8, 5),
+            actuator: crate::link::LinkSpec::Delay {
+                delay_steps: 3,
+                jitter_steps: 2,
+            },
+        };
+        let mut run = crate::scenario::RunSpec::new("simo", 1.0, 1.0, 3)
+            .with_links(links)
+            .resolve()
+            .unwrap();
+        run.steps = 600;
+        let mut rec = SimRecorder::new(&path, &run, "delayed").unwrap();
+        let result = crate::sim::simulate_observed(&run, &mut rec).unwrap();
+        let names = rec.recorder.names().clone();
+        rec.finish(&result).unwrap();
+        let written = timed_entities(&path);
+        for entity in [
+            names.links_sensor_delay(),
+            names.links_actuator_delay(),
+            names.links_sensor_burst(),
+            names.tracking_present_estimate(0),
+            names.tracking_present_estimate(1),
+        ] {
+            let entity = format!("/{entity}");
+            assert!(written.contains(&entity), "{entity} not in {written:?}");
+        }
+        assert!(result.links.sensor.lost > 0 && result.links.actuator.late > 0);
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]
@@ -1432,6 +1578,7 @@ mod tests {
             steps: 0,
             metrics: None,
             stats: None,
+            links: None,
         })
         .unwrap();
         std::fs::remove_dir_all(&dir).ok();
@@ -1537,6 +1684,7 @@ mod tests {
             steps: 2,
             metrics: None,
             stats: None,
+            links: None,
         })
         .unwrap();
         std::fs::remove_dir_all(&dir).ok();

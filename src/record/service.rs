@@ -147,6 +147,7 @@ impl RunWatcher for RunRecorder {
             steps: report.steps,
             metrics: report.metrics,
             stats: report.plant_stats,
+            links: report.links,
         };
         report.recording = Some(match self.finish(end) {
             Ok(summary) => RecordingState::Written(summary.path),
@@ -197,6 +198,7 @@ fn record_loop(
         steps: recorder.truth_steps(),
         metrics: None,
         stats: None,
+        links: None,
     });
     let (truth_steps, controller_steps) = (recorder.truth_steps(), recorder.controller_steps());
     let path = recorder.finish(&end)?;

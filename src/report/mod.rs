@@ -15,22 +15,34 @@ use serde::{Deserialize, Serialize};
 
 use crate::bench::{bench_recording, bench_scenario, BenchError, RecordingBench};
 use crate::run::{LoopStats, Outcome, RecordingState, RunReport};
-use crate::scenario::{RunSpec, Scenario};
-use crate::sim::{RunMetrics, RunResult};
+use crate::scenario::{NetworkLinks, ResolvedRun, RunSpec, Scenario};
+use crate::sim::{LinksStats, RunMetrics, RunResult};
 use crate::table::Table;
 
 /// `aic simulate --json`: one in-process run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct SimulateReport {
     pub scenario: String,
+    /// The sensor link's long-run delivery probability (`γ̄_s`; the spec's
+    /// `gamma_s` for a Bernoulli link).
     pub gamma_s: f64,
+    /// The actuator link's long-run delivery probability (`γ̄_c`).
     pub gamma_c: f64,
     pub seed: u64,
     /// The steps the spec asks for; a diverged run stops before.
     pub steps: usize,
+    /// The steps done (below `steps` when the run diverged).
+    pub steps_done: usize,
     /// `finished` or `diverged`.
     pub outcome: Outcome,
+    /// Why a run that did not finish ended.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
     pub metrics: RunMetrics,
+    /// The links the run used.
+    pub network: NetworkLinks,
+    /// What the links did.
+    pub links: LinksStats,
     /// FNV-1a over every state and command: two runs with the same digest
     /// went through the same numbers.
     pub digest: String,
@@ -38,15 +50,20 @@ pub struct SimulateReport {
 
 impl SimulateReport {
     /// `planned_steps`: the steps the resolved spec asks for.
-    pub fn new(spec: &RunSpec, planned_steps: usize, result: &RunResult) -> Self {
+    pub fn new(run: &ResolvedRun, result: &RunResult) -> Self {
+        let spec = &run.spec;
         Self {
             scenario: spec.scenario.clone(),
-            gamma_s: spec.gamma_s,
-            gamma_c: spec.gamma_c,
+            gamma_s: run.controller.gamma_s,
+            gamma_c: run.controller.gamma_c,
             seed: spec.seed,
-            steps: planned_steps,
+            steps: run.steps,
+            steps_done: result.trajectory.steps(),
             outcome: result.ending.outcome,
+            reason: result.ending.reason.clone(),
             metrics: result.metrics,
+            network: run.links,
+            links: result.links,
             digest: result.trajectory.digest(),
         }
     }
@@ -79,6 +96,9 @@ pub struct BusRunReport {
     pub metrics: Option<RunMetrics>,
     /// The plant side's loop statistics.
     pub stats: Option<LoopStats>,
+    /// What the links did, as the plant reported it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub links: Option<LinksStats>,
     pub digest: String,
     /// `null` when the service does not record.
     pub recording: Option<Recording>,
@@ -98,6 +118,7 @@ impl BusRunReport {
             steps: report.steps,
             metrics: report.metrics,
             stats: report.plant_stats,
+            links: report.links,
             digest: report.trajectory.digest(),
             recording: report.recording.as_ref().map(|r| match r {
                 RecordingState::Written(path) => Recording::Path(path.display().to_string()),
@@ -246,6 +267,9 @@ pub struct RealtimeBench {
 /// `aic table --json`.
 pub type TableReport = Table;
 
+/// `aic network --json`.
+pub type NetworkReport = crate::network::NetworkTable;
+
 /// `aic scenarios`: every preset with all its parameters.
 pub type ScenariosReport = Vec<Scenario>;
 
@@ -262,6 +286,7 @@ pub fn schemas() -> Vec<(&'static str, schemars::Schema)> {
         ("bench", schemars::schema_for!(BenchReport)),
         ("bus_bench", schemars::schema_for!(BusBenchReport)),
         ("table", schemars::schema_for!(TableReport)),
+        ("network", schemars::schema_for!(NetworkReport)),
         ("scenarios", schemars::schema_for!(ScenariosReport)),
     ]
 }
@@ -366,6 +391,7 @@ mod tests {
             steps: 20_000,
             metrics: Some(metrics()),
             stats: Some(LoopStats::default()),
+            links: None,
             digest: "0123456789abcdef".into(),
             recording,
         }
@@ -395,13 +421,27 @@ mod tests {
             gamma_c: 0.8,
             seed: 0,
             steps: 20_000,
+            steps_done: 20_000,
             outcome: Outcome::Finished,
+            reason: None,
             metrics: metrics(),
+            network: NetworkLinks::bernoulli(1.0, 0.8),
+            links: LinksStats::default(),
             digest: "0123456789abcdef".into(),
         };
         let paths = paths_of(&report);
         let top = [
-            "scenario", "gamma_s", "gamma_c", "seed", "steps", "outcome", "metrics", "digest",
+            "scenario",
+            "gamma_s",
+            "gamma_c",
+            "seed",
+            "steps",
+            "steps_done",
+            "outcome",
+            "metrics",
+            "network",
+            "links",
+            "digest",
         ];
         assert_eq!(children(&paths, ""), top.into());
         assert_keys(
@@ -414,6 +454,13 @@ mod tests {
                 "metrics.settle_s",
                 "metrics.settled",
                 "metrics.alignment",
+                "links.sensor.sent",
+                "links.sensor.lost",
+                "links.sensor.mean_burst_length",
+                "links.sensor.mean_delay_steps",
+                "links.actuator.late",
+                "links.actuator.out_of_order",
+                "links.actuator.stale",
             ],
         );
     }
@@ -592,6 +639,7 @@ mod tests {
             pcc: stat,
         };
         let row = TableRow {
+            network: None,
             gamma_s: 0.8,
             gamma_c: 0.7,
             ote: accuracy,

@@ -25,7 +25,7 @@ pub fn simulate(out: &mut impl Write, done: &SimulateOutcome) -> io::Result<()> 
     writeln!(
         out,
         "{} γ̄_s={} γ̄_c={} seed={}: {} after {} of {} steps",
-        r.scenario, r.gamma_s, r.gamma_c, r.seed, r.outcome, done.steps_run, r.steps
+        r.scenario, r.gamma_s, r.gamma_c, r.seed, r.outcome, r.steps_done, r.steps
     )?;
     let m = &r.metrics.tracking;
     writeln!(
@@ -44,6 +44,19 @@ pub fn simulate(out: &mut impl Write, done: &SimulateOutcome) -> io::Result<()> 
     }
     if let Some(al) = r.metrics.alignment {
         writeln!(out, "  identifier alignment cos(ĝ, g) {al:.3}")?;
+    }
+    for (name, stats) in [("sensor", &r.links.sensor), ("actuator", &r.links.actuator)] {
+        writeln!(
+            out,
+            "  {name:<8} link: {} sent, {} lost (mean burst {:.2}), {} late, {} out of order, {} stale, mean delay {:.2} steps",
+            stats.sent,
+            stats.lost,
+            stats.mean_burst_length,
+            stats.late,
+            stats.out_of_order,
+            stats.stale,
+            stats.mean_delay_steps
+        )?;
     }
     Ok(())
 }
@@ -170,6 +183,58 @@ pub fn table_progress(out: &mut impl Write, done: usize, total: usize) -> io::Re
         writeln!(out)?;
     }
     Ok(())
+}
+
+/// `aic network`: per system, one row per network condition, then the
+/// comparisons the table is for.
+pub fn network(out: &mut impl Write, t: &crate::network::NetworkTable) -> io::Result<()> {
+    for (sys, rows) in &t.systems {
+        writeln!(
+            out,
+            "\n{} — {} seeds per condition (mean / max)",
+            sys.to_uppercase(),
+            t.reps
+        )?;
+        writeln!(
+            out,
+            "{:<38} {:>11} {:>17} {:>17} {:>17} {:>17} {:>9} {:>5}",
+            "network",
+            "γ̄_s/γ̄_c",
+            "OTE NRMSE",
+            "OTE PCC",
+            "PCTE NRMSE",
+            "PCTE PCC",
+            "settle s",
+            "div"
+        )?;
+        for r in rows {
+            let pair = |s: &Stat| format!("{:.4} / {:.4}", s.mean, s.max);
+            writeln!(
+                out,
+                "{:<38} {:>11} {:>17} {:>17} {:>17} {:>17} {:>9.3} {:>5}",
+                r.network.as_deref().unwrap_or(""),
+                format!("{:.3}/{:.3}", r.gamma_s, r.gamma_c),
+                pair(&r.ote.nrmse),
+                pair(&r.ote.pcc),
+                pair(&r.pcte.nrmse),
+                pair(&r.pcte.pcc),
+                r.settle_s.mean,
+                r.diverged
+            )?;
+        }
+    }
+    writeln!(
+        out,
+        "\nPCTE NRMSE means set against each other (diverged runs: first, second)"
+    )?;
+    for c in &t.comparisons {
+        writeln!(
+            out,
+            "{:<5} {:<52} {:.4} / {:.4} = {:>7.3}  ({}, {})",
+            c.system, c.what, c.value, c.baseline, c.ratio, c.diverged[0], c.diverged[1]
+        )?;
+    }
+    writeln!(out, "\n{} runs in {:.1} s", t.runs, t.wall_s)
 }
 
 /// One of a [`Stat`]'s figures.

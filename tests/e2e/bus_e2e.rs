@@ -171,3 +171,81 @@ fn sixteen_concurrent_runs_each_equal_their_serial_run() {
         );
     }
 }
+
+/// Bursty loss, delay and jitter on both links, with and without delay
+/// compensation: over the bus as in process, to the bit, and the plant
+/// reports the same link statistics.
+#[test]
+fn delayed_bursty_runs_over_the_bus_equal_the_in_process_runs() {
+    use aic_cosim::link::LinkSpec;
+    use aic_cosim::scenario::{ControllerOverrides, NetworkLinks};
+    let (port, prefix) = (free_port(), unique_prefix("delayed"));
+    let _plant = start_plant(port, &prefix, &[]);
+    let bursty = LinkSpec::GilbertElliott {
+        p_gb: 0.05,
+        p_bg: 0.25,
+        loss_good: 0.0,
+        loss_bad: 1.0,
+        delay_steps: 3,
+        jitter_steps: 0,
+    };
+    let jittered = LinkSpec::Bernoulli {
+        gamma: 0.8,
+        delay_steps: 20,
+        jitter_steps: 5,
+    };
+    let delayed = LinkSpec::Delay {
+        delay_steps: 10,
+        jitter_steps: 4,
+    };
+    let specs: Vec<RunSpec> = [
+        ("simo", bursty, jittered, true),
+        ("mimo", delayed, bursty, true),
+        ("vsm", jittered, delayed, true),
+        ("simo", jittered, jittered, false),
+    ]
+    .into_iter()
+    .enumerate()
+    .map(|(i, (scenario, sensor, actuator, compensation))| {
+        let mut s = RunSpec::new(scenario, 1.0, 1.0, 7 + i as u64)
+            .with_links(NetworkLinks { sensor, actuator });
+        s.duration = Some(3.0);
+        s.controller = Some(ControllerOverrides {
+            delay_compensation: Some(compensation),
+            ..ControllerOverrides::default()
+        });
+        s
+    })
+    .collect();
+    let paths = write_specs(&tmp_dir("delayed"), &specs);
+    let out = run_controller(port, &prefix, &paths, Duration::from_secs(240));
+    let runs = out["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), specs.len());
+    for (spec, run) in specs.iter().zip(runs) {
+        let reference = simulate(&spec.resolve().unwrap()).unwrap();
+        assert_eq!(
+            run["outcome"],
+            serde_json::to_value(reference.ending.outcome).unwrap(),
+            "{run}"
+        );
+        assert_eq!(
+            run["steps"].as_u64().unwrap() as usize,
+            reference.trajectory.steps()
+        );
+        assert_eq!(
+            run["digest"].as_str().unwrap(),
+            reference.trajectory.digest(),
+            "{}: states differ",
+            spec.scenario
+        );
+        assert_eq!(
+            run["links"],
+            serde_json::to_value(reference.links).unwrap(),
+            "{}",
+            spec.scenario
+        );
+        // The links did what they were asked to: late, reordered, lost.
+        let sensor = &reference.links.sensor;
+        assert!(sensor.lost > 0 || sensor.late > 0, "{sensor:?}");
+    }
+}

@@ -1,0 +1,251 @@
+//! The network table, `aic network`: SIMO, MIMO and VSM under a fixed set of
+//! network conditions — the paper's Bernoulli pairs, bursty loss at the mean
+//! loss of (0.8, 0.7), delays of 5, 20 and 50 steps with and without jitter,
+//! delay plus burst — each delayed condition with delay compensation on and
+//! off, over seeds. It is a sweep of conditions ([`network_sweep`]), run in
+//! process by the one grid runner and aggregated by the one aggregator, so
+//! the same grid runs over REST as `POST /sweeps` with its `links`.
+
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use crate::link::LinkSpec;
+use crate::sweep::{aggregate, run_grid, InProcess, SweepLinks, SweepSpec};
+use crate::table::{TableRow, PAPER_PAIRS};
+
+/// The systems of the table.
+pub const NETWORK_SCENARIOS: [&str; 3] = ["simo", "mimo", "vsm"];
+
+/// The delays of the table, in steps; with jitter, each packet waits up to
+/// half as long again.
+pub const NETWORK_DELAYS: [u32; 3] = [5, 20, 50];
+
+/// The mean stay in the bad state of the bursty links, in steps.
+const BAD_SPELL_STEPS: f64 = 5.0;
+
+/// A Gilbert–Elliott link that loses every packet in its bad state and none
+/// in its good one, with the long-run delivery probability `gamma` and bad
+/// spells of [`BAD_SPELL_STEPS`] on average: bursty loss at the mean loss of
+/// a Bernoulli link of the same `gamma`.
+pub fn bursty(gamma: f64, delay_steps: u32) -> LinkSpec {
+    let p_bg = 1.0 / BAD_SPELL_STEPS;
+    // π_bad = p_gb / (p_gb + p_bg) = 1 − γ.
+    let p_gb = (1.0 - gamma) * p_bg / gamma;
+    LinkSpec::GilbertElliott {
+        p_gb,
+        p_bg,
+        loss_good: 0.0,
+        loss_bad: 1.0,
+        delay_steps,
+        jitter_steps: 0,
+    }
+}
+
+fn delay(delay_steps: u32, jitter_steps: u32) -> LinkSpec {
+    LinkSpec::Delay {
+        delay_steps,
+        jitter_steps,
+    }
+}
+
+/// The table's conditions, in its order. A condition without delay has
+/// nothing to compensate, so it is run once (compensation on, which is then
+/// the same run as off).
+pub fn network_conditions() -> Vec<SweepLinks> {
+    let mut conditions = Vec::new();
+    let plain = |name: String, sensor, actuator| SweepLinks {
+        name,
+        sensor,
+        actuator,
+        delay_compensation: true,
+    };
+    for (gs, gc) in PAPER_PAIRS {
+        conditions.push(plain(
+            format!("bernoulli ({gs}, {gc})"),
+            LinkSpec::bernoulli(gs),
+            LinkSpec::bernoulli(gc),
+        ));
+    }
+    conditions.push(plain(
+        "burst (0.8, 0.7)".into(),
+        bursty(0.8, 0),
+        bursty(0.7, 0),
+    ));
+    let mut delayed = Vec::new();
+    for d in NETWORK_DELAYS {
+        delayed.push((format!("delay {d}"), delay(d, 0), delay(d, 0)));
+        delayed.push((
+            format!("delay {d} + jitter {}", d / 2),
+            delay(d, d / 2),
+            delay(d, d / 2),
+        ));
+    }
+    delayed.push((
+        "delay 20 + burst (0.8, 0.7)".into(),
+        bursty(0.8, 20),
+        bursty(0.7, 20),
+    ));
+    for (name, sensor, actuator) in delayed {
+        for on in [true, false] {
+            conditions.push(SweepLinks {
+                name: format!("{name} / comp {}", if on { "on" } else { "off" }),
+                sensor,
+                actuator,
+                delay_compensation: on,
+            });
+        }
+    }
+    conditions
+}
+
+/// The table as a sweep spec: what `POST /sweeps` takes to run the same grid.
+pub fn network_sweep(reps: usize, first_seed: u64) -> SweepSpec {
+    SweepSpec {
+        scenarios: NETWORK_SCENARIOS.iter().map(|s| s.to_string()).collect(),
+        links: network_conditions(),
+        ..SweepSpec::paper(reps, first_seed)
+    }
+}
+
+/// One figure the table is for: `value` over `baseline` of PCTE NRMSE means.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct NetworkComparison {
+    pub system: String,
+    /// What is set against what, e.g. `delay 50: comp on / comp off`.
+    pub what: String,
+    /// PCTE NRMSE mean of the first.
+    pub value: f64,
+    /// PCTE NRMSE mean of the second.
+    pub baseline: f64,
+    /// `value / baseline`.
+    pub ratio: f64,
+    /// Runs that diverged in the first and the second.
+    pub diverged: [usize; 2],
+}
+
+/// `aic network --json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct NetworkTable {
+    /// Per system, one row per condition (`network` names it).
+    pub systems: BTreeMap<String, Vec<TableRow>>,
+    /// Compensation on against off per delayed condition, and bursty loss
+    /// against Bernoulli loss at the same mean.
+    pub comparisons: Vec<NetworkComparison>,
+    pub reps: usize,
+    /// Seeds `first_seed .. first_seed + reps`.
+    pub first_seed: u64,
+    /// Runs in the grid.
+    pub runs: usize,
+    pub wall_s: f64,
+}
+
+/// Runs the table's grid in process on `threads` threads.
+pub fn run_network(
+    reps: usize,
+    first_seed: u64,
+    threads: usize,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<NetworkTable, crate::error::FieldError> {
+    let started = Instant::now();
+    let spec = network_sweep(reps, first_seed);
+    let specs = spec.run_specs()?;
+    let mut runs = spec.queued_runs(&specs);
+    let done = AtomicUsize::new(0);
+    let cells = run_grid(&specs, threads, &InProcess, &|_, _| {}, &|_, _| {
+        progress(done.fetch_add(1, Ordering::Relaxed) + 1, specs.len())
+    });
+    for (run, cell) in runs.iter_mut().zip(&cells) {
+        run.ended(cell);
+    }
+    let systems = aggregate(&spec, &runs);
+    Ok(NetworkTable {
+        comparisons: comparisons(&systems),
+        systems,
+        reps,
+        first_seed,
+        runs: specs.len(),
+        wall_s: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// The figures of [`NetworkTable::comparisons`], from the rows.
+pub fn comparisons(systems: &BTreeMap<String, Vec<TableRow>>) -> Vec<NetworkComparison> {
+    let mut out = Vec::new();
+    for (system, rows) in systems {
+        let row = |name: &str| rows.iter().find(|r| r.network.as_deref() == Some(name));
+        let mut compare = |what: String, a: Option<&TableRow>, b: Option<&TableRow>| {
+            if let (Some(a), Some(b)) = (a, b) {
+                out.push(NetworkComparison {
+                    system: system.clone(),
+                    what,
+                    value: a.pcte.nrmse.mean,
+                    baseline: b.pcte.nrmse.mean,
+                    ratio: a.pcte.nrmse.mean / b.pcte.nrmse.mean,
+                    diverged: [a.diverged, b.diverged],
+                });
+            }
+        };
+        for condition in network_conditions() {
+            if let Some(base) = condition.name.strip_suffix(" / comp on") {
+                compare(
+                    format!("{base}: comp on / comp off"),
+                    row(&condition.name),
+                    row(&format!("{base} / comp off")),
+                );
+            }
+        }
+        compare(
+            "burst (0.8, 0.7) / bernoulli (0.8, 0.7)".into(),
+            row("burst (0.8, 0.7)"),
+            row("bernoulli (0.8, 0.7)"),
+        );
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bursty_links_lose_as_much_as_bernoulli_on_average() {
+        for gamma in [0.7, 0.8] {
+            let p = bursty(gamma, 0).delivery_probability();
+            assert!((p - gamma).abs() < 1e-12, "{gamma}: {p}");
+        }
+    }
+
+    #[test]
+    fn the_grid_is_a_valid_sweep_with_unique_names() {
+        let spec = network_sweep(5, 0);
+        let specs = spec.run_specs().unwrap();
+        let conditions = network_conditions();
+        // 5 pairs, 1 burst, (3 delays × 2 jitters + delay+burst) × on/off.
+        assert_eq!(conditions.len(), 5 + 1 + 7 * 2);
+        assert_eq!(specs.len(), 3 * conditions.len() * 5);
+        let runs = spec.queued_runs(&specs);
+        assert_eq!(runs[0].network.as_deref(), Some("bernoulli (1, 1)"));
+        assert_eq!(
+            runs.last().unwrap().network.as_deref(),
+            Some("delay 20 + burst (0.8, 0.7) / comp off")
+        );
+        // The Bernoulli cells are the paper's runs, bit for bit the same specs' links.
+        let paper = crate::scenario::RunSpec::new("simo", 0.8, 0.7, 0)
+            .resolve()
+            .unwrap();
+        let ours = specs
+            .iter()
+            .zip(&runs)
+            .find(|(_, r)| r.network.as_deref() == Some("bernoulli (0.8, 0.7)"))
+            .unwrap()
+            .0
+            .resolve()
+            .unwrap();
+        assert_eq!(ours.links, paper.links);
+        assert_eq!(ours.controller, paper.controller);
+    }
+}
