@@ -85,10 +85,26 @@ pub fn settle_time(
     first_inside.map(|i| t[i])
 }
 
-/// NRMSE and PCC over one window.
+/// A figure that JSON writes as `null` when it is not finite (a window of
+/// zero range has no NRMSE, one sample no PCC), read back as NaN, so that a
+/// file holding one still reads.
+mod nullable {
+    use serde::{Deserialize, Deserializer};
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+    }
+}
+
+/// NRMSE and PCC over one window; `null` in JSON when undefined (a window
+/// whose actual signal does not vary, e.g. a run that settles at its last step).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Accuracy {
+    #[serde(deserialize_with = "nullable::deserialize")]
+    #[schemars(with = "Option<f64>")]
     pub nrmse: f64,
+    #[serde(deserialize_with = "nullable::deserialize")]
+    #[schemars(with = "Option<f64>")]
     pub pcc: f64,
 }
 
@@ -156,8 +172,14 @@ pub fn alignment(g_hat: &[f64], g: &[f64], m: usize) -> f64 {
 /// paper's Table "tab:eval1".
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Stat {
+    #[serde(deserialize_with = "nullable::deserialize")]
+    #[schemars(with = "Option<f64>")]
     pub max: f64,
+    #[serde(deserialize_with = "nullable::deserialize")]
+    #[schemars(with = "Option<f64>")]
     pub mean: f64,
+    #[serde(deserialize_with = "nullable::deserialize")]
+    #[schemars(with = "Option<f64>")]
     pub std: f64,
 }
 
@@ -177,6 +199,20 @@ impl Stat {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn undefined_figures_are_null_in_json_and_read_back() {
+        let a = Accuracy {
+            nrmse: f64::INFINITY,
+            pcc: f64::NAN,
+        };
+        let json = serde_json::to_string(&a).unwrap();
+        assert_eq!(json, r#"{"nrmse":null,"pcc":null}"#);
+        let back: Accuracy = serde_json::from_str(&json).unwrap();
+        assert!(back.nrmse.is_nan() && back.pcc.is_nan());
+        let s: Stat = serde_json::from_str(r#"{"max":null,"mean":1.5,"std":0}"#).unwrap();
+        assert!(s.max.is_nan() && s.mean == 1.5);
+    }
 
     #[test]
     fn nrmse_by_hand() {

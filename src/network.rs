@@ -14,8 +14,9 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::link::LinkSpec;
+use crate::run::Phase;
 use crate::sweep::{aggregate, run_grid, InProcess, SweepLinks, SweepSpec};
-use crate::table::{TableRow, PAPER_PAIRS};
+use crate::table::{TableRow, VsmCase, PAPER_PAIRS};
 
 /// The systems of the table.
 pub const NETWORK_SCENARIOS: [&str; 3] = ["simo", "mimo", "vsm"];
@@ -127,11 +128,23 @@ pub struct NetworkComparison {
     pub diverged: [usize; 2],
 }
 
+/// The VSM under one condition, in its own terms (its reference is constant,
+/// so NRMSE and PCC say little): the worst frequency deviation over the seeds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct VsmNetworkRow {
+    pub network: String,
+    #[serde(flatten)]
+    pub worst: VsmCase,
+    pub diverged: usize,
+}
+
 /// `aic network --json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct NetworkTable {
     /// Per system, one row per condition (`network` names it).
     pub systems: BTreeMap<String, Vec<TableRow>>,
+    /// The VSM's frequency per condition.
+    pub vsm: Vec<VsmNetworkRow>,
     /// Compensation on against off per delayed condition, and bursty loss
     /// against Bernoulli loss at the same mean.
     pub comparisons: Vec<NetworkComparison>,
@@ -162,9 +175,34 @@ pub fn run_network(
         run.ended(cell);
     }
     let systems = aggregate(&spec, &runs);
+    let omega_nom_hz = crate::scenario::vsm_params().omega_nom_hz;
+    let vsm = spec
+        .links
+        .iter()
+        .map(|condition| {
+            let in_cell = || {
+                runs.iter().zip(&cells).filter(|(r, _)| {
+                    r.scenario == "vsm" && r.network.as_deref() == Some(&condition.name)
+                })
+            };
+            let cases: Vec<VsmCase> = in_cell()
+                .map(|(r, c)| {
+                    VsmCase::of_trajectory(&c.trajectory, r.state == Phase::FINISHED, omega_nom_hz)
+                })
+                .collect();
+            VsmNetworkRow {
+                network: condition.name.clone(),
+                worst: VsmCase::worst(&cases),
+                diverged: in_cell()
+                    .filter(|(r, _)| r.state != Phase::FINISHED)
+                    .count(),
+            }
+        })
+        .collect();
     Ok(NetworkTable {
         comparisons: comparisons(&systems),
         systems,
+        vsm,
         reps,
         first_seed,
         runs: specs.len(),

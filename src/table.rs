@@ -180,6 +180,19 @@ impl VsmCase {
 
     /// The same from a trajectory; a run that ended early never settled,
     /// whatever its last samples say.
+    /// The worst of several runs: the largest deviations, the latest settle
+    /// (never, if one never settles).
+    pub fn worst(cases: &[VsmCase]) -> Self {
+        VsmCase {
+            max_dev_hz: cases.iter().map(|c| c.max_dev_hz).fold(0.0, f64::max),
+            final_dev_hz: cases.iter().map(|c| c.final_dev_hz).fold(0.0, f64::max),
+            settle_s: cases
+                .iter()
+                .map(|c| c.settle_s)
+                .try_fold(0.0f64, |acc, s| s.map(|s| acc.max(s))),
+        }
+    }
+
     pub fn of_trajectory(tr: &Trajectory, finished: bool, omega_nom_hz: f64) -> Self {
         let omega: Vec<f64> = tr.x.iter().skip(1).step_by(tr.n_x).copied().collect();
         let nominal = vec![omega_nom_hz; omega.len()];
@@ -343,14 +356,7 @@ pub fn run_table(
         .iter()
         .map(|r| VsmCase::of(r, omega_nom))
         .collect();
-    let worst = VsmCase {
-        max_dev_hz: aic_cases.iter().map(|c| c.max_dev_hz).fold(0.0, f64::max),
-        final_dev_hz: aic_cases.iter().map(|c| c.final_dev_hz).fold(0.0, f64::max),
-        settle_s: aic_cases
-            .iter()
-            .map(|c| c.settle_s)
-            .try_fold(0.0f64, |acc, s| s.map(|s| acc.max(s))),
-    };
+    let worst = VsmCase::worst(&aic_cases);
     Ok(Table {
         systems: table_systems,
         vsm: VsmTable {

@@ -225,6 +225,24 @@ pub fn network(out: &mut impl Write, t: &crate::network::NetworkTable) -> io::Re
     }
     writeln!(
         out,
+        "\nVSM frequency, worst of {} seeds (band 50 ± 0.05 Hz)",
+        t.reps
+    )?;
+    for r in &t.vsm {
+        writeln!(
+            out,
+            "{:<38} max |ω−50| {:>7.3} Hz, last quarter {:>7.4} Hz, settles {}, diverged {}",
+            r.network,
+            r.worst.max_dev_hz,
+            r.worst.final_dev_hz,
+            r.worst
+                .settle_s
+                .map_or("never".to_string(), |s| format!("{s:.3} s")),
+            r.diverged
+        )?;
+    }
+    writeln!(
+        out,
         "\nPCTE NRMSE means set against each other (diverged runs: first, second)"
     )?;
     for c in &t.comparisons {
