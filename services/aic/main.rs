@@ -80,6 +80,7 @@ struct BusArgs {
 impl BusArgs {
     fn config(&self) -> BusConfig {
         BusConfig {
+            mode: None,
             listen: self.listen.clone(),
             connect: self.connect.clone(),
             multicast_scouting: self.scouting,

@@ -11,4 +11,4 @@ pub mod plant;
 pub mod session;
 
 pub use keys::KeySpace;
-pub use session::{BusConfig, BusError};
+pub use session::{BusConfig, BusError, BusMode};
