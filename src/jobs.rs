@@ -1,8 +1,8 @@
 //! The jobs behind `aic`'s commands that take more than one library call, so
 //! that the binary is clap, dispatch and printing only (DESIGN §8): a run spec
 //! read from a file, an in-process run with its CSV and recording, the plant
-//! service with its bench pong, the REST API on an address, and a batch of
-//! spec files run over the bus. Each returns a typed result or a [`JobError`]
+//! service with its bench pong, the REST API on an address, a batch of
+//! spec files run over the bus, and a bare zenoh router. Each returns a typed result or a [`JobError`]
 //! that names what failed, its cause as the error's source.
 
 use std::future::Future;
@@ -17,7 +17,8 @@ use zenoh::Session;
 
 use crate::bus::controller::{ControllerService, StartError};
 use crate::bus::plant::{serve_plant, PlantCounters, PlantOptions};
-use crate::bus::{BusError, KeySpace};
+use crate::bus::session::listen_endpoints;
+use crate::bus::{BusConfig, BusError, BusMode, KeySpace};
 use crate::record::{RecordError, SimRecorder};
 use crate::report::{BusRunReport, ControllerRunsReport, SimulateReport};
 use crate::scenario::{ResolvedRun, RunSpec, SpecError};
@@ -291,4 +292,35 @@ pub async fn run_spec_files(
         runs.push(BusRunReport::new(spec, &handle.wait().await));
     }
     Ok(ControllerRunsReport { runs })
+}
+
+/// `aic router`: a zenoh router (zenoh's own router mode, what `zenohd` runs)
+/// with nothing else on it, until `shutdown`; then its session is closed, so
+/// that the sessions connected to it see it leave at once. `config`'s mode is
+/// ignored; it needs an endpoint to listen on (`--listen`, or a config file).
+/// `on_listening` gets the endpoints it listens on once they are bound.
+pub async fn run_router(
+    config: &BusConfig,
+    shutdown: impl Future<Output = ()>,
+    on_listening: impl FnOnce(&[String]),
+) -> Result<(), JobError> {
+    if config.listen.is_empty() && config.config_file.is_none() {
+        return Err(BusError::Flag {
+            flag: "--listen",
+            reason: "a router needs an endpoint to listen on, e.g. --listen tcp/0.0.0.0:7447"
+                .into(),
+        }
+        .into());
+    }
+    let config = BusConfig {
+        mode: Some(BusMode::Router),
+        ..config.clone()
+    };
+    let listening = listen_endpoints(&config.zenoh_config()?, BusMode::Router);
+    let session = config.open().await?;
+    tracing::info!(zid = %session.zid(), "zenoh router up");
+    on_listening(&listening);
+    shutdown.await;
+    session.close().await.map_err(BusError::from)?;
+    Ok(())
 }

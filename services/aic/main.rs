@@ -10,7 +10,7 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 
 use aic_cosim::bench::bus::bench_bus;
-use aic_cosim::bus::{BusConfig, KeySpace};
+use aic_cosim::bus::{BusConfig, BusMode, KeySpace};
 use aic_cosim::demo::{run_demo, DemoOptions};
 use aic_cosim::jobs::{self, ctrl_c, run_simulate, serve_rest, SimulateJob};
 use aic_cosim::record::dashboard::export_dashboards;
@@ -45,6 +45,9 @@ enum Command {
     Plant(PlantArgs),
     /// The controller service alone; with `--run`, runs those specs and exits.
     Controller(ControllerArgs),
+    /// A zenoh router and nothing else, for the services' `--mode client`
+    /// (or peers) on other hosts to meet at, where there is no `zenohd`.
+    Router(RouterArgs),
     /// Writes the JSON Schema of every bus message, of RunSpec and of every `--json` output
     /// (in cli/), and the OpenAPI document, into a folder.
     Schemas {
@@ -58,15 +61,26 @@ enum Command {
     },
 }
 
+/// `--mode`: one of [`BusMode::NAMES`], listed in `--help`.
+fn mode_parser() -> impl clap::builder::TypedValueParser<Value = BusMode> {
+    use clap::builder::TypedValueParser;
+    clap::builder::PossibleValuesParser::new(BusMode::NAMES).try_map(|s| s.parse::<BusMode>())
+}
+
 #[derive(clap::Args, Clone)]
 struct BusArgs {
+    /// Zenoh mode: peer (talks to every session it reaches), client (talks only through
+    /// the router it connects to, which --connect names), or router [default: peer, or
+    /// the --zenoh-config file's].
+    #[arg(long, value_parser = mode_parser())]
+    mode: Option<BusMode>,
     /// Zenoh endpoint to listen on, e.g. tcp/127.0.0.1:7447 (repeatable).
     #[arg(long)]
     listen: Vec<String>,
-    /// Zenoh endpoint to connect to (repeatable).
+    /// Zenoh endpoint to connect to, e.g. tcp/ROUTER_HOST:7447 (repeatable).
     #[arg(long)]
     connect: Vec<String>,
-    /// A zenoh JSON5 config file; --listen/--connect apply on top.
+    /// A zenoh JSON5 config file; --mode/--listen/--connect apply on top.
     #[arg(long)]
     zenoh_config: Option<PathBuf>,
     /// Enable multicast scouting (off by default).
@@ -80,7 +94,7 @@ struct BusArgs {
 impl BusArgs {
     fn config(&self) -> BusConfig {
         BusConfig {
-            mode: None,
+            mode: self.mode,
             listen: self.listen.clone(),
             connect: self.connect.clone(),
             multicast_scouting: self.scouting,
@@ -90,6 +104,22 @@ impl BusArgs {
     fn keys(&self) -> Result<KeySpace> {
         Ok(KeySpace::new(&self.prefix)?)
     }
+}
+
+#[derive(clap::Args)]
+struct RouterArgs {
+    /// Endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).
+    #[arg(long, required_unless_present = "zenoh_config")]
+    listen: Vec<String>,
+    /// Another router (or peer) to connect to (repeatable).
+    #[arg(long)]
+    connect: Vec<String>,
+    /// A zenoh JSON5 config file; --listen/--connect apply on top, the mode is router.
+    #[arg(long)]
+    zenoh_config: Option<PathBuf>,
+    /// Enable multicast scouting (off by default).
+    #[arg(long)]
+    scouting: bool,
 }
 
 #[derive(clap::Args)]
@@ -258,6 +288,7 @@ fn run(command: Command) -> Result<()> {
         Command::Up(a) => block_on(cmd_up(a)),
         Command::Plant(a) => block_on(cmd_plant(a)),
         Command::Controller(a) => block_on(cmd_controller(a)),
+        Command::Router(a) => block_on(cmd_router(a)),
         Command::Schemas { out } => print_written(jobs::write_schemas(&out)?),
         Command::Dashboards { out } => {
             print_written(export_dashboards(&out).context("writing the dashboards")?)
@@ -350,6 +381,23 @@ async fn cmd_controller(a: ControllerArgs) -> Result<()> {
     let wait_plant = Duration::from_secs_f64(a.wait_plant_s);
     let report = jobs::run_spec_files(&stack.service, &a.run, wait_plant).await?;
     emit(a.json, &report, |out| text::runs_as_lines(out, &report))
+}
+
+async fn cmd_router(a: RouterArgs) -> Result<()> {
+    jobs::init_logging("info");
+    let config = BusConfig {
+        mode: Some(BusMode::Router),
+        listen: a.listen,
+        connect: a.connect,
+        multicast_scouting: a.scouting,
+        config_file: a.zenoh_config,
+    };
+    let on_listening = |endpoints: &[String]| {
+        endpoints
+            .iter()
+            .for_each(|e| eprintln!("zenoh router listening on {e}"));
+    };
+    Ok(jobs::run_router(&config, ctrl_c(), on_listening).await?)
 }
 
 fn print_written(paths: Vec<PathBuf>) -> Result<()> {
