@@ -611,7 +611,9 @@ struct ControllerChannels {
 /// How long to wait for the last truth frames after the plant's final status.
 const TRUTH_GRACE: Duration = Duration::from_secs(2);
 
-/// A plant that is alive but sends nothing for this long has hung.
+/// A plant that is alive but sends nothing for this long has hung, or the
+/// bus between them is cut: a client session whose router goes away is not
+/// told that the plant's token went with it.
 pub const SENSOR_SILENCE: Duration = Duration::from_secs(10);
 
 /// What the task that drives one run owns besides its channels.
@@ -687,7 +689,7 @@ async fn drive_run(ch: ControllerChannels, task: RunTask) {
                     break;
                 }
                 if grace_until.is_none() && side.last_frame.elapsed() > SENSOR_SILENCE {
-                    failure = Some(format!("no sensor frame for {} s: the plant has hung", SENSOR_SILENCE.as_secs()));
+                    failure = Some(format!("no sensor frame for {} s: the plant has hung, or the bus to it is cut", SENSOR_SILENCE.as_secs()));
                     break;
                 }
             }
