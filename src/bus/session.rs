@@ -163,9 +163,10 @@ fn json_list(items: &[String]) -> String {
 /// `HOST:PORT` address; else an error naming `flag`.
 pub fn check_endpoint(flag: &'static str, endpoint: &str) -> Result<(), BusError> {
     let bad = |reason: String| BusError::Flag { flag, reason };
-    let parsed = EndPoint::from_str(endpoint).map_err(|e| {
+    // zenoh's own message repeats the endpoint and ends with its source line.
+    let parsed = EndPoint::from_str(endpoint).map_err(|_| {
         bad(format!(
-            "`{endpoint}` is not an endpoint ({e}); e.g. tcp/127.0.0.1:7447"
+            "`{endpoint}` is not an endpoint: PROTOCOL/HOST:PORT[?METADATA][#CONFIG], e.g. tcp/127.0.0.1:7447"
         ))
     })?;
     let protocol = parsed.protocol();

@@ -12,4 +12,5 @@ mod bus_faults;
 mod bus_realtime;
 mod python_plant;
 mod recording;
+mod router;
 mod sweep_paper;
