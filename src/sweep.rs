@@ -77,6 +77,7 @@ pub struct SweepSpec {
 #[serde(deny_unknown_fields)]
 pub struct SweepLinks {
     /// The condition's label in the table, unique in the sweep (1..=64 characters).
+    #[schemars(length(min = 1, max = 64))]
     pub name: String,
     pub sensor: LinkSpec,
     pub actuator: LinkSpec,

@@ -170,6 +170,10 @@ struct PlantArgs {
     /// Fail a run after this many consecutive lost commands.
     #[arg(long, default_value_t = 3)]
     max_missing: u64,
+    /// Runs at once; more are refused, and a controller sends them to another
+    /// plant (default: no limit).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    capacity: Option<u64>,
     /// Also answer `aic bench --bus` pings.
     #[arg(long, hide = true)]
     pong: bool,
@@ -370,6 +374,7 @@ async fn cmd_plant(a: PlantArgs) -> Result<()> {
     let options = aic_cosim::bus::plant::PlantOptions {
         command_timeout: Duration::from_millis(a.command_timeout_ms),
         max_consecutive_missing: a.max_missing.max(1),
+        capacity: a.capacity.map(|c| c as usize),
     };
     Ok(jobs::run_plant(session, a.bus.keys()?, a.id, options, a.pong, ctrl_c()).await?)
 }

@@ -194,7 +194,11 @@ impl From<crate::bus::controller::StartError> for ApiError {
                 format!("{e}: name a live one (`GET /healthz` lists them) or leave `plant` out"),
             ),
             S::Rejected(e) => e.into(),
-            S::UnknownModel { .. } => ApiError::invalid("scenario", e.to_string()),
+            S::UnknownModel { .. } | S::NoPlantWithModel { .. } => {
+                ApiError::invalid("scenario", e.to_string())
+            }
+            // Retrying later will do: runs end and free their plants.
+            S::Busy(_) => ApiError::Unavailable(e.to_string()),
             S::Duplicate(_) => ApiError::Conflict(e.to_string()),
             S::Observer { .. } => ApiError::Internal(e.to_string()),
             S::Bus(_) => ApiError::Unavailable(e.to_string()),

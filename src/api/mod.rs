@@ -73,6 +73,7 @@ pub fn app(state: AppState) -> Router {
         .route("/runs/{id}/stop", post(stop_run))
         .route("/runs/{id}/recording", get(get_recording))
         .route("/scenarios", get(list_scenarios))
+        .route("/plants", get(list_plants))
         .route("/sweeps", post(sweeps::create_sweep))
         .route("/sweeps/{id}", get(sweeps::get_sweep))
         .route("/openapi.json", get(openapi_json))
@@ -496,6 +497,22 @@ async fn list_scenarios() -> Json<serde_json::Value> {
 
 async fn openapi_json() -> Json<serde_json::Value> {
     Json(openapi::document())
+}
+
+/// The answer to `GET /plants`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct PlantList {
+    /// Every alive plant service: its models and how loaded it is.
+    pub plants: Vec<crate::bus::controller::PlantInfo>,
+}
+
+async fn list_plants(State(state): State<AppState>) -> Result<Json<PlantList>, ApiError> {
+    let plants = state
+        .controller
+        .plants()
+        .await
+        .map_err(|e| ApiError::Unavailable(e.to_string()))?;
+    Ok(Json(PlantList { plants }))
 }
 
 async fn healthz(State(state): State<AppState>) -> (StatusCode, Json<Health>) {

@@ -16,7 +16,7 @@ use serde_json::{json, Map, Value};
 use super::error::ErrorBody;
 use super::sweeps::{SweepCreated, SweepSpec, SweepView};
 use super::sweeps::{MAX_CONCURRENT, MAX_SWEEP_RUNS};
-use super::{Health, RunCreated, RunList, RunView, StopAccepted};
+use super::{Health, PlantList, RunCreated, RunList, RunView, StopAccepted};
 use crate::scenario::{RunSpec, MAX_STEPS, SCENARIO_NAMES};
 
 /// A documented route.
@@ -85,6 +85,14 @@ pub const ROUTES: &[Route] = &[
         body: None,
         ok: (200, None, "application/json"),
         errors: &[],
+    },
+    Route {
+        method: "get",
+        path: "/plants",
+        summary: "The alive plant services: their models and load (active runs, capacity)",
+        body: None,
+        ok: (200, Some("PlantList"), "application/json"),
+        errors: &[503],
     },
     Route {
         method: "post",
@@ -258,6 +266,7 @@ pub fn document() -> Value {
     add::<SweepCreated>(&mut generator, "SweepCreated", &mut inline);
     add::<SweepView>(&mut generator, "SweepView", &mut inline);
     add::<Health>(&mut generator, "Health", &mut inline);
+    add::<PlantList>(&mut generator, "PlantList", &mut inline);
     add::<ErrorBody>(&mut generator, "ErrorBody", &mut inline);
     let mut schemas: Map<String, Value> = generator.take_definitions(true).into_iter().collect();
     schemas.extend(inline);

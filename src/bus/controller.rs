@@ -19,8 +19,8 @@ use zenoh::{Session, Wait};
 
 use super::keys::{check_chunk, KeySpace};
 use super::messages::{
-    decode, encode, CommandFrame, ControlCommand, ControlEvent, ModelsReply, RunReply, RunRequest,
-    SensorFrame, Side, StatusEvent, TelemetryFrame, TruthFrame, VERSION,
+    decode, encode, CommandFrame, ControlCommand, ControlEvent, LoadReply, ModelInfo, ModelsReply,
+    RunReply, RunRequest, SensorFrame, Side, StatusEvent, TelemetryFrame, TruthFrame, VERSION,
 };
 use super::session::BusError;
 use crate::aic::Controller;
@@ -61,6 +61,11 @@ pub enum StartError {
         model: String,
         known: String,
     },
+    #[error("no alive plant simulates model `{model}` (they have: {known})")]
+    NoPlantWithModel { model: String, known: String },
+    /// Every plant that could take the run refused it for its load.
+    #[error("every plant that simulates the model is at capacity ({0})")]
+    Busy(String),
     #[error("run `{0}` exists already")]
     Duplicate(String),
     /// An observer could not take the run on (e.g. its files cannot be written).
@@ -247,6 +252,78 @@ impl ControllerService {
             .await
     }
 
+    /// How busy a plant service is. A plant that does not answer (an older
+    /// one without the queryable) or answers garbage has no known load.
+    pub async fn load(&self, plant: &str) -> Result<LoadReply, BusError> {
+        let reply = self
+            .query_plant(plant, self.keys.load(plant), None, "its load query")
+            .await;
+        if let Err(BusError::Codec { .. }) = &reply {
+            self.counters.bad_payloads.fetch_add(1, Ordering::Relaxed);
+        }
+        reply
+    }
+
+    /// Every alive plant service with its models and its load, as far as
+    /// each answered.
+    pub async fn plants(&self) -> Result<Vec<PlantInfo>, BusError> {
+        let mut plants = Vec::new();
+        for id in self.alive_plants().await? {
+            let (models, load) = tokio::join!(self.models(&id), self.load(&id));
+            let (models, error) = match models {
+                Ok(m) => (m.models, None),
+                Err(e) => (Vec::new(), Some(e.to_string())),
+            };
+            plants.push(PlantInfo {
+                id,
+                models,
+                load: load.ok(),
+                error,
+            });
+        }
+        Ok(plants)
+    }
+
+    /// The alive plants that simulate `model`, the least loaded first (those
+    /// whose load is unknown last, then by id); those at capacity are left
+    /// out, and named in `Busy` if no other remains.
+    async fn plants_for(&self, model: &str, alive: &[String]) -> Result<Vec<String>, StartError> {
+        let mut fitting = Vec::new();
+        let mut busy = Vec::new();
+        let mut known = std::collections::BTreeSet::new();
+        for plant in alive {
+            let Ok(models) = self.models(plant).await else {
+                continue;
+            };
+            if !models.models.iter().any(|m| m.name == model) {
+                known.extend(models.models.into_iter().map(|m| m.name));
+                continue;
+            }
+            match self.load(plant).await.ok() {
+                Some(load) if !load.has_room() => busy.push(format!(
+                    "{plant}: {} of {} runs",
+                    load.active_runs,
+                    load.capacity.unwrap_or(0)
+                )),
+                load => fitting.push((load.map(|l| l.fill()), plant.clone())),
+            }
+        }
+        if fitting.is_empty() && !busy.is_empty() {
+            return Err(StartError::Busy(busy.join("; ")));
+        }
+        if fitting.is_empty() {
+            return Err(StartError::NoPlantWithModel {
+                model: model.to_string(),
+                known: known.into_iter().collect::<Vec<_>>().join(", "),
+            });
+        }
+        fitting.sort_by(|(a, pa), (b, pb)| {
+            let key = |f: &Option<f64>| f.unwrap_or(f64::INFINITY);
+            key(a).total_cmp(&key(b)).then_with(|| pa.cmp(pb))
+        });
+        Ok(fitting.into_iter().map(|(_, p)| p).collect())
+    }
+
     /// The handle of a run this service started and that has not ended.
     pub fn run(&self, run: &str) -> Option<RunHandle> {
         lock(&self.runs).get(run).cloned()
@@ -299,27 +376,29 @@ impl ControllerService {
             return Err(StartError::Duplicate(run));
         }
         let alive = self.alive_plants().await?;
-        let plant = match &spec.plant {
-            Some(p) if alive.contains(p) => p.clone(),
+        let candidates = match &spec.plant {
+            Some(p) if alive.contains(p) => {
+                let models = self.models(p).await?;
+                if !models.models.iter().any(|m| m.name == spec.scenario) {
+                    return Err(StartError::UnknownModel {
+                        plant: p.clone(),
+                        model: spec.scenario.clone(),
+                        known: models
+                            .models
+                            .iter()
+                            .map(|m| m.name.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", "),
+                    });
+                }
+                vec![p.clone()]
+            }
             Some(p) => return Err(StartError::PlantNotAlive(p.clone())),
-            None => alive
-                .first()
-                .cloned()
-                .ok_or_else(|| StartError::NoPlant(self.keys.prefix().to_string()))?,
+            None if alive.is_empty() => {
+                return Err(StartError::NoPlant(self.keys.prefix().to_string()))
+            }
+            None => self.plants_for(&spec.scenario, &alive).await?,
         };
-        let models = self.models(&plant).await?;
-        if !models.models.iter().any(|m| m.name == spec.scenario) {
-            return Err(StartError::UnknownModel {
-                plant,
-                model: spec.scenario.clone(),
-                known: models
-                    .models
-                    .iter()
-                    .map(|m| m.name.as_str())
-                    .collect::<Vec<_>>()
-                    .join(", "),
-            });
-        }
         let controller = Controller::new(
             resolved.controller.clone(),
             resolved.scenario.reference.clone(),
@@ -393,7 +472,7 @@ impl ControllerService {
                 counters: self.counters.clone(),
                 watchers: watchers.clone(),
             });
-            Ok::<_, BusError>(ControllerChannels {
+            Ok::<_, BusError>(RunKeys {
                 // Each step runs in zenoh's receive callback: no hop to another task
                 // between a sensor frame and its command.
                 sensor: s
@@ -409,10 +488,6 @@ impl ControllerService {
                 },
                 truth_side,
                 status_in: s.declare_subscriber(k.status(&run)).await?,
-                plant_alive: s
-                    .liveliness()
-                    .declare_subscriber(k.alive_plant(&plant))
-                    .await?,
                 status: publisher(k.status(&run)).await?,
             })
         }
@@ -425,10 +500,44 @@ impl ControllerService {
             }
         };
 
-        if let Err(e) = self.request_run(&plant, &run, &spec).await {
-            watchers.each(|w| w.refused());
-            return Err(e);
+        // The least loaded plant first; one that refuses for its load (a
+        // race with another controller) passes the run to the next.
+        let mut refusals = Vec::new();
+        let mut accepted = None;
+        for plant in &candidates {
+            let plant_alive = match s
+                .liveliness()
+                .declare_subscriber(k.alive_plant(plant))
+                .await
+            {
+                Ok(sub) => sub,
+                Err(e) => {
+                    watchers.each(|w| w.refused());
+                    return Err(BusError::from(e).into());
+                }
+            };
+            match self.request_run(plant, &run, &spec).await {
+                Ok(()) => {
+                    accepted = Some((plant.clone(), plant_alive));
+                    break;
+                }
+                Err(StartError::Rejected(e)) if e.field == "plant" && spec.plant.is_none() => {
+                    refusals.push(format!("{plant}: {}", e.reason));
+                }
+                Err(e) => {
+                    watchers.each(|w| w.refused());
+                    return Err(e);
+                }
+            }
         }
+        let Some((plant, plant_alive)) = accepted else {
+            watchers.each(|w| w.refused());
+            return Err(match refusals.is_empty() {
+                true => StartError::NoPlant(self.keys.prefix().to_string()),
+                false => StartError::Busy(refusals.join("; ")),
+            });
+        };
+        let channels = channels.with_plant(plant_alive);
         watchers.each(|w| w.running(&plant));
 
         let handle = RunHandle {
@@ -479,6 +588,19 @@ impl ControllerService {
 
 type FifoSub =
     zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+/// An alive plant service as `GET /plants` shows it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
+pub struct PlantInfo {
+    pub id: String,
+    /// Its models (empty when they could not be read: see `error`).
+    pub models: Vec<ModelInfo>,
+    /// Its load, when it reports one.
+    pub load: Option<LoadReply>,
+    /// Why its models could not be read.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+}
 
 /// The controller side of one run's steps, driven from the sensor callback.
 struct SensorSide {
@@ -612,6 +734,31 @@ struct ControllerChannels {
     status_in: FifoSub,
     plant_alive: FifoSub,
     status: zenoh::pubsub::Publisher<'static>,
+}
+
+/// A run's keys, declared before its plant is chosen: [`ControllerChannels`]
+/// but the chosen plant's liveliness.
+struct RunKeys {
+    sensor: zenoh::pubsub::Subscriber<()>,
+    sensor_side: Arc<Mutex<SensorSide>>,
+    truth: zenoh::pubsub::Subscriber<()>,
+    truth_side: Arc<TruthSide>,
+    status_in: FifoSub,
+    status: zenoh::pubsub::Publisher<'static>,
+}
+
+impl RunKeys {
+    fn with_plant(self, plant_alive: FifoSub) -> ControllerChannels {
+        ControllerChannels {
+            sensor: self.sensor,
+            sensor_side: self.sensor_side,
+            truth: self.truth,
+            truth_side: self.truth_side,
+            status_in: self.status_in,
+            plant_alive,
+            status: self.status,
+        }
+    }
 }
 
 /// How long to wait for the last truth frames after the plant's final status.

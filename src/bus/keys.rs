@@ -67,6 +67,10 @@ impl KeySpace {
     pub fn models(&self, plant_id: &str) -> String {
         format!("{}/plants/{plant_id}/models", self.prefix)
     }
+    /// The plant's load: its active runs and its capacity (a queryable).
+    pub fn load(&self, plant_id: &str) -> String {
+        format!("{}/plants/{plant_id}/load", self.prefix)
+    }
     pub fn runs(&self, plant_id: &str) -> String {
         format!("{}/plants/{plant_id}/runs", self.prefix)
     }

@@ -294,6 +294,36 @@ pub struct ModelsReply {
     pub models: Vec<ModelInfo>,
 }
 
+/// plant → controller, the reply on `…/plants/{id}/load`: how busy the
+/// plant is, for a controller choosing where to run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct LoadReply {
+    #[serde(default = "version")]
+    pub v: u32,
+    pub plant: String,
+    /// Runs the plant is running now.
+    pub active_runs: u64,
+    /// Runs it takes at once (`--capacity`); `null`: no limit.
+    #[serde(default)]
+    pub capacity: Option<u64>,
+}
+
+impl LoadReply {
+    /// Whether the plant takes another run.
+    pub fn has_room(&self) -> bool {
+        self.capacity.is_none_or(|c| self.active_runs < c)
+    }
+    /// How full the plant is, in [0, 1] with a capacity; without one, the
+    /// number of runs, scaled so that any limited plant with room comes first.
+    pub fn fill(&self) -> f64 {
+        match self.capacity {
+            Some(0) => f64::INFINITY,
+            Some(c) => self.active_runs as f64 / c as f64,
+            None => 1.0 + self.active_runs as f64,
+        }
+    }
+}
+
 /// controller → plant, the query payload on `…/plants/{id}/runs`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct RunRequest {
@@ -386,6 +416,7 @@ pub fn schemas() -> Vec<(&'static str, schemars::Schema)> {
         ("control_event", schemars::schema_for!(ControlEvent)),
         ("status_event", schemars::schema_for!(StatusEvent)),
         ("models_reply", schemars::schema_for!(ModelsReply)),
+        ("load_reply", schemars::schema_for!(LoadReply)),
         ("run_request", schemars::schema_for!(RunRequest)),
         ("run_reply", schemars::schema_for!(RunReply)),
         ("run_spec", schemars::schema_for!(RunSpec)),
@@ -423,6 +454,25 @@ mod tests {
         let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(back.x.as_ref().unwrap()), bits(&xs));
         assert_eq!(back, frame);
+    }
+
+    #[test]
+    fn load_orders_limited_plants_with_room_first() {
+        let load = |active_runs, capacity| LoadReply {
+            v: VERSION,
+            plant: "p".into(),
+            active_runs,
+            capacity,
+        };
+        assert!(load(1, Some(2)).has_room() && !load(2, Some(2)).has_room());
+        assert!(load(100, None).has_room());
+        assert_eq!(load(1, Some(4)).fill(), 0.25);
+        // Any limited plant with room sorts before an unlimited one.
+        assert!(load(3, Some(4)).fill() < load(0, None).fill());
+        assert!(load(0, None).fill() < load(1, None).fill());
+        // Old plants' replies without a capacity still read.
+        let old: LoadReply = decode(br#"{"v":1,"plant":"p","active_runs":2}"#).unwrap();
+        assert_eq!(old.capacity, None);
     }
 
     #[test]

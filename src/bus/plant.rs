@@ -14,8 +14,8 @@ use zenoh::{Session, Wait as _};
 
 use super::keys::{check_chunk, KeySpace};
 use super::messages::{
-    decode, encode, CommandFrame, ControlCommand, ControlEvent, ModelInfo, ModelsReply, RunReply,
-    RunRequest, SensorFrame, Side, StatusEvent, TruthFrame, VERSION,
+    decode, encode, CommandFrame, ControlCommand, ControlEvent, LoadReply, ModelInfo, ModelsReply,
+    RunReply, RunRequest, SensorFrame, Side, StatusEvent, TruthFrame, VERSION,
 };
 use super::session::BusError;
 use crate::error::FieldError;
@@ -31,6 +31,8 @@ pub struct PlantOptions {
     pub command_timeout: Duration,
     /// A run fails after this many consecutive missing commands.
     pub max_consecutive_missing: u64,
+    /// Runs at once; a run past it is refused (naming `plant`). `None`: no limit.
+    pub capacity: Option<usize>,
 }
 
 impl Default for PlantOptions {
@@ -38,6 +40,7 @@ impl Default for PlantOptions {
         Self {
             command_timeout: Duration::from_millis(500),
             max_consecutive_missing: 3,
+            capacity: None,
         }
     }
 }
@@ -90,6 +93,7 @@ pub async fn serve_plant(
     });
     let models_q = session.declare_queryable(keys.models(&id)).await?;
     let runs_q = session.declare_queryable(keys.runs(&id)).await?;
+    let load_q = session.declare_queryable(keys.load(&id)).await?;
     // Declared last: a controller that sees the token can query at once.
     let _token = session
         .liveliness()
@@ -105,6 +109,18 @@ pub async fn serve_plant(
                 let Ok(query) = query else { break };
                 if let Err(e) = query.reply(query.key_expr().clone(), models_reply.clone()).await {
                     tracing::warn!("models reply failed: {e}");
+                }
+            }
+            query = load_q.recv_async() => {
+                let Ok(query) = query else { break };
+                let load = LoadReply {
+                    v: VERSION,
+                    plant: id.clone(),
+                    active_runs: running(&active) as u64,
+                    capacity: options.capacity.map(|c| c as u64),
+                };
+                if let Err(e) = query.reply(query.key_expr().clone(), encode(&load)).await {
+                    tracing::warn!("load reply failed: {e}");
                 }
             }
             query = runs_q.recv_async() => {
@@ -134,6 +150,14 @@ pub async fn serve_plant(
     }
     tracing::info!(plant = %id, "plant service down");
     Ok(())
+}
+
+/// The runs still going (not ended, not letting go of their keys).
+fn running(active: &Mutex<HashMap<String, ActiveRun>>) -> usize {
+    lock(active)
+        .values()
+        .filter(|r| !r.task.is_finished() && !r.ended.load(Ordering::Acquire))
+        .count()
 }
 
 /// A run this plant service is running.
@@ -180,6 +204,16 @@ async fn start_run(
     };
     if let Some(task) = ending {
         let _ = tokio::time::timeout(ENDED_RUN_GRACE, task).await;
+    }
+    if let Some(capacity) = options.capacity {
+        let running = running(active);
+        if running >= capacity {
+            return rejection(
+                &run,
+                "plant",
+                format!("plant at capacity: {running} of {capacity} runs running"),
+            );
+        }
     }
     let channels = match RunChannels::declare(session, keys, &run).await {
         Ok(c) => c,

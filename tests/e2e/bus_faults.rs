@@ -210,6 +210,7 @@ async fn a_killed_controller_makes_the_plant_end_the_run() {
     let options = PlantOptions {
         command_timeout: Duration::from_millis(300),
         max_consecutive_missing: 3,
+        capacity: None,
     };
     let watcher = plant_session
         .declare_subscriber(format!("{}/runs/*/status", keys.prefix()))

@@ -1,0 +1,121 @@
+//! Runs spread over plants: each plant service reports its load, a run that
+//! names no plant goes to the least-loaded one that simulates its model, a
+//! plant at capacity refuses and the run goes elsewhere, and `GET /plants`
+//! (here the service call behind it) shows every plant's load.
+
+use crate::support;
+
+use std::time::Duration;
+
+use aic_cosim::bus::controller::StartError;
+use aic_cosim::bus::plant::{serve_plant, PlantOptions};
+use aic_cosim::bus::BusConfig;
+use aic_cosim::scenario::RunSpec;
+
+use support::{controller_with_plant, free_port, start, stop_and_wait, unique_keys};
+
+const WAIT: Duration = Duration::from_secs(60);
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn runs_go_to_the_least_loaded_plant_and_full_plants_refuse() {
+    let _heavy = support::heavy().await;
+    let keys = unique_keys("load");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let controller_session = BusConfig::loopback(Some(endpoint.clone()), None)
+        .open()
+        .await
+        .unwrap();
+    let mut stops = Vec::new();
+    for id in ["pa", "pb"] {
+        let session = BusConfig::loopback(None, Some(endpoint.clone()))
+            .open()
+            .await
+            .unwrap();
+        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+        stops.push(tx);
+        let options = PlantOptions {
+            capacity: Some(1),
+            ..PlantOptions::default()
+        };
+        tokio::spawn(serve_plant(
+            session,
+            keys.clone(),
+            id.into(),
+            options,
+            Default::default(),
+            async {
+                let _ = rx.await;
+            },
+        ));
+    }
+    let (controller, _) = controller_with_plant(controller_session, &keys).await;
+    // Both plants up.
+    tokio::time::timeout(WAIT, async {
+        while controller.alive_plants().await.unwrap().len() < 2 {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    })
+    .await
+    .unwrap();
+    let plants = controller.plants().await.unwrap();
+    assert_eq!(plants.len(), 2);
+    for p in &plants {
+        let load = p.load.as_ref().unwrap();
+        assert_eq!((load.active_runs, load.capacity), (0, Some(1)), "{p:?}");
+        assert!(p.models.iter().any(|m| m.name == "simo"), "{p:?}");
+    }
+
+    let mut long = RunSpec::new("simo", 0.8, 0.7, 1);
+    long.duration = Some(600.0);
+    let first = start(&controller, long.clone()).await;
+    let second = start(&controller, long.clone()).await;
+    // One run each: the second went to the plant the first left empty.
+    assert_ne!(
+        first.plant, second.plant,
+        "{} {}",
+        first.plant, second.plant
+    );
+    let loads = controller.plants().await.unwrap();
+    assert!(
+        loads
+            .iter()
+            .all(|p| p.load.as_ref().unwrap().active_runs == 1),
+        "{loads:?}"
+    );
+    // Both full: a third run is refused with the plants' word for it.
+    match tokio::time::timeout(WAIT, controller.start_run(long.clone(), None))
+        .await
+        .unwrap()
+    {
+        Err(StartError::Busy(why)) => assert!(why.contains("pa") && why.contains("pb"), "{why}"),
+        other => panic!("expected Busy, got {:?}", other.map(|h| h.run)),
+    }
+    // Naming a full plant gets the plant's refusal, naming the field.
+    let mut named = long.clone();
+    named.plant = Some(first.plant.clone());
+    match tokio::time::timeout(WAIT, controller.start_run(named, None))
+        .await
+        .unwrap()
+    {
+        Err(StartError::Rejected(e)) => {
+            assert_eq!(e.field, "plant", "{e}");
+            assert!(e.reason.contains("capacity"), "{e}");
+        }
+        other => panic!("expected a refusal, got {:?}", other.map(|h| h.run)),
+    }
+    // A run that ends frees its plant: the next run goes there.
+    let freed = first.plant.clone();
+    stop_and_wait(&controller, first).await;
+    let mut short = long.clone();
+    short.duration = Some(0.5);
+    let third = start(&controller, short).await;
+    assert_eq!(third.plant, freed);
+    let report = tokio::time::timeout(WAIT, third.wait()).await.unwrap();
+    assert_eq!(
+        report.outcome,
+        aic_cosim::run::Outcome::Finished,
+        "{:?}",
+        report.reason
+    );
+    stop_and_wait(&controller, second).await;
+}
