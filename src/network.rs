@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::link::LinkSpec;
 use crate::run::Phase;
-use crate::sweep::{aggregate, run_grid, InProcess, SweepLinks, SweepSpec};
+use crate::sweep::{aggregate, run_grid, InProcess, NetworkCondition, SweepSpec};
 use crate::table::{TableRow, VsmCase, PAPER_PAIRS};
 
 /// The systems of the table.
@@ -56,9 +56,9 @@ fn delay(delay_steps: u32, jitter_steps: u32) -> LinkSpec {
 /// The table's conditions, in its order. A condition without delay has
 /// nothing to compensate, so it is run once (compensation on, which is then
 /// the same run as off).
-pub fn network_conditions() -> Vec<SweepLinks> {
+pub fn network_conditions() -> Vec<NetworkCondition> {
     let mut conditions = Vec::new();
-    let plain = |name: String, sensor, actuator| SweepLinks {
+    let plain = |name: String, sensor, actuator| NetworkCondition {
         name,
         sensor,
         actuator,
@@ -92,7 +92,7 @@ pub fn network_conditions() -> Vec<SweepLinks> {
     ));
     for (name, sensor, actuator) in delayed {
         for on in [true, false] {
-            conditions.push(SweepLinks {
+            conditions.push(NetworkCondition {
                 name: format!("{name} / comp {}", if on { "on" } else { "off" }),
                 sensor,
                 actuator,

@@ -15,7 +15,7 @@ use std::sync::{Arc, Mutex};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::bus::controller::ControllerService;
+use crate::bus::controller::{ControllerService, StartError};
 use crate::error::FieldError;
 use crate::link::LinkSpec;
 use crate::observe::lock;
@@ -69,13 +69,16 @@ pub struct SweepSpec {
     /// must then stay at its default): named link models for both links,
     /// with delay compensation on or off.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub links: Vec<SweepLinks>,
+    pub links: Vec<NetworkCondition>,
+    /// The plant services to spread the runs over; every alive one when empty.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub plants: Vec<String>,
 }
 
 /// One network condition of a sweep: a cell of its grid.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
-pub struct SweepLinks {
+pub struct NetworkCondition {
     /// The condition's label in the table, unique in the sweep (1..=64 characters).
     #[schemars(length(min = 1, max = 64))]
     pub name: String,
@@ -95,7 +98,7 @@ fn yes() -> bool {
 enum Cell<'a> {
     /// A dropout pair: Bernoulli links without delay.
     Pair(f64, f64),
-    Links(&'a SweepLinks),
+    Links(&'a NetworkCondition),
 }
 
 impl Cell<'_> {
@@ -137,6 +140,7 @@ impl SweepSpec {
             max_concurrent: four(),
             record: false,
             links: Vec::new(),
+            plants: Vec::new(),
         }
     }
 
@@ -279,6 +283,22 @@ pub enum SweepState {
     Failed,
 }
 
+/// One try at a run of a sweep: where it ran and how it ended.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Attempt {
+    /// The run's id, once it had one.
+    pub run: Option<String>,
+    /// The plant it ran on, once it had one.
+    pub plant: Option<String>,
+    pub outcome: Outcome,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
+}
+
+/// How many times a sweep tries a run whose plant failed it (the plant
+/// went away, refused, or the run could not start) before it keeps the failure.
+pub const MAX_ATTEMPTS: usize = 3;
+
 /// One run of a sweep.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct SweepRun {
@@ -299,6 +319,10 @@ pub struct SweepRun {
     #[serde(default)]
     pub reason: Option<String>,
     pub metrics: Option<RunMetrics>,
+    /// Every try, when there was more than one (a run is deterministic, so
+    /// a re-run on another plant gives what the first would have).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub attempts: Vec<Attempt>,
 }
 
 impl SweepRun {
@@ -322,10 +346,12 @@ impl SweepRun {
             state: Phase::Queued,
             reason: None,
             metrics: None,
+            attempts: Vec::new(),
         }
     }
     /// Takes in how the run ended.
     pub fn ended(&mut self, run: &CellRun) {
+        self.attempts = run.attempts.clone();
         self.state = Phase::Ended(run.ending.outcome);
         self.reason = run.ending.reason.clone();
         if run.id.is_some() {
@@ -366,6 +392,8 @@ pub struct CellRun {
     pub trajectory: Trajectory,
     /// What the links did (`None` when the run did not start, or its plant did not say).
     pub links: Option<LinksStats>,
+    /// Every try, when there was more than one.
+    pub attempts: Vec<Attempt>,
 }
 
 impl CellRun {
@@ -376,6 +404,15 @@ impl CellRun {
             metrics: None,
             trajectory: Trajectory::default(),
             links: None,
+            attempts: Vec::new(),
+        }
+    }
+    fn attempt(&self, plant: Option<String>) -> Attempt {
+        Attempt {
+            run: self.id.clone(),
+            plant,
+            outcome: self.ending.outcome,
+            reason: self.ending.reason.clone(),
         }
     }
 }
@@ -403,6 +440,7 @@ impl Executor for InProcess {
                 metrics: Some(result.metrics),
                 trajectory: result.trajectory,
                 links: Some(result.links),
+                attempts: Vec::new(),
             },
             Err(reason) => CellRun::not_started(reason),
         }
@@ -416,33 +454,77 @@ pub struct OverTheBus {
     pub controller: Arc<ControllerService>,
     /// Whether each run is recorded.
     pub record: bool,
+    /// The plants to run on; any alive one when empty.
+    pub plants: Vec<String>,
 }
 
-impl Executor for OverTheBus {
-    fn run(&self, spec: &RunSpec, started: &dyn Fn(&str)) -> CellRun {
-        self.runtime.block_on(async {
-            match self
+/// How long a sweep waits between tries of a run, and for a plant to have
+/// room when all are full.
+const RETRY_PAUSE: std::time::Duration = std::time::Duration::from_millis(200);
+/// How long a run may wait for a plant with room before it fails.
+const BUSY_PATIENCE: std::time::Duration = std::time::Duration::from_secs(600);
+
+impl OverTheBus {
+    /// One try: the run on the least-loaded plant, to its end.
+    async fn try_once(&self, spec: &RunSpec, started: &dyn Fn(&str)) -> (CellRun, Option<String>) {
+        let patience = tokio::time::Instant::now() + BUSY_PATIENCE;
+        loop {
+            let start = self
                 .controller
-                .start_run_with(spec.clone(), None, self.record)
-                .await
-            {
+                .start_run_among(spec.clone(), None, self.record, &self.plants)
+                .await;
+            match start {
                 Ok(handle) => {
                     started(&handle.run);
+                    let plant = handle.plant.clone();
                     let report = handle.wait().await;
                     // A sweep keeps metrics, not trajectories: up to a
                     // thousand runs of them would stay in memory to its end.
-                    CellRun {
+                    let run = CellRun {
                         id: Some(report.run.clone()),
                         ending: report.ending(),
                         metrics: report.metrics,
                         trajectory: Trajectory::default(),
                         links: report.links,
-                    }
+                        attempts: Vec::new(),
+                    };
+                    return (run, Some(plant));
+                }
+                // Every plant is full: runs end, so wait for room.
+                Err(StartError::Busy(_)) if tokio::time::Instant::now() < patience => {
+                    tokio::time::sleep(RETRY_PAUSE).await;
                 }
                 Err(e) => {
                     tracing::warn!(error = %e, "a sweep run did not start");
-                    CellRun::not_started(format!("did not start: {e}"))
+                    return (CellRun::not_started(format!("did not start: {e}")), None);
                 }
+            }
+        }
+    }
+}
+
+impl Executor for OverTheBus {
+    /// Runs the spec; a run that fails (its plant went away, the bus to it
+    /// broke, it could not start) is tried again, on whichever plant is then
+    /// least loaded, up to [`MAX_ATTEMPTS`] times. A run that finishes,
+    /// diverges or is stopped is kept: those are the run's own.
+    fn run(&self, spec: &RunSpec, started: &dyn Fn(&str)) -> CellRun {
+        self.runtime.block_on(async {
+            let mut attempts = Vec::new();
+            loop {
+                let (mut run, plant) = self.try_once(spec, started).await;
+                let failed = run.ending.outcome == Outcome::Failed;
+                if failed || !attempts.is_empty() {
+                    attempts.push(run.attempt(plant));
+                }
+                if !failed || attempts.len() >= MAX_ATTEMPTS {
+                    if attempts.len() > 1 {
+                        run.attempts = attempts;
+                    }
+                    return run;
+                }
+                tracing::info!(attempt = attempts.len(), reason = ?run.ending.reason, "a sweep run failed; running it again");
+                tokio::time::sleep(RETRY_PAUSE).await;
             }
         })
     }

@@ -342,6 +342,7 @@ pub fn run_table(
                 metrics: Some(r.metrics),
                 trajectory: Trajectory::default(),
                 links: Some(r.links),
+                attempts: Vec::new(),
             });
             run
         })

@@ -42,13 +42,23 @@ pub async fn create_sweep(
         let prefix = state.controller.keys().prefix().to_string();
         return Err(crate::bus::controller::StartError::NoPlant(prefix).into());
     }
-    let record = spec.record;
+    let (record, plants) = (spec.record, spec.plants.clone());
+    if let Some((i, missing)) = plants.iter().enumerate().find(|(_, p)| !alive.contains(p)) {
+        return Err(ApiError::invalid(
+            format!("plants[{i}]"),
+            format!(
+                "plant `{missing}` is not alive (alive: {})",
+                alive.join(", ")
+            ),
+        ));
+    }
     let (sweep, specs) = state.sweeps.create(spec)?;
     let id = sweep.view().id;
     let executor = OverTheBus {
         runtime: tokio::runtime::Handle::current(),
         controller: state.controller.clone(),
         record,
+        plants,
     };
     // The grid runner blocks its threads on the runtime for each run.
     let total = specs.len();

@@ -362,6 +362,18 @@ impl ControllerService {
         run_id: Option<String>,
         record: bool,
     ) -> Result<RunHandle, StartError> {
+        self.start_run_among(spec, run_id, record, &[]).await
+    }
+
+    /// [`Self::start_run_with`], a spec that names no plant going to one of
+    /// `among` (any alive plant when empty).
+    pub async fn start_run_among(
+        self: &Arc<Self>,
+        spec: RunSpec,
+        run_id: Option<String>,
+        record: bool,
+        among: &[String],
+    ) -> Result<RunHandle, StartError> {
         let resolved = spec.resolve()?;
         let run = match run_id {
             Some(r) => r,
@@ -375,7 +387,10 @@ impl ControllerService {
         if self.run(&run).is_some() {
             return Err(StartError::Duplicate(run));
         }
-        let alive = self.alive_plants().await?;
+        let mut alive = self.alive_plants().await?;
+        if !among.is_empty() && spec.plant.is_none() {
+            alive.retain(|p| among.contains(p));
+        }
         let candidates = match &spec.plant {
             Some(p) if alive.contains(p) => {
                 let models = self.models(p).await?;

@@ -119,3 +119,107 @@ async fn runs_go_to_the_least_loaded_plant_and_full_plants_refuse() {
     );
     stop_and_wait(&controller, second).await;
 }
+
+/// A sweep spread over two plants, one of which goes away mid-sweep: every
+/// run still ends, each equal to its in-process run, and the runs the lost
+/// plant had are re-run elsewhere with their attempts kept.
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn a_sweep_loses_nothing_when_a_plant_goes_away() {
+    use aic_cosim::sweep::{Executor, InProcess, OverTheBus, SweepSpec, Sweeps};
+    let _heavy = support::heavy().await;
+    let keys = unique_keys("sweeploss");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let controller_session = BusConfig::loopback(Some(endpoint.clone()), None)
+        .open()
+        .await
+        .unwrap();
+    let mut stops = Vec::new();
+    for id in ["pa", "pb"] {
+        let session = BusConfig::loopback(None, Some(endpoint.clone()))
+            .open()
+            .await
+            .unwrap();
+        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+        stops.push(Some(tx));
+        let options = PlantOptions {
+            capacity: Some(2),
+            ..PlantOptions::default()
+        };
+        tokio::spawn(serve_plant(
+            session,
+            keys.clone(),
+            id.into(),
+            options,
+            Default::default(),
+            async {
+                let _ = rx.await;
+            },
+        ));
+    }
+    let (controller, _) = controller_with_plant(controller_session, &keys).await;
+    tokio::time::timeout(WAIT, async {
+        while controller.alive_plants().await.unwrap().len() < 2 {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    })
+    .await
+    .unwrap();
+    let spec = SweepSpec {
+        scenarios: vec!["simo".into(), "mimo".into()],
+        pairs: vec![[0.8, 0.7]],
+        duration: Some(6.0),
+        ..SweepSpec::paper(4, 20)
+    };
+    let sweeps = Sweeps::load(None);
+    let (sweep, specs) = sweeps.create(spec).unwrap();
+    let executor = OverTheBus {
+        runtime: tokio::runtime::Handle::current(),
+        controller: controller.clone(),
+        record: false,
+        plants: Vec::new(),
+    };
+    let running = sweep.clone();
+    let grid = specs.clone();
+    let task = tokio::task::spawn_blocking(move || running.run(&grid, &executor));
+    // Once plant `pa` has runs going, it goes away with them.
+    tokio::time::timeout(WAIT, async {
+        loop {
+            let plants = controller.plants().await.unwrap();
+            let busy = plants
+                .iter()
+                .find(|p| p.id == "pa")
+                .and_then(|p| p.load.as_ref())
+                .is_some_and(|l| l.active_runs > 0);
+            if busy {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+    })
+    .await
+    .expect("plant pa took a run");
+    let _ = stops[0].take().unwrap().send(());
+    tokio::time::timeout(Duration::from_secs(300), task)
+        .await
+        .expect("the sweep ended within 5 minutes")
+        .unwrap();
+    let view = sweep.view();
+    assert_eq!(view.done, specs.len(), "{view:?}");
+    assert_eq!(view.failed, 0, "{:?}", view.runs);
+    let rerun: Vec<_> = view.runs.iter().filter(|r| r.attempts.len() > 1).collect();
+    assert!(!rerun.is_empty(), "no run was re-run: {:?}", view.runs);
+    for r in &rerun {
+        let first = &r.attempts[0];
+        assert_eq!(first.plant.as_deref(), Some("pa"), "{r:?}");
+        assert_eq!(first.outcome, aic_cosim::run::Outcome::Failed, "{r:?}");
+        let last = r.attempts.last().unwrap();
+        assert_eq!(last.plant.as_deref(), Some("pb"), "{r:?}");
+        assert_eq!(last.outcome, aic_cosim::run::Outcome::Finished, "{r:?}");
+    }
+    // Runs are deterministic: every one, re-run or not, equals its in-process run.
+    for (run, spec) in view.runs.iter().zip(&specs) {
+        let expected = InProcess.run(spec, &|_| {});
+        assert_eq!(run.metrics, expected.metrics, "{run:?}");
+    }
+    drop(stops);
+}
