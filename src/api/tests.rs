@@ -345,6 +345,21 @@ async fn a_long_run_stops_and_keeps_a_recording() {
     assert!(rrd.len() > 1000);
 }
 
+/// `GET /sweeps/{id}` once the sweep has finished (at most two minutes).
+async fn finished_sweep(router: &Router, id: &str) -> Value {
+    tokio::time::timeout(Duration::from_secs(120), async {
+        loop {
+            let (_, s) = call_json(router, Method::GET, &format!("/sweeps/{id}"), None).await;
+            if s["state"] == "finished" {
+                return s;
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    })
+    .await
+    .expect("the sweep finished within two minutes")
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_sweep_aggregates_like_the_table() {
     let h = harness("sweep", true).await;
@@ -400,17 +415,7 @@ async fn a_sweep_aggregates_like_the_table() {
     assert_eq!(status, StatusCode::CREATED, "{created}");
     assert_eq!(created["total"], 8);
     let id = created["id"].as_str().unwrap();
-    let sweep = tokio::time::timeout(Duration::from_secs(120), async {
-        loop {
-            let (_, s) = call_json(&h.router, Method::GET, &format!("/sweeps/{id}"), None).await;
-            if s["state"] == "finished" {
-                return s;
-            }
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        }
-    })
-    .await
-    .unwrap();
+    let sweep = finished_sweep(&h.router, id).await;
     assert_eq!(sweep["done"], 8);
     assert_eq!(sweep["failed"], 0);
     // The same grid in process, aggregated by the table's code.
@@ -762,17 +767,7 @@ async fn a_sweep_of_network_conditions_aggregates_like_in_process() {
     assert_eq!(status, StatusCode::CREATED, "{created}");
     assert_eq!(created["total"], 4);
     let id = created["id"].as_str().unwrap();
-    let sweep = tokio::time::timeout(Duration::from_secs(120), async {
-        loop {
-            let (_, s) = call_json(&h.router, Method::GET, &format!("/sweeps/{id}"), None).await;
-            if s["state"] == "finished" {
-                return s;
-            }
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        }
-    })
-    .await
-    .unwrap();
+    let sweep = finished_sweep(&h.router, id).await;
     assert_eq!(sweep["done"], 4, "{sweep}");
     assert_eq!(sweep["runs"][0]["network"], "burst");
     let spec: crate::sweep::SweepSpec = serde_json::from_value(sweep["spec"].clone()).unwrap();

@@ -123,18 +123,8 @@ fn lockstep_over_the_bus_equals_the_in_process_run() {
     let runs = out["runs"].as_array().unwrap();
     assert_eq!(runs.len(), 3);
     for (spec, run) in specs.iter().zip(runs) {
-        let reference = simulate(&spec.resolve().unwrap()).unwrap();
+        let reference = assert_equals_in_process(spec, run);
         assert_eq!(run["outcome"], "finished", "{run}");
-        assert_eq!(
-            run["steps"].as_u64().unwrap() as usize,
-            reference.trajectory.steps()
-        );
-        assert_eq!(
-            run["digest"].as_str().unwrap(),
-            reference.trajectory.digest(),
-            "{}: states differ",
-            spec.scenario
-        );
         assert_eq!(
             run["metrics"],
             serde_json::to_value(reference.metrics).unwrap(),
@@ -142,6 +132,28 @@ fn lockstep_over_the_bus_equals_the_in_process_run() {
             spec.scenario
         );
     }
+}
+
+/// Asserts that a bus run (a `BusRunReport` document) went through the same
+/// steps as the in-process run of its spec, to the bit; the in-process run.
+fn assert_equals_in_process(spec: &RunSpec, run: &Value) -> aic_cosim::sim::RunResult {
+    let reference = simulate(&spec.resolve().unwrap()).unwrap();
+    assert_eq!(
+        run["outcome"],
+        serde_json::to_value(reference.ending.outcome).unwrap(),
+        "{run}"
+    );
+    assert_eq!(
+        run["steps"].as_u64().unwrap() as usize,
+        reference.trajectory.steps()
+    );
+    assert_eq!(
+        run["digest"].as_str().unwrap(),
+        reference.trajectory.digest(),
+        "{}: states differ",
+        spec.scenario
+    );
+    reference
 }
 
 /// Sixteen runs at once, each identical to its own serial in-process run.
@@ -222,22 +234,7 @@ fn delayed_bursty_runs_over_the_bus_equal_the_in_process_runs() {
     let runs = out["runs"].as_array().unwrap();
     assert_eq!(runs.len(), specs.len());
     for (spec, run) in specs.iter().zip(runs) {
-        let reference = simulate(&spec.resolve().unwrap()).unwrap();
-        assert_eq!(
-            run["outcome"],
-            serde_json::to_value(reference.ending.outcome).unwrap(),
-            "{run}"
-        );
-        assert_eq!(
-            run["steps"].as_u64().unwrap() as usize,
-            reference.trajectory.steps()
-        );
-        assert_eq!(
-            run["digest"].as_str().unwrap(),
-            reference.trajectory.digest(),
-            "{}: states differ",
-            spec.scenario
-        );
+        let reference = assert_equals_in_process(spec, run);
         assert_eq!(
             run["links"],
             serde_json::to_value(reference.links).unwrap(),

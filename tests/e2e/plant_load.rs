@@ -16,10 +16,16 @@ use support::{controller_with_plant, free_port, start, stop_and_wait, unique_key
 
 const WAIT: Duration = Duration::from_secs(60);
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
-async fn runs_go_to_the_least_loaded_plant_and_full_plants_refuse() {
-    let _heavy = support::heavy().await;
-    let keys = unique_keys("load");
+/// Plant services `pa` and `pb` (each taking `capacity` runs), each on a
+/// session of its own, and a controller service that sees both; a plant goes
+/// away when its sender is sent to or dropped.
+async fn two_plants(
+    keys: &aic_cosim::bus::KeySpace,
+    capacity: usize,
+) -> (
+    std::sync::Arc<aic_cosim::bus::controller::ControllerService>,
+    Vec<tokio::sync::oneshot::Sender<()>>,
+) {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let controller_session = BusConfig::loopback(Some(endpoint.clone()), None)
         .open()
@@ -34,7 +40,7 @@ async fn runs_go_to_the_least_loaded_plant_and_full_plants_refuse() {
         let (tx, rx) = tokio::sync::oneshot::channel::<()>();
         stops.push(tx);
         let options = PlantOptions {
-            capacity: Some(1),
+            capacity: Some(capacity),
             ..PlantOptions::default()
         };
         tokio::spawn(serve_plant(
@@ -48,15 +54,22 @@ async fn runs_go_to_the_least_loaded_plant_and_full_plants_refuse() {
             },
         ));
     }
-    let (controller, _) = controller_with_plant(controller_session, &keys).await;
-    // Both plants up.
+    let (controller, _) = controller_with_plant(controller_session, keys).await;
     tokio::time::timeout(WAIT, async {
         while controller.alive_plants().await.unwrap().len() < 2 {
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
     })
     .await
-    .unwrap();
+    .expect("both plants came up");
+    (controller, stops)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn runs_go_to_the_least_loaded_plant_and_full_plants_refuse() {
+    let _heavy = support::heavy().await;
+    let keys = unique_keys("load");
+    let (controller, _stops) = two_plants(&keys, 1).await;
     let plants = controller.plants().await.unwrap();
     assert_eq!(plants.len(), 2);
     for p in &plants {
@@ -128,42 +141,8 @@ async fn a_sweep_loses_nothing_when_a_plant_goes_away() {
     use aic_cosim::sweep::{Executor, InProcess, OverTheBus, SweepSpec, Sweeps};
     let _heavy = support::heavy().await;
     let keys = unique_keys("sweeploss");
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let controller_session = BusConfig::loopback(Some(endpoint.clone()), None)
-        .open()
-        .await
-        .unwrap();
-    let mut stops = Vec::new();
-    for id in ["pa", "pb"] {
-        let session = BusConfig::loopback(None, Some(endpoint.clone()))
-            .open()
-            .await
-            .unwrap();
-        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-        stops.push(Some(tx));
-        let options = PlantOptions {
-            capacity: Some(2),
-            ..PlantOptions::default()
-        };
-        tokio::spawn(serve_plant(
-            session,
-            keys.clone(),
-            id.into(),
-            options,
-            Default::default(),
-            async {
-                let _ = rx.await;
-            },
-        ));
-    }
-    let (controller, _) = controller_with_plant(controller_session, &keys).await;
-    tokio::time::timeout(WAIT, async {
-        while controller.alive_plants().await.unwrap().len() < 2 {
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
-    })
-    .await
-    .unwrap();
+    let (controller, stops) = two_plants(&keys, 2).await;
+    let mut stops: Vec<_> = stops.into_iter().map(Some).collect();
     let spec = SweepSpec {
         scenarios: vec!["simo".into(), "mimo".into()],
         pairs: vec![[0.8, 0.7]],
