@@ -120,15 +120,9 @@ async fn a_python_plant_drives_the_rust_controller_to_the_same_bits() {
     .await
     .unwrap()
     {
-        Err(StartError::UnknownModel {
-            plant,
-            model,
-            known,
-        }) => {
-            assert_eq!(
-                (plant.as_str(), model.as_str(), known.as_str()),
-                (PLANT, "mimo", "simo")
-            );
+        // No alive plant simulates it: the error says what they do have.
+        Err(StartError::NoPlantWithModel { model, known }) => {
+            assert_eq!((model.as_str(), known.as_str()), ("mimo", "simo"));
         }
         other => panic!("a MIMO run on the Python plant: {:?}", other.map(|_| ())),
     }
