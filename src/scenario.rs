@@ -316,8 +316,38 @@ pub struct RunSpec {
     /// The two links' models (loss, then delay). An absent link is Bernoulli
     /// with `gamma_s`/`gamma_c` and no delay; a link given here replaces that
     /// shorthand, which must then stay at its default 1.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "object_or_null"
+    )]
     pub links: Option<LinksSpec>,
+}
+
+/// A struct from a JSON object (or `null`) only: serde would also take one
+/// from an array of its fields in order, which the schema does not allow.
+pub(crate) fn object_or_null<'de, D, T>(d: D) -> Result<Option<T>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: serde::de::DeserializeOwned,
+{
+    let map = Option::<serde_json::Map<String, serde_json::Value>>::deserialize(d)?;
+    map.map(|m| serde_json::from_value(serde_json::Value::Object(m)))
+        .transpose()
+        .map_err(serde::de::Error::custom)
+}
+
+/// A list of structs, each from a JSON object only (see [`object_or_null`]).
+pub(crate) fn objects<'de, D, T>(d: D) -> Result<Vec<T>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: serde::de::DeserializeOwned,
+{
+    Vec::<serde_json::Map<String, serde_json::Value>>::deserialize(d)?
+        .into_iter()
+        .map(|m| serde_json::from_value(serde_json::Value::Object(m)))
+        .collect::<Result<_, _>>()
+        .map_err(serde::de::Error::custom)
 }
 
 /// What a run spec says of its links; see [`RunSpec::links`].
@@ -610,5 +640,10 @@ mod tests {
             r#"{"scenario":"simo","links":{"sensor":{"model":"bernoulli","gamma":1,"gama":1}}}"#
         )
         .is_err());
+        // Only an object: not the array of its fields serde would take.
+        assert!(
+            serde_json::from_str::<RunSpec>(r#"{"scenario":"simo","links":[null,null]}"#).is_err()
+        );
+        assert!(serde_json::from_str::<RunSpec>(r#"{"scenario":"simo","links":null}"#).is_ok());
     }
 }

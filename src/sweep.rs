@@ -68,7 +68,11 @@ pub struct SweepSpec {
     /// Network conditions, one grid cell each, in place of `pairs` (which
     /// must then stay at its default): named link models for both links,
     /// with delay compensation on or off.
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    #[serde(
+        default,
+        skip_serializing_if = "Vec::is_empty",
+        deserialize_with = "crate::scenario::objects"
+    )]
     pub links: Vec<NetworkCondition>,
     /// The plant services to spread the runs over; every alive one when empty.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
