@@ -4,10 +4,9 @@
 
 use crate::support;
 
-use std::io::Read;
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use aic_cosim::scenario::RunSpec;
 use aic_cosim::sim::simulate;
@@ -73,35 +72,9 @@ fn run_controller(port: u16, prefix: &str, specs: &[PathBuf], deadline: Duration
             .spawn()
             .unwrap(),
     );
-    let started = Instant::now();
-    loop {
-        if let Some(status) = child.0.try_wait().unwrap() {
-            let mut out = String::new();
-            child
-                .0
-                .stdout
-                .take()
-                .unwrap()
-                .read_to_string(&mut out)
-                .unwrap();
-            let mut err = String::new();
-            child
-                .0
-                .stderr
-                .take()
-                .unwrap()
-                .read_to_string(&mut err)
-                .unwrap();
-            assert!(status.success(), "aic controller failed: {status}\n{err}");
-            return serde_json::from_str(&out)
-                .unwrap_or_else(|e| panic!("bad JSON ({e}): {out}\n{err}"));
-        }
-        assert!(
-            started.elapsed() < deadline,
-            "aic controller did not finish within {deadline:?}"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let (status, out, err) = child.wait_output(deadline, "aic controller");
+    assert!(status.success(), "aic controller failed: {status}\n{err}");
+    serde_json::from_str(&out).unwrap_or_else(|e| panic!("bad JSON ({e}): {out}\n{err}"))
 }
 
 fn tmp_dir(name: &str) -> PathBuf {

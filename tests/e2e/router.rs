@@ -7,7 +7,7 @@
 
 use crate::support;
 
-use std::io::{BufRead, BufReader, Read};
+use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -212,25 +212,8 @@ fn run_aic(args: &[&str]) -> (std::process::ExitStatus, String) {
             .spawn()
             .unwrap(),
     );
-    let started = Instant::now();
-    loop {
-        if let Some(status) = child.0.try_wait().unwrap() {
-            let mut err = String::new();
-            child
-                .0
-                .stderr
-                .take()
-                .unwrap()
-                .read_to_string(&mut err)
-                .unwrap();
-            return (status, err);
-        }
-        assert!(
-            started.elapsed() < WAIT,
-            "aic {args:?} did not exit within a minute"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let (status, _, err) = child.wait_output(WAIT, &format!("aic {args:?}"));
+    (status, err)
 }
 
 #[test]

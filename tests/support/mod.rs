@@ -23,6 +23,35 @@ impl Drop for Service {
     }
 }
 
+impl Service {
+    /// Waits for the process to exit (failing the test after `deadline`);
+    /// its status, stdout and stderr (empty for a stream not piped).
+    pub fn wait_output(
+        &mut self,
+        deadline: Duration,
+        what: &str,
+    ) -> (std::process::ExitStatus, String, String) {
+        let started = std::time::Instant::now();
+        loop {
+            if let Some(status) = self.0.try_wait().unwrap() {
+                let (mut out, mut err) = (String::new(), String::new());
+                if let Some(mut s) = self.0.stdout.take() {
+                    s.read_to_string(&mut out).unwrap();
+                }
+                if let Some(mut s) = self.0.stderr.take() {
+                    s.read_to_string(&mut err).unwrap();
+                }
+                return (status, out, err);
+            }
+            assert!(
+                started.elapsed() < deadline,
+                "{what} did not exit within {deadline:?}"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
