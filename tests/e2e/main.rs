@@ -10,6 +10,7 @@ mod bus_bench;
 mod bus_e2e;
 mod bus_faults;
 mod bus_realtime;
+mod multihost;
 mod plant_load;
 mod python_plant;
 mod recording;

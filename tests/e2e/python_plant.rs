@@ -1,7 +1,8 @@
 //! A plant written in Python with the real `eclipse-zenoh` client, from the
 //! README's bus table alone (`tests/support/py_plant.py`), drives the Rust
 //! controller service: the contract is complete and language-neutral. With no
-//! dropouts its SIMO run equals `aic simulate` to the bit. Loopback, multicast
+//! dropouts its SIMO run equals `aic simulate` to the bit. Its load report
+//! is garbage: the controller counts it and still runs on the plant. Loopback, multicast
 //! scouting off, a unique prefix, a deadline on every wait.
 
 use crate::support;
@@ -9,6 +10,7 @@ use crate::support;
 use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Command, Stdio};
+use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 use aic_cosim::bus::controller::StartError;
@@ -32,6 +34,8 @@ fn start_python_plant(endpoint: &str, prefix: &str) -> Service {
     let mut child = Command::new(venv().join("bin/python"))
         .arg(script)
         .args(["--connect", endpoint, "--prefix", prefix, "--id", PLANT])
+        // A load report the controller cannot read: counted, and the plant still used.
+        .arg("--garbage-load")
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
@@ -63,6 +67,16 @@ async fn a_python_plant_drives_the_rust_controller_to_the_same_bits() {
     let _plant = start_python_plant(&endpoint, keys.prefix());
     let (controller, alive) = controller_with_plant(session, &keys).await;
     assert_eq!(alive, vec![PLANT.to_string()]);
+    let bad_before = controller.counters.bad_payloads.load(Ordering::Relaxed);
+    let plants = timeout(WAIT, controller.plants()).await.unwrap().unwrap();
+    assert_eq!(plants.len(), 1);
+    assert_eq!(plants[0].load, None, "a garbage load report is no load");
+    assert_eq!(plants[0].models.len(), 1, "{:?}", plants[0]);
+    assert_eq!(
+        controller.counters.bad_payloads.load(Ordering::Relaxed),
+        bad_before + 1,
+        "the garbage load report is counted"
+    );
 
     // A lockstep run with no dropouts: the Python plant's own RK4 and reference.
     let mut spec = RunSpec::new("simo", 1.0, 1.0, 3);

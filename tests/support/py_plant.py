@@ -200,6 +200,8 @@ def main():
     parser.add_argument("--connect", required=True)
     parser.add_argument("--prefix", required=True)
     parser.add_argument("--id", required=True)
+    # Answers `plants/{id}/load` with bytes that are not a load reply.
+    parser.add_argument("--garbage-load", action="store_true")
     args = parser.parse_args()
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')
@@ -211,6 +213,9 @@ def main():
         session.declare_queryable(plant.key("plants", args.id, "models"), plant.on_models),
         session.declare_queryable(plant.key("plants", args.id, "runs"), plant.on_run),
     ]
+    if args.garbage_load:
+        garbage = lambda query: query.reply(query.key_expr, b"\xff{not a load reply")
+        queryables.append(session.declare_queryable(plant.key("plants", args.id, "load"), garbage))
     # Declared last: a controller that sees the token can query at once.
     token = session.liveliness().declare_token(plant.key("alive", "plant", args.id))
     print("ready", flush=True)
