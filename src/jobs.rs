@@ -262,7 +262,10 @@ pub async fn serve_rest(
         "REST API on http://{local}"
     );
     on_listening(local);
-    crate::api::serve(listener, crate::api::AppState::new(controller), shutdown)
+    let state = crate::api::AppState::new(controller);
+    // Sweeps a restart cut short go on where they were.
+    crate::api::sweeps::resume_sweeps(&state);
+    crate::api::serve(listener, state, shutdown)
         .await
         .map_err(JobError::Serve)
 }

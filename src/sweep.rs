@@ -4,8 +4,9 @@
 //! ([`OverTheBus`], what `POST /sweeps` uses) — and aggregated into the
 //! paper's table shape by one function ([`aggregate`]). A [`Sweep`] keeps its
 //! view in the registry (`runs/sweeps/{id}/sweep.json`, rewritten as each run
-//! ends), so a finished sweep is served again after a restart; one that was
-//! cut short by a restart is marked failed with the reason ([`Sweeps::load`]).
+//! ends), so a finished sweep is served again after a restart, and one that
+//! a restart cut short resumes: its ended runs kept, the others run again
+//! ([`Sweeps::load`], [`Sweep::resume`]).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -353,9 +354,39 @@ impl SweepRun {
             attempts: Vec::new(),
         }
     }
-    /// Takes in how the run ended.
+    /// How the sweep recording names the run.
+    fn label(&self) -> String {
+        let network = self
+            .network
+            .as_ref()
+            .map_or(String::new(), |n| format!(" [{n}]"));
+        format!(
+            "{}{network} γ̄_s={} γ̄_c={} seed={} → {} ({})",
+            self.scenario,
+            self.gamma_s,
+            self.gamma_c,
+            self.seed,
+            self.state,
+            self.id.as_deref().unwrap_or(if self.metrics.is_some() {
+                "in process"
+            } else {
+                "not started"
+            })
+        )
+    }
+
+    /// Takes in how the run ended. The tries of a run cut short by a
+    /// restart of the service come first; the tries are kept when there
+    /// was more than one.
     pub fn ended(&mut self, run: &CellRun) {
-        self.attempts = run.attempts.clone();
+        let mut attempts = std::mem::take(&mut self.attempts);
+        if run.attempts.is_empty() && !attempts.is_empty() {
+            attempts.push(run.attempt(None));
+        }
+        attempts.extend(run.attempts.iter().cloned());
+        if attempts.len() > 1 {
+            self.attempts = attempts;
+        }
         self.state = Phase::Ended(run.ending.outcome);
         self.reason = run.ending.reason.clone();
         if run.id.is_some() {
@@ -384,6 +415,14 @@ pub struct SweepView {
     pub table: BTreeMap<String, Vec<TableRow>>,
     /// The sweep's Rerun recording (each run's metrics, the table), once finished.
     pub recording: Option<String>,
+    /// How many times the sweep was resumed after its service restarted:
+    /// its ended runs kept, the others run again.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub resumes: u32,
+}
+
+fn is_zero(n: &u32) -> bool {
+    *n == 0
 }
 
 /// What an executor gives back for one run of a grid.
@@ -396,7 +435,7 @@ pub struct CellRun {
     pub trajectory: Trajectory,
     /// What the links did (`None` when the run did not start, or its plant did not say).
     pub links: Option<LinksStats>,
-    /// Every try, when there was more than one.
+    /// Every try (over the bus; in process there is one and it is not kept).
     pub attempts: Vec<Attempt>,
 }
 
@@ -518,13 +557,9 @@ impl Executor for OverTheBus {
             loop {
                 let (mut run, plant) = self.try_once(spec, started).await;
                 let failed = run.ending.outcome == Outcome::Failed;
-                if failed || !attempts.is_empty() {
-                    attempts.push(run.attempt(plant));
-                }
+                attempts.push(run.attempt(plant));
                 if !failed || attempts.len() >= MAX_ATTEMPTS {
-                    if attempts.len() > 1 {
-                        run.attempts = attempts;
-                    }
+                    run.attempts = attempts;
                     return run;
                 }
                 tracing::info!(attempt = attempts.len(), reason = ?run.ending.reason, "a sweep run failed; running it again");
@@ -722,6 +757,45 @@ impl Sweep {
     /// Runs the whole grid through `executor` (blocking), then records and
     /// aggregates it.
     pub fn run(&self, specs: &[RunSpec], executor: &dyn Executor) {
+        let all: Vec<usize> = (0..specs.len()).collect();
+        self.run_only(specs, &all, executor);
+    }
+
+    /// Runs what a restart of the service cut short (blocking): the runs
+    /// that had not ended, the ended ones kept as they are.
+    pub fn resume(&self, executor: &dyn Executor) {
+        let (spec, pending) = {
+            let v = lock(&self.view);
+            let pending: Vec<usize> = (0..v.runs.len())
+                .filter(|&i| !v.runs[i].state.is_final())
+                .collect();
+            (v.spec.clone(), pending)
+        };
+        match spec.run_specs() {
+            Ok(specs) => self.run_only(&specs, &pending, executor),
+            Err(e) => self.fail(format!("cannot resume it: {e}")),
+        }
+    }
+
+    /// Ends the sweep as failed for `reason`, each run that had not ended
+    /// failed with it, the table over the runs that had.
+    pub fn fail(&self, reason: String) {
+        self.update(|v| {
+            for r in v.runs.iter_mut().filter(|r| !r.state.is_final()) {
+                r.state = Phase::Ended(Outcome::Failed);
+                r.reason = Some(reason.clone());
+                v.done += 1;
+                v.failed += 1;
+            }
+            v.table = aggregate(&v.spec, &v.runs);
+            v.reason = Some(reason);
+            v.state = SweepState::Failed;
+        });
+    }
+
+    /// Runs `specs[i]` for each `i` of `indices` (the runs of the view with
+    /// those indices), records every ended run, and aggregates the grid.
+    fn run_only(&self, specs: &[RunSpec], indices: &[usize], executor: &dyn Executor) {
         let (sweep_id, spec) = {
             let v = lock(&self.view);
             (v.id.clone(), v.spec.clone())
@@ -736,42 +810,35 @@ impl Sweep {
             .ok()
         });
         let recorder = Mutex::new(recorder);
+        let record = |i: usize, r: &SweepRun| {
+            if let Some(rec) = lock(&recorder).as_mut() {
+                if let Err(e) = rec.run(i, &r.scenario, &r.label(), r.metrics.as_ref()) {
+                    tracing::warn!(error = %e, "recording a sweep run");
+                }
+            }
+        };
+        // A resumed sweep's recording is written anew: the runs it keeps first.
+        for (i, r) in lock(&self.view).runs.iter().enumerate() {
+            if r.state.is_final() {
+                record(i, r);
+            }
+        }
+        let pending: Vec<RunSpec> = indices.iter().map(|&i| specs[i].clone()).collect();
         run_grid(
-            specs,
+            &pending,
             spec.max_concurrent,
             executor,
-            &|i, id| {
+            &|j, id| {
                 self.update(|v| {
-                    v.runs[i].id = Some(id.to_string());
-                    v.runs[i].state = Phase::Running;
+                    v.runs[indices[j]].id = Some(id.to_string());
+                    v.runs[indices[j]].state = Phase::Running;
                 })
             },
-            &|i, run| {
+            &|j, run| {
                 self.update(|v| {
-                    let r = &mut v.runs[i];
+                    let r = &mut v.runs[indices[j]];
                     r.ended(run);
-                    let network = r
-                        .network
-                        .as_ref()
-                        .map_or(String::new(), |n| format!(" [{n}]"));
-                    let label = format!(
-                        "{}{network} γ̄_s={} γ̄_c={} seed={} → {} ({})",
-                        r.scenario,
-                        r.gamma_s,
-                        r.gamma_c,
-                        r.seed,
-                        r.state,
-                        r.id.as_deref().unwrap_or(if r.metrics.is_some() {
-                            "in process"
-                        } else {
-                            "not started"
-                        })
-                    );
-                    if let Some(rec) = lock(&recorder).as_mut() {
-                        if let Err(e) = rec.run(i, &r.scenario, &label, r.metrics.as_ref()) {
-                            tracing::warn!(error = %e, "recording a sweep run");
-                        }
-                    }
+                    record(indices[j], r);
                     let failed = r.state != Phase::FINISHED;
                     v.done += 1;
                     if failed {
@@ -808,14 +875,17 @@ pub struct Sweeps {
     next: AtomicU64,
     runs_dir: Option<PathBuf>,
     sweeps: Mutex<BTreeMap<String, Arc<Sweep>>>,
+    unfinished: Mutex<Vec<Arc<Sweep>>>,
 }
 
 impl Sweeps {
     /// The sweeps in `runs_dir` (none without one). A sweep that was running
-    /// when its service stopped is marked failed, with its finished runs
-    /// kept: starting it again reruns the grid as a new sweep.
+    /// when its service stopped is to be resumed ([`Sweeps::take_unfinished`]):
+    /// its ended runs are kept, the others queued again, each run that was
+    /// in flight with a failed attempt saying so.
     pub fn load(runs_dir: Option<PathBuf>) -> Self {
         let mut sweeps = BTreeMap::new();
+        let mut unfinished = Vec::new();
         if let Some(entries) = runs_dir
             .as_ref()
             .and_then(|d| std::fs::read_dir(d.join("sweeps")).ok())
@@ -823,34 +893,49 @@ impl Sweeps {
             for entry in entries.filter_map(Result::ok) {
                 let dir = SweepDir { dir: entry.path() };
                 let Ok(mut view) = dir.read() else { continue };
-                if view.state == SweepState::Running {
-                    view.state = SweepState::Failed;
-                    view.reason = Some(format!(
-                        "the service stopped after {} of {} runs",
-                        view.done, view.total
-                    ));
+                let cut_short = view.state == SweepState::Running;
+                if cut_short {
+                    view.resumes += 1;
                     for r in view.runs.iter_mut().filter(|r| !r.state.is_final()) {
-                        r.state = Phase::Ended(Outcome::Failed);
-                        r.reason = Some("the service stopped before it ended".into());
+                        if let Some(run) = r.id.take() {
+                            r.attempts.push(Attempt {
+                                run: Some(run),
+                                plant: None,
+                                outcome: Outcome::Failed,
+                                reason: Some(
+                                    "the controller service stopped during the run".into(),
+                                ),
+                            });
+                        }
+                        (r.state, r.reason, r.metrics) = (Phase::Queued, None, None);
                     }
-                    view.table = aggregate(&view.spec, &view.runs);
                     if let Err(e) = dir.write(&view) {
-                        tracing::warn!(sweep = %view.id, error = %e, "marking the sweep failed");
+                        tracing::warn!(sweep = %view.id, error = %e, "queueing the sweep's runs again");
                     }
                 }
                 let id = view.id.clone();
-                let sweep = Sweep {
+                let sweep = Arc::new(Sweep {
                     view: Mutex::new(view),
                     dir: Some(dir),
-                };
-                sweeps.insert(id, Arc::new(sweep));
+                });
+                if cut_short {
+                    unfinished.push(sweep.clone());
+                }
+                sweeps.insert(id, sweep);
             }
         }
         Self {
             next: AtomicU64::new(0),
             runs_dir,
             sweeps: Mutex::new(sweeps),
+            unfinished: Mutex::new(unfinished),
         }
+    }
+
+    /// The sweeps a restart cut short, once: whoever takes them resumes
+    /// ([`Sweep::resume`]) or fails ([`Sweep::fail`]) each.
+    pub fn take_unfinished(&self) -> Vec<Arc<Sweep>> {
+        std::mem::take(&mut *lock(&self.unfinished))
     }
 
     pub fn get(&self, id: &str) -> Option<Arc<Sweep>> {
@@ -879,6 +964,7 @@ impl Sweeps {
             runs: spec.queued_runs(&specs),
             table: BTreeMap::new(),
             recording: None,
+            resumes: 0,
             spec,
         };
         let dir = self.runs_dir.as_deref().map(|d| SweepDir::new(d, &id));
@@ -928,7 +1014,7 @@ mod tests {
     }
 
     /// Runs a short grid in process and keeps it; a second service on the
-    /// same folder serves it again; a sweep cut short is marked failed.
+    /// same folder serves it again; a sweep cut short resumes (or fails).
     #[test]
     fn sweeps_are_kept_in_the_registry_and_survive_a_restart() {
         let dir = std::env::temp_dir().join(format!("aic-sweep-unit-{}", std::process::id()));
@@ -949,20 +1035,71 @@ mod tests {
             let alone = simulate(&spec.resolve().unwrap()).unwrap();
             assert_eq!(run.metrics, Some(alone.metrics));
         }
-        let (cut, _) = sweeps.create(spec).unwrap();
-        cut.update(|v| {
-            v.runs[0].state = Phase::FINISHED;
-            v.done = 1;
-        });
+        // Cut short by a restart: one run ended, one in flight, two queued.
+        let cut_short = |sweeps: &Sweeps| {
+            let (cut, specs) = sweeps.create(spec.clone()).unwrap();
+            cut.update(|v| {
+                v.runs[0].ended(&InProcess.run(&specs[0], &|_| {}));
+                v.done = 1;
+                v.runs[1].id = Some("c1-7".into());
+                v.runs[1].state = Phase::Running;
+            });
+            cut.view().id
+        };
+        let (resumable, failing) = (cut_short(&sweeps), cut_short(&sweeps));
 
         let again = Sweeps::load(Some(dir.clone()));
         assert_eq!(again.get(&done.id).unwrap().view(), done);
-        let failed = again.get(&lock(&cut.view).id).unwrap().view();
+        let unfinished = again.take_unfinished();
+        assert_eq!(unfinished.len(), 2);
+        assert!(again.take_unfinished().is_empty(), "taken once");
+        let queued = again.get(&resumable).unwrap().view();
+        assert_eq!((queued.state, queued.resumes), (SweepState::Running, 1));
+        assert_eq!(queued.runs[0].state, Phase::FINISHED);
+        assert_eq!(queued.runs[1].state, Phase::Queued);
+        assert_eq!(queued.runs[1].id, None);
+        assert_eq!(queued.runs[1].attempts[0].run.as_deref(), Some("c1-7"));
+        assert_eq!(queued.runs[1].attempts[0].outcome, Outcome::Failed);
+
+        // Resumed, only the runs that had not ended run; the result is the
+        // undisturbed sweep's.
+        struct Counting(AtomicUsize);
+        impl Executor for Counting {
+            fn run(&self, spec: &RunSpec, started: &dyn Fn(&str)) -> CellRun {
+                self.0.fetch_add(1, Ordering::Relaxed);
+                InProcess.run(spec, started)
+            }
+        }
+        let counting = Counting(AtomicUsize::new(0));
+        again.get(&resumable).unwrap().resume(&counting);
+        assert_eq!(counting.0.load(Ordering::Relaxed), 3);
+        let resumed = again.get(&resumable).unwrap().view();
+        assert_eq!(resumed.state, SweepState::Finished);
+        assert_eq!((resumed.total, resumed.done, resumed.failed), (4, 4, 0));
+        assert_eq!(resumed.table, done.table);
+        assert!(resumed.recording.is_some());
+        for (r, d) in resumed.runs.iter().zip(&done.runs) {
+            assert_eq!(r.metrics, d.metrics);
+        }
+        let tries: Vec<Outcome> = resumed.runs[1].attempts.iter().map(|a| a.outcome).collect();
+        assert_eq!(tries, [Outcome::Failed, Outcome::Finished]);
+        assert!(resumed.runs[2].attempts.is_empty());
+
+        // One that cannot be resumed ends failed, saying why.
+        again.get(&failing).unwrap().fail("no plant came up".into());
+        let failed = again.get(&failing).unwrap().view();
         assert_eq!(failed.state, SweepState::Failed);
-        assert!(failed.reason.unwrap().contains("after 1 of 4 runs"));
+        assert_eq!(failed.reason.as_deref(), Some("no plant came up"));
+        assert_eq!((failed.done, failed.failed), (4, 3));
         assert_eq!(failed.runs[0].state, Phase::FINISHED);
         assert_eq!(failed.runs[1].state, Phase::Ended(Outcome::Failed));
-        assert_eq!(again.list().len(), 2);
+
+        // A third start: nothing left to resume, both served as they ended.
+        let third = Sweeps::load(Some(dir.clone()));
+        assert!(third.take_unfinished().is_empty());
+        assert_eq!(third.get(&resumable).unwrap().view(), resumed);
+        assert_eq!(third.get(&failing).unwrap().view(), failed);
+        assert_eq!(third.list().len(), 3);
         std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -85,3 +85,45 @@ pub async fn get_sweep(
         .ok_or_else(|| ApiError::NotFound(format!("no sweep `{id}`")))?;
     Ok(Json(sweep.view()))
 }
+
+/// How long a restarted service waits for a plant before it gives up on
+/// resuming the sweeps it had running.
+pub const RESUME_WAIT: std::time::Duration = std::time::Duration::from_secs(60);
+
+/// Resumes, in the background, every sweep that a restart of the service
+/// cut short (once a plant is alive, within [`RESUME_WAIT`]; else the sweep
+/// fails saying so). Needs a tokio runtime; the returned tasks end with the
+/// sweeps.
+pub fn resume_sweeps(state: &AppState) -> Vec<tokio::task::JoinHandle<()>> {
+    state
+        .sweeps
+        .take_unfinished()
+        .into_iter()
+        .map(|sweep| {
+            let controller = state.controller.clone();
+            tokio::spawn(async move {
+                let view = sweep.view();
+                let alive = controller.wait_for_plant(RESUME_WAIT).await;
+                if !matches!(&alive, Ok(plants) if !plants.is_empty()) {
+                    let why = alive.err().map_or(String::new(), |e| format!(": {e}"));
+                    sweep.fail(format!(
+                        "not resumed: no plant service came up within {} s of the restart{why}",
+                        RESUME_WAIT.as_secs()
+                    ));
+                    return;
+                }
+                tracing::info!(sweep = %view.id, done = view.done, total = view.total, "resuming the sweep");
+                let executor = OverTheBus {
+                    runtime: tokio::runtime::Handle::current(),
+                    controller,
+                    record: view.spec.record,
+                    plants: view.spec.plants.clone(),
+                };
+                let resumed = tokio::task::spawn_blocking(move || sweep.resume(&executor)).await;
+                if let Err(e) = resumed {
+                    tracing::warn!(sweep = %view.id, error = %e, "resuming the sweep");
+                }
+            })
+        })
+        .collect()
+}

@@ -157,3 +157,109 @@ fn runs_over_rest_survive_a_restart() {
     assert!(![&finished, &stopped, &killed].contains(&&next), "{next}");
     std::fs::remove_dir_all(&root).ok();
 }
+
+fn wait_sweep(addr: &str, path: &str, pred: impl Fn(&Value) -> bool) -> Value {
+    let until = Instant::now() + Duration::from_secs(300);
+    loop {
+        let (status, sweep) = http_json(addr, "GET", path, None);
+        assert_eq!(status, 200, "{sweep}");
+        if pred(&sweep) {
+            return sweep;
+        }
+        assert!(Instant::now() < until, "sweep {path} stuck: {sweep}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// `aic up` killed in the middle of a sweep and started again on the same
+/// runs folder: the sweep resumes, keeps the runs that had ended, runs the
+/// others (the one in flight with its lost attempt kept) and ends equal to
+/// the undisturbed runs in process.
+#[test]
+fn a_sweep_cut_short_by_a_restart_resumes() {
+    use aic_cosim::scenario::RunSpec;
+    use aic_cosim::sim::simulate;
+
+    let prefix = unique_prefix("e2e-resume");
+    let root = std::env::temp_dir().join(format!("aic-api-{prefix}"));
+    let runs = root.join("runs");
+    let (service, addr) = start_up(&runs, &prefix);
+    let spec = r#"{"scenarios": ["simo", "mimo"], "pairs": [[0.8, 0.7]], "reps": 3,
+                   "duration": 3, "max_concurrent": 1}"#;
+    let (status, created) = http_json(&addr, "POST", "/sweeps", Some(spec));
+    assert_eq!(status, 201, "{created}");
+    let path = format!("/sweeps/{}", created["id"].as_str().unwrap());
+    let before = wait_sweep(&addr, &path, |s| {
+        s["done"].as_u64().unwrap_or(0) >= 2
+            && s["runs"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|r| r["state"] == "running")
+    });
+    // Killed: no chance to write anything more.
+    drop(service);
+    let in_flight: Vec<String> = before["runs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|r| r["state"] == "running")
+        .map(|r| r["id"].as_str().unwrap().to_string())
+        .collect();
+
+    let (_service, addr) = start_up(&runs, &prefix);
+    let after = wait_sweep(&addr, &path, |s| s["state"] != "running");
+    assert_eq!(after["state"], "finished", "{after}");
+    assert_eq!(after["resumes"], 1, "{after}");
+    assert_eq!((&after["done"], &after["failed"]), (&6.into(), &0.into()));
+    let after_runs = after["runs"].as_array().unwrap();
+    for (old, new) in before["runs"].as_array().unwrap().iter().zip(after_runs) {
+        if old["state"] == "finished" {
+            assert_eq!(old, new, "an ended run is kept as it was");
+        }
+    }
+    for r in after_runs {
+        let mut spec = RunSpec::new(
+            r["scenario"].as_str().unwrap(),
+            r["gamma_s"].as_f64().unwrap(),
+            r["gamma_c"].as_f64().unwrap(),
+            r["seed"].as_u64().unwrap(),
+        );
+        spec.duration = Some(3.0);
+        let reference = simulate(&spec.resolve().unwrap()).unwrap();
+        assert_eq!(
+            r["metrics"],
+            serde_json::to_value(reference.metrics).unwrap(),
+            "{r}"
+        );
+        let (status, run) = http_json(
+            &addr,
+            "GET",
+            &format!("/runs/{}", r["id"].as_str().unwrap()),
+            None,
+        );
+        assert_eq!(status, 200, "{run}");
+        assert_eq!(
+            run["outcome"]["digest"],
+            reference.trajectory.digest(),
+            "{r}"
+        );
+    }
+    // The run that was in flight: its lost try, then the one that finished.
+    let resumed: Vec<&Value> = after_runs
+        .iter()
+        .filter(|r| r["attempts"].as_array().is_some_and(|a| a.len() == 2))
+        .collect();
+    assert_eq!(resumed.len(), in_flight.len(), "{after}");
+    for r in resumed {
+        let attempts = r["attempts"].as_array().unwrap();
+        assert!(
+            in_flight.iter().any(|id| attempts[0]["run"] == id.as_str()),
+            "{r}"
+        );
+        assert_eq!(attempts[0]["outcome"], "failed", "{r}");
+        assert_eq!(attempts[1]["outcome"], "finished", "{r}");
+        assert_eq!(attempts[1]["run"], r["id"], "{r}");
+    }
+    std::fs::remove_dir_all(&root).ok();
+}
