@@ -29,6 +29,9 @@ pub struct RunRecord {
     pub plant: Option<String>,
     pub steps: u64,
     pub total_steps: u64,
+    /// Samples the recorder could not use (absent from older runs: 0).
+    #[serde(default)]
+    pub recording_bad_payloads: u64,
     pub created_unix_ms: u64,
     pub updated_unix_ms: u64,
 }
@@ -42,6 +45,10 @@ pub struct RunOutcome {
     /// when the plant did not say).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub links: Option<crate::sim::LinksStats>,
+    /// Samples the recorder could not use, left out of the recording
+    /// (absent from older runs: 0).
+    #[serde(default)]
+    pub recording_bad_payloads: u64,
     /// Bit-level digest of the trajectory (equal digests: equal runs).
     pub digest: String,
 }
@@ -235,6 +242,7 @@ impl RunObserver for RunFiles {
             plant: None,
             steps: 0,
             total_steps: start.total_steps(),
+            recording_bad_payloads: 0,
             created_unix_ms: now,
             updated_unix_ms: now,
         };
@@ -292,6 +300,7 @@ impl RunWatcher for RunFilesWatcher {
             metrics: report.metrics,
             stats: report.plant_stats,
             links: report.links,
+            recording_bad_payloads: report.recording_bad_payloads,
             digest: report.trajectory.digest(),
         };
         if let Err(e) = self.dir.write_outcome(&outcome) {
@@ -301,6 +310,7 @@ impl RunWatcher for RunFilesWatcher {
             r.state = Phase::Ended(report.outcome);
             r.reason = report.reason.clone();
             r.steps = report.steps;
+            r.recording_bad_payloads = report.recording_bad_payloads;
         });
     }
 }
@@ -318,6 +328,7 @@ mod tests {
             plant: None,
             steps: 10,
             total_steps: 100,
+            recording_bad_payloads: 0,
             created_unix_ms: created,
             updated_unix_ms: created,
         }

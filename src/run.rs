@@ -219,6 +219,9 @@ pub struct RunReport {
     pub links: Option<crate::sim::LinksStats>,
     /// Payloads of this run the controller side could not use.
     pub bad_payloads: u64,
+    /// Samples the recorder was told but could not use (vectors of the wrong
+    /// length): left out of the recording, which is still written.
+    pub recording_bad_payloads: u64,
     /// The run's recording, when it was recorded.
     pub recording: Option<RecordingState>,
 }
@@ -238,6 +241,7 @@ impl RunReport {
             plant_stats: None,
             links: None,
             bad_payloads: 0,
+            recording_bad_payloads: 0,
             recording: None,
         }
     }

@@ -275,6 +275,8 @@ pub struct RunView {
     pub outcome: Option<RunOutcome>,
     /// Whether `GET …/recording` has a file to give.
     pub recording_ready: bool,
+    /// Samples the recorder could not use and left out of the recording.
+    pub recording_bad_payloads: u64,
     pub links: RunLinks,
 }
 
@@ -354,6 +356,7 @@ fn run_view(state: &AppState, id: &str) -> Result<RunView, ApiError> {
         plant: st.plant,
         steps: st.steps,
         total_steps: st.total_steps,
+        recording_bad_payloads: st.recording_bad_payloads,
         created_unix_ms: st.created_unix_ms,
         updated_unix_ms: st.updated_unix_ms,
     })

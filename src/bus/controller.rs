@@ -745,6 +745,7 @@ async fn drive_run(ch: ControllerChannels, task: RunTask) {
         plant_stats: plant_final.as_ref().and_then(|p| p.stats),
         links: plant_final.as_ref().and_then(|p| p.links),
         bad_payloads: bad,
+        recording_bad_payloads: 0,
         recording: None,
     };
     let event = StatusEvent {
