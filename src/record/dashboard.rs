@@ -15,12 +15,15 @@ use serde::Serialize;
 #[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Panel {
-    /// Line plots of every scalar entity under `origin` (or of `contents`).
+    /// Line plots of every scalar entity under `origin` (or of `contents`),
+    /// or, when `series` is given, of exactly those signals.
     TimeSeries {
         name: String,
         origin: String,
         #[serde(skip_serializing_if = "Vec::is_empty")]
         contents: Vec<String>,
+        #[serde(skip_serializing_if = "Vec::is_empty")]
+        series: Vec<Series>,
     },
     Spatial2d {
         name: String,
@@ -76,6 +79,71 @@ fn series(name: &str, origin: &str) -> Panel {
         name: name.into(),
         origin: origin.into(),
         contents: Vec::new(),
+        series: Vec::new(),
+    }
+}
+
+/// A panel of the given signals, drawn as lines with their own names and
+/// colours; its origin is the first one's entity.
+fn lines(name: &str, series: Vec<Series>) -> Panel {
+    Panel::TimeSeries {
+        name: name.into(),
+        origin: series
+            .first()
+            .map_or_else(String::new, |s| s.id.entity.clone()),
+        contents: Vec::new(),
+        series,
+    }
+}
+
+/// One dense signal of a run: a component of an entity. The signals logged
+/// at the same steps share an entity (one chunk, one set of row ids and
+/// time columns for all of them), each its own component, which a panel
+/// plots through a visualizer mapped onto it.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+pub struct SeriesId {
+    /// The entity path, without a leading `/`.
+    pub entity: String,
+    /// The component, `archetype:field`.
+    pub component: String,
+}
+
+impl SeriesId {
+    fn new(entity: &str, field: &str) -> Self {
+        Self {
+            entity: entity.to_string(),
+            component: format!("{}:{field}", entity.rsplit('/').next().unwrap_or(entity)),
+        }
+    }
+    /// The archetype part of the component.
+    pub fn archetype(&self) -> &str {
+        self.component.split(':').next().unwrap_or_default()
+    }
+    /// How `tests/support/read_rrd.py` names the signal: `/entity#component`.
+    pub fn key(&self) -> String {
+        format!("/{}#{}", self.entity, self.component)
+    }
+}
+
+/// A signal as a panel draws it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Series {
+    #[serde(flatten)]
+    pub id: SeriesId,
+    /// Its name in the legend.
+    pub name: String,
+    pub color: [u8; 3],
+    pub width: f32,
+}
+
+impl Series {
+    fn new(id: SeriesId, name: impl Into<String>, color: [u8; 3], width: f32) -> Self {
+        Self {
+            id,
+            name: name.into(),
+            color,
+            width,
+        }
     }
 }
 
@@ -103,14 +171,19 @@ pub fn application_id(scenario: &str) -> String {
 }
 
 // The roots of the entity tree that more than one path hangs from.
-const ERRORS: &str = "error";
 const LINKS: &str = "links";
-const CRITIC: &str = "critic";
-const ACTOR: &str = "actor";
-const IDENTIFIER: &str = "identifier";
 const ERROR_PLANE: &str = "error_plane";
 const METRICS: &str = "metrics";
 const EVENTS: &str = "events";
+/// The plant side's signals of every step (truth frames).
+const PLANT: &str = "plant";
+/// The controller side's signals of every step (telemetry).
+const CONTROLLER: &str = "controller";
+/// The controller's estimate of the present state, at the steps it makes one.
+const PRESENT: &str = "controller/present";
+/// `cos(ĝ, g)`, at the steps both sides are known.
+const ALIGNMENT: &str = "identifier/alignment";
+const GREY: [u8; 3] = [90, 90, 90];
 
 /// Names of a scenario's states and inputs, used in legends,
 /// and every entity path of a run's recording: the recorder writes these
@@ -147,41 +220,45 @@ impl EntityNames {
         }
     }
 
-    /// The group of state `i`'s tracking signals (one panel each).
-    pub fn tracking(&self, i: usize) -> String {
-        format!("tracking/{}", self.states[i])
+    /// The entity of the plant side's signals.
+    pub fn plant(&self) -> String {
+        PLANT.into()
+    }
+    /// The entity of the controller side's signals of every step.
+    pub fn controller(&self) -> String {
+        CONTROLLER.into()
+    }
+    /// The entity of the present-state estimates (with delay only).
+    pub fn present(&self) -> String {
+        PRESENT.into()
+    }
+    /// The entity of the identifier alignment.
+    pub fn alignment(&self) -> String {
+        ALIGNMENT.into()
     }
     /// State `i` as the plant has it.
-    pub fn tracking_actual(&self, i: usize) -> String {
-        format!("{}/actual", self.tracking(i))
+    pub fn tracking_actual(&self, i: usize) -> SeriesId {
+        SeriesId::new(PLANT, &self.states[i])
     }
     /// The reference of state `i`.
-    pub fn tracking_reference(&self, i: usize) -> String {
-        format!("{}/reference", self.tracking(i))
+    pub fn tracking_reference(&self, i: usize) -> SeriesId {
+        SeriesId::new(PLANT, &format!("{}_d", self.states[i]))
     }
     /// State `i` as the controller used it (measured or estimated).
-    pub fn tracking_controller_view(&self, i: usize) -> String {
-        format!("{}/controller_view", self.tracking(i))
-    }
-    /// The group of every tracking error.
-    pub fn error_group(&self) -> String {
-        ERRORS.into()
+    pub fn tracking_controller_view(&self, i: usize) -> SeriesId {
+        SeriesId::new(CONTROLLER, &format!("{}_s", self.states[i]))
     }
     /// The tracking error of state `i`.
-    pub fn error(&self, i: usize) -> String {
-        format!("{ERRORS}/{}", self.states[i])
-    }
-    /// The group of input `j`'s signals.
-    pub fn control(&self, j: usize) -> String {
-        format!("control/{}", self.inputs[j])
+    pub fn error(&self, i: usize) -> SeriesId {
+        SeriesId::new(PLANT, &format!("e_{}", self.states[i]))
     }
     /// Input `j` as the controller computed it.
-    pub fn control_computed(&self, j: usize) -> String {
-        format!("{}/computed", self.control(j))
+    pub fn control_computed(&self, j: usize) -> SeriesId {
+        SeriesId::new(CONTROLLER, &self.inputs[j])
     }
     /// Input `j` as the plant applied it.
-    pub fn control_applied(&self, j: usize) -> String {
-        format!("{}/applied", self.control(j))
+    pub fn control_applied(&self, j: usize) -> SeriesId {
+        SeriesId::new(PLANT, &format!("{}_applied", self.inputs[j]))
     }
     /// The group of the link events.
     pub fn link_group(&self) -> String {
@@ -212,41 +289,34 @@ impl EntityNames {
     }
     /// The controller's estimate of state `i` at the present step, when it
     /// compensates a delay.
-    pub fn tracking_present_estimate(&self, i: usize) -> String {
-        format!("{}/present_estimate", self.tracking(i))
+    pub fn tracking_present_estimate(&self, i: usize) -> SeriesId {
+        SeriesId::new(PRESENT, &self.states[i])
     }
     pub fn links_state_estimated(&self) -> String {
         format!("{LINKS}/state_estimated")
     }
-    pub fn critic_td_error(&self) -> String {
-        format!("{CRITIC}/td_error")
+    pub fn critic_td_error(&self) -> SeriesId {
+        SeriesId::new(CONTROLLER, "td_error")
     }
-    pub fn critic_value(&self) -> String {
-        format!("{CRITIC}/value")
+    pub fn critic_value(&self) -> SeriesId {
+        SeriesId::new(CONTROLLER, "value")
     }
-    /// The group of every critic weight.
-    pub fn critic_weight_group(&self) -> String {
-        format!("{CRITIC}/weights")
+    pub fn critic_weight(&self, k: usize) -> SeriesId {
+        SeriesId::new(CONTROLLER, &self.critic_weights[k])
     }
-    pub fn critic_weight(&self, k: usize) -> String {
-        format!("{}/{}", self.critic_weight_group(), self.critic_weights[k])
+    pub fn actor_objective(&self) -> SeriesId {
+        SeriesId::new(CONTROLLER, "actor_objective")
     }
-    pub fn actor_objective(&self) -> String {
-        format!("{ACTOR}/objective")
+    pub fn actor_gradient_mean(&self) -> SeriesId {
+        SeriesId::new(CONTROLLER, "actor_gradient_mean")
     }
-    pub fn actor_gradient_mean(&self) -> String {
-        format!("{ACTOR}/gradient_mean")
-    }
-    /// The group of the identifier's errors `x − x̂`.
-    pub fn identifier_error_group(&self) -> String {
-        format!("{IDENTIFIER}/error")
-    }
-    pub fn identifier_error(&self, i: usize) -> String {
-        format!("{}/{}", self.identifier_error_group(), self.states[i])
+    /// The identifier's error `x − x̂` of state `i`.
+    pub fn identifier_error(&self, i: usize) -> SeriesId {
+        SeriesId::new(CONTROLLER, &format!("x_tilde_{}", self.states[i]))
     }
     /// `cos(ĝ, g)` per step.
-    pub fn identifier_alignment(&self) -> String {
-        format!("{IDENTIFIER}/alignment")
+    pub fn identifier_alignment(&self) -> SeriesId {
+        SeriesId::new(ALIGNMENT, "cos")
     }
     /// The `(e₁, e₂)` plane: the path, the current point and the origin.
     pub fn error_plane(&self) -> String {
@@ -286,20 +356,59 @@ impl EntityNames {
 
     /// The run dashboard of this scenario.
     pub fn dashboard(&self) -> Dashboard {
-        let mut tracking: Vec<Panel> = (0..self.states.len())
+        let palette = super::PALETTE;
+        let n_x = self.states.len();
+        let mut tracking: Vec<Panel> = (0..n_x)
             .map(|i| {
-                series(
-                    &format!("{} and its reference", self.states[i]),
-                    &self.tracking(i),
+                let s = &self.states[i];
+                let c = palette[i % palette.len()];
+                let light = [c[0] / 2 + 100, c[1] / 2 + 100, c[2] / 2 + 100];
+                lines(
+                    &format!("{s} and its reference"),
+                    vec![
+                        Series::new(self.tracking_actual(i), format!("{s} (plant)"), c, 2.0),
+                        Series::new(
+                            self.tracking_reference(i),
+                            format!("{s}_d (reference)"),
+                            GREY,
+                            1.5,
+                        ),
+                        Series::new(
+                            self.tracking_controller_view(i),
+                            format!("{s} as the controller saw it"),
+                            light,
+                            1.0,
+                        ),
+                        Series::new(
+                            self.tracking_present_estimate(i),
+                            format!("{s} estimated at the present step"),
+                            palette[(i + 4) % palette.len()],
+                            1.0,
+                        ),
+                    ],
                 )
             })
             .collect();
-        tracking.push(series("Tracking errors x − x_d", &self.error_group()));
+        tracking.push(lines(
+            "Tracking errors x − x_d",
+            (0..n_x)
+                .map(|i| {
+                    let s = &self.states[i];
+                    let c = palette[i % palette.len()];
+                    Series::new(self.error(i), format!("e_{s} = {s} − {s}_d"), c, 1.5)
+                })
+                .collect(),
+        ));
         let mut control: Vec<Panel> = (0..self.inputs.len())
             .map(|j| {
-                series(
-                    &format!("{}: computed and applied", self.inputs[j]),
-                    &self.control(j),
+                let u = &self.inputs[j];
+                let c = palette[(j + 3) % palette.len()];
+                lines(
+                    &format!("{u}: computed and applied"),
+                    vec![
+                        Series::new(self.control_computed(j), format!("{u} computed"), c, 1.5),
+                        Series::new(self.control_applied(j), format!("{u} applied"), GREY, 1.0),
+                    ],
                 )
             })
             .collect();
@@ -307,16 +416,63 @@ impl EntityNames {
             "Dropouts (sensor, actuator, missing command), delays and loss bursts (steps)",
             &self.link_group(),
         ));
+        let one = |name: &str, id: SeriesId, legend: &str, color: [u8; 3], width: f32| {
+            lines(name, vec![Series::new(id, legend, color, width)])
+        };
         let learning = vec![
-            series("Critic TD error δ", &self.critic_td_error()),
-            series("Estimated value V̂(ê)", &self.critic_value()),
-            series("Critic weights", &self.critic_weight_group()),
-            series("Actor objective J_a", &self.actor_objective()),
-            series("Mean actor gradient", &self.actor_gradient_mean()),
-            series("Identifier error x − x̂", &self.identifier_error_group()),
-            series(
+            one(
+                "Critic TD error δ",
+                self.critic_td_error(),
+                "δ",
+                palette[3],
+                1.0,
+            ),
+            one(
+                "Estimated value V̂(ê)",
+                self.critic_value(),
+                "V̂(ê)",
+                palette[0],
+                1.5,
+            ),
+            lines(
+                "Critic weights",
+                (0..self.critic_weights.len())
+                    .map(|k| {
+                        let w = &self.critic_weights[k];
+                        Series::new(self.critic_weight(k), w, palette[k % palette.len()], 1.5)
+                    })
+                    .collect(),
+            ),
+            one(
+                "Actor objective J_a",
+                self.actor_objective(),
+                "J_a",
+                palette[4],
+                1.0,
+            ),
+            one(
+                "Mean actor gradient",
+                self.actor_gradient_mean(),
+                "mean ∂J_a/∂W",
+                palette[5],
+                1.0,
+            ),
+            lines(
+                "Identifier error x − x̂",
+                (0..n_x)
+                    .map(|i| {
+                        let s = &self.states[i];
+                        let c = palette[i % palette.len()];
+                        Series::new(self.identifier_error(i), format!("x̃_{s}"), c, 1.0)
+                    })
+                    .collect(),
+            ),
+            one(
                 "Identifier alignment cos(ĝ, g)",
-                &self.identifier_alignment(),
+                self.identifier_alignment(),
+                "cos(ĝ, g)",
+                palette[2],
+                1.5,
             ),
         ];
         let planes = vec![
@@ -465,11 +621,15 @@ impl Dashboard {
                                 name,
                                 origin,
                                 contents,
+                                series,
                             } => {
                                 let mut v =
                                     TimeSeriesView::new(name.as_str()).with_origin(origin.as_str());
                                 if !contents.is_empty() {
                                     v = v.with_contents(contents.iter().cloned());
+                                }
+                                if !series.is_empty() {
+                                    v = with_series(v, series);
                                 }
                                 v.into()
                             }
@@ -507,6 +667,36 @@ impl Dashboard {
     }
 }
 
+/// A time series view of exactly `series`: its contents are their entities,
+/// and each entity gets one line visualizer per signal, reading the
+/// signal's component as its scalars and styled with its name and colour.
+fn with_series(
+    view: rerun::blueprint::TimeSeriesView,
+    series: &[Series],
+) -> rerun::blueprint::TimeSeriesView {
+    use rerun::blueprint::VisualizerComponentMapping;
+    use rerun::external::re_sdk_types::VisualizableArchetype as _;
+    let mut entities: Vec<&str> = series.iter().map(|s| s.id.entity.as_str()).collect();
+    entities.dedup();
+    let mut view = view.with_contents(entities.iter().map(|e| format!("/{e}")));
+    for entity in entities {
+        let visualizers = series.iter().filter(|s| s.id.entity == entity).map(|s| {
+            rerun::SeriesLines::new()
+                .with_names([s.name.as_str()])
+                .with_colors([s.color])
+                .with_widths([s.width])
+                .visualizer()
+                .with_mappings([VisualizerComponentMapping::new_source_component(
+                    "Scalars:scalars",
+                    s.id.component.as_str(),
+                )
+                .into()])
+        });
+        view = view.with_overrides(entity, visualizers.collect::<Vec<_>>());
+    }
+    view
+}
+
 /// Writes `{name}.rbl` and `{name}.json` of every dashboard into `dir`.
 pub fn export_dashboards(
     dir: &std::path::Path,
@@ -533,8 +723,19 @@ mod tests {
         let names: Vec<&str> = all.iter().map(|d| d.name.as_str()).collect();
         assert_eq!(names, ["simo", "mimo", "vsm", "sweep"]);
         let vsm = &all[2];
-        let origins: Vec<&str> = vsm.tabs[0].panels.iter().map(|p| p.origin()).collect();
-        assert_eq!(origins, ["tracking/delta", "tracking/omega", "error"]);
+        let names: Vec<&str> = vsm.tabs[0].panels.iter().map(|p| p.name()).collect();
+        assert_eq!(
+            names,
+            [
+                "delta and its reference",
+                "omega and its reference",
+                "Tracking errors x − x_d"
+            ]
+        );
+        let Panel::TimeSeries { series, .. } = &vsm.tabs[0].panels[1] else {
+            panic!("a time series");
+        };
+        assert_eq!(series[0].id.key(), "/plant#plant:omega");
         assert_eq!(vsm.application_id, "aic-cosim-vsm");
     }
 

@@ -24,14 +24,14 @@ use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 
 use rerun::{
-    LineStrips2D, Mesh3D, Points2D, RecordingStream, Scalars, SeriesLines, SeriesPoints,
-    TextDocument, TextLog, TimeColumn,
+    LineStrips2D, Mesh3D, Points2D, RecordingStream, Scalars, SeriesPoints, TextDocument, TextLog,
+    TimeColumn,
 };
 
 use crate::aic::Telemetry;
 use crate::run::{LoopStats, Outcome};
 use crate::sim::RunMetrics;
-pub use dashboard::{Dashboard, EntityNames, SweepEntityNames};
+pub use dashboard::{Dashboard, EntityNames, SeriesId, SweepEntityNames};
 
 /// Steps buffered before they go out as one chunk per entity.
 pub const CHUNK_STEPS: usize = 1000;
@@ -87,6 +87,8 @@ pub enum RecordError {
         application_id: String,
         source: rerun::external::re_log_encoding::EncodeError,
     },
+    #[error("{component:?} is not a Rerun component name")]
+    Component { component: String },
     /// A sample whose vectors do not have the lengths the recording was
     /// created for (a frame from a mismatched peer): the step is not recorded.
     #[error("step {step}: {what} has {found} values where the recording has {expected}")]
@@ -298,44 +300,81 @@ impl StepTimes {
     }
 }
 
-/// One scalar signal: the entity it is written to and its values at the
-/// buffered steps of the set it belongs to.
+/// One dense signal: its component and its values at the buffered steps of
+/// the set it belongs to.
 #[derive(Debug)]
-struct Column {
-    entity: String,
+struct Signal {
+    id: SeriesId,
+    descriptor: rerun::ComponentDescriptor,
     values: Vec<f64>,
 }
 
-impl Column {
-    fn new(entity: String) -> Self {
-        Self {
-            entity,
+impl Signal {
+    fn new(id: SeriesId) -> Result<Self, RecordError> {
+        let invalid = || RecordError::Component {
+            component: id.component.clone(),
+        };
+        let component =
+            rerun::ComponentIdentifier::try_new(&id.component).map_err(|_| invalid())?;
+        let archetype = rerun::ArchetypeName::try_new(id.archetype()).map_err(|_| invalid())?;
+        let descriptor = rerun::ComponentDescriptor::partial(component).with_archetype(archetype);
+        Ok(Self {
+            id,
+            descriptor,
             values: Vec::with_capacity(CHUNK_STEPS),
-        }
+        })
     }
     fn push(&mut self, value: f64) {
         self.values.push(value);
     }
-    /// Sends the buffered values as one chunk at `times`.
-    fn send(&mut self, rec: &RecordingStream, times: &[TimeColumn; 2]) -> Result<(), RecordError> {
-        let columns = Scalars::new(self.values.drain(..))
-            .columns_of_unit_batches()
-            .map_err(RecordError::serialize(&self.entity))?;
-        rec.send_columns(self.entity.as_str(), times.clone(), columns)
-            .map_err(RecordError::log(&self.entity))
+    /// The buffered values as a column of one value per row, emptying the buffer.
+    fn take_column(&mut self) -> Result<rerun::SerializedComponentColumn, RecordError> {
+        let values = std::mem::replace(&mut self.values, Vec::with_capacity(CHUNK_STEPS));
+        let array: rerun::external::arrow::array::ArrayRef =
+            std::sync::Arc::new(rerun::external::arrow::array::Float64Array::from(values));
+        rerun::SerializedComponentBatch::new(array, self.descriptor.clone())
+            .column_of_unit_batches()
+            .map_err(RecordError::serialize(&self.id.key()))
     }
 }
 
-/// Sends every column of a set at the set's buffered steps.
-fn send_set<'a>(
-    rec: &RecordingStream,
-    times: &mut StepTimes,
-    columns: impl IntoIterator<Item = &'a mut Column>,
-) -> Result<(), RecordError> {
-    let Some(times) = times.take() else {
-        return Ok(());
-    };
-    columns.into_iter().try_for_each(|c| c.send(rec, &times))
+/// Signals logged at the same steps, as the components of one entity: each
+/// flush is one chunk, whose row ids and time columns all of them share.
+#[derive(Debug)]
+struct SignalSet {
+    entity: String,
+    times: StepTimes,
+    signals: Vec<Signal>,
+}
+
+impl SignalSet {
+    fn new(entity: String, ids: impl IntoIterator<Item = SeriesId>) -> Result<Self, RecordError> {
+        Ok(Self {
+            entity,
+            times: StepTimes::with_capacity(CHUNK_STEPS),
+            signals: ids.into_iter().map(Signal::new).collect::<Result<_, _>>()?,
+        })
+    }
+    /// Starts a step: its values follow, one per signal, in order.
+    fn push_step(&mut self, step: u64, t_s: f64) {
+        self.times.push(step, t_s);
+    }
+    fn flush(&mut self, rec: &RecordingStream) -> Result<(), RecordError> {
+        let Some(times) = self.times.take() else {
+            return Ok(());
+        };
+        let columns = self
+            .signals
+            .iter_mut()
+            .map(Signal::take_column)
+            .collect::<Result<Vec<_>, _>>()?;
+        rec.send_columns(self.entity.as_str(), times, columns)
+            .map_err(RecordError::log(&self.entity))
+    }
+    #[cfg(test)]
+    fn ids(&self) -> impl Iterator<Item = &SeriesId> {
+        self.signals.iter().map(|s| &s.id)
+    }
 }
 
 /// Sparse events (a dropout at some steps): a scalar at a fixed level, so
@@ -422,26 +461,14 @@ impl LinkEvents {
     }
 }
 
-/// The plant side's signals of one state.
-#[derive(Debug)]
-struct StateTruthColumns {
-    actual: Column,
-    reference: Column,
-    error: Column,
-}
-
-/// The plant side's signal of one input.
-#[derive(Debug)]
-struct InputTruthColumns {
-    applied: Column,
-}
-
-/// Everything a recording takes from the plant side per step.
+/// Everything a recording takes from the plant side per step: per state its
+/// value, reference and error, per input the applied value (one entity),
+/// and the link events.
 #[derive(Debug)]
 struct TruthColumns {
-    times: StepTimes,
-    states: Vec<StateTruthColumns>,
-    inputs: Vec<InputTruthColumns>,
+    n_x: usize,
+    n_u: usize,
+    signals: SignalSet,
     sensor_dropped: EventColumn,
     actuator_dropped: EventColumn,
     command_missing: EventColumn,
@@ -450,21 +477,20 @@ struct TruthColumns {
 }
 
 impl TruthColumns {
-    fn new(names: &EntityNames) -> Self {
-        Self {
-            times: StepTimes::with_capacity(CHUNK_STEPS),
-            states: (0..names.states.len())
-                .map(|i| StateTruthColumns {
-                    actual: Column::new(names.tracking_actual(i)),
-                    reference: Column::new(names.tracking_reference(i)),
-                    error: Column::new(names.error(i)),
-                })
-                .collect(),
-            inputs: (0..names.inputs.len())
-                .map(|j| InputTruthColumns {
-                    applied: Column::new(names.control_applied(j)),
-                })
-                .collect(),
+    fn new(names: &EntityNames) -> Result<Self, RecordError> {
+        let (n_x, n_u) = (names.states.len(), names.inputs.len());
+        let states = (0..n_x).flat_map(|i| {
+            [
+                names.tracking_actual(i),
+                names.tracking_reference(i),
+                names.error(i),
+            ]
+        });
+        let inputs = (0..n_u).map(|j| names.control_applied(j));
+        Ok(Self {
+            n_x,
+            n_u,
+            signals: SignalSet::new(names.plant(), states.chain(inputs))?,
             // Levels keep the three kinds of dropout on separate rows.
             sensor_dropped: EventColumn::new(names.links_sensor_dropped(), 1.0),
             actuator_dropped: EventColumn::new(names.links_actuator_dropped(), 2.0),
@@ -474,24 +500,28 @@ impl TruthColumns {
                 names.links_actuator_delay(),
                 names.links_actuator_burst(),
             ),
-        }
+        })
     }
 
     /// Fails, recording nothing, when the sample's vectors do not fit.
     fn push(&mut self, s: &TruthSample<'_>) -> Result<(), RecordError> {
-        let (n_x, n_u) = (self.states.len(), self.inputs.len());
+        let (n_x, n_u) = (self.n_x, self.n_u);
         check_len(s.step, "x", s.x, n_x)?;
         check_len(s.step, "x_d", s.x_d, n_x)?;
         check_len(s.step, "u_applied", s.u_applied, n_u)?;
-        self.times.push(s.step, s.t_s);
-        for (state, (x, x_d)) in self.states.iter_mut().zip(s.x.iter().zip(s.x_d)) {
-            state.actual.push(*x);
-            state.reference.push(*x_d);
-            state.error.push(x - x_d);
+        self.signals.push_step(s.step, s.t_s);
+        let mut signals = self.signals.signals.iter_mut();
+        let mut put = |v: f64| {
+            if let Some(signal) = signals.next() {
+                signal.push(v);
+            }
+        };
+        for (x, x_d) in s.x.iter().zip(s.x_d) {
+            put(*x);
+            put(*x_d);
+            put(x - x_d);
         }
-        for (input, u) in self.inputs.iter_mut().zip(s.u_applied) {
-            input.applied.push(*u);
-        }
+        s.u_applied.iter().for_each(|u| put(*u));
         for (happened, events) in [
             (s.sensor_dropped, &mut self.sensor_dropped),
             (s.actuator_dropped, &mut self.actuator_dropped),
@@ -515,12 +545,7 @@ impl TruthColumns {
     }
 
     fn flush(&mut self, rec: &RecordingStream) -> Result<(), RecordError> {
-        let states = self
-            .states
-            .iter_mut()
-            .flat_map(|s| [&mut s.actual, &mut s.reference, &mut s.error]);
-        let inputs = self.inputs.iter_mut().map(|i| &mut i.applied);
-        send_set(rec, &mut self.times, states.chain(inputs))?;
+        self.signals.flush(rec)?;
         self.sensor_dropped.flush(rec)?;
         self.actuator_dropped.flush(rec)?;
         self.command_missing.flush(rec)?;
@@ -528,179 +553,113 @@ impl TruthColumns {
         self.actuator_events.flush(rec)
     }
 
-    /// Every entity the set writes.
+    /// Every event entity the set writes.
     #[cfg(test)]
-    fn entities(&self) -> Vec<&str> {
-        let states = self
-            .states
-            .iter()
-            .flat_map(|s| [&s.actual, &s.reference, &s.error]);
-        let inputs = self.inputs.iter().map(|i| &i.applied);
-        let events = [
+    fn event_entities(&self) -> Vec<&str> {
+        [
             &self.sensor_dropped,
             &self.actuator_dropped,
             &self.command_missing,
-        ];
-        states
-            .chain(inputs)
-            .map(|c| c.entity.as_str())
-            .chain(events.map(|e| e.entity.as_str()))
-            .chain(self.sensor_events.entities())
-            .chain(self.actuator_events.entities())
-            .collect()
+        ]
+        .map(|e| e.entity.as_str())
+        .into_iter()
+        .chain(self.sensor_events.entities())
+        .chain(self.actuator_events.entities())
+        .collect()
     }
 }
 
-/// The controller side's signals of one state.
-#[derive(Debug)]
-struct StateControllerColumns {
-    controller_view: Column,
-    identifier_error: Column,
-}
-
-/// The controller side's signal of one input.
-#[derive(Debug)]
-struct InputControllerColumns {
-    computed: Column,
-}
-
-/// Everything a recording takes from the controller's telemetry per step.
+/// Everything a recording takes from the controller's telemetry per step:
+/// per state its view and the identifier's error, per input the command,
+/// the learning signals and the critic weights (one entity); the
+/// delay-compensated present state (another, at the steps it is sent).
 #[derive(Debug)]
 struct ControllerColumns {
-    times: StepTimes,
-    states: Vec<StateControllerColumns>,
-    inputs: Vec<InputControllerColumns>,
-    td_error: Column,
-    value: Column,
-    actor_objective: Column,
-    actor_gradient_mean: Column,
-    critic_weights: Vec<Column>,
+    n_x: usize,
+    n_u: usize,
+    n_w: usize,
+    signals: SignalSet,
     state_estimated: EventColumn,
-    /// The delay-compensated present state, at the steps it is sent.
-    present_times: StepTimes,
-    present: Vec<Column>,
+    present: SignalSet,
 }
 
 impl ControllerColumns {
-    fn new(names: &EntityNames) -> Self {
-        Self {
-            times: StepTimes::with_capacity(CHUNK_STEPS),
-            states: (0..names.states.len())
-                .map(|i| StateControllerColumns {
-                    controller_view: Column::new(names.tracking_controller_view(i)),
-                    identifier_error: Column::new(names.identifier_error(i)),
-                })
-                .collect(),
-            inputs: (0..names.inputs.len())
-                .map(|j| InputControllerColumns {
-                    computed: Column::new(names.control_computed(j)),
-                })
-                .collect(),
-            td_error: Column::new(names.critic_td_error()),
-            value: Column::new(names.critic_value()),
-            actor_objective: Column::new(names.actor_objective()),
-            actor_gradient_mean: Column::new(names.actor_gradient_mean()),
-            critic_weights: (0..names.critic_weights.len())
-                .map(|k| Column::new(names.critic_weight(k)))
-                .collect(),
+    fn new(names: &EntityNames) -> Result<Self, RecordError> {
+        let (n_x, n_u, n_w) = (
+            names.states.len(),
+            names.inputs.len(),
+            names.critic_weights.len(),
+        );
+        let states =
+            (0..n_x).flat_map(|i| [names.tracking_controller_view(i), names.identifier_error(i)]);
+        let inputs = (0..n_u).map(|j| names.control_computed(j));
+        let learning = [
+            names.critic_td_error(),
+            names.critic_value(),
+            names.actor_objective(),
+            names.actor_gradient_mean(),
+        ];
+        let weights = (0..n_w).map(|k| names.critic_weight(k));
+        Ok(Self {
+            n_x,
+            n_u,
+            n_w,
+            signals: SignalSet::new(
+                names.controller(),
+                states.chain(inputs).chain(learning).chain(weights),
+            )?,
             // Below the dropouts' levels: an estimate follows a lost sample.
             state_estimated: EventColumn::new(names.links_state_estimated(), 0.5),
-            present_times: StepTimes::default(),
-            present: (0..names.states.len())
-                .map(|i| Column::new(names.tracking_present_estimate(i)))
-                .collect(),
-        }
+            present: SignalSet::new(
+                names.present(),
+                (0..n_x).map(|i| names.tracking_present_estimate(i)),
+            )?,
+        })
     }
 
     /// Fails, recording nothing, when the telemetry's vectors do not fit.
     fn push(&mut self, step: u64, t_s: f64, s: &Telemetry<'_>) -> Result<(), RecordError> {
-        let (n_x, n_u) = (self.states.len(), self.inputs.len());
+        let (n_x, n_u) = (self.n_x, self.n_u);
         check_len(step, "x_s", s.x_s, n_x)?;
         check_len(step, "identifier_error", s.identifier_error, n_x)?;
         check_len(step, "u", s.u, n_u)?;
-        check_len(
-            step,
-            "critic_weights",
-            s.critic_weights,
-            self.critic_weights.len(),
-        )?;
+        check_len(step, "critic_weights", s.critic_weights, self.n_w)?;
         if !s.x_present.is_empty() {
             check_len(step, "x_present", s.x_present, n_x)?;
         }
-        self.times.push(step, t_s);
-        for (state, (x_s, x_tilde)) in self
-            .states
-            .iter_mut()
-            .zip(s.x_s.iter().zip(s.identifier_error))
-        {
-            state.controller_view.push(*x_s);
-            state.identifier_error.push(*x_tilde);
+        self.signals.push_step(step, t_s);
+        let mut signals = self.signals.signals.iter_mut();
+        let mut put = |v: f64| {
+            if let Some(signal) = signals.next() {
+                signal.push(v);
+            }
+        };
+        for (x_s, x_tilde) in s.x_s.iter().zip(s.identifier_error) {
+            put(*x_s);
+            put(*x_tilde);
         }
-        for (input, u) in self.inputs.iter_mut().zip(s.u) {
-            input.computed.push(*u);
-        }
-        self.td_error.push(s.td_error);
-        self.value.push(s.value);
-        self.actor_objective.push(s.actor_objective);
-        self.actor_gradient_mean.push(s.actor_gradient_mean);
-        for (column, w) in self.critic_weights.iter_mut().zip(s.critic_weights) {
-            column.push(*w);
-        }
+        s.u.iter().for_each(|u| put(*u));
+        put(s.td_error);
+        put(s.value);
+        put(s.actor_objective);
+        put(s.actor_gradient_mean);
+        s.critic_weights.iter().for_each(|w| put(*w));
         if s.estimated {
             self.state_estimated.push(step, t_s);
         }
         if !s.x_present.is_empty() {
-            self.present_times.push(step, t_s);
-            for (column, x) in self.present.iter_mut().zip(s.x_present) {
-                column.push(*x);
+            self.present.push_step(step, t_s);
+            for (signal, x) in self.present.signals.iter_mut().zip(s.x_present) {
+                signal.push(*x);
             }
         }
         Ok(())
     }
 
     fn flush(&mut self, rec: &RecordingStream) -> Result<(), RecordError> {
-        let states = self
-            .states
-            .iter_mut()
-            .flat_map(|s| [&mut s.controller_view, &mut s.identifier_error]);
-        let inputs = self.inputs.iter_mut().map(|i| &mut i.computed);
-        let learning = [
-            &mut self.td_error,
-            &mut self.value,
-            &mut self.actor_objective,
-            &mut self.actor_gradient_mean,
-        ];
-        let columns = states
-            .chain(inputs)
-            .chain(learning)
-            .chain(self.critic_weights.iter_mut());
-        send_set(rec, &mut self.times, columns)?;
-        send_set(rec, &mut self.present_times, self.present.iter_mut())?;
+        self.signals.flush(rec)?;
+        self.present.flush(rec)?;
         self.state_estimated.flush(rec)
-    }
-
-    /// Every entity the set writes.
-    #[cfg(test)]
-    fn entities(&self) -> Vec<&str> {
-        let states = self
-            .states
-            .iter()
-            .flat_map(|s| [&s.controller_view, &s.identifier_error]);
-        let inputs = self.inputs.iter().map(|i| &i.computed);
-        let learning = [
-            &self.td_error,
-            &self.value,
-            &self.actor_objective,
-            &self.actor_gradient_mean,
-        ];
-        states
-            .chain(inputs)
-            .chain(learning)
-            .chain(&self.critic_weights)
-            .chain(&self.present)
-            .map(|c| c.entity.as_str())
-            .chain([self.state_estimated.entity.as_str()])
-            .collect()
     }
 }
 
@@ -708,23 +667,52 @@ impl ControllerColumns {
 /// since a step's truth and telemetry arrive apart.
 #[derive(Debug)]
 struct AlignmentColumn {
-    times: StepTimes,
-    alignment: Column,
+    alignment: SignalSet,
 }
 
 impl AlignmentColumn {
-    fn new(names: &EntityNames) -> Self {
-        Self {
-            times: StepTimes::with_capacity(CHUNK_STEPS),
-            alignment: Column::new(names.identifier_alignment()),
-        }
+    fn new(names: &EntityNames) -> Result<Self, RecordError> {
+        Ok(Self {
+            alignment: SignalSet::new(names.alignment(), [names.identifier_alignment()])?,
+        })
     }
     fn push(&mut self, step: u64, t_s: f64, cosine: f64) {
-        self.times.push(step, t_s);
-        self.alignment.push(cosine);
+        self.alignment.push_step(step, t_s);
+        if let Some(signal) = self.alignment.signals.first_mut() {
+            signal.push(cosine);
+        }
     }
     fn flush(&mut self, rec: &RecordingStream) -> Result<(), RecordError> {
-        send_set(rec, &mut self.times, [&mut self.alignment])
+        self.alignment.flush(rec)
+    }
+}
+
+/// Vectors of steps waiting for the other side's vector of the same step,
+/// oldest first, stored flat so that a step costs no allocation.
+#[derive(Debug, Default)]
+struct Pending {
+    /// Each step and the length of its vector.
+    steps: VecDeque<(u64, usize)>,
+    values: VecDeque<f64>,
+}
+
+impl Pending {
+    fn push(&mut self, step: u64, values: &[f64]) {
+        self.steps.push_back((step, values.len()));
+        self.values.extend(values);
+    }
+    fn front(&self) -> Option<u64> {
+        self.steps.front().map(|(step, _)| *step)
+    }
+    /// The oldest step's vector.
+    fn front_values(&mut self) -> &[f64] {
+        let len = self.steps.front().map_or(0, |(_, len)| *len);
+        &self.values.make_contiguous()[..len]
+    }
+    fn pop_front(&mut self) {
+        if let Some((_, len)) = self.steps.pop_front() {
+            self.values.drain(..len);
+        }
     }
 }
 
@@ -739,8 +727,10 @@ pub struct Recorder {
     controller: ControllerColumns,
     alignment: AlignmentColumn,
     /// `g` of truth steps not yet matched with a controller step, and vice versa.
-    g_pending: VecDeque<(u64, Vec<f64>)>,
-    g_hat_pending: VecDeque<(u64, Vec<f64>)>,
+    g_pending: Pending,
+    g_hat_pending: Pending,
+    /// Samples refused for their shape.
+    bad_payloads: u64,
     /// The error-plane path of the current chunk, `(e₁, e₂)`.
     path_segment: Vec<[f32; 2]>,
     path_segment_index: u64,
@@ -776,11 +766,12 @@ impl Recorder {
             meta,
             part_path,
             path: path.to_path_buf(),
-            truth: TruthColumns::new(&names),
-            controller: ControllerColumns::new(&names),
-            alignment: AlignmentColumn::new(&names),
-            g_pending: VecDeque::new(),
-            g_hat_pending: VecDeque::new(),
+            truth: TruthColumns::new(&names)?,
+            controller: ControllerColumns::new(&names)?,
+            alignment: AlignmentColumn::new(&names)?,
+            g_pending: Pending::default(),
+            g_hat_pending: Pending::default(),
+            bad_payloads: 0,
             path_segment: Vec::new(),
             path_segment_index: 0,
             error_extent: 0.0,
@@ -806,27 +797,14 @@ impl Recorder {
     pub fn controller_steps(&self) -> u64 {
         self.controller_steps
     }
+    /// Samples refused so far because their vectors did not fit the
+    /// recording ([`RecordError::SampleShape`]): left out of the file.
+    pub fn bad_payloads(&self) -> u64 {
+        self.bad_payloads
+    }
     /// Where the finished file will be.
     pub fn path(&self) -> &Path {
         &self.path
-    }
-
-    fn lines(
-        &self,
-        entity: &str,
-        name: &str,
-        color: [u8; 3],
-        width: f32,
-    ) -> Result<(), RecordError> {
-        self.rec
-            .log_static(
-                entity,
-                &SeriesLines::new()
-                    .with_names([name])
-                    .with_colors([color])
-                    .with_widths([width]),
-            )
-            .map_err(RecordError::log(entity))
     }
 
     fn points(&self, entity: &str, name: &str, color: [u8; 3]) -> Result<(), RecordError> {
@@ -841,35 +819,10 @@ impl Recorder {
             .map_err(RecordError::log(entity))
     }
 
-    /// Names and colours of every series, once, as static data.
+    /// Names and colours of the event series, once, as static data (the
+    /// dense signals get theirs from the dashboard's visualizers).
     fn log_styles(&mut self) -> Result<(), RecordError> {
         let n = &self.names;
-        let grey = [90, 90, 90];
-        for i in 0..self.meta.n_x {
-            let s = &n.states[i];
-            let c = PALETTE[i % PALETTE.len()];
-            self.lines(&n.tracking_actual(i), &format!("{s} (plant)"), c, 2.0)?;
-            self.lines(
-                &n.tracking_reference(i),
-                &format!("{s}_d (reference)"),
-                grey,
-                1.5,
-            )?;
-            self.lines(
-                &n.tracking_controller_view(i),
-                &format!("{s} as the controller saw it"),
-                [c[0] / 2 + 100, c[1] / 2 + 100, c[2] / 2 + 100],
-                1.0,
-            )?;
-            self.lines(&n.error(i), &format!("e_{s} = {s} − {s}_d"), c, 1.5)?;
-            self.lines(&n.identifier_error(i), &format!("x̃_{s}"), c, 1.0)?;
-        }
-        for j in 0..self.meta.n_u {
-            let u = &n.inputs[j];
-            let c = PALETTE[(j + 3) % PALETTE.len()];
-            self.lines(&n.control_computed(j), &format!("{u} computed"), c, 1.5)?;
-            self.lines(&n.control_applied(j), &format!("{u} applied"), grey, 1.0)?;
-        }
         self.points(
             &n.links_sensor_dropped(),
             "sensor sample lost",
@@ -890,15 +843,6 @@ impl Recorder {
             "state estimated",
             [31, 119, 180],
         )?;
-        self.lines(&n.critic_td_error(), "δ", PALETTE[3], 1.0)?;
-        self.lines(&n.critic_value(), "V̂(ê)", PALETTE[0], 1.5)?;
-        self.lines(&n.actor_objective(), "J_a", PALETTE[4], 1.0)?;
-        self.lines(&n.actor_gradient_mean(), "mean ∂J_a/∂W", PALETTE[5], 1.0)?;
-        self.lines(&n.identifier_alignment(), "cos(ĝ, g)", PALETTE[2], 1.5)?;
-        for k in 0..n.critic_weights.len() {
-            let w = &n.critic_weights[k];
-            self.lines(&n.critic_weight(k), w, PALETTE[k % PALETTE.len()], 1.5)?;
-        }
         let spec = format!(
             "# Run `{}`: {}\n\n{} steps of {} s.\n\n```json\n{}\n```\n",
             self.meta.run,
@@ -929,7 +873,10 @@ impl Recorder {
         if self.last_truth_step.is_some_and(|l| s.step <= l) {
             return Ok(());
         }
-        self.truth.push(&s)?;
+        if let Err(e) = self.truth.push(&s) {
+            self.bad_payloads += 1;
+            return Err(e);
+        }
         self.last_truth_step = Some(s.step);
         self.truth_steps += 1;
         if self.meta.n_x >= 2 {
@@ -938,9 +885,9 @@ impl Recorder {
             self.error_extent = self.error_extent.max(e1.abs()).max(e2.abs());
             self.path_segment.push([e1 as f32, e2 as f32]);
         }
-        self.g_pending.push_back((s.step, s.g.to_vec()));
+        self.g_pending.push(s.step, s.g);
         self.match_alignment();
-        if self.truth.times.len() >= CHUNK_STEPS {
+        if self.truth.signals.times.len() >= CHUNK_STEPS {
             self.flush_truth()?;
         }
         Ok(())
@@ -956,15 +903,18 @@ impl Recorder {
         if self.last_controller_step.is_some_and(|l| step <= l) {
             return Ok(());
         }
-        self.controller.push(step, t_s, s)?;
+        if let Err(e) = self.controller.push(step, t_s, s) {
+            self.bad_payloads += 1;
+            return Err(e);
+        }
         self.last_controller_step = Some(step);
         self.controller_steps += 1;
-        self.g_hat_pending.push_back((step, s.g_hat.to_vec()));
+        self.g_hat_pending.push(step, s.g_hat);
         self.match_alignment();
         if step.is_multiple_of(self.surface_every) && self.meta.n_x >= 2 {
             self.value_surface(step, t_s, s.critic_weights)?;
         }
-        if self.controller.times.len() >= CHUNK_STEPS {
+        if self.controller.signals.times.len() >= CHUNK_STEPS {
             self.controller.flush(&self.rec)?;
             self.alignment.flush(&self.rec)?;
         }
@@ -973,32 +923,27 @@ impl Recorder {
 
     /// Pairs `g` and `ĝ` of the same step into an alignment sample.
     fn match_alignment(&mut self) {
-        while let (Some((sg, _)), Some((sh, _))) =
-            (self.g_pending.front(), self.g_hat_pending.front())
-        {
-            match sg.cmp(sh) {
-                std::cmp::Ordering::Less => {
-                    self.g_pending.pop_front();
-                }
-                std::cmp::Ordering::Greater => {
-                    self.g_hat_pending.pop_front();
-                }
+        while let (Some(sg), Some(sh)) = (self.g_pending.front(), self.g_hat_pending.front()) {
+            match sg.cmp(&sh) {
+                std::cmp::Ordering::Less => self.g_pending.pop_front(),
+                std::cmp::Ordering::Greater => self.g_hat_pending.pop_front(),
                 std::cmp::Ordering::Equal => {
-                    let (Some((step, g)), Some((_, g_hat))) =
-                        (self.g_pending.pop_front(), self.g_hat_pending.pop_front())
-                    else {
-                        break;
-                    };
-                    if let Some(cos) = crate::metrics::cosine(&g_hat, &g) {
-                        self.alignment.push(step, step as f64 * self.meta.dt_s, cos);
+                    let cos = crate::metrics::cosine(
+                        self.g_hat_pending.front_values(),
+                        self.g_pending.front_values(),
+                    );
+                    if let Some(cos) = cos {
+                        self.alignment.push(sg, sg as f64 * self.meta.dt_s, cos);
                     }
+                    self.g_pending.pop_front();
+                    self.g_hat_pending.pop_front();
                 }
             }
         }
     }
 
     fn flush_truth(&mut self) -> Result<(), RecordError> {
-        let last = self.truth.times.last_step();
+        let last = self.truth.signals.times.last_step();
         self.truth.flush(&self.rec)?;
         if let (Some(step), Some(&end)) = (last, self.path_segment.last()) {
             // One strip per chunk, each its own entity: scrubbing the time line
@@ -1109,12 +1054,13 @@ impl Recorder {
             text += &format!("**Reason:** {reason}\n\n");
         }
         text += &format!(
-            "{} of {} steps (Δt = {} s); {} recorded from the plant, {} from the controller.\n\n",
+            "{} of {} steps (Δt = {} s); {} recorded from the plant, {} from the controller; {} samples refused by the recorder.\n\n",
             end.steps,
             self.meta.total_steps,
             self.meta.dt_s,
             self.truth_steps,
-            self.controller_steps
+            self.controller_steps,
+            self.bad_payloads
         );
         if let Some(m) = &end.metrics {
             let t = &m.tracking;
@@ -1382,8 +1328,9 @@ mod tests {
     use super::*;
     use std::collections::BTreeSet;
 
-    /// The entities a recording file holds data for at some step: a style or
-    /// a note logged once as static data shows nothing in a time panel.
+    /// The entities a recording file holds data for at some step (a style or
+    /// a note logged once as static data shows nothing in a time panel), and
+    /// the signals among them as [`SeriesId::key`]s.
     fn timed_entities(path: &Path) -> BTreeSet<String> {
         use rerun::external::re_log_encoding::DecoderApp;
         use rerun::external::re_log_types::{LogMsg, StoreKind};
@@ -1393,7 +1340,11 @@ mod tests {
             if let LogMsg::ArrowMsg(store, arrow) = msg.unwrap() {
                 let chunk = rerun::log::Chunk::from_arrow_msg(&arrow).unwrap();
                 if store.kind() == StoreKind::Recording && !chunk.is_static() {
-                    entities.insert(chunk.entity_path().to_string());
+                    let entity = chunk.entity_path().to_string();
+                    for component in chunk.components_identifiers() {
+                        entities.insert(format!("{entity}#{component}"));
+                    }
+                    entities.insert(entity);
                 }
             }
         }
@@ -1401,7 +1352,7 @@ mod tests {
     }
 
     /// The panels of `dashboard` with no written entity at or under their
-    /// origin (or one of their contents).
+    /// origin (or one of their contents), or with a signal not written.
     fn panels_showing_nothing(dashboard: &Dashboard, written: &BTreeSet<String>) -> Vec<String> {
         let shows = |path: &str| {
             let path = format!("/{path}");
@@ -1411,13 +1362,20 @@ mod tests {
         };
         let mut empty = Vec::new();
         for panel in dashboard.tabs.iter().flat_map(|t| &t.panels) {
-            let contents = match panel {
-                dashboard::Panel::TimeSeries { contents, .. } => contents.as_slice(),
-                _ => &[],
+            let (contents, series) = match panel {
+                dashboard::Panel::TimeSeries {
+                    contents, series, ..
+                } => (contents.as_slice(), series.as_slice()),
+                _ => (&[][..], &[][..]),
             };
             for path in std::iter::once(panel.origin()).chain(contents.iter().map(String::as_str)) {
                 if !shows(path) {
                     empty.push(format!("{}: {path}", panel.name()));
+                }
+            }
+            for s in series {
+                if !written.contains(&s.id.key()) {
+                    empty.push(format!("{}: {}", panel.name(), s.id.key()));
                 }
             }
         }
@@ -1425,28 +1383,39 @@ mod tests {
     }
 
     #[test]
-    fn no_two_columns_share_an_entity() {
+    fn no_two_signals_share_a_component() {
         for sc in crate::scenario::all_scenarios() {
             let names = EntityNames::new(&sc.name, sc.x0.len(), sc.controller.n_u);
-            let truth = TruthColumns::new(&names);
-            let controller = ControllerColumns::new(&names);
-            let alignment = AlignmentColumn::new(&names);
-            let all: Vec<&str> = truth
-                .entities()
-                .into_iter()
-                .chain(controller.entities())
-                .chain([alignment.alignment.entity.as_str()])
+            let truth = TruthColumns::new(&names).unwrap();
+            let controller = ControllerColumns::new(&names).unwrap();
+            let alignment = AlignmentColumn::new(&names).unwrap();
+            let signals: Vec<&SeriesId> = truth
+                .signals
+                .ids()
+                .chain(controller.signals.ids())
+                .chain(controller.present.ids())
+                .chain(alignment.alignment.ids())
                 .collect();
-            let distinct: BTreeSet<&str> = all.iter().copied().collect();
-            assert_eq!(distinct.len(), all.len(), "{}: {all:?}", sc.name);
+            let distinct: BTreeSet<&SeriesId> = signals.iter().copied().collect();
+            assert_eq!(distinct.len(), signals.len(), "{}: {signals:?}", sc.name);
             // Three per state and one per input from the plant, three per
             // state (with the present estimate), one per input, four learning
-            // signals and the weights from the controller, the alignment, four
-            // kinds of event and each link's delays and bursts.
+            // signals and the weights from the controller, the alignment.
             let (n_x, n_u) = (names.states.len(), names.inputs.len());
-            let expected =
-                3 * n_x + n_u + 3 * n_x + n_u + 4 + names.critic_weights.len() + 1 + 4 + 4;
-            assert_eq!(all.len(), expected, "{}", sc.name);
+            let expected = 3 * n_x + n_u + 3 * n_x + n_u + 4 + names.critic_weights.len() + 1;
+            assert_eq!(signals.len(), expected, "{}", sc.name);
+            // Four entities hold them all: one chunk each per flush.
+            let entities: BTreeSet<&str> = signals.iter().map(|s| s.entity.as_str()).collect();
+            assert_eq!(entities.len(), 4, "{}: {entities:?}", sc.name);
+            // Four kinds of event and each link's delays and bursts, each
+            // its own entity, none of them one of the signals' entities.
+            let events: BTreeSet<&str> = truth
+                .event_entities()
+                .into_iter()
+                .chain([controller.state_estimated.entity.as_str()])
+                .collect();
+            assert_eq!(events.len(), 4 + 4, "{}", sc.name);
+            assert!(events.is_disjoint(&entities), "{}", sc.name);
         }
     }
 
@@ -1475,10 +1444,13 @@ mod tests {
             names.links_sensor_delay(),
             names.links_actuator_delay(),
             names.links_sensor_burst(),
-            names.tracking_present_estimate(0),
-            names.tracking_present_estimate(1),
-        ] {
-            let entity = format!("/{entity}");
+        ]
+        .into_iter()
+        .map(|e| format!("/{e}"))
+        .chain([
+            names.tracking_present_estimate(0).key(),
+            names.tracking_present_estimate(1).key(),
+        ]) {
             assert!(written.contains(&entity), "{entity} not in {written:?}");
         }
         assert!(result.links.sensor.lost > 0 && result.links.actuator.late > 0);
@@ -1497,10 +1469,15 @@ mod tests {
             let mut rec = SimRecorder::new(&path, &run, scenario).unwrap();
             let result = crate::sim::simulate_observed(&run, &mut rec).unwrap();
             let dashboard = rec.recorder.names().dashboard();
+            let names_present = rec.recorder.names().present();
             rec.finish(&result).unwrap();
             let written = timed_entities(&path);
             assert!(written.len() > 20, "{scenario}: {written:?}");
-            let empty = panels_showing_nothing(&dashboard, &written);
+            // The present-state estimate exists only with delay (the
+            // delayed run's test looks for it).
+            let present = format!("/{names_present}#");
+            let mut empty = panels_showing_nothing(&dashboard, &written);
+            empty.retain(|e| !e.contains(&present));
             assert!(empty.is_empty(), "{scenario}: {empty:?} of {written:?}");
         }
         std::fs::remove_dir_all(&dir).ok();
@@ -1570,8 +1547,9 @@ mod tests {
             "{err}"
         );
         assert_eq!(r.truth_steps(), 0);
-        assert_eq!(r.truth.times.len(), 0);
-        assert!(r.truth.states.iter().all(|s| s.actual.values.is_empty()));
+        assert_eq!(r.bad_payloads(), 1);
+        assert_eq!(r.truth.signals.times.len(), 0);
+        assert!(r.truth.signals.signals.iter().all(|s| s.values.is_empty()));
         r.finish(&RunEnd {
             outcome: Outcome::Stopped,
             reason: None,
@@ -1673,11 +1651,11 @@ mod tests {
         r.truth(truth(1)).unwrap(); // a repeat is ignored
         r.controller(1, 0.01, &tel(&[1.0, 1.0])).unwrap();
         assert_eq!(r.truth_steps(), 2);
-        let cosines = &r.alignment.alignment.values;
+        let cosines = &r.alignment.alignment.signals[0].values;
         assert_eq!(cosines.len(), 2);
         assert_eq!(cosines[0], 1.0);
         assert!((cosines[1] - std::f64::consts::FRAC_1_SQRT_2).abs() < 1e-15);
-        assert_eq!(r.alignment.times.steps, vec![0, 1]);
+        assert_eq!(r.alignment.alignment.times.steps, vec![0, 1]);
         r.finish(&RunEnd {
             outcome: Outcome::Stopped,
             reason: None,

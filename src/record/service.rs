@@ -22,6 +22,8 @@ pub struct RecordingSummary {
     pub path: PathBuf,
     pub truth_steps: u64,
     pub controller_steps: u64,
+    /// Samples refused for their shape, left out of the file.
+    pub bad_payloads: u64,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -150,7 +152,10 @@ impl RunWatcher for RunRecorder {
             links: report.links,
         };
         report.recording = Some(match self.finish(end) {
-            Ok(summary) => RecordingState::Written(summary.path),
+            Ok(summary) => {
+                report.recording_bad_payloads = summary.bad_payloads;
+                RecordingState::Written(summary.path)
+            }
             Err(e) => {
                 tracing::warn!(run = %report.run, error = %e, "recording failed");
                 RecordingState::Failed(e.to_string())
@@ -184,12 +189,17 @@ fn record_loop(
                     path: part,
                     truth_steps: 0,
                     controller_steps: 0,
+                    bad_payloads: 0,
                 });
             }
         };
-        if let Err(e) = result {
+        match result {
+            // Counted by the recorder and left out: the rest is still good.
+            Ok(()) | Err(RecordError::SampleShape { .. }) => {}
             // Keep going: the file still gets closed properly below.
-            first_error.get_or_insert(e);
+            Err(e) => {
+                first_error.get_or_insert(e);
+            }
         }
     }
     let end = end.unwrap_or_else(|| RunEnd {
@@ -200,7 +210,11 @@ fn record_loop(
         stats: None,
         links: None,
     });
-    let (truth_steps, controller_steps) = (recorder.truth_steps(), recorder.controller_steps());
+    let (truth_steps, controller_steps, bad_payloads) = (
+        recorder.truth_steps(),
+        recorder.controller_steps(),
+        recorder.bad_payloads(),
+    );
     let path = recorder.finish(&end)?;
     if let Some(e) = first_error {
         return Err(e);
@@ -209,5 +223,6 @@ fn record_loop(
         path,
         truth_steps,
         controller_steps,
+        bad_payloads,
     })
 }

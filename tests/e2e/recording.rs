@@ -40,8 +40,11 @@ fn assert_recording_matches(path: &Path, scenario: &str, tr: &Trajectory) {
     let names = EntityNames::new(scenario, tr.n_x, tr.n_u);
     let steps = tr.steps();
     for i in 0..tr.n_x {
-        for (suffix, data) in [("actual", &tr.x), ("reference", &tr.x_d)] {
-            let entity = format!("/{}/{suffix}", names.tracking(i));
+        for (id, data) in [
+            (names.tracking_actual(i), &tr.x),
+            (names.tracking_reference(i), &tr.x_d),
+        ] {
+            let entity = id.key();
             let series = &doc["scalars"][&entity];
             let logged: Vec<u64> = serde_json::from_value(series["step"].clone())
                 .unwrap_or_else(|_| panic!("{entity} is missing"));
@@ -58,7 +61,7 @@ fn assert_recording_matches(path: &Path, scenario: &str, tr: &Trajectory) {
         }
     }
     for j in 0..tr.n_u {
-        let entity = format!("/{}/computed", names.control(j));
+        let entity = names.control_computed(j).key();
         let values: Vec<f64> = serde_json::from_value(doc["scalars"][&entity]["value"].clone())
             .unwrap_or_else(|_| panic!("{entity} is missing"));
         assert!(values.len() >= steps, "{entity}");
@@ -76,13 +79,15 @@ fn assert_recording_matches(path: &Path, scenario: &str, tr: &Trajectory) {
         .map_or(0, Vec::len);
     assert_eq!(logged_drops, dropped, "sensor dropout events");
     for entity in [
-        "/critic/td_error",
-        "/critic/value",
-        "/actor/objective",
-        "/actor/gradient_mean",
-        "/identifier/alignment",
-    ] {
-        let n = doc["scalars"][entity]["step"]
+        names.critic_td_error(),
+        names.critic_value(),
+        names.actor_objective(),
+        names.actor_gradient_mean(),
+        names.identifier_alignment(),
+    ]
+    .map(|id| id.key())
+    {
+        let n = doc["scalars"][&entity]["step"]
             .as_array()
             .map_or(0, Vec::len);
         assert!(

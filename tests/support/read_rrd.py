@@ -1,7 +1,10 @@
 """Reads a Rerun recording or blueprint file back with the rerun-sdk and prints JSON.
 
   read_rrd.py scalars FILE   -> {"application_id", "recording_id",
-                                 "scalars": {entity: {"step": [...], "value": [...]}}}
+                                 "scalars": {key: {"step": [...], "value": [...]}}}
+      key: the entity path for a `Scalars` entity; `entity#component` for
+      each float component of an entity that holds several signals
+      (`/plant#plant:x1`).
   read_rrd.py views FILE     -> {"application_id", "views": [{"name", "class", "origin"}]}
 
 Used by tests/recording.rs to check what the Rust recorder wrote.
@@ -21,16 +24,20 @@ def scalars(path):
         if chunk.is_static:
             continue
         record = chunk.to_record_batch()
-        if "Scalars:scalars" not in record.schema.names:
+        if "step" not in record.schema.names:
             continue
-        batch = {n: record.column(n).to_pylist() for n in ("step", "Scalars:scalars")}
+        steps = record.column("step").to_pylist()
         entity = chunk.entity_path
-        series = out.setdefault(entity, {"step": [], "value": []})
-        for step, value in zip(batch["step"], batch["Scalars:scalars"]):
-            if value is None:
+        for field in record.schema:
+            if ":" not in field.name or str(field.type) != "list<item: double>":
                 continue
-            series["step"].append(step)
-            series["value"].append(value[0])
+            key = entity if field.name == "Scalars:scalars" else f"{entity}#{field.name}"
+            series = out.setdefault(key, {"step": [], "value": []})
+            for step, value in zip(steps, record.column(field.name).to_pylist()):
+                if value is None:
+                    continue
+                series["step"].append(step)
+                series["value"].append(value[0])
     for series in out.values():
         order = sorted(range(len(series["step"])), key=lambda i: series["step"][i])
         series["step"] = [series["step"][i] for i in order]
