@@ -28,6 +28,8 @@ use rerun::{
     TimeColumn,
 };
 
+use rerun::external::re_log_types::LogMsg;
+
 use crate::aic::Telemetry;
 use crate::run::{LoopStats, Outcome};
 use crate::sim::RunMetrics;
@@ -189,11 +191,61 @@ fn open_rrd(
             path: part_path.clone(),
             source,
         })?;
-    dashboard
-        .blueprint()
-        .send(&rec, AS_DEFAULT)
-        .map_err(RecordError::blueprint(&dashboard.application_id))?;
+    let mut activation = None;
+    let mut messages = Vec::new();
+    for msg in blueprint_messages(dashboard)? {
+        match msg {
+            LogMsg::BlueprintActivationCommand(cmd) => activation = Some(cmd),
+            msg => messages.push(msg),
+        }
+    }
+    if let Some(activation) = activation {
+        rec.send_blueprint(messages, activation);
+    }
     Ok((rec, part_path))
+}
+
+/// A dashboard's blueprint as the messages a recording carries (its store,
+/// then the command that makes it the default), built once per process and
+/// dashboard: building one runs a recording stream of its own, which costs
+/// a recording more than its data.
+fn blueprint_messages(dashboard: &Dashboard) -> Result<Vec<LogMsg>, RecordError> {
+    type Cache = std::sync::Mutex<std::collections::HashMap<String, Vec<LogMsg>>>;
+    static CACHE: std::sync::OnceLock<Cache> = std::sync::OnceLock::new();
+    let cache = CACHE.get_or_init(Cache::default);
+    let lock = || {
+        cache
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+    };
+    let key = dashboard.to_json();
+    if let Some(messages) = lock().get(&key) {
+        return Ok(messages.clone());
+    }
+    let messages = blueprint_store(&dashboard.application_id, &dashboard.blueprint())?;
+    lock().insert(key, messages.clone());
+    Ok(messages)
+}
+
+/// The messages of a blueprint's store, marked as the application's default.
+fn blueprint_store(
+    application_id: &str,
+    blueprint: &rerun::blueprint::Blueprint,
+) -> Result<Vec<LogMsg>, RecordError> {
+    let (carrier, storage) = rerun::RecordingStreamBuilder::new(app_id(application_id)?)
+        .blueprint()
+        .memory()
+        .map_err(|source| RecordError::OpenMemory { source })?;
+    let carrier_store = carrier.store_info().map(|i| i.store_id);
+    blueprint
+        .send(&carrier, AS_DEFAULT)
+        .map_err(RecordError::blueprint(application_id))?;
+    // The carrier stream announces an empty store of its own: leave it out.
+    Ok(storage
+        .take()
+        .into_iter()
+        .filter(|m| Some(m.store_id()) != carrier_store.as_ref())
+        .collect())
 }
 
 /// Flushes and closes a recording opened by [`open_rrd`] and gives it its name.
@@ -215,20 +267,7 @@ pub(crate) fn blueprint_file_bytes(
     blueprint: &rerun::blueprint::Blueprint,
 ) -> Result<Vec<u8>, RecordError> {
     use rerun::external::re_log_encoding::Encoder;
-    let (carrier, storage) = rerun::RecordingStreamBuilder::new(app_id(application_id)?)
-        .blueprint()
-        .memory()
-        .map_err(|source| RecordError::OpenMemory { source })?;
-    let carrier_store = carrier.store_info().map(|i| i.store_id);
-    blueprint
-        .send(&carrier, AS_DEFAULT)
-        .map_err(RecordError::blueprint(application_id))?;
-    // The carrier stream announces an empty store of its own: leave it out.
-    let messages: Vec<_> = storage
-        .take()
-        .into_iter()
-        .filter(|m| Some(m.store_id()) != carrier_store.as_ref())
-        .collect();
+    let messages = blueprint_store(application_id, blueprint)?;
     Encoder::encode(messages.into_iter().map(Ok)).map_err(|source| RecordError::Encode {
         application_id: application_id.to_string(),
         source,
