@@ -226,3 +226,54 @@ fn record_loop(
         bad_payloads,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A sample of the wrong shape is counted and left out; the recording
+    /// is still written, and the count reaches the run's report.
+    #[test]
+    fn refused_samples_are_counted_and_the_file_is_still_written() {
+        let dir = std::env::temp_dir().join(format!("aic-rec-bad-{}", std::process::id()));
+        let meta = RecordingMeta {
+            run: "bad".into(),
+            scenario: "simo".into(),
+            n_x: 2,
+            n_u: 1,
+            dt_s: 0.01,
+            total_steps: 2,
+            spec_json: "{}".into(),
+        };
+        let recorder = RunRecorder::start(meta, dir.join("bad.rrd")).unwrap();
+        let step = |step, x: &'static [f64]| TruthView {
+            step,
+            t_s: step as f64 * 0.01,
+            x,
+            x_d: &[0.5, 0.5],
+            u_applied: &[0.1],
+            sensor_dropped: false,
+            actuator_dropped: false,
+            command_missing: false,
+            g: &[0.0, 1.0],
+            sensor_lost: false,
+            actuator_lost: false,
+            sensor_delay_steps: 0,
+            actuator_delay_steps: 0,
+        };
+        recorder.truth(&step(0, &[1.0, 2.0]));
+        recorder.truth(&step(1, &[1.0, 2.0, 3.0]));
+        let mut report = crate::run::RunReport::without_steps(
+            "bad",
+            "p1",
+            crate::run::Ending::new(crate::run::Outcome::Stopped, "test"),
+        );
+        recorder.ended(&mut report);
+        assert_eq!(report.recording_bad_payloads, 1);
+        let Some(RecordingState::Written(path)) = &report.recording else {
+            panic!("{:?}", report.recording);
+        };
+        assert!(path.exists());
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
