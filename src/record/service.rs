@@ -22,6 +22,8 @@ pub struct RecordingSummary {
     pub path: PathBuf,
     pub truth_steps: u64,
     pub controller_steps: u64,
+    /// Samples refused for their shape, left out of the file.
+    pub bad_payloads: u64,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -150,7 +152,10 @@ impl RunWatcher for RunRecorder {
             links: report.links,
         };
         report.recording = Some(match self.finish(end) {
-            Ok(summary) => RecordingState::Written(summary.path),
+            Ok(summary) => {
+                report.recording_bad_payloads = summary.bad_payloads;
+                RecordingState::Written(summary.path)
+            }
             Err(e) => {
                 tracing::warn!(run = %report.run, error = %e, "recording failed");
                 RecordingState::Failed(e.to_string())
@@ -184,12 +189,17 @@ fn record_loop(
                     path: part,
                     truth_steps: 0,
                     controller_steps: 0,
+                    bad_payloads: 0,
                 });
             }
         };
-        if let Err(e) = result {
+        match result {
+            // Counted by the recorder and left out: the rest is still good.
+            Ok(()) | Err(RecordError::SampleShape { .. }) => {}
             // Keep going: the file still gets closed properly below.
-            first_error.get_or_insert(e);
+            Err(e) => {
+                first_error.get_or_insert(e);
+            }
         }
     }
     let end = end.unwrap_or_else(|| RunEnd {
@@ -200,7 +210,11 @@ fn record_loop(
         stats: None,
         links: None,
     });
-    let (truth_steps, controller_steps) = (recorder.truth_steps(), recorder.controller_steps());
+    let (truth_steps, controller_steps, bad_payloads) = (
+        recorder.truth_steps(),
+        recorder.controller_steps(),
+        recorder.bad_payloads(),
+    );
     let path = recorder.finish(&end)?;
     if let Some(e) = first_error {
         return Err(e);
@@ -209,5 +223,57 @@ fn record_loop(
         path,
         truth_steps,
         controller_steps,
+        bad_payloads,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A sample of the wrong shape is counted and left out; the recording
+    /// is still written, and the count reaches the run's report.
+    #[test]
+    fn refused_samples_are_counted_and_the_file_is_still_written() {
+        let dir = std::env::temp_dir().join(format!("aic-rec-bad-{}", std::process::id()));
+        let meta = RecordingMeta {
+            run: "bad".into(),
+            scenario: "simo".into(),
+            n_x: 2,
+            n_u: 1,
+            dt_s: 0.01,
+            total_steps: 2,
+            spec_json: "{}".into(),
+        };
+        let recorder = RunRecorder::start(meta, dir.join("bad.rrd")).unwrap();
+        let step = |step, x: &'static [f64]| TruthView {
+            step,
+            t_s: step as f64 * 0.01,
+            x,
+            x_d: &[0.5, 0.5],
+            u_applied: &[0.1],
+            sensor_dropped: false,
+            actuator_dropped: false,
+            command_missing: false,
+            g: &[0.0, 1.0],
+            sensor_lost: false,
+            actuator_lost: false,
+            sensor_delay_steps: 0,
+            actuator_delay_steps: 0,
+        };
+        recorder.truth(&step(0, &[1.0, 2.0]));
+        recorder.truth(&step(1, &[1.0, 2.0, 3.0]));
+        let mut report = crate::run::RunReport::without_steps(
+            "bad",
+            "p1",
+            crate::run::Ending::new(crate::run::Outcome::Stopped, "test"),
+        );
+        recorder.ended(&mut report);
+        assert_eq!(report.recording_bad_payloads, 1);
+        let Some(RecordingState::Written(path)) = &report.recording else {
+            panic!("{:?}", report.recording);
+        };
+        assert!(path.exists());
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }
