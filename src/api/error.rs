@@ -126,7 +126,13 @@ pub async fn json_errors(response: Response) -> Response {
         .get(header::CONTENT_TYPE)
         .and_then(|v| v.to_str().ok())
         .is_some_and(is_json_content_type);
-    if status.as_u16() < 400 || is_json {
+    // The web page's own error pages are for a browser.
+    let is_html = response
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| v.starts_with("text/html"));
+    if status.as_u16() < 400 || is_json || is_html {
         return response;
     }
     let (mut parts, body) = response.into_parts();

@@ -11,6 +11,7 @@
 
 pub mod error;
 pub mod openapi;
+pub mod page;
 pub mod sweeps;
 
 use std::sync::Arc;
@@ -74,10 +75,19 @@ pub fn app(state: AppState) -> Router {
         .route("/runs/{id}/recording", get(get_recording))
         .route("/scenarios", get(list_scenarios))
         .route("/plants", get(list_plants))
-        .route("/sweeps", post(sweeps::create_sweep))
+        .route(
+            "/sweeps",
+            post(sweeps::create_sweep).get(sweeps::list_sweeps),
+        )
         .route("/sweeps/{id}", get(sweeps::get_sweep))
         .route("/openapi.json", get(openapi_json))
         .route("/healthz", get(healthz))
+        // The web page and its forms' targets (HTML, not part of the REST contract).
+        .route("/", get(page::index))
+        .route("/ui/live", get(page::live))
+        .route("/ui/runs", post(page::start_run))
+        .route("/ui/sweeps", post(page::start_sweep))
+        .route("/ui/runs/{id}/stop", post(page::stop_run))
         // After every route: it is set on the routes registered so far.
         .method_not_allowed_fallback(|method: Method, uri: Uri| async move {
             ApiError::MethodNotAllowed(format!(
@@ -211,6 +221,11 @@ impl<S: Send + Sync, T: DeserializeOwned + Send> FromRequestParts<S> for ApiPath
 pub fn parse_body<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
     let value: serde_json::Value =
         serde_json::from_slice(bytes).map_err(|e| ApiError::MalformedJson(e.to_string()))?;
+    parse_value(value)
+}
+
+/// A JSON value as `T`, naming the bad field when it does not fit.
+pub fn parse_value<T: DeserializeOwned>(value: serde_json::Value) -> Result<T, ApiError> {
     serde_path_to_error::deserialize(value).map_err(|e| {
         let path = e.path().to_string();
         let inner = e.into_inner().to_string();
@@ -278,6 +293,8 @@ pub struct RunView {
     pub recording_ready: bool,
     /// Samples the recorder could not use and left out of the recording.
     pub recording_bad_payloads: u64,
+    /// The run's spec as it was posted (`spec.json`).
+    pub spec: Option<RunSpec>,
     pub links: RunLinks,
 }
 
@@ -348,6 +365,7 @@ fn run_view(state: &AppState, id: &str) -> Result<RunView, ApiError> {
             0.0
         },
         recording_ready: st.state.is_final() && dir.recording_path().exists(),
+        spec: dir.spec().ok(),
         links: RunLinks::of(id),
         outcome,
         id: st.id,

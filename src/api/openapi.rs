@@ -14,7 +14,7 @@ use schemars::{JsonSchema, SchemaGenerator};
 use serde_json::{json, Map, Value};
 
 use super::error::ErrorBody;
-use super::sweeps::{SweepCreated, SweepSpec, SweepView};
+use super::sweeps::{SweepCreated, SweepList, SweepSpec, SweepView};
 use super::sweeps::{MAX_CONCURRENT, MAX_SWEEP_RUNS};
 use super::{Health, PlantList, RunCreated, RunList, RunView, StopAccepted};
 use crate::scenario::{RunSpec, MAX_STEPS, SCENARIO_NAMES};
@@ -101,6 +101,23 @@ pub const ROUTES: &[Route] = &[
         body: Some("SweepSpec"),
         ok: (201, Some("SweepCreated"), "application/json"),
         errors: BODY_ERRORS,
+    },
+    Route {
+        method: "get",
+        path: "/sweeps",
+        summary: "Every sweep of the service, newest first",
+        body: None,
+        ok: (200, Some("SweepList"), "application/json"),
+        errors: &[],
+    },
+    Route {
+        method: "get",
+        path: "/",
+        summary:
+            "The web page: plants, runs and sweeps from this API, forms to start runs and sweeps",
+        body: None,
+        ok: (200, None, "text/html"),
+        errors: &[],
     },
     Route {
         method: "get",
@@ -265,6 +282,7 @@ pub fn document() -> Value {
     add::<SweepSpec>(&mut generator, "SweepSpec", &mut inline);
     add::<SweepCreated>(&mut generator, "SweepCreated", &mut inline);
     add::<SweepView>(&mut generator, "SweepView", &mut inline);
+    add::<SweepList>(&mut generator, "SweepList", &mut inline);
     add::<Health>(&mut generator, "Health", &mut inline);
     add::<PlantList>(&mut generator, "PlantList", &mut inline);
     add::<ErrorBody>(&mut generator, "ErrorBody", &mut inline);

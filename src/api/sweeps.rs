@@ -75,6 +75,24 @@ pub async fn create_sweep(
     ))
 }
 
+/// The answer to `GET /sweeps`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct SweepList {
+    /// Every sweep of this service (kept in its runs folder), newest first.
+    pub sweeps: Vec<SweepView>,
+}
+
+/// Every sweep, newest first.
+pub fn all(state: &AppState) -> Vec<SweepView> {
+    state.sweeps.list()
+}
+
+pub async fn list_sweeps(State(state): State<AppState>) -> Json<SweepList> {
+    Json(SweepList {
+        sweeps: all(&state),
+    })
+}
+
 pub async fn get_sweep(
     State(state): State<AppState>,
     ApiPath(id): ApiPath<String>,

@@ -557,7 +557,7 @@ async fn unknown_routes_methods_and_bodies_answer_json() {
         (Method::DELETE, "/runs", "GET,HEAD,POST"),
         (Method::PUT, "/runs/nope", "GET,HEAD"),
         (Method::GET, "/runs/nope/stop", "POST"),
-        (Method::PATCH, "/sweeps", "POST"),
+        (Method::PATCH, "/sweeps", "GET,HEAD,POST"),
         (Method::POST, "/healthz", "GET,HEAD"),
     ] {
         let (headers, _) = rejected(
@@ -783,4 +783,148 @@ async fn a_sweep_of_network_conditions_aggregates_like_in_process() {
     let expected = crate::sweep::aggregate(&spec, &runs);
     assert_eq!(sweep["table"], serde_json::to_value(&expected).unwrap());
     assert_eq!(sweep["table"]["simo"][1]["network"], "delay off");
+}
+
+/// A form post as a browser sends it.
+async fn post_form(router: &Router, uri: &str, form: &str) -> (StatusCode, HeaderMap, String) {
+    let request = Request::builder()
+        .method(Method::POST)
+        .uri(uri)
+        .header("content-type", "application/x-www-form-urlencoded")
+        .body(Body::from(form.to_string()))
+        .unwrap();
+    let (status, headers, bytes) = send(router, request).await;
+    (status, headers, String::from_utf8(bytes).unwrap())
+}
+
+async fn get_html(router: &Router, uri: &str) -> String {
+    let (status, headers, bytes) = send(router, request(Method::GET, uri)).await;
+    assert_eq!(status, StatusCode::OK, "{uri}");
+    assert!(
+        headers[header::CONTENT_TYPE]
+            .to_str()
+            .unwrap()
+            .starts_with("text/html"),
+        "{uri}: {headers:?}"
+    );
+    String::from_utf8(bytes).unwrap()
+}
+
+/// The page with no plant alive: its forms, and the live part saying why
+/// nothing can run.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_page_says_when_no_plant_is_alive() {
+    let h = harness("page-noplant", false).await;
+    let index = get_html(&h.router, "/").await;
+    for needle in [
+        "<form id=\"start-run\" method=\"post\" action=\"/ui/runs\"",
+        "<form id=\"start-sweep\" method=\"post\" action=\"/ui/sweeps\"",
+        "<option value=\"vsm\">vsm</option>",
+        "src=\"/ui/live\"",
+    ] {
+        assert!(index.contains(needle), "{needle} not in {index}");
+    }
+    let live = get_html(&h.router, "/ui/live").await;
+    assert!(live.contains("id=\"no-plant\""), "{live}");
+    assert!(live.contains("No run yet."), "{live}");
+    assert!(live.contains("http-equiv=\"refresh\""), "{live}");
+    // A run from the form: the API's 503, on the page, in HTML.
+    let (status, headers, body) = post_form(
+        &h.router,
+        "/ui/runs",
+        "scenario=simo&gamma_s=0.8&gamma_c=0.7&seed=0&mode=lockstep&duration=",
+    )
+    .await;
+    assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE, "{body}");
+    assert!(headers[header::CONTENT_TYPE]
+        .to_str()
+        .unwrap()
+        .starts_with("text/html"));
+    assert!(body.contains("role=\"alert\""), "{body}");
+    assert!(body.contains("no plant service is alive"), "{body}");
+}
+
+/// A run and a sweep started from the page's forms: the browser is sent
+/// back to `/`, and the live part shows what `GET /runs` and `GET /sweeps`
+/// say, with the run's metrics once it ends; bad fields are named.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn runs_and_sweeps_start_from_the_page() {
+    let h = harness("page-forms", true).await;
+    let (status, headers, body) = post_form(
+        &h.router,
+        "/ui/runs",
+        "scenario=simo&gamma_s=0.8&gamma_c=0.7&seed=4&mode=lockstep&duration=1",
+    )
+    .await;
+    assert_eq!(status, StatusCode::SEE_OTHER, "{body}");
+    assert_eq!(headers[header::LOCATION], "/");
+    let (_, list) = call_json(&h.router, Method::GET, "/runs", None).await;
+    let id = list["runs"][0]["id"].as_str().unwrap().to_string();
+    let spec = &list["runs"][0]["spec"];
+    assert_eq!((&spec["gamma_s"], &spec["seed"]), (&json!(0.8), &json!(4)));
+    let run = wait_ended(&h.router, &id).await;
+    assert_eq!(run["state"], "finished", "{run}");
+    let live = get_html(&h.router, "/ui/live").await;
+    let row = live
+        .split("<tr data-run=")
+        .find(|r| r.starts_with(&format!("\"{id}\"")))
+        .unwrap_or_else(|| panic!("{id} not on the page: {live}"));
+    let nrmse = run["outcome"]["metrics"]["pcte"]["nrmse"].as_f64().unwrap();
+    for needle in [
+        "<td>simo</td>".to_string(),
+        "<td>(0.8, 0.7)</td>".into(),
+        ">4</td>".into(),
+        "state-finished\">finished".into(),
+        format!("PCTE NRMSE {nrmse:.4}"),
+        format!("href=\"/runs/{id}/recording\""),
+    ] {
+        assert!(row.contains(&needle), "{needle} not in {row}");
+    }
+    assert!(live.contains("<table id=\"plants\">"), "{live}");
+    assert!(!row.contains("stop</button>"), "{row}");
+
+    // The stop button of a run that has ended: the API's 409, on the page.
+    let (status, _, body) = post_form(&h.router, &format!("/ui/runs/{id}/stop"), "").await;
+    assert_eq!(status, StatusCode::CONFLICT, "{body}");
+    assert!(body.contains("has already ended"), "{body}");
+
+    // Bad fields are named as the API names them.
+    for (form, field) in [
+        ("scenario=simo&gamma_s=1.5&gamma_c=0.7&seed=0", "gamma_s"),
+        ("scenario=simo&gamma_s=abc&gamma_c=0.7&seed=0", "gamma_s"),
+        ("scenario=nope&gamma_s=1&gamma_c=1&seed=0", "scenario"),
+    ] {
+        let (status, _, body) = post_form(&h.router, "/ui/runs", form).await;
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{form}: {body}");
+        assert!(body.contains(&format!("field `{field}`")), "{form}: {body}");
+    }
+
+    let (status, _, body) = post_form(
+        &h.router,
+        "/ui/sweeps",
+        "scenarios=simo&pairs=1%2C1&pairs=0.8%2C0.7&reps=1&first_seed=0&max_concurrent=2&duration=0.5",
+    )
+    .await;
+    assert_eq!(status, StatusCode::SEE_OTHER, "{body}");
+    let (_, sweeps) = call_json(&h.router, Method::GET, "/sweeps", None).await;
+    let sweep_id = sweeps["sweeps"][0]["id"].as_str().unwrap().to_string();
+    let sweep = finished_sweep(&h.router, &sweep_id).await;
+    assert_eq!(sweep["total"], 2);
+    assert_eq!(sweep["spec"]["pairs"], json!([[1.0, 1.0], [0.8, 0.7]]));
+    let live = get_html(&h.router, "/ui/live").await;
+    let block = live
+        .split("<div data-sweep=")
+        .find(|b| b.starts_with(&format!("\"{sweep_id}\"")))
+        .unwrap_or_else(|| panic!("{sweep_id} not on the page: {live}"));
+    let row = &sweep["table"]["simo"][1];
+    let pcte = row["pcte"]["nrmse"]["mean"].as_f64().unwrap();
+    assert!(block.contains("state-finished\">finished"), "{block}");
+    assert!(block.contains("2 / 2 runs"), "{block}");
+    assert!(
+        block.contains(&format!("{pcte:.4}")),
+        "{pcte} not in {block}"
+    );
+    let (status, _, body) = post_form(&h.router, "/ui/sweeps", "scenarios=simo&pairs=0.8").await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{body}");
+    assert!(body.contains("field `pairs[0]`"), "{body}");
 }

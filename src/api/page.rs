@@ -1,0 +1,440 @@
+//! The web page of the service: `GET /` for people, beside the REST API for
+//! scripts. It is rendered on the server from the answers of the REST
+//! handlers themselves (`/healthz`, `/plants`, `/runs`, `/sweeps`,
+//! `/scenarios`), so it shows nothing a script could not read, and it needs
+//! no JavaScript: the forms post to `/ui/…`, which call the same handlers as
+//! `POST /runs`, `POST /sweeps` and `POST /runs/{id}/stop` and send the
+//! browser back to `/` (or show the API's error, naming the field). The
+//! live part (plants, runs, sweeps) is `GET /ui/live`, framed in `/` and
+//! reloading itself every two seconds, so that a half-filled form is never
+//! reloaded away.
+
+use std::fmt::Write as _;
+
+use axum::body::Bytes;
+use axum::extract::State;
+use axum::http::header;
+use axum::response::{Html, IntoResponse, Redirect, Response};
+use serde_json::{Map, Value};
+
+use super::{ApiError, ApiJson, ApiPath, ApiQuery, AppState, Paging, RunView};
+use crate::sweep::{SweepState, SweepView};
+use crate::table::{TableRow, PAPER_PAIRS};
+
+/// Runs the live part lists, newest first.
+const RUNS_SHOWN: usize = 50;
+
+const STYLE: &str = "
+body { font: 14px/1.4 system-ui, sans-serif; margin: 1.5em; color: #222; }
+h1 { font-size: 1.4em; margin: 0 0 .2em; } h2 { font-size: 1.1em; margin: 1.2em 0 .4em; }
+table { border-collapse: collapse; margin-bottom: .8em; }
+th, td { border-bottom: 1px solid #ddd; padding: .25em .6em; text-align: left; vertical-align: top; }
+th { background: #f4f4f4; } td.num { text-align: right; font-variant-numeric: tabular-nums; }
+form { display: inline-block; vertical-align: top; } form.inline { display: inline; margin: 0; }
+fieldset { display: inline-block; vertical-align: top; border: 1px solid #ccc; margin: 0 1em 1em 0; }
+label { display: block; margin: .2em 0; } input[type=number] { width: 6em; }
+.error { background: #fde8e8; border: 1px solid #e0a0a0; padding: .5em .8em; margin: .5em 0; }
+.note { color: #666; } .state-finished { color: #167a2c; } .state-failed, .state-diverged { color: #b00020; }
+iframe { border: 0; width: 100%; height: 70vh; }
+";
+
+fn esc(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+}
+
+fn page(title: &str, body: &str) -> String {
+    format!(
+        "<!doctype html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">\
+         <title>{}</title><style>{STYLE}</style></head><body>{body}</body></html>\n",
+        esc(title)
+    )
+}
+
+fn num(v: f64, digits: usize) -> String {
+    if v.is_finite() {
+        format!("{v:.digits$}")
+    } else {
+        "—".into()
+    }
+}
+
+/// `GET /`: the forms, and the live part framed below them.
+pub async fn index(State(state): State<AppState>) -> Html<String> {
+    Html(index_page(&state, None).await)
+}
+
+async fn index_page(state: &AppState, error: Option<&ApiError>) -> String {
+    let mut body = String::new();
+    let prefix = state.controller.keys().prefix().to_string();
+    let _ = write!(
+        body,
+        "<h1>aic-cosim</h1><p class=\"note\">controller service <code>{}</code> on key \
+         prefix <code>{}</code> · <a href=\"/openapi.json\">REST API</a> (what this page shows)</p>",
+        esc(state.controller.id()),
+        esc(&prefix)
+    );
+    if let Some(e) = error {
+        let _ = write!(
+            body,
+            "<div class=\"error\" role=\"alert\"><b>{}</b>: {}</div>",
+            e.status(),
+            esc(&e.to_string())
+        );
+    }
+    body += &forms(state).await;
+    body += "<iframe id=\"live\" name=\"live\" src=\"/ui/live\" title=\"plants, runs and sweeps\"></iframe>";
+    page("aic-cosim", &body)
+}
+
+/// The scenarios a run can name: the presets, then the plants' own models.
+async fn scenario_names(state: &AppState) -> Vec<String> {
+    let mut names: Vec<String> = crate::scenario::all_scenarios()
+        .into_iter()
+        .map(|s| s.name)
+        .collect();
+    if let Ok(plants) = state.controller.plants().await {
+        for model in plants.iter().flat_map(|p| &p.models) {
+            if !names.contains(&model.name) {
+                names.push(model.name.clone());
+            }
+        }
+    }
+    names
+}
+
+async fn forms(state: &AppState) -> String {
+    let names = scenario_names(state).await;
+    let options: String = names
+        .iter()
+        .map(|n| format!("<option value=\"{0}\">{0}</option>", esc(n)))
+        .collect();
+    let checkboxes: String = names
+        .iter()
+        .map(|n| {
+            let checked = if n == "simo" || n == "mimo" { " checked" } else { "" };
+            format!(
+                "<label><input type=\"checkbox\" name=\"scenarios\" value=\"{0}\"{checked}> {0}</label>",
+                esc(n)
+            )
+        })
+        .collect();
+    let pairs: String = PAPER_PAIRS
+        .iter()
+        .map(|(s, c)| {
+            format!(
+                "<label><input type=\"checkbox\" name=\"pairs\" value=\"{s},{c}\" checked> ({s}, {c})</label>"
+            )
+        })
+        .collect();
+    format!(
+        "<form id=\"start-run\" method=\"post\" action=\"/ui/runs\"><fieldset><legend>Start a run</legend>\
+         <label>scenario <select name=\"scenario\">{options}</select></label>\
+         <label>γ̄<sub>s</sub> <input type=\"number\" name=\"gamma_s\" value=\"0.8\" min=\"0\" max=\"1\" step=\"0.01\" required></label>\
+         <label>γ̄<sub>c</sub> <input type=\"number\" name=\"gamma_c\" value=\"0.7\" min=\"0\" max=\"1\" step=\"0.01\" required></label>\
+         <label>seed <input type=\"number\" name=\"seed\" value=\"0\" min=\"0\" step=\"1\" required></label>\
+         <label>mode <select name=\"mode\"><option>lockstep</option><option>realtime</option></select></label>\
+         <label>duration (s, empty: the scenario's) <input type=\"number\" name=\"duration\" min=\"0\" step=\"any\"></label>\
+         <button type=\"submit\">Start run</button></fieldset></form>\
+         <form id=\"start-sweep\" method=\"post\" action=\"/ui/sweeps\"><fieldset><legend>Start a sweep</legend>\
+         <div style=\"display:flex;gap:2em\"><div>scenarios{checkboxes}</div><div>(γ̄<sub>s</sub>, γ̄<sub>c</sub>){pairs}</div></div>\
+         <label>seeds per pair <input type=\"number\" name=\"reps\" value=\"5\" min=\"1\" step=\"1\" required></label>\
+         <label>first seed <input type=\"number\" name=\"first_seed\" value=\"0\" min=\"0\" step=\"1\" required></label>\
+         <label>runs at once <input type=\"number\" name=\"max_concurrent\" value=\"4\" min=\"1\" max=\"{}\" step=\"1\" required></label>\
+         <label>duration (s, empty: the scenario's) <input type=\"number\" name=\"duration\" min=\"0\" step=\"any\"></label>\
+         <button type=\"submit\">Start sweep</button></fieldset></form>",
+        crate::sweep::MAX_CONCURRENT
+    )
+}
+
+/// `GET /ui/live`: plants, runs and sweeps, reloading itself.
+pub async fn live(State(state): State<AppState>) -> Html<String> {
+    let mut body =
+        String::from("<meta http-equiv=\"refresh\" content=\"2\"><base target=\"_top\">");
+    body += &plants_section(&state).await;
+    body += &runs_section(&state).await;
+    body += &sweeps_section(&state);
+    Html(page("aic-cosim: live", &body))
+}
+
+async fn plants_section(state: &AppState) -> String {
+    let mut s = String::from("<h2>Plant services</h2>");
+    let plants = match super::list_plants(State(state.clone())).await {
+        Ok(list) => list.0.plants,
+        Err(e) => {
+            let _ = write!(
+                s,
+                "<p class=\"error\">the bus does not answer: {}</p>",
+                esc(&e.to_string())
+            );
+            return s;
+        }
+    };
+    if plants.is_empty() {
+        let prefix = state.controller.keys().prefix();
+        let _ = write!(
+            s,
+            "<p id=\"no-plant\" class=\"error\">No plant service is alive on prefix <code>{0}</code>: \
+             runs cannot start until one is (e.g. <code>aic plant --prefix {0}</code>).</p>",
+            esc(prefix)
+        );
+        return s;
+    }
+    s += "<table id=\"plants\"><tr><th>plant</th><th>models</th><th>active runs</th><th>capacity</th></tr>";
+    for p in &plants {
+        let models: Vec<String> = p.models.iter().map(|m| esc(&m.name)).collect();
+        let (active, capacity) = match &p.load {
+            Some(l) => (
+                l.active_runs.to_string(),
+                l.capacity.map_or("no limit".into(), |c| c.to_string()),
+            ),
+            None => ("?".into(), "?".into()),
+        };
+        let error = p.error.as_ref().map_or(String::new(), |e| {
+            format!(" <span class=\"error\">{}</span>", esc(e))
+        });
+        let _ = write!(
+            s,
+            "<tr><td>{}</td><td>{}{error}</td><td class=\"num\">{active}</td><td class=\"num\">{capacity}</td></tr>",
+            esc(&p.id),
+            models.join(", ")
+        );
+    }
+    s + "</table>"
+}
+
+fn run_row(r: &RunView) -> String {
+    let spec = r.spec.as_ref();
+    let pair = spec.map_or("—".into(), |s| format!("({}, {})", s.gamma_s, s.gamma_c));
+    let seed = spec.map_or("—".into(), |s| s.seed.to_string());
+    let state = r.state.name();
+    let progress = if r.state.is_final() {
+        format!("{} steps", r.steps)
+    } else {
+        format!(
+            "<progress value=\"{}\" max=\"{}\"></progress> {} / {}",
+            r.steps, r.total_steps, r.steps, r.total_steps
+        )
+    };
+    let metrics = r
+        .outcome
+        .as_ref()
+        .and_then(|o| o.metrics)
+        .map_or("—".into(), |m| {
+            format!(
+                "PCTE NRMSE {} · PCC {}",
+                num(m.tracking.pcte.nrmse, 4),
+                num(m.tracking.pcte.pcc, 4)
+            )
+        });
+    let id = esc(&r.id);
+    let mut actions = format!("<a href=\"/runs/{id}\">JSON</a>");
+    if r.recording_ready {
+        let _ = write!(actions, " · <a href=\"/runs/{id}/recording\">recording</a>");
+    }
+    if !r.state.is_final() {
+        let _ = write!(
+            actions,
+            " <form class=\"inline\" method=\"post\" action=\"/ui/runs/{id}/stop\"><button type=\"submit\">stop</button></form>"
+        );
+    }
+    let reason = r.reason.as_ref().map_or(String::new(), |why| {
+        format!("<br><span class=\"note\">{}</span>", esc(why))
+    });
+    format!(
+        "<tr data-run=\"{id}\"><td>{id}</td><td>{}</td><td>{pair}</td><td class=\"num\">{seed}</td>\
+         <td class=\"state state-{state}\">{state}{reason}</td><td>{progress}</td><td>{metrics}</td><td>{actions}</td></tr>",
+        esc(&r.scenario)
+    )
+}
+
+async fn runs_section(state: &AppState) -> String {
+    let mut s = String::from("<h2>Runs</h2>");
+    let paging = Paging {
+        offset: None,
+        limit: Some(RUNS_SHOWN),
+    };
+    let list = match super::list_runs(State(state.clone()), ApiQuery(paging)).await {
+        Ok(list) => list.0,
+        Err(e) => return s + &format!("<p class=\"error\">{}</p>", esc(&e.to_string())),
+    };
+    if list.runs.is_empty() {
+        return s + "<p class=\"note\">No run yet.</p>";
+    }
+    if list.total > list.runs.len() {
+        let _ = write!(
+            s,
+            "<p class=\"note\">the newest {} of {} (all: <a href=\"/runs\">/runs</a>)</p>",
+            list.runs.len(),
+            list.total
+        );
+    }
+    s += "<table id=\"runs\"><tr><th>run</th><th>scenario</th><th>(γ̄<sub>s</sub>, γ̄<sub>c</sub>)</th>\
+          <th>seed</th><th>state</th><th>progress</th><th>metrics</th><th></th></tr>";
+    for r in &list.runs {
+        s += &run_row(r);
+    }
+    s + "</table>"
+}
+
+fn table_rows(system: &str, rows: &[TableRow]) -> String {
+    rows.iter()
+        .map(|r| {
+            let cell = r
+                .network
+                .as_ref()
+                .map_or(format!("({}, {})", r.gamma_s, r.gamma_c), |n| esc(n));
+            format!(
+                "<tr><td>{}</td><td>{cell}</td><td class=\"num\">{}</td><td class=\"num\">{}</td>\
+                 <td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td></tr>",
+                esc(system),
+                num(r.ote.nrmse.mean, 4),
+                num(r.ote.pcc.mean, 4),
+                num(r.pcte.nrmse.mean, 4),
+                num(r.pcte.pcc.mean, 4),
+                num(r.settle_s.mean, 3),
+                r.diverged
+            )
+        })
+        .collect()
+}
+
+fn sweep_block(v: &SweepView) -> String {
+    let id = esc(&v.id);
+    let state = match v.state {
+        SweepState::Running => "running",
+        SweepState::Finished => "finished",
+        SweepState::Failed => "failed",
+    };
+    let reason = v.reason.as_ref().map_or(String::new(), |r| {
+        format!(" <span class=\"note\">{}</span>", esc(r))
+    });
+    let mut s = format!(
+        "<div data-sweep=\"{id}\"><p><a href=\"/sweeps/{id}\">{id}</a>: <span class=\"state state-{state}\">{state}</span>{reason} \
+         <progress value=\"{}\" max=\"{}\"></progress> {} / {} runs, {} not finished</p>",
+        v.done, v.total, v.done, v.total, v.failed
+    );
+    if !v.table.values().all(Vec::is_empty) {
+        s += "<table><tr><th>system</th><th>cell</th><th>OTE NRMSE</th><th>OTE PCC</th>\
+              <th>PCTE NRMSE</th><th>PCTE PCC</th><th>settle s</th><th>diverged</th></tr>";
+        for (system, rows) in &v.table {
+            s += &table_rows(system, rows);
+        }
+        s += "</table>";
+    }
+    s + "</div>"
+}
+
+fn sweeps_section(state: &AppState) -> String {
+    let sweeps = super::sweeps::all(state);
+    let mut s = String::from("<h2>Sweeps</h2>");
+    if sweeps.is_empty() {
+        return s + "<p class=\"note\">No sweep yet.</p>";
+    }
+    for v in &sweeps {
+        s += &sweep_block(v);
+    }
+    s
+}
+
+/// The form's fields as a JSON object: numbers where `numeric` says, lists
+/// where a field repeats or `lists` says; empty fields left out (the
+/// defaults apply).
+fn form_object(body: &Bytes, numeric: &[&str], lists: &[&str]) -> Result<Value, ApiError> {
+    let mut object = Map::new();
+    for (key, value) in form_urlencoded::parse(body) {
+        let value = value.trim();
+        if value.is_empty() {
+            continue;
+        }
+        let parsed = if numeric.contains(&key.as_ref()) {
+            let n: f64 = value.parse().map_err(|_| {
+                ApiError::invalid(key.as_ref(), format!("`{value}` is not a number"))
+            })?;
+            // Integers stay integers, for the fields that are counts or seeds.
+            if n.fract() == 0.0 && n.abs() < 9.0e15 {
+                Value::from(n as i64)
+            } else {
+                Value::from(n)
+            }
+        } else {
+            Value::from(value)
+        };
+        if lists.contains(&key.as_ref()) {
+            if let Some(list) = object
+                .entry(key.to_string())
+                .or_insert_with(|| Value::Array(Vec::new()))
+                .as_array_mut()
+            {
+                list.push(parsed);
+            }
+        } else {
+            object.insert(key.to_string(), parsed);
+        }
+    }
+    Ok(Value::Object(object))
+}
+
+/// The page again with the API's error on top, under the error's status.
+async fn error_page(state: &AppState, e: ApiError) -> Response {
+    let status = e.status();
+    (
+        status,
+        [(header::CONTENT_TYPE, "text/html; charset=utf-8")],
+        index_page(state, Some(&e)).await,
+    )
+        .into_response()
+}
+
+/// `POST /ui/runs`: the run form, through `POST /runs`'s handler.
+pub async fn start_run(State(state): State<AppState>, body: Bytes) -> Response {
+    let started = async {
+        let object = form_object(&body, &["gamma_s", "gamma_c", "seed", "duration"], &[])?;
+        super::create_run(State(state.clone()), ApiJson(super::parse_value(object)?)).await
+    };
+    match started.await {
+        Ok(_) => Redirect::to("/").into_response(),
+        Err(e) => error_page(&state, e).await,
+    }
+}
+
+/// `POST /ui/sweeps`: the sweep form, through `POST /sweeps`'s handler.
+/// Each `pairs` value is `γ̄_s,γ̄_c`.
+pub async fn start_sweep(State(state): State<AppState>, body: Bytes) -> Response {
+    let started = async {
+        let numeric = ["reps", "first_seed", "max_concurrent", "duration"];
+        let mut object = form_object(&body, &numeric, &["scenarios", "pairs"])?;
+        if let Some(pairs) = object.get_mut("pairs").and_then(Value::as_array_mut) {
+            for (i, pair) in pairs.iter_mut().enumerate() {
+                let text = pair.as_str().unwrap_or_default().to_string();
+                let parsed: Option<Vec<f64>> =
+                    text.split(',').map(|p| p.trim().parse().ok()).collect();
+                match parsed {
+                    Some(p) if p.len() == 2 => *pair = Value::from(p),
+                    _ => {
+                        return Err(ApiError::invalid(
+                            format!("pairs[{i}]"),
+                            format!("`{text}` is not `γ̄_s,γ̄_c`"),
+                        ))
+                    }
+                }
+            }
+        }
+        super::sweeps::create_sweep(State(state.clone()), ApiJson(super::parse_value(object)?))
+            .await
+    };
+    match started.await {
+        Ok(_) => Redirect::to("/").into_response(),
+        Err(e) => error_page(&state, e).await,
+    }
+}
+
+/// `POST /ui/runs/{id}/stop`: the stop button, through `POST /runs/{id}/stop`'s handler.
+pub async fn stop_run(State(state): State<AppState>, ApiPath(id): ApiPath<String>) -> Response {
+    match super::stop_run(State(state.clone()), ApiPath(id)).await {
+        Ok(_) => Redirect::to("/").into_response(),
+        Err(e) => error_page(&state, e).await,
+    }
+}
