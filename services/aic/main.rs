@@ -10,6 +10,7 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 
 use aic_cosim::bench::bus::bench_bus;
+use aic_cosim::bench::sweep::{bench_sweep, SweepBenchOptions};
 use aic_cosim::bus::{BusConfig, BusMode, KeySpace};
 use aic_cosim::demo::{run_demo, DemoOptions};
 use aic_cosim::jobs::{self, ctrl_c, run_simulate, serve_rest, SimulateJob};
@@ -256,12 +257,18 @@ struct TableArgs {
 
 #[derive(clap::Args)]
 struct BenchArgs {
-    /// Repetitions per figure, the median is reported (default 11 in process, 5 with --bus).
+    /// Repetitions per figure, the median is reported (default 11 in process, 5 with --bus;
+    /// with --sweep, the rounds of the router comparison, default 5).
     #[arg(long)]
     repeats: Option<usize>,
     /// Measure the bus instead: lockstep over two processes, zenoh ping-pong, 16 concurrent runs.
     #[arg(long)]
     bus: bool,
+    /// Measure sweeps instead: the paper's 50-run sweep over the bus with 1, 2 and 4 plant
+    /// processes beside the same grid in process, and one run through a router beside
+    /// peer to peer.
+    #[arg(long, conflicts_with = "bus")]
+    sweep: bool,
     #[arg(long)]
     json: bool,
 }
@@ -450,6 +457,13 @@ fn cmd_table(a: TableArgs) -> Result<()> {
 }
 
 fn cmd_bench(a: BenchArgs) -> Result<()> {
+    if a.sweep {
+        let aic = std::env::current_exe().context("locating the aic binary")?;
+        let options = SweepBenchOptions::paper(a.repeats.unwrap_or(5));
+        let bench = bench_sweep(&aic, &options, |line| eprintln!("{line}"));
+        let report = block_on(async { Ok(bench.await?) })?;
+        return emit(a.json, &report, |out| text::sweep_bench(out, &report.sweep));
+    }
     if a.bus {
         let aic = std::env::current_exe().context("locating the aic binary")?;
         let bench = bench_bus(&aic, a.repeats.unwrap_or(5), |line| eprintln!("{line}"));

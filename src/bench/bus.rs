@@ -17,7 +17,8 @@ use crate::run::{Outcome, RecordingState, RunReport};
 use crate::scenario::{Mode, RunSpec};
 use zenoh::Session;
 
-/// Why `aic bench --bus` could not measure.
+/// Why `aic bench --bus` or `aic bench --sweep` ([`crate::bench::sweep`])
+/// could not measure.
 #[derive(Debug, thiserror::Error)]
 pub enum BusBenchError {
     #[error("{what}: {source}")]
@@ -43,21 +44,71 @@ pub enum BusBenchError {
     NoRecording(String),
     #[error("a concurrent bench run's task: {0}")]
     Task(#[from] tokio::task::JoinError),
+    #[error("{wanted} plant processes were started, {alive} came up within {within:?}")]
+    MissingPlants {
+        wanted: usize,
+        alive: usize,
+        within: Duration,
+    },
+    #[error("the bench's zenoh session did not open within {0:?} (a plant or router process did not come up)")]
+    SessionTimeout(Duration),
+    #[error("the bench's grid: {0}")]
+    Grid(#[from] crate::error::FieldError),
+    #[error("the plant counts: {0}")]
+    PlantCounts(String),
+    #[error("{failed} of {total} runs of the bench's sweep ({setup}) did not finish; the first: {reason}")]
+    SweepFailed {
+        setup: String,
+        failed: usize,
+        total: usize,
+        reason: String,
+    },
 }
 
-fn io_error(what: &'static str) -> impl FnOnce(std::io::Error) -> BusBenchError {
+pub(crate) fn io_error(what: &'static str) -> impl FnOnce(std::io::Error) -> BusBenchError {
     move |source| BusBenchError::Io { what, source }
 }
 
-/// The plant process of the bench, killed when dropped, so that no bench
-/// that fails half way leaves it behind.
-struct PlantProcess(Child);
+/// A child process of a bench — `aic plant`, `aic router` — killed when
+/// dropped, so that no bench that fails half way leaves one behind.
+pub(crate) struct BenchProcess(Child);
 
-impl Drop for PlantProcess {
+impl BenchProcess {
+    /// `{aic_exe} {args…}`, its output discarded.
+    pub(crate) fn spawn(
+        aic_exe: &Path,
+        args: &[&str],
+        what: &'static str,
+    ) -> Result<Self, BusBenchError> {
+        std::process::Command::new(aic_exe)
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .map(Self)
+            .map_err(io_error(what))
+    }
+
+    /// Its process id, for [`crate::bench::cpu::CpuSample::of`].
+    pub(crate) fn pid(&self) -> u32 {
+        self.0.id()
+    }
+}
+
+impl Drop for BenchProcess {
     fn drop(&mut self) {
         let _ = self.0.kill();
         let _ = self.0.wait();
     }
+}
+
+/// A tcp port on loopback that was free a moment ago, for a child process to
+/// listen on.
+pub(crate) fn free_port() -> Result<u16, BusBenchError> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map_err(io_error("choosing a free port"))?
+        .port())
 }
 
 /// What one round of `aic bench --bus` measured; every ratio is taken
@@ -74,7 +125,7 @@ pub struct BusRound {
 
 /// One bench run over the bus: its steps per second and its report. A run
 /// that does not finish fails the bench.
-async fn timed_run(
+pub(crate) async fn timed_run(
     controller: &Arc<ControllerService>,
     spec: RunSpec,
     record: bool,
@@ -165,27 +216,23 @@ pub async fn bench_bus(
     mut progress: impl FnMut(&str),
 ) -> Result<BusBenchReport, BusBenchError> {
     let repeats = repeats.max(1);
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map_err(io_error("choosing a free port"))?
-        .port();
+    let port = free_port()?;
     let prefix = format!("bench-{}", std::process::id());
-    let _plant = PlantProcess(
-        std::process::Command::new(aic_exe)
-            .args([
-                "plant",
-                "--pong",
-                "--id",
-                "bench-plant",
-                "--prefix",
-                &prefix,
-            ])
-            .args(["--listen", &format!("tcp/127.0.0.1:{port}")])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .map_err(io_error("starting the plant process"))?,
-    );
+    let listen = format!("tcp/127.0.0.1:{port}");
+    let _plant = BenchProcess::spawn(
+        aic_exe,
+        &[
+            "plant",
+            "--pong",
+            "--id",
+            "bench-plant",
+            "--prefix",
+            &prefix,
+            "--listen",
+            &listen,
+        ],
+        "starting the plant process",
+    )?;
     let session = BusConfig::loopback(None, Some(format!("tcp/127.0.0.1:{port}")))
         .open()
         .await?;

@@ -1,9 +1,12 @@
 //! The timing harness behind `aic bench` and `cargo bench`: the controller's
 //! step on a real trajectory, and whole in-process runs. Figures are medians
 //! of repeated measurements taken in one process, so ratios between them are
-//! meaningful on a busy machine.
+//! meaningful on a busy machine. Over the bus: [`bus`] (`aic bench --bus`)
+//! and [`sweep`] (`aic bench --sweep`), with [`cpu`] for where the time goes.
 
 pub mod bus;
+pub mod cpu;
+pub mod sweep;
 
 use std::time::Instant;
 

@@ -264,6 +264,115 @@ pub struct RealtimeBench {
     pub pingpong_p99_us: Option<f64>,
 }
 
+/// `aic bench --sweep --json`: everything sits under `sweep`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct SweepBenchReport {
+    pub sweep: SweepBench,
+}
+
+/// A sweep's runs per second over the bus with 1, 2 and 4 plant processes,
+/// beside the same grid in process, and one lockstep run through a router
+/// beside the same run peer to peer ([`crate::bench::sweep`]). The arrays
+/// follow `plants`. Each figure is its median over the rounds
+/// (`sweep_rounds` for the sweeps, `repeats` for the router), and each ratio
+/// is taken within a round before its median.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct SweepBench {
+    /// Cores this process may use (`std::thread::available_parallelism`).
+    pub cores: usize,
+    /// Runs in the grid (the paper's: 50, all lockstep and unrecorded).
+    pub runs: usize,
+    /// Their steps in all.
+    pub steps: u64,
+    /// Runs at once over the bus (the sweep's `max_concurrent`).
+    pub max_concurrent: usize,
+    /// Runs each plant process takes at once (`aic plant --capacity`), per
+    /// plant count: `max_concurrent` spread evenly.
+    pub plant_capacity: Vec<usize>,
+    pub sweep_rounds: usize,
+    /// Plant processes, one count per sweep.
+    pub plants: Vec<usize>,
+    pub runs_per_s: Vec<f64>,
+    pub steps_per_s: Vec<f64>,
+    /// Each count's runs/s over the first count's (`runs_per_s[i] / runs_per_s[0]`).
+    pub over_one: Vec<f64>,
+    /// Each count's runs/s over the in-process runs/s: how far the bus is from
+    /// what the cores do without it.
+    pub over_in_process: Vec<f64>,
+    /// Seconds each sweep took.
+    pub wall_s: Vec<f64>,
+    /// The same grid in this process, no bus (`aic table`'s executor), on
+    /// `in_process_threads` threads.
+    pub in_process_runs_per_s: f64,
+    pub in_process_threads: usize,
+    /// Where the CPU went; absent without Linux's `/proc`.
+    pub profile: Option<SweepProfile>,
+    /// Rounds of the router comparison.
+    pub repeats: usize,
+    /// Steps of its one lockstep run (SIMO at (0.8, 0.7)).
+    pub lockstep_steps: u64,
+    /// That run through a zenoh router: `aic router`, the plant and the
+    /// controller its clients.
+    pub router_steps_per_s: f64,
+    /// The same run between a plant process and the controller as peers, linked directly.
+    pub direct_steps_per_s: f64,
+    pub router_over_direct: f64,
+    pub targets: SweepTargets,
+}
+
+/// The CPU time (user + system, from `/proc`) of each side over each sweep,
+/// per plant count. The plant side is every plant process together; the
+/// controller side is the bench process (the controller service, zenoh, the
+/// sweep's threads).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct SweepProfile {
+    pub plant_cpu_s: Vec<f64>,
+    /// Of `plant_cpu_s`, in the kernel.
+    pub plant_sys_s: Vec<f64>,
+    pub controller_cpu_s: Vec<f64>,
+    /// Of `controller_cpu_s`, in the kernel.
+    pub controller_sys_s: Vec<f64>,
+    /// Both sides' CPU seconds per run.
+    pub cpu_s_per_run: Vec<f64>,
+    /// `cores / cpu_s_per_run`: the runs/s the cores would allow at that
+    /// cost if the bench had all of them and kept them busy.
+    pub cpu_bound_runs_per_s: Vec<f64>,
+    /// Both sides' CPU over wall time × cores: 1 when every core was busy
+    /// for the whole sweep.
+    pub cpu_utilisation: Vec<f64>,
+    /// CPU seconds per run of the in-process sweep: a run's own work.
+    pub in_process_cpu_s_per_run: Option<f64>,
+    /// The share of all the machine's core time anyone used over each sweep
+    /// (this bench, other processes, a hypervisor's steal): beside
+    /// `cpu_utilisation`, how much of the machine the bench had.
+    pub machine_busy: Vec<f64>,
+    /// The same over the in-process sweep.
+    pub in_process_machine_busy: Option<f64>,
+    /// The controller process's busiest thread (in the last round).
+    pub controller_busiest: Vec<Option<ThreadLoad>>,
+    /// The busiest thread of all plant processes (in the last round).
+    pub plant_busiest: Vec<Option<ThreadLoad>>,
+}
+
+/// One thread's CPU over a sweep.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct ThreadLoad {
+    /// Its name (`/proc/…/task/…/stat`).
+    pub name: String,
+    pub cpu_s: f64,
+    /// `cpu_s` over the sweep's wall time: near 1, that thread is the bound.
+    pub busy: f64,
+}
+
+/// The targets of issue 12 the figures are read against.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct SweepTargets {
+    /// `router_over_direct` at least this.
+    pub router_over_direct: f64,
+    /// `over_one` of 2 plant processes at least this.
+    pub two_plants_over_one: f64,
+}
+
 /// `aic table --json`.
 pub type TableReport = Table;
 
@@ -285,6 +394,7 @@ pub fn schemas() -> Vec<(&'static str, schemars::Schema)> {
         ),
         ("bench", schemars::schema_for!(BenchReport)),
         ("bus_bench", schemars::schema_for!(BusBenchReport)),
+        ("sweep_bench", schemars::schema_for!(SweepBenchReport)),
         ("table", schemars::schema_for!(TableReport)),
         ("network", schemars::schema_for!(NetworkReport)),
         ("scenarios", schemars::schema_for!(ScenariosReport)),
@@ -628,6 +738,96 @@ mod tests {
     }
 
     #[test]
+    fn sweep_bench_keeps_its_keys() {
+        let thread = Some(ThreadLoad {
+            name: "rx-0".into(),
+            cpu_s: 30.0,
+            busy: 0.5,
+        });
+        let report = SweepBenchReport {
+            sweep: SweepBench {
+                cores: 2,
+                runs: 50,
+                steps: 1_250_000,
+                max_concurrent: 8,
+                plant_capacity: vec![8, 4],
+                sweep_rounds: 1,
+                plants: vec![1, 2],
+                runs_per_s: vec![0.8, 1.0],
+                steps_per_s: vec![20_000.0, 25_000.0],
+                over_one: vec![1.0, 1.25],
+                over_in_process: vec![0.05, 0.06],
+                wall_s: vec![62.5, 50.0],
+                in_process_runs_per_s: 16.0,
+                in_process_threads: 2,
+                profile: Some(SweepProfile {
+                    plant_cpu_s: vec![40.0, 45.0],
+                    plant_sys_s: vec![15.0, 17.0],
+                    controller_cpu_s: vec![60.0, 50.0],
+                    controller_sys_s: vec![25.0, 20.0],
+                    cpu_s_per_run: vec![2.0, 1.9],
+                    cpu_bound_runs_per_s: vec![1.0, 1.05],
+                    cpu_utilisation: vec![0.8, 0.95],
+                    in_process_cpu_s_per_run: Some(0.12),
+                    machine_busy: vec![1.0, 1.0],
+                    in_process_machine_busy: Some(0.99),
+                    controller_busiest: vec![thread.clone(), thread.clone()],
+                    plant_busiest: vec![thread.clone(), None],
+                }),
+                repeats: 5,
+                lockstep_steps: 5000,
+                router_steps_per_s: 6000.0,
+                direct_steps_per_s: 9000.0,
+                router_over_direct: 0.67,
+                targets: SweepTargets {
+                    router_over_direct: 0.6,
+                    two_plants_over_one: 1.2,
+                },
+            },
+        };
+        let paths = paths_of(&report);
+        assert_eq!(children(&paths, ""), ["sweep"].into());
+        let sweep = [
+            "cores",
+            "runs",
+            "steps",
+            "max_concurrent",
+            "plant_capacity",
+            "sweep_rounds",
+            "plants",
+            "runs_per_s",
+            "steps_per_s",
+            "over_one",
+            "over_in_process",
+            "wall_s",
+            "in_process_runs_per_s",
+            "in_process_threads",
+            "profile",
+            "repeats",
+            "lockstep_steps",
+            "router_steps_per_s",
+            "direct_steps_per_s",
+            "router_over_direct",
+            "targets",
+        ];
+        assert_eq!(children(&paths, "sweep"), sweep.into());
+        assert_keys(
+            &paths,
+            &[
+                "sweep.profile.plant_cpu_s",
+                "sweep.profile.controller_cpu_s",
+                "sweep.profile.cpu_utilisation",
+                "sweep.profile.cpu_bound_runs_per_s",
+                "sweep.profile.machine_busy",
+                "sweep.profile.controller_busiest[].name",
+                "sweep.profile.plant_busiest[].busy",
+                "sweep.targets.router_over_direct",
+                "sweep.targets.two_plants_over_one",
+            ],
+        );
+    }
+
+    #[test]
     fn table_keeps_its_keys() {
         let stat = Stat {
             max: 0.1,
@@ -714,6 +914,7 @@ mod tests {
             "controller_runs",
             "bench",
             "bus_bench",
+            "sweep_bench",
             "table",
             "scenarios",
         ] {

@@ -4,8 +4,9 @@
 
 use std::io::{self, Write};
 
-use super::{BenchReport, ControllerRunsReport, RealtimeBench};
+use super::{BenchReport, ControllerRunsReport, RealtimeBench, SweepBench, ThreadLoad};
 use crate::bench::bus::BusRound;
+use crate::bench::sweep::{RouterRound, SweepMeasure};
 use crate::demo::DemoRun;
 use crate::jobs::SimulateOutcome;
 use crate::metrics::Stat;
@@ -171,6 +172,158 @@ pub fn bus_realtime(rt: &RealtimeBench, paced_round_trips: usize) -> [String; 2]
             rt.pingpong_late, paced_round_trips, rt.pingpong_p50_us, rt.pingpong_p99_us
         ),
     ]
+}
+
+/// The progress line of one sweep of `aic bench --sweep` (`runs` runs,
+/// `cores` cores), in round `round` (1-based).
+pub fn sweep_measure(
+    round: usize,
+    label: &str,
+    runs: usize,
+    m: &SweepMeasure,
+    cores: usize,
+) -> String {
+    let mut line = format!(
+        "round {round}: the sweep {label}: {runs} runs in {:.1} s, {:.2} runs/s",
+        m.wall_s,
+        runs as f64 / m.wall_s
+    );
+    let side = |name: &str, d: &Option<crate::bench::cpu::CpuDelta>| {
+        d.as_ref().map_or(String::new(), |d| {
+            let busiest = d.busiest_thread.as_ref().map_or(String::new(), |(t, s)| {
+                format!(", busiest thread `{t}` {:.0} %", 100.0 * s / m.wall_s)
+            });
+            format!(
+                "; {name} CPU {:.1} s ({:.0} % system{busiest})",
+                d.process.total_s(),
+                100.0 * d.process.sys_s / d.process.total_s().max(1e-9)
+            )
+        })
+    };
+    line += &side("plants'", &m.plant_cpu);
+    line += &side("this process's", &m.controller_cpu);
+    let total: f64 = [&m.plant_cpu, &m.controller_cpu]
+        .iter()
+        .filter_map(|d| d.as_ref())
+        .map(|d| d.process.total_s())
+        .sum();
+    if total > 0.0 {
+        line += &format!(
+            "; {:.0} % of {cores} cores",
+            100.0 * total / (m.wall_s * cores as f64)
+        );
+    }
+    if let Some(busy) = m.machine_busy {
+        line += &format!(" (the machine's cores {:.0} % busy)", 100.0 * busy);
+    }
+    line
+}
+
+/// The progress line of one round of `aic bench --sweep`'s router comparison.
+pub fn router_round(round: usize, repeats: usize, r: &RouterRound) -> String {
+    format!(
+        "router round {round}/{repeats}: through a router {:.0} steps/s, peer to peer {:.0} steps/s ({:.2}×)",
+        r.router_steps_per_s,
+        r.direct_steps_per_s,
+        r.router_steps_per_s / r.direct_steps_per_s
+    )
+}
+
+/// `v[i]`, NaN when a document's arrays are shorter than its `plants`.
+fn at(v: &[f64], i: usize) -> f64 {
+    v.get(i).copied().unwrap_or(f64::NAN)
+}
+
+fn met(ok: bool) -> &'static str {
+    if ok {
+        "met"
+    } else {
+        "missed"
+    }
+}
+
+/// `aic bench --sweep`.
+pub fn sweep_bench(out: &mut impl Write, b: &SweepBench) -> io::Result<()> {
+    writeln!(
+        out,
+        "the sweep: {} lockstep runs ({} steps), unrecorded, {} at once over the bus; {} cores, {} sweep round(s)",
+        b.runs, b.steps, b.max_concurrent, b.cores, b.sweep_rounds
+    )?;
+    writeln!(
+        out,
+        "  in process (no bus, {} threads): {:8.2} runs/s",
+        b.in_process_threads, b.in_process_runs_per_s
+    )?;
+    for (i, plants) in b.plants.iter().enumerate() {
+        writeln!(
+            out,
+            "  {plants} plant process(es), {} runs each at most: {:8.2} runs/s, {:8.0} steps/s, {:.2}× {} plant(s), {:.2}× in process",
+            b.plant_capacity.get(i).copied().unwrap_or(0),
+            at(&b.runs_per_s, i),
+            at(&b.steps_per_s, i),
+            at(&b.over_one, i),
+            b.plants[0],
+            at(&b.over_in_process, i)
+        )?;
+    }
+    if let Some(p) = &b.profile {
+        writeln!(
+            out,
+            "where the CPU went (user + system seconds over each sweep):"
+        )?;
+        let thread = |t: &Option<ThreadLoad>| {
+            t.as_ref().map_or("-".to_string(), |t| {
+                format!("`{}` {:.0} %", t.name, 100.0 * t.busy)
+            })
+        };
+        for (i, plants) in b.plants.iter().enumerate() {
+            writeln!(
+                out,
+                "  {plants} plant(s): plants {:.1} s ({:.1} system), controller process {:.1} s ({:.1} system); {:.3} s per run (the cores allow {:.2} runs/s at that); {:.0} % of the cores (the machine {:.0} % busy); busiest threads: controller {}, plant {}",
+                at(&p.plant_cpu_s, i),
+                at(&p.plant_sys_s, i),
+                at(&p.controller_cpu_s, i),
+                at(&p.controller_sys_s, i),
+                at(&p.cpu_s_per_run, i),
+                at(&p.cpu_bound_runs_per_s, i),
+                100.0 * at(&p.cpu_utilisation, i),
+                100.0 * at(&p.machine_busy, i),
+                thread(p.controller_busiest.get(i).unwrap_or(&None)),
+                thread(p.plant_busiest.get(i).unwrap_or(&None)),
+            )?;
+        }
+        if let Some(per_run) = p.in_process_cpu_s_per_run {
+            let busy = p.in_process_machine_busy.map_or(String::new(), |b| {
+                format!(" (the machine {:.0} % busy)", 100.0 * b)
+            });
+            writeln!(out, "  in process: {per_run:.3} s per run{busy}")?;
+        }
+    }
+    writeln!(
+        out,
+        "one lockstep run ({} steps), median of {} rounds: through a router {:.0} steps/s, peer to peer {:.0} steps/s: {:.2}× (target ≥ {}: {})",
+        b.lockstep_steps,
+        b.repeats,
+        b.router_steps_per_s,
+        b.direct_steps_per_s,
+        b.router_over_direct,
+        b.targets.router_over_direct,
+        met(b.router_over_direct >= b.targets.router_over_direct)
+    )?;
+    match b.plants.iter().position(|&p| p == 2) {
+        Some(i) if b.plants.first() == Some(&1) => writeln!(
+            out,
+            "2 plant processes over one: {:.2}× (target ≥ {}: {})",
+            at(&b.over_one, i),
+            b.targets.two_plants_over_one,
+            met(at(&b.over_one, i) >= b.targets.two_plants_over_one)
+        ),
+        _ => writeln!(
+            out,
+            "2 plant processes over one: not measured (target ≥ {})",
+            b.targets.two_plants_over_one
+        ),
+    }
 }
 
 /// `aic table`'s progress on stderr: `done` of `total` runs, on one line

@@ -14,4 +14,5 @@ mod plant_load;
 mod python_plant;
 mod recording;
 mod router;
+mod sweep_bench;
 mod sweep_paper;
