@@ -42,6 +42,7 @@ use zenoh::Session;
 use super::bus::{free_port, timed_run, BenchProcess, BusBenchError};
 use super::cpu::{CpuDelta, CpuSample, MachineSample, USER_HZ};
 use super::median;
+use crate::bus::bench::pingpong_per_s;
 use crate::bus::controller::ControllerService;
 use crate::bus::keys::KeySpace;
 use crate::bus::session::BusConfig;
@@ -129,6 +130,11 @@ pub struct SweepRound {
 pub struct RouterRound {
     pub router_steps_per_s: f64,
     pub direct_steps_per_s: f64,
+    /// Bare zenoh round trips per second between the same two processes,
+    /// through the router and directly: the transport's own ratio, the
+    /// bound of the runs'.
+    pub router_pingpong_per_s: f64,
+    pub direct_pingpong_per_s: f64,
 }
 
 /// `values[i] / values[0]`: each figure over the first.
@@ -288,6 +294,13 @@ pub fn summarise(
         router_steps_per_s: over_rounds(&|r| r.router_steps_per_s),
         direct_steps_per_s: over_rounds(&|r| r.direct_steps_per_s),
         router_over_direct: over_rounds(&|r| r.router_steps_per_s / r.direct_steps_per_s),
+        pingpong_router_over_direct: over_rounds(&|r| {
+            r.router_pingpong_per_s / r.direct_pingpong_per_s
+        }),
+        router_over_direct_of_bound: over_rounds(&|r| {
+            (r.router_steps_per_s / r.direct_steps_per_s)
+                / (r.router_pingpong_per_s / r.direct_pingpong_per_s)
+        }),
         targets: SweepTargets {
             router_over_direct: TARGET_ROUTER_OVER_DIRECT,
             two_plants_over_one: TARGET_TWO_PLANTS_OVER_ONE,
@@ -490,6 +503,7 @@ fn lockstep_spec(duration_s: f64) -> RunSpec {
 struct Setup {
     _processes: Vec<BenchProcess>,
     session: Session,
+    keys: KeySpace,
     controller: Arc<ControllerService>,
 }
 
@@ -502,6 +516,7 @@ impl Setup {
             aic_exe,
             &[
                 "plant",
+                "--pong",
                 "--id",
                 "bench-plant",
                 "--prefix",
@@ -512,10 +527,12 @@ impl Setup {
             "starting the plant process",
         )?;
         let session = open_session(&BusConfig::loopback(None, Some(listen))).await?;
-        let controller = controller_seeing(&session, &KeySpace::new(&prefix)?, 1).await?;
+        let keys = KeySpace::new(&prefix)?;
+        let controller = controller_seeing(&session, &keys, 1).await?;
         Ok(Self {
             _processes: vec![plant],
             session,
+            keys,
             controller,
         })
     }
@@ -533,6 +550,7 @@ impl Setup {
             aic_exe,
             &[
                 "plant",
+                "--pong",
                 "--mode",
                 "client",
                 "--connect",
@@ -545,10 +563,12 @@ impl Setup {
             "starting the plant process",
         )?;
         let session = open_session(&BusConfig::client(endpoint)).await?;
-        let controller = controller_seeing(&session, &KeySpace::new(&prefix)?, 1).await?;
+        let keys = KeySpace::new(&prefix)?;
+        let controller = controller_seeing(&session, &keys, 1).await?;
         Ok(Self {
             _processes: vec![plant, router],
             session,
+            keys,
             controller,
         })
     }
@@ -556,6 +576,12 @@ impl Setup {
     async fn steps_per_s(&self, duration_s: f64) -> Result<f64, BusBenchError> {
         let spec = lockstep_spec(duration_s);
         Ok(timed_run(&self.controller, spec, false).await?.0)
+    }
+
+    /// Bare zenoh round trips with the plant process (`--pong`), as many as
+    /// the run has steps.
+    async fn pingpong_per_s(&self, round_trips: usize) -> Result<f64, BusBenchError> {
+        Ok(pingpong_per_s(&self.session, &self.keys, round_trips).await?)
     }
 
     async fn close(self) {
@@ -620,6 +646,7 @@ pub async fn bench_sweep(
     for round in 0..repeats {
         // Alternating which goes first, so that neither always follows the other.
         let duration = options.lockstep_duration_s;
+        let round_trips = lockstep_spec(duration).resolve().map_or(1000, |r| r.steps);
         let (router_steps_per_s, direct_steps_per_s) = if round % 2 == 0 {
             let d = direct.steps_per_s(duration).await?;
             (routed.steps_per_s(duration).await?, d)
@@ -627,9 +654,18 @@ pub async fn bench_sweep(
             let r = routed.steps_per_s(duration).await?;
             (r, direct.steps_per_s(duration).await?)
         };
+        let (router_pingpong_per_s, direct_pingpong_per_s) = if round % 2 == 0 {
+            let d = direct.pingpong_per_s(round_trips).await?;
+            (routed.pingpong_per_s(round_trips).await?, d)
+        } else {
+            let r = routed.pingpong_per_s(round_trips).await?;
+            (r, direct.pingpong_per_s(round_trips).await?)
+        };
         let r = RouterRound {
             router_steps_per_s,
             direct_steps_per_s,
+            router_pingpong_per_s,
+            direct_pingpong_per_s,
         };
         progress(&text::router_round(round + 1, repeats, &r));
         routers.push(r);
@@ -703,17 +739,24 @@ mod tests {
             },
         ];
         let routers = [
+            // Bare zenoh: 0.75, 0.5 and 0.9 through the router.
             RouterRound {
                 router_steps_per_s: 600.0,
                 direct_steps_per_s: 1000.0,
+                router_pingpong_per_s: 3000.0,
+                direct_pingpong_per_s: 4000.0,
             },
             RouterRound {
                 router_steps_per_s: 400.0,
                 direct_steps_per_s: 500.0,
+                router_pingpong_per_s: 1000.0,
+                direct_pingpong_per_s: 2000.0,
             },
             RouterRound {
                 router_steps_per_s: 900.0,
                 direct_steps_per_s: 1000.0,
+                router_pingpong_per_s: 4500.0,
+                direct_pingpong_per_s: 5000.0,
             },
         ];
         let s = summarise(&sweeps, &routers, &[1, 2], 10, 10_000, 8, 2, 2, 5000);
@@ -742,6 +785,9 @@ mod tests {
             (600.0, 1000.0)
         );
         assert_eq!(s.targets.router_over_direct, TARGET_ROUTER_OVER_DIRECT);
+        // Bare zenoh medians of {0.75, 0.5, 0.9}; of the bound {0.8, 1.6, 1}.
+        assert_eq!(s.pingpong_router_over_direct, 0.75);
+        assert!((s.router_over_direct_of_bound - 1.0).abs() < 1e-12);
 
         let p = s.profile.expect("every measure has CPU figures");
         assert_eq!(p.plant_cpu_s, [4.0, 7.0]);

@@ -317,6 +317,13 @@ pub struct SweepBench {
     /// The same run between a plant process and the controller as peers, linked directly.
     pub direct_steps_per_s: f64,
     pub router_over_direct: f64,
+    /// Bare zenoh round trips between the same two processes through the
+    /// router over directly, in the same rounds: the transport's own ratio,
+    /// the bound of `router_over_direct`.
+    pub pingpong_router_over_direct: f64,
+    /// `router_over_direct / pingpong_router_over_direct` per round (median):
+    /// 1 means the runs lose through the router just what zenoh itself does.
+    pub router_over_direct_of_bound: f64,
     pub targets: SweepTargets,
 }
 
@@ -779,6 +786,8 @@ mod tests {
                 router_steps_per_s: 6000.0,
                 direct_steps_per_s: 9000.0,
                 router_over_direct: 0.67,
+                pingpong_router_over_direct: 0.7,
+                router_over_direct_of_bound: 0.96,
                 targets: SweepTargets {
                     router_over_direct: 0.6,
                     two_plants_over_one: 1.2,
@@ -808,6 +817,8 @@ mod tests {
             "router_steps_per_s",
             "direct_steps_per_s",
             "router_over_direct",
+            "pingpong_router_over_direct",
+            "router_over_direct_of_bound",
             "targets",
         ];
         assert_eq!(children(&paths, "sweep"), sweep.into());

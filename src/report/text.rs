@@ -222,10 +222,13 @@ pub fn sweep_measure(
 /// The progress line of one round of `aic bench --sweep`'s router comparison.
 pub fn router_round(round: usize, repeats: usize, r: &RouterRound) -> String {
     format!(
-        "router round {round}/{repeats}: through a router {:.0} steps/s, peer to peer {:.0} steps/s ({:.2}×)",
+        "router round {round}/{repeats}: through a router {:.0} steps/s, peer to peer {:.0} steps/s ({:.2}×); bare zenoh {:.0} and {:.0} round trips/s ({:.2}×)",
         r.router_steps_per_s,
         r.direct_steps_per_s,
-        r.router_steps_per_s / r.direct_steps_per_s
+        r.router_steps_per_s / r.direct_steps_per_s,
+        r.router_pingpong_per_s,
+        r.direct_pingpong_per_s,
+        r.router_pingpong_per_s / r.direct_pingpong_per_s
     )
 }
 
@@ -309,6 +312,11 @@ pub fn sweep_bench(out: &mut impl Write, b: &SweepBench) -> io::Result<()> {
         b.router_over_direct,
         b.targets.router_over_direct,
         met(b.router_over_direct >= b.targets.router_over_direct)
+    )?;
+    writeln!(
+        out,
+        "  bare zenoh between the same processes: through a router {:.2}× the direct round trips/s; the runs reach {:.2} of that bound",
+        b.pingpong_router_over_direct, b.router_over_direct_of_bound
     )?;
     match b.plants.iter().position(|&p| p == 2) {
         Some(i) if b.plants.first() == Some(&1) => writeln!(
