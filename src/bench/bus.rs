@@ -204,6 +204,20 @@ async fn bus_round(
     })
 }
 
+/// `aic plant --pong` listening on `listen`, as `bench-plant` under `prefix`.
+pub(super) fn pong_plant(
+    aic_exe: &Path,
+    prefix: &str,
+    listen: &str,
+) -> Result<BenchProcess, BusBenchError> {
+    let args = ["plant", "--pong", "--id", "bench-plant", "--prefix", prefix];
+    BenchProcess::spawn(
+        aic_exe,
+        &[&args[..], &["--listen", listen]].concat(),
+        "starting the plant process",
+    )
+}
+
 /// `aic bench --bus`: a plant process (`{aic_exe} plant --pong …`) on tcp
 /// loopback and this process. Each of `repeats` rounds (at least one) is a
 /// [`bus_round`], so that every ratio compares figures taken within seconds
@@ -219,20 +233,7 @@ pub async fn bench_bus(
     let port = free_port()?;
     let prefix = format!("bench-{}", std::process::id());
     let listen = format!("tcp/127.0.0.1:{port}");
-    let _plant = BenchProcess::spawn(
-        aic_exe,
-        &[
-            "plant",
-            "--pong",
-            "--id",
-            "bench-plant",
-            "--prefix",
-            &prefix,
-            "--listen",
-            &listen,
-        ],
-        "starting the plant process",
-    )?;
+    let _plant = pong_plant(aic_exe, &prefix, &listen)?;
     let session = BusConfig::loopback(None, Some(format!("tcp/127.0.0.1:{port}")))
         .open()
         .await?;

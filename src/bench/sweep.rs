@@ -39,7 +39,7 @@ use std::time::{Duration, Instant};
 
 use zenoh::Session;
 
-use super::bus::{free_port, timed_run, BenchProcess, BusBenchError};
+use super::bus::{free_port, pong_plant, timed_run, BenchProcess, BusBenchError};
 use super::cpu::{CpuDelta, CpuSample, MachineSample, USER_HZ};
 use super::median;
 use crate::bus::bench::pingpong_per_s;
@@ -512,20 +512,7 @@ impl Setup {
     async fn direct(aic_exe: &Path) -> Result<Self, BusBenchError> {
         let prefix = prefix("direct");
         let listen = format!("tcp/127.0.0.1:{}", free_port()?);
-        let plant = BenchProcess::spawn(
-            aic_exe,
-            &[
-                "plant",
-                "--pong",
-                "--id",
-                "bench-plant",
-                "--prefix",
-                &prefix,
-                "--listen",
-                &listen,
-            ],
-            "starting the plant process",
-        )?;
+        let plant = pong_plant(aic_exe, &prefix, &listen)?;
         let session = open_session(&BusConfig::loopback(None, Some(listen))).await?;
         let keys = KeySpace::new(&prefix)?;
         let controller = controller_seeing(&session, &keys, 1).await?;
