@@ -419,6 +419,10 @@ pub struct SweepView {
     /// its ended runs kept, the others run again.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub resumes: u32,
+    /// The controller service that runs it: only a restart of that service
+    /// resumes it (another service on the same runs folder leaves it be).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub controller: Option<String>,
 }
 
 fn is_zero(n: &u32) -> bool {
@@ -764,17 +768,26 @@ impl Sweep {
     /// Runs what a restart of the service cut short (blocking): the runs
     /// that had not ended, the ended ones kept as they are.
     pub fn resume(&self, executor: &dyn Executor) {
-        let (spec, pending) = {
+        let (spec, pending, total) = {
             let v = lock(&self.view);
             let pending: Vec<usize> = (0..v.runs.len())
                 .filter(|&i| !v.runs[i].state.is_final())
                 .collect();
-            (v.spec.clone(), pending)
+            (v.spec.clone(), pending, v.runs.len())
         };
         match spec.run_specs() {
-            Ok(specs) => self.run_only(&specs, &pending, executor),
+            Ok(specs) if specs.len() == total => self.run_only(&specs, &pending, executor),
+            Ok(specs) => self.fail(format!(
+                "cannot resume it: its spec now makes {} runs, it had {total}",
+                specs.len()
+            )),
             Err(e) => self.fail(format!("cannot resume it: {e}")),
         }
+    }
+
+    /// Whether some run has not ended.
+    pub fn has_pending_runs(&self) -> bool {
+        lock(&self.view).runs.iter().any(|r| !r.state.is_final())
     }
 
     /// Ends the sweep as failed for `reason`, each run that had not ended
@@ -874,16 +887,20 @@ impl Sweep {
 pub struct Sweeps {
     next: AtomicU64,
     runs_dir: Option<PathBuf>,
+    /// The controller service whose sweeps these are.
+    owner: Option<String>,
     sweeps: Mutex<BTreeMap<String, Arc<Sweep>>>,
     unfinished: Mutex<Vec<Arc<Sweep>>>,
 }
 
 impl Sweeps {
-    /// The sweeps in `runs_dir` (none without one). A sweep that was running
-    /// when its service stopped is to be resumed ([`Sweeps::take_unfinished`]):
+    /// The sweeps in `runs_dir` (none without one), for the controller
+    /// service `owner` (`None`: any). A sweep of `owner` that was running
+    /// when the service stopped is to be resumed ([`Sweeps::take_unfinished`]):
     /// its ended runs are kept, the others queued again, each run that was
-    /// in flight with a failed attempt saying so.
-    pub fn load(runs_dir: Option<PathBuf>) -> Self {
+    /// in flight with a failed attempt saying so. Another service's running
+    /// sweep is served as it is.
+    pub fn load(runs_dir: Option<PathBuf>, owner: Option<&str>) -> Self {
         let mut sweeps = BTreeMap::new();
         let mut unfinished = Vec::new();
         if let Some(entries) = runs_dir
@@ -893,7 +910,9 @@ impl Sweeps {
             for entry in entries.filter_map(Result::ok) {
                 let dir = SweepDir { dir: entry.path() };
                 let Ok(mut view) = dir.read() else { continue };
-                let cut_short = view.state == SweepState::Running;
+                let ours =
+                    owner.is_none() || view.controller.as_deref().is_none_or(|c| Some(c) == owner);
+                let cut_short = view.state == SweepState::Running && ours;
                 if cut_short {
                     view.resumes += 1;
                     for r in view.runs.iter_mut().filter(|r| !r.state.is_final()) {
@@ -927,6 +946,7 @@ impl Sweeps {
         Self {
             next: AtomicU64::new(0),
             runs_dir,
+            owner: owner.map(str::to_string),
             sweeps: Mutex::new(sweeps),
             unfinished: Mutex::new(unfinished),
         }
@@ -965,6 +985,7 @@ impl Sweeps {
             table: BTreeMap::new(),
             recording: None,
             resumes: 0,
+            controller: self.owner.clone(),
             spec,
         };
         let dir = self.runs_dir.as_deref().map(|d| SweepDir::new(d, &id));
@@ -1022,7 +1043,7 @@ mod tests {
         let mut spec = SweepSpec::paper(1, 0);
         spec.pairs.truncate(2);
         spec.duration = Some(0.5);
-        let sweeps = Sweeps::load(Some(dir.clone()));
+        let sweeps = Sweeps::load(Some(dir.clone()), Some("c1"));
         let (sweep, specs) = sweeps.create(spec.clone()).unwrap();
         sweep.run(&specs, &InProcess);
         let done = sweep.view();
@@ -1048,7 +1069,18 @@ mod tests {
         };
         let (resumable, failing) = (cut_short(&sweeps), cut_short(&sweeps));
 
-        let again = Sweeps::load(Some(dir.clone()));
+        // Another service on the same folder leaves c1's running sweeps be.
+        let other = Sweeps::load(Some(dir.clone()), Some("c2"));
+        assert!(other.take_unfinished().is_empty());
+        let untouched = other.get(&resumable).unwrap().view();
+        assert_eq!(
+            (untouched.state, untouched.resumes),
+            (SweepState::Running, 0)
+        );
+        assert_eq!(untouched.runs[1].state, Phase::Running);
+        assert_eq!(untouched.controller.as_deref(), Some("c1"));
+
+        let again = Sweeps::load(Some(dir.clone()), Some("c1"));
         assert_eq!(again.get(&done.id).unwrap().view(), done);
         let unfinished = again.take_unfinished();
         assert_eq!(unfinished.len(), 2);
@@ -1095,7 +1127,7 @@ mod tests {
         assert_eq!(failed.runs[1].state, Phase::Ended(Outcome::Failed));
 
         // A third start: nothing left to resume, both served as they ended.
-        let third = Sweeps::load(Some(dir.clone()));
+        let third = Sweeps::load(Some(dir.clone()), Some("c1"));
         assert!(third.take_unfinished().is_empty());
         assert_eq!(third.get(&resumable).unwrap().view(), resumed);
         assert_eq!(third.get(&failing).unwrap().view(), failed);

@@ -13,7 +13,7 @@ use serde::Serialize;
 #[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize, JsonSchema)]
 pub struct ErrorBody {
     /// A stable code: `malformed_json`, `invalid_field`, `not_found`,
-    /// `method_not_allowed`, `conflict`, `payload_too_large`,
+    /// `forbidden`, `method_not_allowed`, `conflict`, `payload_too_large`,
     /// `unsupported_media_type`, `bad_request`, `unavailable`, `internal`.
     pub error: String,
     /// The offending field of the request body, or query or path parameter,
@@ -37,6 +37,9 @@ pub enum ApiError {
     BadRequest(String),
     #[error("{0}")]
     NotFound(String),
+    /// A form post of the web page sent from another site.
+    #[error("{0}")]
+    Forbidden(String),
     /// The route exists, the method does not; the router adds `Allow`.
     #[error("{0}")]
     MethodNotAllowed(String),
@@ -69,6 +72,7 @@ impl ApiError {
             ApiError::InvalidField { .. } => StatusCode::UNPROCESSABLE_ENTITY,
             ApiError::BadRequest(_) => StatusCode::BAD_REQUEST,
             ApiError::NotFound(_) => StatusCode::NOT_FOUND,
+            ApiError::Forbidden(_) => StatusCode::FORBIDDEN,
             ApiError::MethodNotAllowed(_) => StatusCode::METHOD_NOT_ALLOWED,
             ApiError::Conflict(_) => StatusCode::CONFLICT,
             ApiError::PayloadTooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
@@ -86,6 +90,7 @@ impl ApiError {
             }
             ApiError::BadRequest(d) => ("bad_request", None, d.clone()),
             ApiError::NotFound(d) => ("not_found", None, d.clone()),
+            ApiError::Forbidden(d) => ("forbidden", None, d.clone()),
             ApiError::MethodNotAllowed(d) => ("method_not_allowed", None, d.clone()),
             ApiError::Conflict(d) => ("conflict", None, d.clone()),
             ApiError::PayloadTooLarge(d) => ("payload_too_large", None, d.clone()),

@@ -53,7 +53,10 @@ impl AppState {
     /// in its runs folder are served again.
     pub fn new(stack: &ControllerStack) -> Self {
         Self {
-            sweeps: Arc::new(Sweeps::load(stack.runs_dir.clone())),
+            sweeps: Arc::new(Sweeps::load(
+                stack.runs_dir.clone(),
+                Some(stack.service.id()),
+            )),
             controller: stack.service.clone(),
             live: stack.live.clone(),
             runs_dir: stack.runs_dir.clone(),

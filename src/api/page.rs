@@ -13,7 +13,7 @@ use std::fmt::Write as _;
 
 use axum::body::Bytes;
 use axum::extract::State;
-use axum::http::header;
+use axum::http::{header, HeaderMap};
 use axum::response::{Html, IntoResponse, Redirect, Response};
 use serde_json::{Map, Value};
 
@@ -43,6 +43,18 @@ fn esc(s: &str) -> String {
         .replace('<', "&lt;")
         .replace('>', "&gt;")
         .replace('"', "&quot;")
+}
+
+/// `s` as one path segment of a URL.
+fn seg(s: &str) -> String {
+    s.bytes()
+        .map(|b| match b {
+            b'A'..=b'Z' | b'a'..=b'z' | b'0'..=b'9' | b'-' | b'_' | b'.' | b'~' => {
+                (b as char).to_string()
+            }
+            _ => format!("%{b:02X}"),
+        })
+        .collect()
 }
 
 fn page(title: &str, body: &str) -> String {
@@ -229,15 +241,18 @@ fn run_row(r: &RunView) -> String {
                 num(m.tracking.pcte.pcc, 4)
             )
         });
-    let id = esc(&r.id);
-    let mut actions = format!("<a href=\"/runs/{id}\">JSON</a>");
+    let (id, path) = (esc(&r.id), esc(&seg(&r.id)));
+    let mut actions = format!("<a href=\"/runs/{path}\">JSON</a>");
     if r.recording_ready {
-        let _ = write!(actions, " · <a href=\"/runs/{id}/recording\">recording</a>");
+        let _ = write!(
+            actions,
+            " · <a href=\"/runs/{path}/recording\">recording</a>"
+        );
     }
     if !r.state.is_final() {
         let _ = write!(
             actions,
-            " <form class=\"inline\" method=\"post\" action=\"/ui/runs/{id}/stop\"><button type=\"submit\">stop</button></form>"
+            " <form class=\"inline\" method=\"post\" action=\"/ui/runs/{path}/stop\"><button type=\"submit\">stop</button></form>"
         );
     }
     let reason = r.reason.as_ref().map_or(String::new(), |why| {
@@ -302,7 +317,7 @@ fn table_rows(system: &str, rows: &[TableRow]) -> String {
 }
 
 fn sweep_block(v: &SweepView) -> String {
-    let id = esc(&v.id);
+    let (id, path) = (esc(&v.id), esc(&seg(&v.id)));
     let state = match v.state {
         SweepState::Running => "running",
         SweepState::Finished => "finished",
@@ -312,7 +327,7 @@ fn sweep_block(v: &SweepView) -> String {
         format!(" <span class=\"note\">{}</span>", esc(r))
     });
     let mut s = format!(
-        "<div data-sweep=\"{id}\"><p><a href=\"/sweeps/{id}\">{id}</a>: <span class=\"state state-{state}\">{state}</span>{reason} \
+        "<div data-sweep=\"{id}\"><p><a href=\"/sweeps/{path}\">{id}</a>: <span class=\"state state-{state}\">{state}</span>{reason} \
          <progress value=\"{}\" max=\"{}\"></progress> {} / {} runs, {} not finished</p>",
         v.done, v.total, v.done, v.total, v.failed
     );
@@ -339,42 +354,78 @@ fn sweeps_section(state: &AppState) -> String {
     s
 }
 
+/// A form's number: an integer as such (seeds up to `u64::MAX`), else a
+/// finite float.
+fn form_number(key: &str, value: &str) -> Result<Value, ApiError> {
+    if let Ok(n) = value.parse::<i64>() {
+        return Ok(Value::from(n));
+    }
+    if let Ok(n) = value.parse::<u64>() {
+        return Ok(Value::from(n));
+    }
+    match value.parse::<f64>() {
+        Ok(n) if n.is_finite() => Ok(Value::from(n)),
+        _ => Err(ApiError::invalid(
+            key,
+            format!("`{value}` is not a finite number"),
+        )),
+    }
+}
+
 /// The form's fields as a JSON object: numbers where `numeric` says, lists
-/// where a field repeats or `lists` says; empty fields left out (the
-/// defaults apply).
+/// where `lists` says (a list with nothing ticked is an empty list, which
+/// the API refuses, rather than its default); empty fields left out (the
+/// defaults apply); any other field given twice is refused.
 fn form_object(body: &Bytes, numeric: &[&str], lists: &[&str]) -> Result<Value, ApiError> {
     let mut object = Map::new();
+    for list in lists {
+        object.insert(list.to_string(), Value::Array(Vec::new()));
+    }
     for (key, value) in form_urlencoded::parse(body) {
         let value = value.trim();
         if value.is_empty() {
             continue;
         }
         let parsed = if numeric.contains(&key.as_ref()) {
-            let n: f64 = value.parse().map_err(|_| {
-                ApiError::invalid(key.as_ref(), format!("`{value}` is not a number"))
-            })?;
-            // Integers stay integers, for the fields that are counts or seeds.
-            if n.fract() == 0.0 && n.abs() < 9.0e15 {
-                Value::from(n as i64)
-            } else {
-                Value::from(n)
-            }
+            form_number(&key, value)?
         } else {
             Value::from(value)
         };
-        if lists.contains(&key.as_ref()) {
-            if let Some(list) = object
-                .entry(key.to_string())
-                .or_insert_with(|| Value::Array(Vec::new()))
-                .as_array_mut()
-            {
-                list.push(parsed);
+        match object.get_mut(key.as_ref()) {
+            Some(Value::Array(list)) if lists.contains(&key.as_ref()) => list.push(parsed),
+            Some(_) => return Err(ApiError::invalid(key.as_ref(), "given twice")),
+            None => {
+                object.insert(key.to_string(), parsed);
             }
-        } else {
-            object.insert(key.to_string(), parsed);
         }
     }
     Ok(Value::Object(object))
+}
+
+/// The forms act on the service: a post from another site's page (which a
+/// browser sends without asking, unlike the API's JSON) is refused. A
+/// browser says where a request comes from in `Sec-Fetch-Site`, or else in
+/// `Origin`; a client that sends neither (curl, a script) is not a browser
+/// on another site.
+fn same_site(headers: &HeaderMap) -> Result<(), ApiError> {
+    let text = |name: &str| headers.get(name).and_then(|v| v.to_str().ok());
+    let refused = || {
+        ApiError::Forbidden(
+            "the page's forms take posts from the page itself only; scripts use the JSON API"
+                .into(),
+        )
+    };
+    if let Some(site) = text("sec-fetch-site") {
+        return match site {
+            "same-origin" | "none" => Ok(()),
+            _ => Err(refused()),
+        };
+    }
+    match (text("origin"), text("host")) {
+        (Some(origin), Some(host)) if origin.split("://").nth(1) != Some(host) => Err(refused()),
+        (Some(_), None) => Err(refused()),
+        _ => Ok(()),
+    }
 }
 
 /// The page again with the API's error on top, under the error's status.
@@ -389,8 +440,9 @@ async fn error_page(state: &AppState, e: ApiError) -> Response {
 }
 
 /// `POST /ui/runs`: the run form, through `POST /runs`'s handler.
-pub async fn start_run(State(state): State<AppState>, body: Bytes) -> Response {
+pub async fn start_run(State(state): State<AppState>, headers: HeaderMap, body: Bytes) -> Response {
     let started = async {
+        same_site(&headers)?;
         let object = form_object(&body, &["gamma_s", "gamma_c", "seed", "duration"], &[])?;
         super::create_run(State(state.clone()), ApiJson(super::parse_value(object)?)).await
     };
@@ -402,8 +454,13 @@ pub async fn start_run(State(state): State<AppState>, body: Bytes) -> Response {
 
 /// `POST /ui/sweeps`: the sweep form, through `POST /sweeps`'s handler.
 /// Each `pairs` value is `γ̄_s,γ̄_c`.
-pub async fn start_sweep(State(state): State<AppState>, body: Bytes) -> Response {
+pub async fn start_sweep(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    body: Bytes,
+) -> Response {
     let started = async {
+        same_site(&headers)?;
         let numeric = ["reps", "first_seed", "max_concurrent", "duration"];
         let mut object = form_object(&body, &numeric, &["scenarios", "pairs"])?;
         if let Some(pairs) = object.get_mut("pairs").and_then(Value::as_array_mut) {
@@ -432,8 +489,16 @@ pub async fn start_sweep(State(state): State<AppState>, body: Bytes) -> Response
 }
 
 /// `POST /ui/runs/{id}/stop`: the stop button, through `POST /runs/{id}/stop`'s handler.
-pub async fn stop_run(State(state): State<AppState>, ApiPath(id): ApiPath<String>) -> Response {
-    match super::stop_run(State(state.clone()), ApiPath(id)).await {
+pub async fn stop_run(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    ApiPath(id): ApiPath<String>,
+) -> Response {
+    let stopped = async {
+        same_site(&headers)?;
+        super::stop_run(State(state.clone()), ApiPath(id)).await
+    };
+    match stopped.await {
         Ok(_) => Redirect::to("/").into_response(),
         Err(e) => error_page(&state, e).await,
     }

@@ -121,7 +121,12 @@ pub fn resume_sweeps(state: &AppState) -> Vec<tokio::task::JoinHandle<()>> {
             let controller = state.controller.clone();
             tokio::spawn(async move {
                 let view = sweep.view();
-                let alive = controller.wait_for_plant(RESUME_WAIT).await;
+                // With nothing left to run it only needs its table and recording.
+                let alive = if sweep.has_pending_runs() {
+                    controller.wait_for_plant(RESUME_WAIT).await
+                } else {
+                    Ok(vec![String::new()])
+                };
                 if !matches!(&alive, Ok(plants) if !plants.is_empty()) {
                     let why = alive.err().map_or(String::new(), |e| format!(": {e}"));
                     sweep.fail(format!(

@@ -924,7 +924,63 @@ async fn runs_and_sweeps_start_from_the_page() {
         block.contains(&format!("{pcte:.4}")),
         "{pcte} not in {block}"
     );
-    let (status, _, body) = post_form(&h.router, "/ui/sweeps", "scenarios=simo&pairs=0.8").await;
+    for (form, field) in [
+        ("scenarios=simo&pairs=0.8", "pairs[0]"),
+        // Nothing ticked is no scenario, not the paper's default.
+        ("pairs=1%2C1&reps=1", "scenarios"),
+        ("scenarios=simo&pairs=1%2C1&reps=1&duration=NaN", "duration"),
+        ("scenarios=simo&pairs=1%2C1&reps=1&reps=2", "reps"),
+    ] {
+        let (status, _, body) = post_form(&h.router, "/ui/sweeps", form).await;
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{form}: {body}");
+        assert!(body.contains(&format!("field `{field}`")), "{form}: {body}");
+    }
+    // What a user typed comes back escaped.
+    let (status, _, body) = post_form(&h.router, "/ui/runs", "scenario=%3Cscript%3Ex").await;
     assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{body}");
-    assert!(body.contains("field `pairs[0]`"), "{body}");
+    assert!(body.contains("&lt;script&gt;x"), "{body}");
+    assert!(!body.contains("<script>"), "{body}");
+}
+
+/// A form post from another site's page is refused; the page's own, and
+/// clients that are not browsers, are not.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_page_forms_refuse_posts_from_other_sites() {
+    let h = harness("page-csrf", false).await;
+    let post = |headers: &[(&str, &str)]| {
+        let mut builder = Request::builder()
+            .method(Method::POST)
+            .uri("/ui/runs")
+            .header("content-type", "application/x-www-form-urlencoded");
+        for (name, value) in headers {
+            builder = builder.header(*name, *value);
+        }
+        builder
+            .body(Body::from("scenario=simo&gamma_s=1&gamma_c=1&seed=0"))
+            .unwrap()
+    };
+    for headers in [
+        &[("sec-fetch-site", "cross-site")][..],
+        &[("sec-fetch-site", "same-site")][..],
+        &[
+            ("host", "127.0.0.1:8080"),
+            ("origin", "http://evil.example"),
+        ][..],
+    ] {
+        let (status, _, body) = send(&h.router, post(headers)).await;
+        assert_eq!(status, StatusCode::FORBIDDEN, "{headers:?}");
+        assert!(String::from_utf8_lossy(&body).contains("scripts use the JSON API"));
+    }
+    // Past the check (no plant here: the API's 503).
+    for headers in [
+        &[("sec-fetch-site", "same-origin")][..],
+        &[
+            ("host", "127.0.0.1:8080"),
+            ("origin", "http://127.0.0.1:8080"),
+        ][..],
+        &[][..],
+    ] {
+        let (status, _, _) = send(&h.router, post(headers)).await;
+        assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE, "{headers:?}");
+    }
 }

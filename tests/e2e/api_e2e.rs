@@ -189,7 +189,7 @@ fn a_sweep_cut_short_by_a_restart_resumes() {
     let (status, created) = http_json(&addr, "POST", "/sweeps", Some(spec));
     assert_eq!(status, 201, "{created}");
     let path = format!("/sweeps/{}", created["id"].as_str().unwrap());
-    let before = wait_sweep(&addr, &path, |s| {
+    wait_sweep(&addr, &path, |s| {
         s["done"].as_u64().unwrap_or(0) >= 2
             && s["runs"]
                 .as_array()
@@ -197,8 +197,12 @@ fn a_sweep_cut_short_by_a_restart_resumes() {
                 .iter()
                 .any(|r| r["state"] == "running")
     });
-    // Killed: no chance to write anything more.
+    // Killed: no chance to write anything more. What it left on disk is
+    // what the restart finds.
     drop(service);
+    let id = created["id"].as_str().unwrap();
+    let on_disk = runs.join("sweeps").join(id).join("sweep.json");
+    let before: Value = serde_json::from_slice(&std::fs::read(on_disk).unwrap()).unwrap();
     let in_flight: Vec<String> = before["runs"]
         .as_array()
         .unwrap()

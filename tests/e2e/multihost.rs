@@ -79,7 +79,8 @@ impl Lab {
     fn new() -> Result<Lab, String> {
         // Short: interface names have at most 15 bytes.
         let tag = format!("aic{}", std::process::id() % 100_000);
-        let subnet = format!("10.213.{}", std::process::id() % 250 + 1);
+        // In 198.18.0.0/15, set aside for benchmarking networks: no real one here.
+        let subnet = format!("198.18.{}", std::process::id() % 250 + 1);
         let dir = std::env::temp_dir().join(unique_prefix("multihost"));
         std::fs::create_dir_all(&dir).unwrap();
         let switch = format!("{tag}-switch");
@@ -181,8 +182,9 @@ impl Lab {
         }
     }
 
-    /// Every process in `host`'s namespace, killed at once, as a host that
-    /// loses power: no process ends cleanly, no liveliness token is undeclared.
+    /// Every process in `host`'s namespace, killed at once, as a host whose
+    /// services crash together: no process ends cleanly, no liveliness token
+    /// is undeclared (the kernel still closes their connections).
     fn kill_host(&self, host: &str) -> usize {
         kill_namespace(&self.ns(host))
     }

@@ -149,7 +149,7 @@ async fn a_sweep_loses_nothing_when_a_plant_goes_away() {
         duration: Some(6.0),
         ..SweepSpec::paper(4, 20)
     };
-    let sweeps = Sweeps::load(None);
+    let sweeps = Sweeps::load(None, None);
     let (sweep, specs) = sweeps.create(spec).unwrap();
     let executor = OverTheBus {
         runtime: tokio::runtime::Handle::current(),
