@@ -109,10 +109,21 @@ pub struct RecordingBench {
     /// Size of the finished `.rrd` per 1000 steps.
     pub bytes_per_1000_steps: f64,
     pub steps: usize,
+    /// The dense scalars the recorder logs a step.
+    pub dense_signals: usize,
+    /// Median wall milliseconds of rerun writing just those scalars, as the
+    /// recorder does, with nothing else ([`crate::record::write_floor`]).
+    pub floor_ms: f64,
+    /// `(run_ms + floor_ms) / run_ms`: the ratio with a recorder that cost
+    /// no more than rerun's own writing, on the run's thread.
+    pub floor_ratio: f64,
+    /// Size of the floor's `.rrd` per 1000 steps.
+    pub floor_bytes_per_1000_steps: f64,
 }
 
 /// Times the run of `scenario` at (0.8, 0.7), alternating plain and recorded
-/// repetitions so that both see the same machine.
+/// repetitions, and rerun's floor for as many scalars, so that all see the
+/// same machine.
 pub fn bench_recording(scenario: &str, repeats: usize) -> Result<RecordingBench, BenchError> {
     let run = RunSpec::new(scenario, 0.8, 0.7, 0).resolve()?;
     let dir = std::env::temp_dir().join(format!("aic-bench-rec-{}", std::process::id()));
@@ -120,6 +131,10 @@ pub fn bench_recording(scenario: &str, repeats: usize) -> Result<RecordingBench,
     let mut plain = Vec::with_capacity(repeats);
     let mut recorded = Vec::with_capacity(repeats);
     let mut bytes = 0u64;
+    let mut floor = Vec::with_capacity(repeats);
+    let mut floor_bytes = 0u64;
+    let mut dense_signals = 0;
+    let floor_path = dir.join(format!("{scenario}-floor.rrd"));
     for _ in 0..repeats.max(1) {
         let started = Instant::now();
         std::hint::black_box(simulate(&run)?);
@@ -128,27 +143,60 @@ pub fn bench_recording(scenario: &str, repeats: usize) -> Result<RecordingBench,
         let started = Instant::now();
         let mut recorder = crate::record::SimRecorder::new(&path, &run, "bench")
             .map_err(|e| BenchError::Record(Box::new(e)))?;
+        dense_signals = recorder.dense_signals_per_step();
         let result = crate::sim::simulate_observed(&run, &mut recorder)?;
         recorder
             .finish(&result)
             .map_err(|e| BenchError::Record(Box::new(e)))?;
         recorded.push(started.elapsed().as_secs_f64() * 1e3);
         bytes = std::fs::metadata(&path).map_or(0, |m| m.len());
+
+        let started = Instant::now();
+        crate::record::write_floor(&floor_path, dense_signals, run.steps)
+            .map_err(|e| BenchError::Record(Box::new(e)))?;
+        floor.push(started.elapsed().as_secs_f64() * 1e3);
+        floor_bytes = std::fs::metadata(&floor_path).map_or(0, |m| m.len());
     }
     let _ = std::fs::remove_dir_all(&dir);
     let (run_ms, recorded_run_ms) = (median(&mut plain), median(&mut recorded));
+    let floor_ms = median(&mut floor);
+    let per_1000 = |b: u64| b as f64 * 1000.0 / run.steps as f64;
     Ok(RecordingBench {
         run_ms,
         recorded_run_ms,
         ratio: recorded_run_ms / run_ms,
-        bytes_per_1000_steps: bytes as f64 * 1000.0 / run.steps as f64,
+        bytes_per_1000_steps: per_1000(bytes),
         steps: run.steps,
+        dense_signals,
+        floor_ms,
+        floor_ratio: (run_ms + floor_ms) / run_ms,
+        floor_bytes_per_1000_steps: per_1000(floor_bytes),
     })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_recording_floor_is_a_closed_file_of_its_scalars() {
+        let dir = std::env::temp_dir().join(format!("aic-floor-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("floor.rrd");
+        let written = crate::record::write_floor(&path, 3, 2500).unwrap();
+        assert_eq!(written, path);
+        let bytes = std::fs::metadata(&path).unwrap().len();
+        // 7 500 f64 values at the least, and no part file left.
+        assert!(bytes > 7_500 * 8 / 4, "{bytes}");
+        assert!(!path.with_extension("rrd.part").exists());
+        let run = RunSpec::new("simo", 0.8, 0.7, 0).resolve().unwrap();
+        let recorder = crate::record::SimRecorder::new(&dir.join("r.rrd"), &run, "t").unwrap();
+        // SIMO: x, x_d, e per state and u applied; the controller's view and
+        // identifier error per state, u, 4 learning signals, the critic's
+        // weights; the present state; cos(ĝ, g).
+        assert!(recorder.dense_signals_per_step() > 10);
+        std::fs::remove_dir_all(&dir).ok();
+    }
 
     #[test]
     fn median_of_odd_and_even_samples() {

@@ -1322,6 +1322,49 @@ impl SimRecorder {
     }
 }
 
+impl SimRecorder {
+    /// The dense scalars it logs a step: the plant's and the controller's
+    /// signals, the present-state estimate and `cos(ĝ, g)`.
+    pub fn dense_signals_per_step(&self) -> usize {
+        let r = &self.recorder;
+        r.truth.signals.signals.len()
+            + r.controller.signals.signals.len()
+            + r.controller.present.signals.len()
+            + r.alignment.alignment.signals.len()
+    }
+}
+
+/// The floor under a recording's cost: `signals` scalars a step for `steps`
+/// steps written as the recorder writes its dense signals (components of
+/// one entity, a chunk of [`CHUNK_STEPS`] rows at a time, the same file
+/// sink), with nothing else to compute or log: what rerun itself takes for
+/// that many values. Written to `path`, closed.
+pub fn write_floor(path: &Path, signals: usize, steps: usize) -> Result<PathBuf, RecordError> {
+    let part_path = path.with_extension("rrd.part");
+    let rec = rerun::RecordingStreamBuilder::new(app_id("aic-floor")?)
+        .save(&part_path)
+        .map_err(|source| RecordError::OpenFile {
+            path: part_path.clone(),
+            source,
+        })?;
+    let ids = (0..signals).map(|i| SeriesId {
+        entity: "floor".into(),
+        component: format!("floor:s{i}"),
+    });
+    let mut set = SignalSet::new("floor".into(), ids)?;
+    for step in 0..steps {
+        set.push_step(step as u64, step as f64 * 1e-3);
+        for (i, signal) in set.signals.iter_mut().enumerate() {
+            signal.push((step * signals + i) as f64);
+        }
+        if (step + 1) % CHUNK_STEPS == 0 {
+            set.flush(&rec)?;
+        }
+    }
+    set.flush(&rec)?;
+    close_rrd(rec, &part_path, path)
+}
+
 impl crate::sim::StepObserver for SimRecorder {
     fn on_step(
         &mut self,

@@ -643,6 +643,10 @@ mod tests {
             ratio: 3.0,
             bytes_per_1000_steps: 1e5,
             steps: 20_000,
+            dense_signals: 20,
+            floor_ms: 5.0,
+            floor_ratio: 1.5,
+            floor_bytes_per_1000_steps: 9e4,
         };
         let report = BenchReport {
             step_ns: PerSystem {
@@ -675,6 +679,10 @@ mod tests {
             "ratio",
             "bytes_per_1000_steps",
             "steps",
+            "dense_signals",
+            "floor_ms",
+            "floor_ratio",
+            "floor_bytes_per_1000_steps",
         ];
         assert_eq!(children(&paths, "recording.mimo"), per_recording.into());
     }

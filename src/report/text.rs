@@ -140,6 +140,11 @@ pub fn bench(out: &mut impl Write, b: &BenchReport) -> io::Result<()> {
             "  {name}  {:8.2} ms vs {:.2} ms plain: {:.2}×, {:.0} bytes per 1000 steps",
             r.recorded_run_ms, r.run_ms, r.ratio, r.bytes_per_1000_steps
         )?;
+        writeln!(
+            out,
+            "        rerun alone writing its {} scalars a step: {:.2} ms, so {:.2}× at best, {:.0} bytes per 1000 steps",
+            r.dense_signals, r.floor_ms, r.floor_ratio, r.floor_bytes_per_1000_steps
+        )?;
     }
     Ok(())
 }
