@@ -167,7 +167,7 @@ pub async fn live(State(state): State<AppState>) -> Html<String> {
         String::from("<meta http-equiv=\"refresh\" content=\"2\"><base target=\"_top\">");
     body += &plants_section(&state).await;
     body += &runs_section(&state).await;
-    body += &sweeps_section(&state);
+    body += &sweeps_section(&state).await;
     Html(page("aic-cosim: live", &body))
 }
 
@@ -342,8 +342,11 @@ fn sweep_block(v: &SweepView) -> String {
     s + "</div>"
 }
 
-fn sweeps_section(state: &AppState) -> String {
-    let sweeps = super::sweeps::all(state);
+async fn sweeps_section(state: &AppState) -> String {
+    let sweeps = super::sweeps::list_sweeps(State(state.clone()))
+        .await
+        .0
+        .sweeps;
     let mut s = String::from("<h2>Sweeps</h2>");
     if sweeps.is_empty() {
         return s + "<p class=\"note\">No sweep yet.</p>";
@@ -428,11 +431,14 @@ fn same_site(headers: &HeaderMap) -> Result<(), ApiError> {
     }
 }
 
-/// The page again with the API's error on top, under the error's status.
-async fn error_page(state: &AppState, e: ApiError) -> Response {
-    let status = e.status();
+/// Where a form sends the browser: back to the page when the API took it,
+/// else the page again with the API's error on top, under its status.
+async fn back_to_page<T>(state: &AppState, done: Result<T, ApiError>) -> Response {
+    let Err(e) = done else {
+        return Redirect::to("/").into_response();
+    };
     (
-        status,
+        e.status(),
         [(header::CONTENT_TYPE, "text/html; charset=utf-8")],
         index_page(state, Some(&e)).await,
     )
@@ -446,10 +452,7 @@ pub async fn start_run(State(state): State<AppState>, headers: HeaderMap, body: 
         let object = form_object(&body, &["gamma_s", "gamma_c", "seed", "duration"], &[])?;
         super::create_run(State(state.clone()), ApiJson(super::parse_value(object)?)).await
     };
-    match started.await {
-        Ok(_) => Redirect::to("/").into_response(),
-        Err(e) => error_page(&state, e).await,
-    }
+    back_to_page(&state, started.await).await
 }
 
 /// `POST /ui/sweeps`: the sweep form, through `POST /sweeps`'s handler.
@@ -482,10 +485,7 @@ pub async fn start_sweep(
         super::sweeps::create_sweep(State(state.clone()), ApiJson(super::parse_value(object)?))
             .await
     };
-    match started.await {
-        Ok(_) => Redirect::to("/").into_response(),
-        Err(e) => error_page(&state, e).await,
-    }
+    back_to_page(&state, started.await).await
 }
 
 /// `POST /ui/runs/{id}/stop`: the stop button, through `POST /runs/{id}/stop`'s handler.
@@ -498,8 +498,5 @@ pub async fn stop_run(
         same_site(&headers)?;
         super::stop_run(State(state.clone()), ApiPath(id)).await
     };
-    match stopped.await {
-        Ok(_) => Redirect::to("/").into_response(),
-        Err(e) => error_page(&state, e).await,
-    }
+    back_to_page(&state, stopped.await).await
 }

@@ -42,8 +42,12 @@ pub async fn create_sweep(
         let prefix = state.controller.keys().prefix().to_string();
         return Err(crate::bus::controller::StartError::NoPlant(prefix).into());
     }
-    let (record, plants) = (spec.record, spec.plants.clone());
-    if let Some((i, missing)) = plants.iter().enumerate().find(|(_, p)| !alive.contains(p)) {
+    if let Some((i, missing)) = spec
+        .plants
+        .iter()
+        .enumerate()
+        .find(|(_, p)| !alive.contains(p))
+    {
         return Err(ApiError::invalid(
             format!("plants[{i}]"),
             format!(
@@ -52,14 +56,9 @@ pub async fn create_sweep(
             ),
         ));
     }
+    let executor = over_the_bus(state.controller.clone(), &spec);
     let (sweep, specs) = state.sweeps.create(spec)?;
     let id = sweep.view().id;
-    let executor = OverTheBus {
-        runtime: tokio::runtime::Handle::current(),
-        controller: state.controller.clone(),
-        record,
-        plants,
-    };
     // The grid runner blocks its threads on the runtime for each run.
     let total = specs.len();
     tokio::task::spawn_blocking(move || sweep.run(&specs, &executor));
@@ -82,15 +81,24 @@ pub struct SweepList {
     pub sweeps: Vec<SweepView>,
 }
 
-/// Every sweep, newest first.
-pub fn all(state: &AppState) -> Vec<SweepView> {
-    state.sweeps.list()
-}
-
 pub async fn list_sweeps(State(state): State<AppState>) -> Json<SweepList> {
     Json(SweepList {
-        sweeps: all(&state),
+        sweeps: state.sweeps.list(),
     })
+}
+
+/// How a sweep of `spec` runs its grid: over the bus on this runtime,
+/// recorded and on the plants as `spec` says.
+fn over_the_bus(
+    controller: std::sync::Arc<crate::bus::controller::ControllerService>,
+    spec: &SweepSpec,
+) -> OverTheBus {
+    OverTheBus {
+        runtime: tokio::runtime::Handle::current(),
+        controller,
+        record: spec.record,
+        plants: spec.plants.clone(),
+    }
 }
 
 pub async fn get_sweep(
@@ -136,12 +144,7 @@ pub fn resume_sweeps(state: &AppState) -> Vec<tokio::task::JoinHandle<()>> {
                     return;
                 }
                 tracing::info!(sweep = %view.id, done = view.done, total = view.total, "resuming the sweep");
-                let executor = OverTheBus {
-                    runtime: tokio::runtime::Handle::current(),
-                    controller,
-                    record: view.spec.record,
-                    plants: view.spec.plants.clone(),
-                };
+                let executor = over_the_bus(controller, &view.spec);
                 let resumed = tokio::task::spawn_blocking(move || sweep.resume(&executor)).await;
                 if let Err(e) = resumed {
                     tracing::warn!(sweep = %view.id, error = %e, "resuming the sweep");
