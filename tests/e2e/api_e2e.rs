@@ -60,17 +60,22 @@ fn wait_for(within: Duration, mut ok: impl FnMut() -> bool) {
     }
 }
 
-fn wait_state(addr: &str, id: &str, pred: impl Fn(&Value) -> bool) -> Value {
-    let until = Instant::now() + Duration::from_secs(120);
+/// GET `path` until `pred` holds (failing after `within`); the last answer.
+fn wait_until(addr: &str, path: &str, within: Duration, pred: impl Fn(&Value) -> bool) -> Value {
+    let until = Instant::now() + within;
     loop {
-        let (status, run) = http_json(addr, "GET", &format!("/runs/{id}"), None);
-        assert_eq!(status, 200, "{run}");
-        if pred(&run) {
-            return run;
+        let (status, value) = http_json(addr, "GET", path, None);
+        assert_eq!(status, 200, "{value}");
+        if pred(&value) {
+            return value;
         }
-        assert!(Instant::now() < until, "run {id} stuck: {run}");
+        assert!(Instant::now() < until, "{path} stuck: {value}");
         std::thread::sleep(Duration::from_millis(50));
     }
+}
+
+fn wait_state(addr: &str, id: &str, pred: impl Fn(&Value) -> bool) -> Value {
+    wait_until(addr, &format!("/runs/{id}"), Duration::from_secs(120), pred)
 }
 
 fn post_run(addr: &str, spec: &str) -> String {
@@ -159,16 +164,7 @@ fn runs_over_rest_survive_a_restart() {
 }
 
 fn wait_sweep(addr: &str, path: &str, pred: impl Fn(&Value) -> bool) -> Value {
-    let until = Instant::now() + Duration::from_secs(300);
-    loop {
-        let (status, sweep) = http_json(addr, "GET", path, None);
-        assert_eq!(status, 200, "{sweep}");
-        if pred(&sweep) {
-            return sweep;
-        }
-        assert!(Instant::now() < until, "sweep {path} stuck: {sweep}");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    wait_until(addr, path, Duration::from_secs(300), pred)
 }
 
 /// `aic up` killed in the middle of a sweep and started again on the same
