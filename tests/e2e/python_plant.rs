@@ -1,9 +1,12 @@
-//! A plant written in Python with the real `eclipse-zenoh` client, from the
-//! README's bus table alone (`tests/support/py_plant.py`), drives the Rust
-//! controller service: the contract is complete and language-neutral. With no
-//! dropouts its SIMO run equals `aic simulate` to the bit. Its load report
-//! is garbage: the controller counts it and still runs on the plant. Loopback, multicast
-//! scouting off, a unique prefix, a deadline on every wait.
+//! A plant written in Python with the real `eclipse-zenoh` client
+//! (`tests/support/py_plant.py`, a user of the bring-your-own-plant kit
+//! `services/python/aic_plant.py`: the SIMO benchmark as f, g and its model
+//! info) drives the Rust controller service: the contract is complete and
+//! language-neutral. Its SIMO runs equal `aic simulate` to the bit, without
+//! dropouts and with them (the kit draws its Bernoulli links from the same
+//! seeded ChaCha8 streams as `src/link`, in pure Python). Its load report is
+//! garbage: the controller counts it and still runs on the plant. Loopback,
+//! multicast scouting off, a unique prefix, a deadline on every wait.
 
 use crate::support;
 
@@ -16,9 +19,12 @@ use std::time::Duration;
 use aic_cosim::bus::controller::StartError;
 use aic_cosim::bus::BusConfig;
 use aic_cosim::error::FieldError;
-use aic_cosim::run::Outcome;
-use aic_cosim::scenario::RunSpec;
+use aic_cosim::link::LinkSpec;
+use aic_cosim::rng::{stream, Stream};
+use aic_cosim::run::{Outcome, RunReport};
+use aic_cosim::scenario::{Mode, NetworkLinks, RunSpec};
 use aic_cosim::sim::simulate;
+use rand::RngCore;
 use tokio::time::timeout;
 
 use support::{
@@ -89,43 +95,45 @@ async fn a_python_plant_drives_the_rust_controller_to_the_same_bits() {
     let stats = report.plant_stats.expect("the plant's loop statistics");
     assert_eq!(stats.commands_missing, 0);
 
-    let reference = simulate(&spec.resolve().unwrap()).unwrap();
-    let (bus, local) = (&report.trajectory, &reference.trajectory);
-    assert_eq!(bus.steps(), 2000);
-    assert_eq!(bus.steps(), local.steps());
-    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-    for (name, b, l) in [
-        ("t", &bus.t_s, &local.t_s),
-        ("x", &bus.x, &local.x),
-        ("x_d", &bus.x_d, &local.x_d),
-        ("u", &bus.u, &local.u),
-        ("u_applied", &bus.u_applied, &local.u_applied),
-        ("g", &bus.g, &local.g),
-        ("g_hat", &bus.g_hat, &local.g_hat),
-    ] {
-        assert_eq!(
-            bits(b),
-            bits(l),
-            "{name} differs from aic simulate's (first step: {:?})",
-            b.iter()
-                .zip(l.iter())
-                .position(|(x, y)| x.to_bits() != y.to_bits())
-        );
-    }
-    assert_eq!(bus.digest(), local.digest());
-    assert_eq!(report.metrics, Some(reference.metrics));
+    assert_same_bits(&report, &spec);
 
     // What it does not simulate, it refuses with the field, or does not offer.
-    let lossy = RunSpec::new("simo", 0.8, 1.0, 0);
-    match timeout(WAIT, controller.start_run(lossy, None))
-        .await
-        .unwrap()
-    {
-        Err(StartError::Rejected(FieldError { field, reason })) => {
-            assert_eq!(field, "gamma_s", "{reason}");
-            assert!(reason.contains("no lossy links"), "{reason}");
+    let bursty = RunSpec::new("simo", 1.0, 1.0, 0).with_links(NetworkLinks {
+        sensor: LinkSpec::GilbertElliott {
+            p_gb: 0.05,
+            p_bg: 0.25,
+            loss_good: 0.0,
+            loss_bad: 1.0,
+            delay_steps: 0,
+            jitter_steps: 0,
+        },
+        actuator: LinkSpec::bernoulli(1.0),
+    });
+    let delayed = RunSpec::new("simo", 1.0, 1.0, 0).with_links(NetworkLinks {
+        sensor: LinkSpec::bernoulli(1.0),
+        actuator: LinkSpec::Bernoulli {
+            gamma: 0.9,
+            delay_steps: 2,
+            jitter_steps: 0,
+        },
+    });
+    let mut realtime = RunSpec::new("simo", 1.0, 1.0, 0);
+    realtime.mode = Mode::Realtime;
+    for (spec, field, words) in [
+        (bursty, "links.sensor.model", "Bernoulli only"),
+        (delayed, "links.actuator.delay_steps", "no delay"),
+        (realtime, "mode", "lockstep only"),
+    ] {
+        match timeout(WAIT, controller.start_run(spec, None))
+            .await
+            .unwrap()
+        {
+            Err(StartError::Rejected(FieldError { field: f, reason })) => {
+                assert_eq!(f, field, "{reason}");
+                assert!(reason.contains(words), "{reason}");
+            }
+            other => panic!("expected a refusal naming {field}: {:?}", other.map(|_| ())),
         }
-        other => panic!("a lossy run on the Python plant: {:?}", other.map(|_| ())),
     }
     match timeout(
         WAIT,
@@ -158,4 +166,131 @@ async fn a_python_plant_drives_the_rust_controller_to_the_same_bits() {
         "{}",
         report.steps
     );
+}
+
+/// The run over the bus went through the same numbers as `aic simulate`.
+fn assert_same_bits(report: &RunReport, spec: &RunSpec) {
+    let reference = simulate(&spec.resolve().unwrap()).unwrap();
+    let (bus, local) = (&report.trajectory, &reference.trajectory);
+    assert_eq!(bus.steps(), spec.resolve().unwrap().steps);
+    assert_eq!(bus.steps(), local.steps());
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    for (name, b, l) in [
+        ("t", &bus.t_s, &local.t_s),
+        ("x", &bus.x, &local.x),
+        ("x_d", &bus.x_d, &local.x_d),
+        ("u", &bus.u, &local.u),
+        ("u_applied", &bus.u_applied, &local.u_applied),
+        ("g", &bus.g, &local.g),
+        ("g_hat", &bus.g_hat, &local.g_hat),
+    ] {
+        assert_eq!(
+            bits(b),
+            bits(l),
+            "{name} differs from aic simulate's (first step: {:?})",
+            b.iter()
+                .zip(l.iter())
+                .position(|(x, y)| x.to_bits() != y.to_bits())
+        );
+    }
+    assert_eq!(bus.sensor_dropped, local.sensor_dropped, "sensor drops");
+    assert_eq!(
+        bus.actuator_dropped, local.actuator_dropped,
+        "actuator drops"
+    );
+    assert_eq!(bus.digest(), local.digest());
+    assert_eq!(report.metrics, Some(reference.metrics));
+    assert_eq!(report.links, Some(reference.links), "the links' stats");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_python_plant_with_dropouts_repeats_aic_simulate_to_the_bit() {
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let keys = unique_keys("pyplant-links");
+    let session = BusConfig::loopback(Some(endpoint.clone()), None)
+        .open()
+        .await
+        .unwrap();
+    let _plant = start_python_plant(&endpoint, keys.prefix());
+    let (controller, _) = controller_with_plant(session, &keys).await;
+    // The paper's dropout pair, by the shorthand and as `links`.
+    let mut spec = RunSpec::new("simo", 0.8, 0.7, 3);
+    spec.duration = Some(5.0);
+    let mut as_links = spec.clone().with_links(NetworkLinks::bernoulli(0.8, 0.7));
+    as_links.seed = 11;
+    for spec in [spec, as_links] {
+        let handle = start(&controller, spec.clone()).await;
+        let report = timeout(WAIT, handle.wait()).await.unwrap();
+        assert_eq!(report.outcome, Outcome::Finished, "{:?}", report.reason);
+        assert_eq!(report.plant, PLANT);
+        assert_eq!(report.bad_payloads, 0);
+        let links = report.links.expect("the plant reports its links");
+        let sensor_lost = report
+            .trajectory
+            .sensor_dropped
+            .iter()
+            .filter(|d| **d)
+            .count();
+        println!(
+            "seed {}: {} steps, sensor lost {} ({sensor_lost} in the trajectory), actuator lost {}, digest {}",
+            spec.seed,
+            report.steps,
+            links.sensor.lost,
+            links.actuator.lost,
+            report.trajectory.digest()
+        );
+        assert!(
+            links.sensor.lost > 500 && links.actuator.lost > 1000,
+            "{links:?}"
+        );
+        assert_same_bits(&report, &spec);
+    }
+}
+
+/// The kit's pure-Python ChaCha8 streams are `rng::stream`'s, draw for draw
+/// (past the 64-word buffer, and for a word-odd position as well).
+#[test]
+fn the_kits_random_streams_are_the_rust_streams() {
+    let kit = Path::new(env!("CARGO_MANIFEST_DIR")).join("services/python");
+    let cases = [
+        (0u64, Stream::SensorLink),
+        (3, Stream::ActuatorLink),
+        (u64::MAX, Stream::ControllerWeights),
+    ];
+    let mut script = format!(
+        "import sys; sys.path.insert(0, {:?}); import aic_plant as k\n",
+        kit.display().to_string()
+    );
+    for (seed, which) in cases {
+        script += &format!(
+            "r = k.stream({seed}, {}); print(','.join(str(r.next_u64()) for _ in range(100)))\n",
+            which as u64
+        );
+    }
+    script += "r = k.ChaCha8.seed_from_u64(7); a = r.next_u32(); print(','.join(str(v) for v in [a] + [r.next_u64() for _ in range(40)]))\n";
+    let out = Command::new(venv().join("bin/python"))
+        .args(["-c", &script])
+        .output()
+        .expect("running the kit");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let lines: Vec<String> = String::from_utf8(out.stdout)
+        .unwrap()
+        .lines()
+        .map(String::from)
+        .collect();
+    for (i, (seed, which)) in cases.into_iter().enumerate() {
+        let mut rng = stream(seed, which);
+        let expected: Vec<String> = (0..100).map(|_| rng.next_u64().to_string()).collect();
+        assert_eq!(lines[i], expected.join(","), "seed {seed} {which:?}");
+    }
+    use rand::SeedableRng;
+    let mut odd = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let mut expected = vec![u64::from(odd.next_u32()).to_string()];
+    expected.extend((0..40).map(|_| odd.next_u64().to_string()));
+    assert_eq!(lines[3], expected.join(","));
 }

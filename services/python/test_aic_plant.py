@@ -1,0 +1,330 @@
+"""Unit tests of aic_plant (standard library only; the bus tests need
+eclipse-zenoh and are skipped without it).
+
+    python -m unittest discover -s services/python -v
+
+The Rust side checks the same kit against its own streams and runs in
+tests/e2e/python_plant.rs (`cargo test --test e2e python_plant`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import queue
+import time
+import unittest
+import uuid
+from typing import Any
+
+import aic_plant as k
+
+# Printed by a tiny Rust program with rand_chacha 0.9.0 / rand_core 0.9.5:
+# `rng::stream(3, SensorLink / ActuatorLink)` draws 0–2, 31–33 and 69 (past
+# the first 64-word refill), and ChaCha8Rng::seed_from_u64(7) read as
+# next_u32, next_u64, 30 × next_u64, next_u64, next_u32.
+STREAM_3 = {
+    k.SENSOR_LINK: (
+        [9002633118386404277, 7344447425641236227, 5321617205225894267],
+        [14862881024569427108, 378708681677469376, 796840011464125924],
+        6867084640695981684,
+    ),
+    k.ACTUATOR_LINK: (
+        [13842663690948672229, 4949589723167686235, 6913993752388841956],
+        [3987818442316948896, 4396261066435367231, 4320330258321048038],
+        2087478684067757589,
+    ),
+}
+MIXED_7 = (601310139, 3358323276897407796, 17926089783235162354, 2462388141)
+
+
+class Streams(unittest.TestCase):
+    def test_chacha8_streams_equal_the_rust_streams(self) -> None:
+        for which, (first, middle, seventieth) in STREAM_3.items():
+            r = k.stream(3, which)
+            draws = [r.next_u64() for _ in range(70)]
+            self.assertEqual(draws[:3], first)
+            self.assertEqual(draws[31:34], middle)
+            self.assertEqual(draws[69], seventieth)
+
+    def test_an_odd_word_position_reads_across_the_refill(self) -> None:
+        r = k.ChaCha8.seed_from_u64(7)
+        a, b = r.next_u32(), r.next_u64()
+        for _ in range(30):
+            r.next_u64()
+        self.assertEqual((a, b, r.next_u64(), r.next_u32()), MIXED_7)
+
+    def test_uniform_covers_the_unit_interval(self) -> None:
+        self.assertEqual(k.uniform(0), 0.0)
+        self.assertLess(k.uniform(2**64 - 1), 1.0)
+        self.assertEqual(k.uniform(1 << 63), 0.5)
+
+    def test_bernoulli_links_draw_once_a_step_and_count(self) -> None:
+        link = k.BernoulliLink.sensor(0.8, 3)
+        rng = k.stream(3, k.SENSOR_LINK)
+        pattern = [link.delivers() for _ in range(10_000)]
+        self.assertEqual(pattern, [k.uniform(rng.next_u64()) < 0.8 for _ in range(10_000)])
+        stats = link.stats()
+        self.assertEqual(stats["sent"], 10_000)
+        self.assertEqual(stats["lost"], pattern.count(False))
+        self.assertAlmostEqual(stats["lost"] / 10_000, 0.2, delta=3 * math.sqrt(0.16 / 10_000))
+        self.assertGreaterEqual(stats["mean_burst_length"], 1.0)
+        never = k.BernoulliLink.actuator(0.0, 1)
+        for _ in range(7):
+            self.assertFalse(never.delivers())
+        self.assertEqual(never.stats()["mean_burst_length"], 7.0)
+
+
+def _first_order() -> k.Model:
+    return k.Model(
+        name="lag",
+        n_x=1,
+        n_u=1,
+        dt_s=0.1,
+        duration_s=1.0,
+        reference=[k.constant(1.0)],
+        q=[1.0],
+        r=[0.1],
+        f=lambda t, x: [-x[0]],
+        g=lambda t, x: [1.0],
+    )
+
+
+class Models(unittest.TestCase):
+    def test_rk4_is_fourth_order_accurate(self) -> None:
+        model = _first_order()
+        exact = 2.0 + (1.0 - 2.0) * math.exp(-1.0)
+        errors = []
+        for steps in (10, 20):
+            dt = 1.0 / steps
+            x = [1.0]
+            for i in range(steps):
+                x = model.advance_by(i * dt, dt, x, [2.0])
+            errors.append(abs(x[0] - exact))
+        self.assertAlmostEqual(math.log2(errors[0] / errors[1]), 4.0, delta=0.2)
+
+    def test_g_as_rows_or_flat(self) -> None:
+        rows = k.simo_example()
+        self.assertEqual(rows.input_matrix(0.0, [0.0, 1.0]), [0.0, 3.0])
+        # ẋ₂ = −0.5·1·(1 − 9) = 4 at x = (0, 1), as src/plants/simo.rs by hand.
+        self.assertEqual(rows.f(0.0, [0.0, 1.0]), [1.0, 4.0])
+
+    def test_a_step_model(self) -> None:
+        model = k.Model(
+            name="integrator",
+            n_x=1,
+            n_u=1,
+            dt_s=0.5,
+            duration_s=1.0,
+            reference=[0.0],
+            q=[1.0],
+            r=[1.0],
+            step=lambda t, x, u, dt: [x[0] + dt * u[0]],
+        )
+        self.assertEqual(model.advance(0.0, [1.0], [2.0]), [2.0])
+        self.assertEqual(model.input_matrix(0.0, [1.0]), [0.0])
+
+    def test_model_info_sends_only_the_optional_fields_that_are_set(self) -> None:
+        info = _first_order().info()
+        self.assertEqual(
+            sorted(info), ["description", "dt_s", "duration_s", "n_u", "n_x", "name", "q", "r", "reference"]
+        )
+        self.assertEqual(info["reference"], [{"constant": 1.0, "sinusoids": []}])
+        simo = k.simo_example()
+        full = k.Model(**{**_fields(simo), "u_max": 15.7, "state_bound": 1e3, "controller": {"actor_hidden": 8}}).info()
+        self.assertEqual(full["x0"], [0.5, 0.5])
+        self.assertEqual((full["u_max"], full["state_bound"], full["controller"]), (15.7, 1e3, {"actor_hidden": 8}))
+
+    def test_bad_models_name_the_field(self) -> None:
+        base = _fields(_first_order())
+        for change, word in [
+            ({"name": "a/b"}, "Model.name"),
+            ({"n_x": 0}, "Model.n_x"),
+            ({"dt_s": -1.0}, "Model.dt_s"),
+            ({"q": [1.0, 2.0]}, "Model.q"),
+            ({"reference": []}, "Model.reference"),
+            ({"x0": [1.0, 2.0]}, "Model.x0"),
+            ({"g": None}, "either f and g"),
+        ]:
+            with self.assertRaises(ValueError) as e:
+                k.Model(**{**base, **change})
+            self.assertIn(word, str(e.exception))
+
+    def test_the_reference_sums_as_rust_does(self) -> None:
+        simo = k.simo_example()
+        t = 1.234
+        self.assertEqual(simo.reference_at(t), [math.sin(t), math.sin(t) + math.sin(t + math.pi / 2)])
+        parsed = k.Signal.parse({"constant": 0.5, "sinusoids": [{"amplitude": 2.0, "omega_rad_s": 3.0}]})
+        self.assertEqual(parsed, k.constant(0.5) + k.sin(2.0, 3.0))
+
+
+def _fields(model: k.Model) -> dict[str, Any]:
+    names = ["name", "n_x", "n_u", "dt_s", "duration_s", "reference", "q", "r", "f", "g", "step", "x0",
+             "u_max", "state_bound", "controller", "description"]
+    return {n: getattr(model, n) for n in names}
+
+
+class Specs(unittest.TestCase):
+    models = {"simo": k.simo_example()}
+
+    def field_of(self, spec: dict[str, Any]) -> str:
+        with self.assertRaises(k.FieldError) as e:
+            k.resolve(spec, self.models)
+        return e.exception.field
+
+    def test_good_specs_resolve(self) -> None:
+        plan = k.resolve({"scenario": "simo", "gamma_s": 0.8, "gamma_c": 0.7, "seed": 3, "duration": 2.0}, self.models)
+        self.assertEqual((plan.gamma_s, plan.gamma_c, plan.seed, plan.steps, plan.dt_s), (0.8, 0.7, 3, 2000, 0.001))
+        links = {"sensor": {"model": "bernoulli", "gamma": 0.8}, "actuator": {"model": "bernoulli", "gamma": 0.7, "delay_steps": 0}}
+        plan = k.resolve({"scenario": "simo", "links": links, "mode": "lockstep", "controller": {"q": [1.0, 1.0]}}, self.models)
+        self.assertEqual((plan.gamma_s, plan.gamma_c, plan.steps), (0.8, 0.7, 20000))
+
+    def test_bad_specs_name_the_field(self) -> None:
+        for spec, field in [
+            ({"scenario": "mimo"}, "scenario"),
+            ({"scenario": "simo", "gama_s": 1}, "gama_s"),
+            ({"scenario": "simo", "gamma_s": 1.5}, "gamma_s"),
+            ({"scenario": "simo", "gamma_c": -0.1}, "gamma_c"),
+            ({"scenario": "simo", "dt": 0}, "dt"),
+            ({"scenario": "simo", "duration": 1e12}, "duration"),
+            ({"scenario": "simo", "mode": "realtime"}, "mode"),
+            ({"scenario": "simo", "seed": -1}, "seed"),
+            ({"scenario": "simo", "controller": {"q": [1.0]}}, "controller.q"),
+            ({"scenario": "simo", "controller": {"r": [1.0, 2.0]}}, "controller.r"),
+            ({"scenario": "simo", "links": {"sensor": {"model": "gilbert_elliott"}}}, "links.sensor.model"),
+            ({"scenario": "simo", "links": {"sensor": {"model": "bernoulli", "gamma": 2}}}, "links.sensor.gamma"),
+            ({"scenario": "simo", "links": {"actuator": {"model": "bernoulli", "gamma": 1, "jitter_steps": 3}}}, "links.actuator.jitter_steps"),
+            ({"scenario": "simo", "links": {"actuator": {"model": "bernoulli", "gamma": 1, "gama": 1}}}, "links.actuator.gama"),
+            ({"scenario": "simo", "gamma_s": 0.8, "links": {"sensor": {"model": "bernoulli", "gamma": 0.8}}}, "gamma_s"),
+            ({"scenario": "simo", "links": {"radio": {}}}, "links.radio"),
+        ]:
+            self.assertEqual(self.field_of(spec), field, spec)
+
+    def test_messages_round_trip_floats_and_refuse_other_versions(self) -> None:
+        xs = [0.1, 1.0 / 3.0, -2.718281828459045e-300, 5e-324, 1.7976931348623157e308, 12345.678901234567]
+        back = k.decode(k.encode({"x": xs}))
+        self.assertEqual([v.hex() for v in back["x"]], [v.hex() for v in xs])
+        for bad in [b'{"v":2}', b'{"run":"r"}', b"\xff garbage", b"[1]"]:
+            with self.assertRaises(ValueError):
+                k.decode(bad)
+        with self.assertRaises(ValueError):
+            k.encode({"x": [math.nan]})
+
+
+try:
+    import zenoh  # noqa: F401
+
+    HAVE_ZENOH = True
+except ImportError:
+    HAVE_ZENOH = False
+
+
+Frames = dict[str, "queue.Queue[dict[str, Any]]"]
+
+
+@unittest.skipUnless(HAVE_ZENOH, "needs eclipse-zenoh")
+class OverTheBus(unittest.TestCase):
+    """The service on one session, a hand-written controller on another (loopback, no scouting)."""
+
+    def setUp(self) -> None:
+        import socket
+
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        endpoint = f"tcp/127.0.0.1:{port}"
+        self.prefix = f"test-{uuid.uuid4().hex[:12]}"
+        self.plant_session = k.open_session(listen=[endpoint])
+        self.session = k.open_session(connect=[endpoint])
+        self.service = k.PlantService(
+            self.plant_session, [k.simo_example(), _first_order()], "p1", self.prefix, capacity=1,
+            command_timeout_s=0.1, max_missing=2,
+        ).start()
+        deadline = time.time() + 10
+        while not self.get("alive/plant/p1", liveliness=True):
+            self.assertLess(time.time(), deadline, "the plant's token did not show")
+            time.sleep(0.05)
+
+    def tearDown(self) -> None:
+        self.service.close()
+        self.session.close()
+        self.plant_session.close()
+
+    def key(self, *parts: str) -> str:
+        return "/".join([self.prefix, *parts])
+
+    def get(self, key: str, payload: Any = None, liveliness: bool = False) -> list[Any]:
+        if liveliness:
+            return list(self.session.liveliness().get(self.key(key), timeout=2.0))
+        replies = self.session.get(self.key(key), payload=None if payload is None else json.dumps(payload), timeout=5.0)
+        return [json.loads(r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
+
+    def start_run(self, run: str, spec: dict[str, Any]) -> tuple[dict[str, Any], Frames]:
+        frames: Frames = {name: queue.Queue() for name in ("sensor", "truth", "status")}
+        subs = [
+            self.session.declare_subscriber(self.key("runs", run, name), lambda s, q=q: q.put(json.loads(s.payload.to_bytes())))
+            for name, q in frames.items()
+        ]
+        self.addCleanup(lambda: [s.undeclare() for s in subs])
+        [reply] = self.get("plants/p1/runs", {"v": 1, "run": run, "spec": spec})
+        return reply, frames
+
+    def next_of(self, frames: Frames, kind: str) -> dict[str, Any]:
+        return frames[kind].get(timeout=10)
+
+    def final_status(self, frames: Frames) -> dict[str, Any]:
+        while True:
+            status = self.next_of(frames, "status")
+            if status["state"] not in ("running", "started"):
+                return status
+
+    def test_models_load_and_refusals(self) -> None:
+        [models] = self.get("plants/p1/models")
+        self.assertEqual([m["name"] for m in models["models"]], ["simo", "lag"])
+        self.assertEqual(models["models"][0]["x0"], [0.5, 0.5])
+        self.assertNotIn("x0", models["models"][1])
+        [load] = self.get("plants/p1/load")
+        self.assertEqual(load, {"v": 1, "plant": "p1", "active_runs": 0, "capacity": 1})
+        reply, _ = self.start_run("r0", {"scenario": "nope"})
+        self.assertEqual((reply["accepted"], reply["field"]), (False, "scenario"))
+        [reply] = self.get("plants/p1/runs", {"v": 2, "run": "x", "spec": {}})
+        self.assertEqual(reply["field"], "payload")
+
+    def test_a_lockstep_run_with_timeouts_stop_and_capacity(self) -> None:
+        command = self.session.declare_publisher(self.key("runs", "r1", "command"))
+        control = self.session.declare_publisher(self.key("runs", "r1", "control"))
+        self.addCleanup(command.undeclare)
+        self.addCleanup(control.undeclare)
+        reply, frames = self.start_run("r1", {"scenario": "lag", "duration": 100.0, "gamma_s": 0.5, "seed": 1})
+        self.assertTrue(reply["accepted"], reply)
+        self.assertEqual(self.next_of(frames, "status")["state"], "running")
+        # At capacity, the next run is refused naming `plant`.
+        busy, _ = self.start_run("r2", {"scenario": "lag"})
+        self.assertEqual((busy["accepted"], busy["field"]), (False, "plant"))
+        link = k.BernoulliLink.sensor(0.5, 1)
+        x = [0.0]
+        for step in range(5):
+            sensor = self.next_of(frames, "sensor")
+            self.assertEqual(sensor["step"], step)
+            self.assertEqual(sensor["x"], x if link.delivers() else None)
+            command.put(json.dumps({"v": 1, "run": "r1", "step": step, "u": [1.0]}))
+            if step:
+                truth = self.next_of(frames, "truth")
+                self.assertEqual((truth["step"], truth["u_applied"]), (step - 1, [1.0]))
+            x = _first_order().advance(step * 0.1, x, [1.0])
+        self.assertEqual(self.next_of(frames, "sensor")["step"], 5)
+        control.put(json.dumps({"v": 1, "run": "r1", "command": "stop"}))
+        status = self.final_status(frames)
+        self.assertEqual(status["state"], "stopped", status)
+        self.assertEqual(status["links"]["sensor"]["sent"], 6)
+        # A run whose controller never answers fails after max_missing timeouts.
+        reply, frames = self.start_run("r3", {"scenario": "lag"})
+        self.assertTrue(reply["accepted"], reply)
+        status = self.final_status(frames)
+        self.assertEqual((status["state"], status["steps"]), ("failed", 1), status)
+        self.assertEqual(status["stats"]["commands_missing"], 2)
+        self.assertIn("the controller is gone", status["reason"])
+
+
+if __name__ == "__main__":
+    unittest.main()
