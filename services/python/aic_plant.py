@@ -14,9 +14,11 @@ Rust plant service (``src/bus/plant.rs``) does:
   timeout), then the step; truth frames, status events (``running``, then
   ``finished`` / ``stopped`` / ``failed`` / ``diverged`` with the loop
   statistics and what the links did), ``stop`` on the control key;
-- seeded Bernoulli links drawn from the same random streams as the Rust
-  side (SplitMix64 → ``rand_core``'s PCG32 seed expansion → ChaCha8, in pure
-  Python), so that a run with dropouts repeats ``aic simulate`` to the bit.
+- seeded links, as ``src/link`` has them — a loss stage (Bernoulli,
+  Gilbert–Elliott, none) then a delay with jitter — drawn from the same
+  random streams as the Rust side (SplitMix64 → ``rand_core``'s PCG32 seed
+  expansion → ChaCha8, in pure Python) in the same order, so that a run
+  with dropouts and delays repeats ``aic simulate`` to the bit.
 
 A model is given either as ``f(t, x)`` and ``g(t, x)`` (``ẋ = f + g u``,
 integrated with classic RK4, the input held over the step, in the same
@@ -43,9 +45,8 @@ order of floating-point operations as ``src/plants/mod.rs``) or as a
 Running this file itself serves that SIMO model (``python aic_plant.py
 --connect tcp/127.0.0.1:7447``).
 
-What it does not do (the Rust plant does): real-time mode, link delay and
-jitter, Gilbert–Elliott links. A run asking for them is refused, naming the
-field (``mode``, ``links.sensor.delay_steps``, ``links.sensor.model``, …).
+What it does not do (the Rust plant does): real-time mode. A run asking for
+it is refused, naming the field (``mode``).
 """
 
 from __future__ import annotations
@@ -76,7 +77,8 @@ __all__ = [
     "ChaCha8",
     "stream",
     "uniform",
-    "BernoulliLink",
+    "Link",
+    "LinkSpec",
     "rk4_step",
     "SENSOR_LINK",
     "ACTUATOR_LINK",
@@ -238,53 +240,194 @@ def uniform(bits: int) -> float:
     return float(bits >> 11) * _TWO_POW_M53
 
 
-class BernoulliLink:
-    """A Bernoulli link without delay (``link::Link`` with
-    ``LinkSpec::Bernoulli``): each step one draw, the packet gets through iff
-    ``uniform(draw) < gamma``."""
+#: Upper bounds of ``delay_steps`` and ``jitter_steps`` (``link::MAX_DELAY_STEPS``, ``MAX_JITTER_STEPS``).
+MAX_DELAY_STEPS = 1000
+MAX_JITTER_STEPS = 1000
 
-    def __init__(self, gamma: float, rng: ChaCha8) -> None:
-        self.gamma = gamma
+_LINK_FIELDS = {
+    "bernoulli": ("gamma",),
+    "gilbert_elliott": ("p_gb", "p_bg", "loss_good", "loss_bad"),
+    "delay": (),
+}
+
+
+@dataclass(frozen=True)
+class LinkSpec:
+    """One link of a run (``link::LinkSpec``): a loss stage — ``bernoulli``
+    (``gamma``), ``gilbert_elliott`` (``p_gb``, ``p_bg``, ``loss_good``,
+    ``loss_bad``) or ``delay`` (none) — then a delay of ``delay_steps`` plus
+    a jitter drawn uniformly from ``0..=jitter_steps``."""
+
+    model: str = "bernoulli"
+    gamma: float = 1.0
+    p_gb: float = 0.0
+    p_bg: float = 0.0
+    loss_good: float = 0.0
+    loss_bad: float = 0.0
+    delay_steps: int = 0
+    jitter_steps: int = 0
+
+    @classmethod
+    def bernoulli(cls, gamma: float) -> "LinkSpec":
+        """Independent losses, no delay: what ``gamma_s``/``gamma_c`` stand for."""
+        return cls("bernoulli", gamma=float(gamma))
+
+    @classmethod
+    def parse(cls, value: Any, at: str) -> "LinkSpec":
+        """A link as a run spec writes it; ``FieldError`` names the field
+        (``{at}.gamma``, …) as ``RunSpec::resolve_links`` does."""
+        if not isinstance(value, Mapping):
+            raise FieldError(at, "must be an object")
+        model = value.get("model")
+        if model is None:
+            raise FieldError(f"{at}.model", "missing: the link's model (bernoulli, gilbert_elliott or delay)")
+        if model not in _LINK_FIELDS:
+            raise FieldError(f"{at}.model", f"unknown link model `{model}` (known: bernoulli, gilbert_elliott, delay)")
+        probabilities = _LINK_FIELDS[model]
+        for key in value:
+            if key != "model" and key not in probabilities and key not in ("delay_steps", "jitter_steps"):
+                raise FieldError(f"{at}.{key}", f"unknown field of a `{model}` link")
+        given: dict[str, Any] = {}
+        for key in probabilities:
+            if key not in value:
+                raise FieldError(f"{at}.{key}", "missing")
+            p = value[key]
+            # NaN fails the comparison too.
+            if not (_is_number(p) and 0.0 <= p <= 1.0):
+                raise FieldError(f"{at}.{key}", f"must be a probability in [0, 1], got {p}")
+            given[key] = float(p)
+        for key, most in (("delay_steps", MAX_DELAY_STEPS), ("jitter_steps", MAX_JITTER_STEPS)):
+            steps = value.get(key, 0)
+            if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
+                raise FieldError(f"{at}.{key}", f"must be a whole number of steps ≥ 0, got {steps}")
+            if steps > most:
+                raise FieldError(f"{at}.{key}", f"must be at most {most} steps, got {steps}")
+            given[key] = steps
+        return cls(model, **given)
+
+    def draws_per_step(self) -> int:
+        """64-bit draws a step takes, whatever happens to the packet."""
+        loss = {"bernoulli": 1, "gilbert_elliott": 2, "delay": 0}[self.model]
+        return loss + (1 if self.jitter_steps > 0 else 0)
+
+    def to_json(self) -> dict[str, Any]:
+        """As in a run spec."""
+        out: dict[str, Any] = {"model": self.model}
+        for key in _LINK_FIELDS[self.model]:
+            out[key] = getattr(self, key)
+        out["delay_steps"] = self.delay_steps
+        out["jitter_steps"] = self.jitter_steps
+        return out
+
+
+class Link:
+    """One link of a run, as ``link::Link``: each step ``send(k, packet)``
+    (the loss stage, then the delay stage; exactly ``draws_per_step`` draws),
+    then ``receive(k)``: the freshest packet that has arrived, if it is newer
+    than every packet handed out before, as ``(sent_step, packet)``; else
+    ``None``. A packet is any value (the plant sends its state, or the
+    command, ``None`` for a command that never came)."""
+
+    def __init__(self, spec: LinkSpec, rng: ChaCha8) -> None:
+        self.spec = spec
         self._rng = rng
+        self._bad_state = False
+        # In flight: [sent_step, arrival_step, packet].
+        self._in_flight: list[list[Any]] = []
+        self._freshest_taken: Optional[int] = None
         self.sent = 0
         self.lost = 0
         self._bursts = 0
         self._last_lost = False
+        self._delivered = 0
+        self._late = 0
+        self._out_of_order = 0
+        self._stale = 0
+        self._delay_total = 0
 
     @classmethod
-    def sensor(cls, gamma: float, seed: int) -> "BernoulliLink":
+    def sensor(cls, spec: LinkSpec, seed: int) -> "Link":
         """The sensor link (plant → controller) of the run seeded with ``seed``."""
-        return cls(gamma, stream(seed, SENSOR_LINK))
+        return cls(spec, stream(seed, SENSOR_LINK))
 
     @classmethod
-    def actuator(cls, gamma: float, seed: int) -> "BernoulliLink":
+    def actuator(cls, spec: LinkSpec, seed: int) -> "Link":
         """The actuator link (controller → plant) of the run seeded with ``seed``."""
-        return cls(gamma, stream(seed, ACTUATOR_LINK))
+        return cls(spec, stream(seed, ACTUATOR_LINK))
 
-    def delivers(self) -> bool:
-        """Whether this step's packet gets through (one draw, every step)."""
-        delivered = uniform(self._rng.next_u64()) < self.gamma
+    def _loss_stage(self) -> bool:
+        spec = self.spec
+        if spec.model == "bernoulli":
+            return not uniform(self._rng.next_u64()) < spec.gamma
+        if spec.model == "gilbert_elliott":
+            loss = spec.loss_bad if self._bad_state else spec.loss_good
+            lost = uniform(self._rng.next_u64()) < loss
+            leave = spec.p_bg if self._bad_state else spec.p_gb
+            if uniform(self._rng.next_u64()) < leave:
+                self._bad_state = not self._bad_state
+            return lost
+        return False
+
+    def _jitter(self) -> int:
+        j = self.spec.jitter_steps
+        if j == 0:
+            return 0
+        # Multiply-shift: one draw per step.
+        return (self._rng.next_u64() * (j + 1)) >> 64
+
+    def send(self, step: int, packet: Any = None) -> bool:
+        """Offers the packet of ``step``; ``False`` when the loss stage drops it."""
+        lost = self._loss_stage()
+        jitter = self._jitter()
         self.sent += 1
-        if delivered:
-            self._last_lost = False
-        else:
+        if lost:
             self.lost += 1
             self._bursts += 0 if self._last_lost else 1
             self._last_lost = True
-        return delivered
+            return False
+        self._last_lost = False
+        self._in_flight.append([step, step + self.spec.delay_steps + jitter, packet])
+        return True
+
+    def receive(self, now: int) -> Optional[tuple[int, Any]]:
+        """What the receiver gets at ``now`` (``DelayLine::receive``)."""
+        waiting = [p[0] for p in self._in_flight if p[1] > now]
+        oldest_waiting = min(waiting) if waiting else None
+        arrivals = 0
+        freshest: Optional[list[Any]] = None
+        for p in self._in_flight:
+            if p[1] > now:
+                continue
+            arrivals += 1
+            delay = p[1] - p[0]
+            self._delivered += 1
+            self._delay_total += delay
+            self._late += 1 if delay > 0 else 0
+            self._out_of_order += 1 if oldest_waiting is not None and oldest_waiting < p[0] else 0
+            if freshest is None or p[0] > freshest[0]:
+                freshest = p
+        if freshest is None:
+            return None
+        self._in_flight = [p for p in self._in_flight if p[1] > now]
+        fresh = self._freshest_taken is None or freshest[0] > self._freshest_taken
+        self._stale += arrivals - (1 if fresh else 0)
+        if not fresh:
+            return None
+        self._freshest_taken = freshest[0]
+        return freshest[0], freshest[2]
 
     def stats(self) -> dict[str, Any]:
-        """What the link did, as ``link_stats`` in the status event."""
+        """What the link did (``LinkStats``), for the final status event."""
         return {
             "sent": self.sent,
             "lost": self.lost,
-            "delivered": self.sent - self.lost,
-            "in_flight": 0,
-            "late": 0,
-            "out_of_order": 0,
-            "stale": 0,
+            "delivered": self._delivered,
+            "in_flight": len(self._in_flight),
+            "late": self._late,
+            "out_of_order": self._out_of_order,
+            "stale": self._stale,
             "mean_burst_length": self.lost / self._bursts if self._bursts else 0.0,
-            "mean_delay_steps": 0.0,
+            "mean_delay_steps": self._delay_total / self._delivered if self._delivered else 0.0,
         }
 
 
@@ -569,7 +712,6 @@ def decode(payload: bytes) -> dict[str, Any]:
 
 
 _SPEC_FIELDS = {"scenario", "gamma_s", "gamma_c", "seed", "duration", "dt", "mode", "plant", "open_loop", "controller", "links"}
-_BERNOULLI_FIELDS = {"model", "gamma", "delay_steps", "jitter_steps"}
 #: Longest run a spec may ask for, in steps (``scenario::MAX_STEPS``).
 MAX_STEPS = 10_000_000
 #: Controller overrides that are vectors, with the dimension each must have.
@@ -582,8 +724,8 @@ class RunPlan:
 
     model: Model
     seed: int
-    gamma_s: float
-    gamma_c: float
+    sensor: LinkSpec
+    actuator: LinkSpec
     dt_s: float
     steps: int
 
@@ -592,38 +734,16 @@ def _round_half_away(v: float) -> float:
     return math.floor(v + 0.5) if v >= 0 else -math.floor(-v + 0.5)
 
 
-def _link_gamma(spec: Mapping[str, Any], name: str, shorthand: str, links: Mapping[str, Any]) -> float:
+def _link(spec: Mapping[str, Any], name: str, shorthand: str, links: Mapping[str, Any]) -> LinkSpec:
     gamma = spec.get(shorthand, 1.0)
-    if not _is_number(gamma) or not 0.0 <= gamma <= 1.0:
+    if not (_is_number(gamma) and 0.0 <= gamma <= 1.0):
         raise FieldError(shorthand, f"must be in [0, 1], got {gamma}")
-    link = links.get(name)
-    if link is None:
-        return float(gamma)
+    given = links.get(name)
+    if given is None:
+        return LinkSpec.bernoulli(gamma)
     if gamma != 1.0:
         raise FieldError(shorthand, f"give the {name} link either as `{shorthand}` or as `links.{name}`, not both")
-    at = f"links.{name}"
-    if not isinstance(link, Mapping):
-        raise FieldError(at, "must be an object")
-    model = link.get("model")
-    if model is None:
-        raise FieldError(f"{at}.model", "missing: the link's model")
-    if model != "bernoulli":
-        raise FieldError(f"{at}.model", f"this plant's links are Bernoulli only, not `{model}`")
-    for key in link:
-        if key not in _BERNOULLI_FIELDS:
-            raise FieldError(f"{at}.{key}", "unknown field of a Bernoulli link")
-    for key in ("delay_steps", "jitter_steps"):
-        steps = link.get(key, 0)
-        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
-            raise FieldError(f"{at}.{key}", f"must be a whole number of steps ≥ 0, got {steps}")
-        if steps != 0:
-            raise FieldError(f"{at}.{key}", "this plant's links have no delay: must be 0")
-    if "gamma" not in link:
-        raise FieldError(f"{at}.gamma", "missing: the link's reliability")
-    p = link["gamma"]
-    if not _is_number(p) or not 0.0 <= p <= 1.0:
-        raise FieldError(f"{at}.gamma", f"must be a probability in [0, 1], got {p}")
-    return float(p)
+    return LinkSpec.parse(given, f"links.{name}")
 
 
 def resolve(spec: Any, models: Mapping[str, Model]) -> RunPlan:
@@ -644,8 +764,8 @@ def resolve(spec: Any, models: Mapping[str, Model]) -> RunPlan:
     for key in links:
         if key not in ("sensor", "actuator"):
             raise FieldError(f"links.{key}", "unknown link (known: sensor, actuator)")
-    gamma_s = _link_gamma(spec, "sensor", "gamma_s", links)
-    gamma_c = _link_gamma(spec, "actuator", "gamma_c", links)
+    sensor = _link(spec, "sensor", "gamma_s", links)
+    actuator = _link(spec, "actuator", "gamma_c", links)
     seed = spec.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= _M64:
         raise FieldError("seed", f"must be a whole number in 0..2^64, got {seed}")
@@ -680,7 +800,7 @@ def resolve(spec: Any, models: Mapping[str, Model]) -> RunPlan:
         if not isinstance(value, list) or len(value) != expected:
             got = len(value) if isinstance(value, list) else value
             raise FieldError(f"controller.{key}", f"must have {dim} = {expected} entries for model `{model.name}`, got {got}")
-    return RunPlan(model, seed, gamma_s, gamma_c, dt_s, int(steps))
+    return RunPlan(model, seed, sensor, actuator, dt_s, int(steps))
 
 
 def _percentile(sorted_values: Sequence[float], p: float) -> Optional[float]:
@@ -909,8 +1029,8 @@ class _Run:
         self.sensor = s.declare_publisher(key("sensor"), congestion_control=block)
         self.truth = s.declare_publisher(key("truth"), congestion_control=block)
         self.status = s.declare_publisher(key("status"), congestion_control=block)
-        self.sensor_link = BernoulliLink.sensor(plan.gamma_s, plan.seed)
-        self.actuator_link = BernoulliLink.actuator(plan.gamma_c, plan.seed)
+        self.sensor_link = Link.sensor(plan.sensor, plan.seed)
+        self.actuator_link = Link.actuator(plan.actuator, plan.seed)
         self.stats: dict[str, Any] = {
             "commands_missing": 0,
             "max_consecutive_missing": 0,
@@ -993,8 +1113,15 @@ class _Run:
                 if pending_truth is not None:
                     self.truth.put(pending_truth)
                     pending_truth = None
-                sensed = self.sensor_link.delivers()
-                self.sensor.put(encode({"run": self.id, "step": k, "t": t, "x": x if sensed else None}))
+                # The sensor link: this step's state in, the freshest fresh sample out.
+                sensor_lost = not self.sensor_link.send(k, x)
+                sample = self.sensor_link.receive(k)
+                frame: dict[str, Any] = {"run": self.id, "step": k, "t": t, "x": None}
+                if sample is not None:
+                    measured, frame["x"] = sample
+                    if measured < k:
+                        frame["measured_step"] = measured
+                self.sensor.put(encode(frame))
                 sent = time.perf_counter()
                 command = self._wait_command(sent + timeout)
                 if command == "stop":
@@ -1014,8 +1141,14 @@ class _Run:
                         f"no command for {self.consecutive_missing} consecutive steps "
                         f"({round(timeout * 1000)} ms each): the controller is gone",
                     )
-                delivered = self.actuator_link.delivers()
-                applied = command if delivered and isinstance(command, list) else [0.0] * model.n_u
+                # The actuator link: this step's command in (None when it never
+                # came), the freshest fresh one out; zero when none (the paper's dropout).
+                actuator_lost = not self.actuator_link.send(k, command if isinstance(command, list) else None)
+                delivery = self.actuator_link.receive(k)
+                applied_delay: Optional[int] = None
+                applied = [0.0] * model.n_u
+                if delivery is not None and delivery[1] is not None:
+                    applied_delay, applied = k - delivery[0], delivery[1]
                 try:
                     x_d = model.reference_at(t)
                     g = model.input_matrix(t, x)
@@ -1029,11 +1162,20 @@ class _Run:
                     "x": x,
                     "x_d": x_d,
                     "u_applied": applied,
-                    "sensor_dropped": not sensed,
-                    "actuator_dropped": not (delivered and isinstance(command, list)),
+                    "sensor_dropped": sample is None,
+                    "actuator_dropped": applied_delay is None,
                     "command_missing": command is None,
                     "g": g,
                 }
+                # As the Rust truth frame: each only when it says something new.
+                if sensor_lost != (sample is None):
+                    truth["sensor_lost"] = sensor_lost
+                if actuator_lost != (applied_delay is None):
+                    truth["actuator_lost"] = actuator_lost
+                if sample is not None and sample[0] < k:
+                    truth["sensor_delay_steps"] = k - sample[0]
+                if applied_delay:
+                    truth["actuator_delay_steps"] = applied_delay
                 try:
                     pending_truth = encode(truth)
                 except ValueError as e:

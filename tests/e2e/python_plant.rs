@@ -3,8 +3,8 @@
 //! `services/python/aic_plant.py`: the SIMO benchmark as f, g and its model
 //! info) drives the Rust controller service: the contract is complete and
 //! language-neutral. Its SIMO runs equal `aic simulate` to the bit, without
-//! dropouts and with them (the kit draws its Bernoulli links from the same
-//! seeded ChaCha8 streams as `src/link`, in pure Python). Its load report is
+//! dropouts and with them, bursty or delayed (the kit draws its links from
+//! the same seeded ChaCha8 streams as `src/link`, in pure Python). Its load report is
 //! garbage: the controller counts it and still runs on the plant. Loopback,
 //! multicast scouting off, a unique prefix, a deadline on every wait.
 
@@ -98,42 +98,20 @@ async fn a_python_plant_drives_the_rust_controller_to_the_same_bits() {
     assert_same_bits(&report, &spec);
 
     // What it does not simulate, it refuses with the field, or does not offer.
-    let bursty = RunSpec::new("simo", 1.0, 1.0, 0).with_links(NetworkLinks {
-        sensor: LinkSpec::GilbertElliott {
-            p_gb: 0.05,
-            p_bg: 0.25,
-            loss_good: 0.0,
-            loss_bad: 1.0,
-            delay_steps: 0,
-            jitter_steps: 0,
-        },
-        actuator: LinkSpec::bernoulli(1.0),
-    });
-    let delayed = RunSpec::new("simo", 1.0, 1.0, 0).with_links(NetworkLinks {
-        sensor: LinkSpec::bernoulli(1.0),
-        actuator: LinkSpec::Bernoulli {
-            gamma: 0.9,
-            delay_steps: 2,
-            jitter_steps: 0,
-        },
-    });
     let mut realtime = RunSpec::new("simo", 1.0, 1.0, 0);
     realtime.mode = Mode::Realtime;
-    for (spec, field, words) in [
-        (bursty, "links.sensor.model", "Bernoulli only"),
-        (delayed, "links.actuator.delay_steps", "no delay"),
-        (realtime, "mode", "lockstep only"),
-    ] {
-        match timeout(WAIT, controller.start_run(spec, None))
-            .await
-            .unwrap()
-        {
-            Err(StartError::Rejected(FieldError { field: f, reason })) => {
-                assert_eq!(f, field, "{reason}");
-                assert!(reason.contains(words), "{reason}");
-            }
-            other => panic!("expected a refusal naming {field}: {:?}", other.map(|_| ())),
+    match timeout(WAIT, controller.start_run(realtime, None))
+        .await
+        .unwrap()
+    {
+        Err(StartError::Rejected(FieldError { field, reason })) => {
+            assert_eq!(field, "mode", "{reason}");
+            assert!(reason.contains("lockstep only"), "{reason}");
         }
+        other => panic!(
+            "a real-time run on the Python plant: {:?}",
+            other.map(|_| ())
+        ),
     }
     match timeout(
         WAIT,
@@ -204,7 +182,7 @@ fn assert_same_bits(report: &RunReport, spec: &RunSpec) {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_python_plant_with_dropouts_repeats_aic_simulate_to_the_bit() {
+async fn a_python_plant_with_dropouts_and_delays_repeats_aic_simulate_to_the_bit() {
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let keys = unique_keys("pyplant-links");
@@ -219,7 +197,24 @@ async fn a_python_plant_with_dropouts_repeats_aic_simulate_to_the_bit() {
     spec.duration = Some(5.0);
     let mut as_links = spec.clone().with_links(NetworkLinks::bernoulli(0.8, 0.7));
     as_links.seed = 11;
-    for spec in [spec, as_links] {
+    // Bursty loss on the sensor link, delay and jitter on both (the example, and more).
+    let mut network = spec.clone().with_links(NetworkLinks {
+        sensor: LinkSpec::GilbertElliott {
+            p_gb: 0.05,
+            p_bg: 0.25,
+            loss_good: 0.0,
+            loss_bad: 1.0,
+            delay_steps: 3,
+            jitter_steps: 2,
+        },
+        actuator: LinkSpec::Bernoulli {
+            gamma: 0.8,
+            delay_steps: 20,
+            jitter_steps: 5,
+        },
+    });
+    network.seed = 5;
+    for spec in [spec, as_links, network] {
         let handle = start(&controller, spec.clone()).await;
         let report = timeout(WAIT, handle.wait()).await.unwrap();
         assert_eq!(report.outcome, Outcome::Finished, "{:?}", report.reason);
@@ -233,15 +228,17 @@ async fn a_python_plant_with_dropouts_repeats_aic_simulate_to_the_bit() {
             .filter(|d| **d)
             .count();
         println!(
-            "seed {}: {} steps, sensor lost {} ({sensor_lost} in the trajectory), actuator lost {}, digest {}",
+            "seed {}: {} steps, sensor lost {} ({sensor_lost} steps without a sample), actuator lost {}, out of order {} / {}, digest {}",
             spec.seed,
             report.steps,
             links.sensor.lost,
             links.actuator.lost,
+            links.sensor.out_of_order,
+            links.actuator.out_of_order,
             report.trajectory.digest()
         );
         assert!(
-            links.sensor.lost > 500 && links.actuator.lost > 1000,
+            links.sensor.lost > 500 && links.actuator.lost > 500,
             "{links:?}"
         );
         assert_same_bits(&report, &spec);
