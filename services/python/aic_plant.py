@@ -11,7 +11,7 @@ Rust plant service (``src/bus/plant.rs``) does:
 - run requests, accepted or refused with the field at fault (unknown model,
   wrong dimensions, link models it does not simulate, capacity);
 - lockstep runs: the sensor frame of step k, then the command k (or its
-  timeout), then the step; truth frames, status events (``running``, then
+  timeout), then the step; real-time runs on the wall clock; truth frames, status events (``running``, then
   ``finished`` / ``stopped`` / ``failed`` / ``diverged`` with the loop
   statistics and what the links did), ``stop`` on the control key;
 - seeded links, as ``src/link`` has them — a loss stage (Bernoulli,
@@ -45,8 +45,10 @@ order of floating-point operations as ``src/plants/mod.rs``) or as a
 Running this file itself serves that SIMO model (``python aic_plant.py
 --connect tcp/127.0.0.1:7447``).
 
-What it does not do (the Rust plant does): real-time mode. A run asking for
-it is refused, naming the field (``mode``).
+Real time (``"mode": "realtime"``) steps on the wall clock every Δt as the
+Rust plant does; a command after its deadline counts as an actuator drop.
+Python's clock and threads make misses likelier than in Rust at Δt = 1 ms
+(the final status counts them: ``deadline_misses``).
 """
 
 from __future__ import annotations
@@ -728,6 +730,7 @@ class RunPlan:
     actuator: LinkSpec
     dt_s: float
     steps: int
+    realtime: bool = False
 
 
 def _round_half_away(v: float) -> float:
@@ -770,8 +773,8 @@ def resolve(spec: Any, models: Mapping[str, Model]) -> RunPlan:
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= _M64:
         raise FieldError("seed", f"must be a whole number in 0..2^64, got {seed}")
     mode = spec.get("mode", "lockstep")
-    if mode != "lockstep":
-        raise FieldError("mode", f"this plant steps in lockstep only, not `{mode}`")
+    if mode not in ("lockstep", "realtime"):
+        raise FieldError("mode", f"unknown mode `{mode}` (known: lockstep, realtime)")
     dt = spec.get("dt")
     dt_s = float(model.dt_s)
     if dt is not None:
@@ -800,7 +803,7 @@ def resolve(spec: Any, models: Mapping[str, Model]) -> RunPlan:
         if not isinstance(value, list) or len(value) != expected:
             got = len(value) if isinstance(value, list) else value
             raise FieldError(f"controller.{key}", f"must have {dim} = {expected} entries for model `{model.name}`, got {got}")
-    return RunPlan(model, seed, sensor, actuator, dt_s, int(steps))
+    return RunPlan(model, seed, sensor, actuator, dt_s, int(steps), mode == "realtime")
 
 
 def _percentile(sorted_values: Sequence[float], p: float) -> Optional[float]:
@@ -1101,13 +1104,15 @@ class _Run:
         x = model.initial_state()
         bound = model.state_bound if model.state_bound is not None else DEFAULT_STATE_BOUND
         timeout = self.service.command_timeout_s
+        realtime = plan.realtime
         pending_truth: Optional[bytes] = None
         end = _End("finished", None)
         self.status.put(self._status("running"))
+        started = time.perf_counter()
         try:
             while self.k < plan.steps:
                 if self.service._closing.is_set():
-                    raise _End("failed", "the plant service is shutting down")
+                    raise _End("stopped" if realtime else "failed", "the plant service is shutting down")
                 k = self.k
                 t = k * plan.dt_s
                 if pending_truth is not None:
@@ -1123,11 +1128,21 @@ class _Run:
                         frame["measured_step"] = measured
                 self.sensor.put(encode(frame))
                 sent = time.perf_counter()
-                command = self._wait_command(sent + timeout)
+                # Lockstep: wait for the command up to the timeout. Real time:
+                # step k's command must be back by (k+1)·Δt after the start.
+                deadline = started + (k + 1) * plan.dt_s if realtime else sent + timeout
+                command = self._wait_command(deadline)
                 if command == "stop":
                     raise _End("stopped", "stopped by the controller")
-                if command is None:
+                if isinstance(command, list) and realtime and time.perf_counter() > deadline:
+                    # After the deadline: a miss all the same.
+                    self.latencies_us.append((time.perf_counter() - sent) * 1e6)
                     self.stats["commands_missing"] += 1
+                    self.stats["deadline_misses"] += 1
+                    command = None
+                elif command is None:
+                    self.stats["commands_missing"] += 1
+                    self.stats["deadline_misses"] += 1 if realtime else 0
                     self.consecutive_missing += 1
                     self.stats["max_consecutive_missing"] = max(
                         self.stats["max_consecutive_missing"], self.consecutive_missing
@@ -1135,7 +1150,7 @@ class _Run:
                 else:
                     self.latencies_us.append((time.perf_counter() - sent) * 1e6)
                     self.consecutive_missing = 0
-                if self.consecutive_missing >= self.service.max_missing:
+                if not realtime and self.consecutive_missing >= self.service.max_missing:
                     raise _End(
                         "failed",
                         f"no command for {self.consecutive_missing} consecutive steps "
@@ -1185,6 +1200,9 @@ class _Run:
                 reason = _state_problem(x, bound)
                 if reason:
                     raise _End("diverged", reason)
+                if realtime:
+                    # A command that came before the deadline still waits for it.
+                    _sleep_until(deadline)
         except _End as e:
             end = e
         except Exception as e:  # noqa: BLE001 — a publish failed
@@ -1206,6 +1224,16 @@ class _Run:
                     d.undeclare()
                 except Exception:  # noqa: BLE001
                     pass
+
+
+def _sleep_until(deadline: float) -> None:
+    """Sleeps until ``time.perf_counter()`` reaches ``deadline``: a thread
+    sleep for the bulk, a spin for the last 200 µs."""
+    remaining = deadline - time.perf_counter()
+    if remaining > 200e-6:
+        time.sleep(remaining - 200e-6)
+    while time.perf_counter() < deadline:
+        pass
 
 
 def _state_problem(x: Sequence[float], bound: float) -> Optional[str]:

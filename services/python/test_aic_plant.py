@@ -239,7 +239,7 @@ class Specs(unittest.TestCase):
             ({"scenario": "simo", "gamma_c": -0.1}, "gamma_c"),
             ({"scenario": "simo", "dt": 0}, "dt"),
             ({"scenario": "simo", "duration": 1e12}, "duration"),
-            ({"scenario": "simo", "mode": "realtime"}, "mode"),
+            ({"scenario": "simo", "mode": "fast"}, "mode"),
             ({"scenario": "simo", "seed": -1}, "seed"),
             ({"scenario": "simo", "controller": {"q": [1.0]}}, "controller.q"),
             ({"scenario": "simo", "controller": {"r": [1.0, 2.0]}}, "controller.r"),
@@ -380,6 +380,22 @@ class OverTheBus(unittest.TestCase):
         self.assertEqual((status["state"], status["steps"]), ("failed", 1), status)
         self.assertEqual(status["stats"]["commands_missing"], 2)
         self.assertIn("the controller is gone", status["reason"])
+
+    def test_a_real_time_run_steps_on_the_clock(self) -> None:
+        command = self.session.declare_publisher(self.key("runs", "rt", "command"))
+        self.addCleanup(command.undeclare)
+        answer = lambda s: command.put(json.dumps({"v": 1, "run": "rt", "step": json.loads(s.payload.to_bytes())["step"], "u": [0.0]}))  # noqa: E731
+        sub = self.session.declare_subscriber(self.key("runs", "rt", "sensor"), answer)
+        self.addCleanup(sub.undeclare)
+        started = time.perf_counter()
+        reply, frames = self.start_run("rt", {"scenario": "lag", "mode": "realtime", "dt": 0.01, "duration": 0.3})
+        self.assertTrue(reply["accepted"], reply)
+        status = self.final_status(frames)
+        took = time.perf_counter() - started
+        self.assertEqual((status["state"], status["steps"]), ("finished", 30), status)
+        self.assertGreaterEqual(took, 0.3)
+        self.assertLessEqual(status["stats"]["deadline_misses"], 3, status)
+        self.assertEqual(status["stats"]["deadline_misses"], status["stats"]["commands_missing"])
 
 
 if __name__ == "__main__":

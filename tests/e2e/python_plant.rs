@@ -42,6 +42,7 @@ fn start_python_plant(endpoint: &str, prefix: &str) -> Service {
         .args(["--connect", endpoint, "--prefix", prefix, "--id", PLANT])
         // A load report the controller cannot read: counted, and the plant still used.
         .arg("--garbage-load")
+        .args(["--capacity", "1"])
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
@@ -98,21 +99,25 @@ async fn a_python_plant_drives_the_rust_controller_to_the_same_bits() {
     assert_same_bits(&report, &spec);
 
     // What it does not simulate, it refuses with the field, or does not offer.
-    let mut realtime = RunSpec::new("simo", 1.0, 1.0, 0);
+    // Real time: the Python plant steps on the wall clock.
+    let mut realtime = RunSpec::new("simo", 0.9, 0.9, 2);
     realtime.mode = Mode::Realtime;
-    match timeout(WAIT, controller.start_run(realtime, None))
-        .await
-        .unwrap()
-    {
-        Err(StartError::Rejected(FieldError { field, reason })) => {
-            assert_eq!(field, "mode", "{reason}");
-            assert!(reason.contains("lockstep only"), "{reason}");
-        }
-        other => panic!(
-            "a real-time run on the Python plant: {:?}",
-            other.map(|_| ())
-        ),
-    }
+    realtime.duration = Some(0.5);
+    let started = std::time::Instant::now();
+    let handle = start(&controller, realtime).await;
+    let report = timeout(WAIT, handle.wait()).await.unwrap();
+    let took = started.elapsed();
+    assert_eq!(report.outcome, Outcome::Finished, "{:?}", report.reason);
+    assert_eq!(report.steps, 500);
+    let stats = report.plant_stats.expect("the plant's loop statistics");
+    println!(
+        "real time, 500 steps of 1 ms: {took:?}, {} deadline misses, latency p50 {:?} µs p99 {:?} µs",
+        stats.deadline_misses, stats.latency_p50_us, stats.latency_p99_us
+    );
+    assert!(took >= Duration::from_millis(500), "{took:?}");
+    assert_eq!(stats.deadline_misses, stats.commands_missing);
+    assert!(stats.latency_p50_us.is_some());
+
     match timeout(
         WAIT,
         controller.start_run(RunSpec::new("mimo", 1.0, 1.0, 0), None),
@@ -133,6 +138,17 @@ async fn a_python_plant_drives_the_rust_controller_to_the_same_bits() {
     let handle = start(&controller, long).await;
     let run = handle.run.clone();
     wait_for_steps(&handle, 200).await;
+    // Started with `--capacity 1`: it refuses a second run, naming `plant`.
+    match timeout(
+        WAIT,
+        controller.start_run(RunSpec::new("simo", 1.0, 1.0, 5), None),
+    )
+    .await
+    .unwrap()
+    {
+        Err(StartError::Busy(reasons)) => assert!(reasons.contains("capacity"), "{reasons}"),
+        other => panic!("a second run on a full plant: {:?}", other.map(|_| ())),
+    }
     timeout(WAIT, controller.stop_run(&run))
         .await
         .unwrap()
