@@ -85,6 +85,12 @@ __all__ = [
     "SENSOR_LINK",
     "ACTUATOR_LINK",
     "CONTROLLER_WEIGHTS",
+    "DEFAULT_STATE_BOUND",
+    "RunPlan",
+    "resolve",
+    "encode",
+    "decode",
+    "simo_example",
 ]
 
 #: The version every message carries in ``"v"``.
@@ -493,7 +499,7 @@ class Signal:
 
 def sin(amplitude: float, omega_rad_s: float, phase_rad: float = 0.0) -> Signal:
     """The reference ``amplitude · sin(omega_rad_s · t + phase_rad)``."""
-    return Signal(0.0, (Sinusoid(amplitude, omega_rad_s, phase_rad),))
+    return Signal(0.0, (Sinusoid(float(amplitude), float(omega_rad_s), float(phase_rad)),))
 
 
 def constant(value: float) -> Signal:
@@ -1010,7 +1016,7 @@ class _End(Exception):
 
 
 class _Run:
-    """The plant side of one lockstep run (``PlantLoop`` in Rust)."""
+    """The plant side of one run, lockstep or real time (``PlantLoop`` in Rust)."""
 
     def __init__(self, service: PlantService, run_id: str, plan: RunPlan) -> None:
         import zenoh

@@ -17,6 +17,7 @@ use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 use aic_cosim::bus::controller::StartError;
+use aic_cosim::bus::messages::{decode, RunReply};
 use aic_cosim::bus::BusConfig;
 use aic_cosim::error::FieldError;
 use aic_cosim::link::LinkSpec;
@@ -72,7 +73,7 @@ async fn a_python_plant_drives_the_rust_controller_to_the_same_bits() {
         .await
         .unwrap();
     let _plant = start_python_plant(&endpoint, keys.prefix());
-    let (controller, alive) = controller_with_plant(session, &keys).await;
+    let (controller, alive) = controller_with_plant(session.clone(), &keys).await;
     assert_eq!(alive, vec![PLANT.to_string()]);
     let bad_before = controller.counters.bad_payloads.load(Ordering::Relaxed);
     let plants = timeout(WAIT, controller.plants()).await.unwrap().unwrap();
@@ -99,6 +100,36 @@ async fn a_python_plant_drives_the_rust_controller_to_the_same_bits() {
     assert_same_bits(&report, &spec);
 
     // What it does not simulate, it refuses with the field, or does not offer.
+    // What the controller would not send, asked of the plant directly: each
+    // refusal names the field.
+    for (spec, field) in [
+        (r#"{"scenario": "mimo"}"#, "scenario"),
+        (r#"{"scenario": "simo", "mode": "fast"}"#, "mode"),
+        (r#"{"scenario": "simo", "gama_s": 1}"#, "gama_s"),
+        (
+            r#"{"scenario": "simo", "links": {"sensor": {"model": "gilbert_elliott", "p_gb": 2, "p_bg": 0.2, "loss_good": 0, "loss_bad": 1}}}"#,
+            "links.sensor.p_gb",
+        ),
+        (
+            r#"{"scenario": "simo", "controller": {"r": [1.0, 2.0]}}"#,
+            "controller.r",
+        ),
+    ] {
+        let request = format!(r#"{{"v": 1, "run": "raw-1", "spec": {spec}}}"#);
+        let replies = timeout(
+            WAIT,
+            session.get(keys.runs(PLANT)).payload(request).timeout(WAIT),
+        )
+        .await
+        .unwrap()
+        .unwrap();
+        let reply = timeout(WAIT, replies.recv_async()).await.unwrap().unwrap();
+        let payload = reply.result().unwrap().payload().to_bytes();
+        let reply: RunReply = decode(&payload).unwrap();
+        let FieldError { field: got, reason } = reply.rejection().expect("refused");
+        assert_eq!(got, field, "{spec}: {reason}");
+    }
+
     // Real time: the Python plant steps on the wall clock.
     let mut realtime = RunSpec::new("simo", 0.9, 0.9, 2);
     realtime.mode = Mode::Realtime;
