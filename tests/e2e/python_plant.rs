@@ -39,6 +39,8 @@ const PLANT: &str = "py-plant";
 fn start_python_plant(endpoint: &str, prefix: &str) -> Service {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/support/py_plant.py");
     let mut child = Command::new(venv().join("bin/python"))
+        // No __pycache__ next to the kit in the source tree.
+        .env("PYTHONDONTWRITEBYTECODE", "1")
         .arg(script)
         .args(["--connect", endpoint, "--prefix", prefix, "--id", PLANT])
         // A load report the controller cannot read: counted, and the plant still used.
@@ -314,6 +316,8 @@ fn the_kits_random_streams_are_the_rust_streams() {
     }
     script += "r = k.ChaCha8.seed_from_u64(7); a = r.next_u32(); print(','.join(str(v) for v in [a] + [r.next_u64() for _ in range(40)]))\n";
     let out = Command::new(venv().join("bin/python"))
+        // No __pycache__ next to the kit in the source tree.
+        .env("PYTHONDONTWRITEBYTECODE", "1")
         .args(["-c", &script])
         .output()
         .expect("running the kit");
@@ -337,4 +341,28 @@ fn the_kits_random_streams_are_the_rust_streams() {
     let mut expected = vec![u64::from(odd.next_u32()).to_string()];
     expected.extend((0..40).map(|_| odd.next_u64().to_string()));
     assert_eq!(lines[3], expected.join(","));
+}
+
+/// The kit's own unit tests (`services/python/test_aic_plant.py`: streams,
+/// links, RK4, specs, and a run over the bus against a hand-written controller).
+#[test]
+fn the_kits_own_unit_tests_pass() {
+    let out = Command::new(venv().join("bin/python"))
+        // No __pycache__ next to the kit in the source tree.
+        .env("PYTHONDONTWRITEBYTECODE", "1")
+        .args([
+            "-m",
+            "unittest",
+            "discover",
+            "-s",
+            "services/python",
+            "-p",
+            "test_*.py",
+        ])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("running the kit's unit tests");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("OK"), "{err}");
 }
