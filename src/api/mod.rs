@@ -13,6 +13,7 @@ pub mod error;
 pub mod openapi;
 pub mod page;
 pub mod sweeps;
+pub mod viewer;
 
 use std::sync::Arc;
 
@@ -76,6 +77,8 @@ pub fn app(state: AppState) -> Router {
         .route("/runs/{id}", get(get_run))
         .route("/runs/{id}/stop", post(stop_run))
         .route("/runs/{id}/recording", get(get_recording))
+        .route("/runs/{id}/recording.rrd", get(viewer::run_recording_rrd))
+        .route("/runs/{id}/view", get(viewer::view_run))
         .route("/scenarios", get(list_scenarios))
         .route("/plants", get(list_plants))
         .route(
@@ -83,6 +86,14 @@ pub fn app(state: AppState) -> Router {
             post(sweeps::create_sweep).get(sweeps::list_sweeps),
         )
         .route("/sweeps/{id}", get(sweeps::get_sweep))
+        .route(
+            "/sweeps/{id}/recording.rrd",
+            get(viewer::sweep_recording_rrd),
+        )
+        .route("/sweeps/{id}/view", get(viewer::view_sweep))
+        .route("/viewer", get(viewer::viewer_root))
+        .route("/viewer/", get(viewer::viewer_index))
+        .route("/viewer/{file}", get(viewer::viewer_file))
         .route("/openapi.json", get(openapi_json))
         .route("/healthz", get(healthz))
         // The web page and its forms' targets (HTML, not part of the REST contract).
@@ -255,6 +266,10 @@ pub struct RunLinks {
     pub this: String,
     pub stop: String,
     pub recording: String,
+    /// The recording followed while it is written (`.rrd`, as the viewer wants).
+    pub live_recording: String,
+    /// The Rerun web viewer on the recording, for a browser.
+    pub view: String,
 }
 
 impl RunLinks {
@@ -263,6 +278,8 @@ impl RunLinks {
             this: format!("/runs/{id}"),
             stop: format!("/runs/{id}/stop"),
             recording: format!("/runs/{id}/recording"),
+            live_recording: format!("/runs/{id}/recording.rrd"),
+            view: format!("/runs/{id}/view"),
         }
     }
 }

@@ -80,6 +80,14 @@ pub const ROUTES: &[Route] = &[
     },
     Route {
         method: "get",
+        path: "/runs/{id}/recording.rrd",
+        summary: "The run's Rerun recording, followed while it is written (live), then whole",
+        body: None,
+        ok: (200, None, "application/vnd.rerun.rrd"),
+        errors: &[404, 422, 500],
+    },
+    Route {
+        method: "get",
         path: "/scenarios",
         summary: "Every scenario preset with all its parameters",
         body: None,
@@ -126,6 +134,14 @@ pub const ROUTES: &[Route] = &[
         body: None,
         ok: (200, Some("SweepView"), "application/json"),
         errors: &[404, 422],
+    },
+    Route {
+        method: "get",
+        path: "/sweeps/{id}/recording.rrd",
+        summary: "The sweep's Rerun recording, followed while the sweep runs, then whole",
+        body: None,
+        ok: (200, None, "application/vnd.rerun.rrd"),
+        errors: &[404, 422, 500],
     },
     Route {
         method: "get",

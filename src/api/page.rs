@@ -38,7 +38,7 @@ label { display: block; margin: .2em 0; } input[type=number] { width: 6em; }
 iframe { border: 0; width: 100%; height: 70vh; }
 ";
 
-fn esc(s: &str) -> String {
+pub(super) fn esc(s: &str) -> String {
     s.replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")
@@ -46,7 +46,7 @@ fn esc(s: &str) -> String {
 }
 
 /// `s` as one path segment of a URL.
-fn seg(s: &str) -> String {
+pub(super) fn seg(s: &str) -> String {
     s.bytes()
         .map(|b| match b {
             b'A'..=b'Z' | b'a'..=b'z' | b'0'..=b'9' | b'-' | b'_' | b'.' | b'~' => {
@@ -57,7 +57,7 @@ fn seg(s: &str) -> String {
         .collect()
 }
 
-fn page(title: &str, body: &str) -> String {
+pub(super) fn page(title: &str, body: &str) -> String {
     format!(
         "<!doctype html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">\
          <title>{}</title><style>{STYLE}</style></head><body>{body}</body></html>\n",
@@ -242,7 +242,11 @@ fn run_row(r: &RunView) -> String {
             )
         });
     let (id, path) = (esc(&r.id), esc(&seg(&r.id)));
-    let mut actions = format!("<a href=\"/runs/{path}\">JSON</a>");
+    // The viewer gets a tab of its own: the live part is framed and reloads.
+    let mut actions = format!(
+        "<a href=\"/runs/{path}/view\" target=\"_blank\">view{}</a> · <a href=\"/runs/{path}\">JSON</a>",
+        if r.state.is_final() { "" } else { " live" }
+    );
     if r.recording_ready {
         let _ = write!(
             actions,
@@ -328,7 +332,8 @@ fn sweep_block(v: &SweepView) -> String {
     });
     let mut s = format!(
         "<div data-sweep=\"{id}\"><p><a href=\"/sweeps/{path}\">{id}</a>: <span class=\"state state-{state}\">{state}</span>{reason} \
-         <progress value=\"{}\" max=\"{}\"></progress> {} / {} runs, {} not finished</p>",
+         <progress value=\"{}\" max=\"{}\"></progress> {} / {} runs, {} not finished \
+         · <a href=\"/sweeps/{path}/view\" target=\"_blank\">view</a></p>",
         v.done, v.total, v.done, v.total, v.failed
     );
     if !v.table.values().all(Vec::is_empty) {

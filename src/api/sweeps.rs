@@ -25,6 +25,10 @@ pub struct SweepCreated {
 pub struct SweepLinks {
     #[serde(rename = "self")]
     pub this: String,
+    /// The sweep's recording, followed while the sweep runs.
+    pub live_recording: String,
+    /// The Rerun web viewer on the sweep's recording, for a browser.
+    pub view: String,
 }
 
 pub async fn create_sweep(
@@ -67,6 +71,8 @@ pub async fn create_sweep(
         Json(SweepCreated {
             links: SweepLinks {
                 this: format!("/sweeps/{id}"),
+                live_recording: format!("/sweeps/{id}/recording.rrd"),
+                view: format!("/sweeps/{id}/view"),
             },
             id,
             total,

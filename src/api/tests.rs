@@ -984,3 +984,116 @@ async fn the_page_forms_refuse_posts_from_other_sites() {
         assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE, "{headers:?}");
     }
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_viewer_is_served_and_opens_runs_and_sweeps() {
+    let h = harness("viewer", true).await;
+    // The viewer's own files, relative to `/viewer/`.
+    let (status, headers, _) = send(&h.router, request(Method::GET, "/viewer")).await;
+    assert_eq!(status, StatusCode::PERMANENT_REDIRECT);
+    assert_eq!(headers[header::LOCATION], "/viewer/");
+    let (status, headers, index) = send(&h.router, request(Method::GET, "/viewer/")).await;
+    assert_eq!(status, StatusCode::OK);
+    assert!(headers[header::CONTENT_TYPE]
+        .to_str()
+        .unwrap()
+        .starts_with("text/html"));
+    let index = String::from_utf8(index).unwrap();
+    assert!(index.contains("re_viewer.js") && index.contains("./re_viewer_bg.wasm"));
+    let (status, headers, wasm) =
+        send(&h.router, request(Method::GET, "/viewer/re_viewer_bg.wasm")).await;
+    assert_eq!(status, StatusCode::OK);
+    assert_eq!(headers[header::CONTENT_TYPE], "application/wasm");
+    assert!(
+        wasm.starts_with(b"\0asm"),
+        "a Wasm module starts with its magic"
+    );
+    let (status, body) = call_json(&h.router, Method::GET, "/viewer/nope.js", None).await;
+    assert_eq!(status, StatusCode::NOT_FOUND, "{body}");
+
+    // A run's view: the viewer on its `.rrd`, by the address the browser used.
+    let (id, created) = create_run(&h.router, r#"{"scenario": "simo", "duration": 1.0}"#).await;
+    assert_eq!(created["links"]["view"], format!("/runs/{id}/view"));
+    wait_ended(&h.router, &id).await;
+    let view = Request::builder()
+        .uri(format!("/runs/{id}/view"))
+        .header(header::HOST, "10.1.2.3:8080")
+        .body(Body::empty())
+        .unwrap();
+    let (status, headers, _) = send(&h.router, view).await;
+    assert_eq!(status, StatusCode::SEE_OTHER);
+    let location = headers[header::LOCATION].to_str().unwrap();
+    let query = location.strip_prefix("/viewer/?").expect(location);
+    let url: Vec<(String, String)> = form_urlencoded::parse(query.as_bytes())
+        .into_owned()
+        .filter(|(k, _)| k == "url")
+        .collect();
+    assert_eq!(
+        url,
+        [(
+            "url".to_string(),
+            format!("http://10.1.2.3:8080/runs/{id}/recording.rrd")
+        )]
+    );
+    // That `.rrd` is the recording on disk, whole.
+    let (status, headers, rrd) = send(
+        &h.router,
+        request(Method::GET, &format!("/runs/{id}/recording.rrd")),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    assert_eq!(headers[header::CONTENT_TYPE], "application/vnd.rerun.rrd");
+    assert_eq!(
+        rrd,
+        std::fs::read(h.dir.join(&id).join("recording.rrd")).unwrap()
+    );
+
+    // Unknown ids: an HTML page for a browser, JSON for the `.rrd`.
+    let (status, headers, page) = send(&h.router, request(Method::GET, "/runs/nope/view")).await;
+    assert_eq!(status, StatusCode::NOT_FOUND);
+    assert!(headers[header::CONTENT_TYPE]
+        .to_str()
+        .unwrap()
+        .starts_with("text/html"));
+    assert!(String::from_utf8(page).unwrap().contains("no run `nope`"));
+    let (status, _, _) = send(&h.router, request(Method::GET, "/sweeps/nope/view")).await;
+    assert_eq!(status, StatusCode::NOT_FOUND);
+    let (status, body) = call_json(&h.router, Method::GET, "/runs/nope/recording.rrd", None).await;
+    assert_eq!(
+        (status, body["error"].as_str()),
+        (StatusCode::NOT_FOUND, Some("not_found"))
+    );
+
+    // A sweep's view and recording.
+    let (status, sweep) = call_json(
+        &h.router,
+        Method::POST,
+        "/sweeps",
+        Some(r#"{"scenarios": ["simo"], "pairs": [[1.0, 1.0]], "reps": 1, "duration": 0.5}"#),
+    )
+    .await;
+    assert_eq!(status, StatusCode::CREATED, "{sweep}");
+    let sweep_id = sweep["id"].as_str().unwrap().to_string();
+    assert_eq!(sweep["links"]["view"], format!("/sweeps/{sweep_id}/view"));
+    let (status, headers, _) = send(
+        &h.router,
+        request(Method::GET, &format!("/sweeps/{sweep_id}/view")),
+    )
+    .await;
+    assert_eq!(status, StatusCode::SEE_OTHER);
+    assert!(headers[header::LOCATION]
+        .to_str()
+        .unwrap()
+        .contains(&format!("%2Fsweeps%2F{sweep_id}%2Frecording.rrd")));
+    // Followed until the sweep's recording is complete, then the file.
+    let (status, _, rrd) = send(
+        &h.router,
+        request(Method::GET, &format!("/sweeps/{sweep_id}/recording.rrd")),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK);
+    finished_sweep(&h.router, &sweep_id).await;
+    let on_disk =
+        std::fs::read(h.dir.join("sweeps").join(&sweep_id).join("recording.rrd")).unwrap();
+    assert_eq!(rrd, on_disk);
+}

@@ -6,59 +6,11 @@
 
 use crate::support;
 
-use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
-use support::{http, http_json, rrd_verify, unique_prefix, Service};
-
-const AIC: &str = env!("CARGO_BIN_EXE_aic");
-
-/// Starts `aic up` on a free port and returns it with its address.
-fn start_up(runs: &Path, prefix: &str) -> (Service, String) {
-    let mut child = Command::new(AIC)
-        .args([
-            "up",
-            "--http",
-            "127.0.0.1:0",
-            "--prefix",
-            prefix,
-            "--runs-dir",
-        ])
-        .arg(runs)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("starting aic up");
-    let stderr = child.stderr.take().unwrap();
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            if let Some(addr) = line.strip_prefix("listening on http://") {
-                let _ = tx.send(addr.trim().to_string());
-            }
-        }
-    });
-    let addr = rx
-        .recv_timeout(Duration::from_secs(60))
-        .expect("aic up prints its address");
-    let service = Service(child);
-    // The plant service is in the same process: wait until it is seen alive.
-    wait_for(Duration::from_secs(30), || {
-        http_json(&addr, "GET", "/healthz", None).0 == 200
-    });
-    (service, addr)
-}
-
-fn wait_for(within: Duration, mut ok: impl FnMut() -> bool) {
-    let until = Instant::now() + within;
-    while !ok() {
-        assert!(Instant::now() < until, "timed out");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
+use support::{http, http_json, rrd_verify, start_up, unique_prefix};
 
 /// GET `path` until `pred` holds (failing after `within`); the last answer.
 fn wait_until(addr: &str, path: &str, within: Duration, pred: impl Fn(&Value) -> bool) -> Value {

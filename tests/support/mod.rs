@@ -4,11 +4,11 @@
 
 #![allow(dead_code)]
 
-use std::io::{Read, Write};
+use std::io::{BufRead, BufReader, Read, Write};
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Stdio};
 use std::sync::OnceLock;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// The real Python clients the tests check against, pinned to the Rust crates' versions.
 pub const PY_CLIENTS: [&str; 2] = ["rerun-sdk==0.36.3", "eclipse-zenoh==1.10.0"];
@@ -337,6 +337,56 @@ pub async fn wait_for_steps(handle: &aic_cosim::bus::controller::RunHandle, step
 /// for their whole length, so that no two of them load the machine at once
 /// now that every end-to-end test shares one binary.
 pub async fn heavy() -> tokio::sync::MutexGuard<'static, ()> {
-    static HEAVY: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
     HEAVY.lock().await
+}
+
+/// [`heavy`] for a test without a runtime.
+pub fn heavy_blocking() -> tokio::sync::MutexGuard<'static, ()> {
+    HEAVY.blocking_lock()
+}
+
+static HEAVY: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
+/// Starts `aic up` on a free port and returns it with its address.
+pub fn start_up(runs: &Path, prefix: &str) -> (Service, String) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_aic"))
+        .args([
+            "up",
+            "--http",
+            "127.0.0.1:0",
+            "--prefix",
+            prefix,
+            "--runs-dir",
+        ])
+        .arg(runs)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("starting aic up");
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            if let Some(addr) = line.strip_prefix("listening on http://") {
+                let _ = tx.send(addr.trim().to_string());
+            }
+        }
+    });
+    let addr = rx
+        .recv_timeout(Duration::from_secs(60))
+        .expect("aic up prints its address");
+    let service = Service(child);
+    // The plant service is in the same process: wait until it is seen alive.
+    wait_for(Duration::from_secs(30), || {
+        http_json(&addr, "GET", "/healthz", None).0 == 200
+    });
+    (service, addr)
+}
+
+pub fn wait_for(within: Duration, mut ok: impl FnMut() -> bool) {
+    let until = Instant::now() + within;
+    while !ok() {
+        assert!(Instant::now() < until, "timed out");
+        std::thread::sleep(Duration::from_millis(50));
+    }
 }
