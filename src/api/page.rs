@@ -259,9 +259,16 @@ fn run_row(r: &RunView) -> String {
             " <form class=\"inline\" method=\"post\" action=\"/ui/runs/{path}/stop\"><button type=\"submit\">stop</button></form>"
         );
     }
-    let reason = r.reason.as_ref().map_or(String::new(), |why| {
+    let mut reason = r.reason.as_ref().map_or(String::new(), |why| {
         format!("<br><span class=\"note\">{}</span>", esc(why))
     });
+    if r.recording_bad_payloads > 0 {
+        let _ = write!(
+            reason,
+            "<br><span class=\"note\">{} samples the recorder could not use, left out of the recording</span>",
+            r.recording_bad_payloads
+        );
+    }
     format!(
         "<tr data-run=\"{id}\"><td>{id}</td><td>{}</td><td>{pair}</td><td class=\"num\">{seed}</td>\
          <td class=\"state state-{state}\">{state}{reason}</td><td>{progress}</td><td>{metrics}</td><td>{actions}</td></tr>",
@@ -504,4 +511,31 @@ pub async fn stop_run(
         super::stop_run(State(state.clone()), ApiPath(id)).await
     };
     back_to_page(&state, stopped.await).await
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_run_row_says_what_the_recorder_left_out() {
+        let mut view: RunView = serde_json::from_value(serde_json::json!({
+            "id": "c-1", "scenario": "simo", "state": "finished", "reason": null,
+            "plant": "p", "steps": 10, "total_steps": 10, "progress": 1.0,
+            "created_unix_ms": 0, "updated_unix_ms": 0, "outcome": null,
+            "recording_ready": true, "recording_bad_payloads": 0, "spec": null,
+            "links": {"self": "/runs/c-1", "stop": "/runs/c-1/stop",
+                      "recording": "/runs/c-1/recording",
+                      "live_recording": "/runs/c-1/recording.rrd", "view": "/runs/c-1/view"}
+        }))
+        .unwrap();
+        assert!(!run_row(&view).contains("could not use"));
+        view.recording_bad_payloads = 3;
+        let row = run_row(&view);
+        assert!(
+            row.contains("3 samples the recorder could not use"),
+            "{row}"
+        );
+        assert!(row.contains("href=\"/runs/c-1/view\""), "{row}");
+    }
 }
