@@ -132,9 +132,10 @@ async function openViewer(browser, viewUrl, rrdPath) {
   });
   page.on("pageerror", (e) => seen.page_errors.push(String(e)));
   page.on("requestfailed", (r) => {
-    const why = `request failed: ${r.url()}: ${r.failure() && r.failure().errorText}`;
-    seen.console_errors.push(why);
-    if (r.url().endsWith(rrdPath)) seen.rrd_failed = why;
+    const why = `request failed: ${r.url()}: ${r.failure() && r.failure().errorText} ` +
+      `(${seen.rrd_received} bytes in, ${seen.rrd ? (Date.now() - seen.rrd.started_ms) / 1000 : "?"} s after the answer)`;
+    if (!r.url().endsWith(rrdPath)) return seen.console_errors.push(why);
+    seen.rrd_failed = { why, error: r.failure() && r.failure().errorText, received: seen.rrd_received };
   });
   page.on("response", (r) => {
     if (r.url().endsWith(rrdPath)) seen.rrd = { status: r.status(), started_ms: Date.now() };
@@ -164,6 +165,18 @@ async function openViewer(browser, viewUrl, rrdPath) {
   if (!response.url().includes("/viewer/?url=")) fail(`the view link went to ${response.url()}`);
   await page.waitForSelector("canvas", { timeout: 60000 });
   return { page, seen };
+}
+
+// How the viewer's read of the recording ended, once it has: the body read
+// to its end, or a hang-up right after the last byte (the viewer stops
+// reading at the recording's end-of-stream message, which can come before
+// the HTTP body's own end). Any other failure fails the test.
+function recordingRead(seen, fileBytes) {
+  const failed = seen.rrd_failed;
+  if (failed && failed.error === "net::ERR_ABORTED" && failed.received === fileBytes)
+    return { bytes: failed.received, hung_up_at_end: true };
+  if (failed) fail(failed.why);
+  return seen.rrd_finished;
 }
 
 async function main() {
@@ -219,13 +232,13 @@ async function main() {
     const rrdPath = `/runs/${runId}/recording.rrd`;
     const done = await openViewer(browser, base + href, rrdPath);
     const fileBytes = Number((await fetch(base + rrdPath, { method: "HEAD" })).headers.get("content-length"));
-    await until("the viewer to download the finished recording", 60000, async () => done.seen.rrd_finished);
+    const read = await until("the viewer to download the finished recording", 60000, async () =>
+      recordingRead(done.seen, fileBytes));
     if (done.seen.rrd.status !== 200) fail(`the recording answered ${done.seen.rrd.status}`);
-    if (done.seen.rrd_finished.bytes !== fileBytes)
-      fail(`the viewer got ${done.seen.rrd_finished.bytes} of ${fileBytes} bytes`);
+    if (read.bytes !== fileBytes) fail(`the viewer got ${read.bytes} of ${fileBytes} bytes`);
     await done.page.waitForTimeout(15000);
     const finishedShot = await done.page.screenshot({ path: path.join(outDir, "viewer.png") });
-    report.finished_view = { ...done.seen, bytes: fileBytes, pixels: pixelStats(finishedShot) };
+    report.finished_view = { ...done.seen, bytes: fileBytes, read, pixels: pixelStats(finishedShot) };
 
     // The same viewer with nothing loaded, as the measure of "drew nothing".
     const empty = await browser.newPage({ viewport: { width: 1600, height: 1000 } });
@@ -258,21 +271,24 @@ async function main() {
     };
     if (during.state !== "running") fail(`the live run was ${during.state} at the screenshot`);
     await until(`run ${liveId} to end`, 120000, async () => (await api(`/runs/${liveId}`)).body.state !== "running");
+    const liveEndedAt = Date.now();
     // The viewer decodes as it reads: on a busy machine the tail takes a while.
     const liveBytes = Number((await fetch(base + liveRrd, { method: "HEAD" })).headers.get("content-length"));
-    await until(`the live stream to end (${liveBytes} bytes written)`, 180000, async () => {
-      if (watching.seen.rrd_failed) fail(watching.seen.rrd_failed);
-      if (!watching.seen.rrd_finished) console.error(`live stream: ${watching.seen.rrd_received} bytes received`);
-      return watching.seen.rrd_finished;
+    const streamed = await until(`the live stream to end (${liveBytes} bytes written)`, 180000, async () => {
+      const read = recordingRead(watching.seen, liveBytes);
+      if (!read) console.error(`live stream: ${watching.seen.rrd_received} bytes received`);
+      return read;
     });
-    report.live_view.stream_bytes = watching.seen.rrd_finished.bytes;
+    report.live_view.stream_bytes = streamed.bytes;
+    report.live_view.viewer_hung_up_at_end = Boolean(streamed.hung_up_at_end);
     report.live_view.file_bytes = liveBytes;
     report.live_view.console_errors = watching.seen.console_errors;
     report.live_view.page_errors = watching.seen.page_errors;
     report.live_view.outside_requests = watching.seen.outside_requests;
-    if (watching.seen.rrd_finished.bytes !== liveBytes)
-      fail(`the live stream gave ${watching.seen.rrd_finished.bytes} of the recording's ${liveBytes} bytes`);
-    if (!(watching.seen.rrd.started_ms < watching.seen.rrd_finished.at_ms - 5000))
+    if (streamed.bytes !== liveBytes)
+      fail(`the live stream gave ${streamed.bytes} of the recording's ${liveBytes} bytes`);
+    // Answered while the run went on, and read to its end after it ended.
+    if (!(watching.seen.rrd.started_ms < liveEndedAt - 5000))
       fail("the live stream did not stay open while the run went on");
 
     // 6. A run that does not exist: an HTML 404 page.
