@@ -532,8 +532,81 @@ async fn get_recording(
     Ok(response)
 }
 
-async fn list_scenarios() -> Json<serde_json::Value> {
-    Json(serde_json::to_value(crate::scenario::all_scenarios()).unwrap_or_default())
+/// Where a scenario comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum ScenarioSource {
+    /// One of this service's presets: its parameters are in `preset`.
+    Preset,
+    /// A model only plant services advertise: as advertised in `model`.
+    Plant,
+}
+
+/// One scenario a run or a sweep can name.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct ScenarioEntry {
+    pub name: String,
+    pub description: String,
+    pub source: ScenarioSource,
+    /// The alive plant services that advertise a model of this name.
+    pub plants: Vec<String>,
+    /// The preset's parameters, for a preset.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub preset: Option<crate::scenario::Scenario>,
+    /// The model as the first of `plants` advertises it, for a model that
+    /// is not a preset.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<crate::bus::messages::ModelInfo>,
+}
+
+/// The answer to `GET /scenarios`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct ScenarioList {
+    /// The presets, then every other model an alive plant advertises, by name.
+    pub scenarios: Vec<ScenarioEntry>,
+    /// Why the plants' models could not be read (the bus is down), if so:
+    /// the presets are listed all the same.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plants_error: Option<String>,
+}
+
+pub(crate) async fn list_scenarios(State(state): State<AppState>) -> Json<ScenarioList> {
+    let mut scenarios: Vec<ScenarioEntry> = crate::scenario::all_scenarios()
+        .into_iter()
+        .map(|sc| ScenarioEntry {
+            name: sc.name.clone(),
+            description: sc.description.clone(),
+            source: ScenarioSource::Preset,
+            plants: Vec::new(),
+            preset: Some(sc),
+            model: None,
+        })
+        .collect();
+    let plants = state.controller.plants().await;
+    let plants_error = plants.as_ref().err().map(|e| e.to_string());
+    for plant in plants.unwrap_or_default() {
+        for model in plant.models {
+            match scenarios.iter_mut().find(|s| s.name == model.name) {
+                Some(entry) => {
+                    if !entry.plants.contains(&plant.id) {
+                        entry.plants.push(plant.id.clone());
+                    }
+                }
+                None => scenarios.push(ScenarioEntry {
+                    name: model.name.clone(),
+                    description: model.description.clone(),
+                    source: ScenarioSource::Plant,
+                    plants: vec![plant.id.clone()],
+                    preset: None,
+                    model: Some(model),
+                }),
+            }
+        }
+    }
+    Json(ScenarioList {
+        scenarios,
+        plants_error,
+    })
 }
 
 async fn openapi_json() -> Json<serde_json::Value> {

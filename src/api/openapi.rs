@@ -16,7 +16,7 @@ use serde_json::{json, Map, Value};
 use super::error::ErrorBody;
 use super::sweeps::{SweepCreated, SweepList, SweepSpec, SweepView};
 use super::sweeps::{MAX_CONCURRENT, MAX_SWEEP_RUNS};
-use super::{Health, PlantList, RunCreated, RunList, RunView, StopAccepted};
+use super::{Health, PlantList, RunCreated, RunList, RunView, ScenarioList, StopAccepted};
 use crate::scenario::{RunSpec, MAX_STEPS, SCENARIO_NAMES};
 
 /// A documented route.
@@ -89,9 +89,9 @@ pub const ROUTES: &[Route] = &[
     Route {
         method: "get",
         path: "/scenarios",
-        summary: "Every scenario preset with all its parameters",
+        summary: "The scenarios a run can name: the presets with all their parameters, then every other model an alive plant advertises, each with the plants that do",
         body: None,
-        ok: (200, None, "application/json"),
+        ok: (200, Some("ScenarioList"), "application/json"),
         errors: &[],
     },
     Route {
@@ -301,6 +301,7 @@ pub fn document() -> Value {
     add::<SweepList>(&mut generator, "SweepList", &mut inline);
     add::<Health>(&mut generator, "Health", &mut inline);
     add::<PlantList>(&mut generator, "PlantList", &mut inline);
+    add::<ScenarioList>(&mut generator, "ScenarioList", &mut inline);
     add::<ErrorBody>(&mut generator, "ErrorBody", &mut inline);
     let mut schemas: Map<String, Value> = generator.take_definitions(true).into_iter().collect();
     schemas.extend(inline);

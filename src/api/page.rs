@@ -101,20 +101,16 @@ async fn index_page(state: &AppState, error: Option<&ApiError>) -> String {
     page("aic-cosim", &body)
 }
 
-/// The scenarios a run can name: the presets, then the plants' own models.
+/// The scenarios a run can name: the presets, then the plants' own models
+/// (`GET /scenarios`).
 async fn scenario_names(state: &AppState) -> Vec<String> {
-    let mut names: Vec<String> = crate::scenario::all_scenarios()
+    super::list_scenarios(State(state.clone()))
+        .await
+        .0
+        .scenarios
         .into_iter()
         .map(|s| s.name)
-        .collect();
-    if let Ok(plants) = state.controller.plants().await {
-        for model in plants.iter().flat_map(|p| &p.models) {
-            if !names.contains(&model.name) {
-                names.push(model.name.clone());
-            }
-        }
-    }
-    names
+        .collect()
 }
 
 async fn forms(state: &AppState) -> String {

@@ -299,7 +299,17 @@ async fn a_run_goes_from_post_to_recording() {
     assert_eq!(page2["next_offset"], Value::Null);
     let (status, scenarios) = call_json(&h.router, Method::GET, "/scenarios", None).await;
     assert_eq!(status, StatusCode::OK);
-    assert_eq!(scenarios.as_array().unwrap().len(), 3);
+    let scenarios = scenarios["scenarios"].as_array().unwrap();
+    assert_eq!(scenarios.len(), 3);
+    for (entry, name) in scenarios.iter().zip(crate::scenario::SCENARIO_NAMES) {
+        assert_eq!(entry["name"], name);
+        assert_eq!(entry["source"], "preset");
+        assert_eq!(entry["plants"], json!(["p1"]), "{entry}");
+        assert_eq!(
+            entry["preset"],
+            serde_json::to_value(crate::scenario::scenario(name).unwrap()).unwrap()
+        );
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
