@@ -1058,6 +1058,27 @@ async fn the_viewer_is_served_and_opens_runs_and_sweeps() {
         std::fs::read(h.dir.join(&id).join("recording.rrd")).unwrap()
     );
 
+    // A run without a recording: the viewer could not say why, so the view does.
+    let (id2, _) = create_run(&h.router, r#"{"scenario": "vsm", "duration": 0.2}"#).await;
+    wait_ended(&h.router, &id2).await;
+    std::fs::remove_file(h.dir.join(&id2).join("recording.rrd")).unwrap();
+    let (status, headers, page) = send(
+        &h.router,
+        request(Method::GET, &format!("/runs/{id2}/view")),
+    )
+    .await;
+    assert_eq!(status, StatusCode::NOT_FOUND);
+    assert!(headers[header::CONTENT_TYPE]
+        .to_str()
+        .unwrap()
+        .starts_with("text/html"));
+    assert!(
+        String::from_utf8(page)
+            .unwrap()
+            .contains(&format!("run `{id2}` has no recording")),
+        "the page says why"
+    );
+
     // Unknown ids: an HTML page for a browser, JSON for the `.rrd`.
     let (status, headers, page) = send(&h.router, request(Method::GET, "/runs/nope/view")).await;
     assert_eq!(status, StatusCode::NOT_FOUND);

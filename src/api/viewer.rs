@@ -96,10 +96,24 @@ pub async fn view_run(
     headers: HeaderMap,
     ApiPath(id): ApiPath<String>,
 ) -> Response {
-    let known = check_id(&id).and_then(|()| run_view(&state, &id));
-    match known {
-        Ok(_) => open_viewer(&headers, &format!("/runs/{}/recording.rrd", page::seg(&id))),
-        Err(e) => html_error(e, &format!("No run `{id}`")),
+    let known = check_id(&id)
+        .and_then(|()| run_view(&state, &id))
+        .and_then(|_| Ok(RunDir::new(state.runs_dir()?, &id).recording_path()));
+    let path = match known {
+        Ok(path) => path,
+        Err(e) => return html_error(e, &format!("No run `{id}`")),
+    };
+    let ended = {
+        let (state, id) = (state.clone(), id.clone());
+        move || {
+            run_view(&state, &id)
+                .map(|v| v.state.is_final())
+                .unwrap_or(true)
+        }
+    };
+    match recording_started(&format!("run `{id}`"), &path, ended).await {
+        Ok(()) => open_viewer(&headers, &format!("/runs/{}/recording.rrd", page::seg(&id))),
+        Err(e) => html_error(e, &format!("Run `{id}`")),
     }
 }
 
@@ -109,16 +123,39 @@ pub async fn view_sweep(
     headers: HeaderMap,
     ApiPath(id): ApiPath<String>,
 ) -> Response {
-    match state.sweeps.get(&id) {
-        Some(_) => open_viewer(
+    let known = state
+        .sweeps
+        .get(&id)
+        .ok_or_else(|| ApiError::NotFound(format!("no sweep `{id}`")))
+        .and_then(|sweep| {
+            Ok((
+                sweep,
+                SweepDir::new(state.runs_dir()?, &id).recording_path(),
+            ))
+        });
+    let (sweep, path) = match known {
+        Ok(known) => known,
+        Err(e) => return html_error(e, &format!("No sweep `{id}`")),
+    };
+    let ended = move || sweep.view().state != crate::sweep::SweepState::Running;
+    match recording_started(&format!("sweep `{id}`"), &path, ended).await {
+        Ok(()) => open_viewer(
             &headers,
             &format!("/sweeps/{}/recording.rrd", page::seg(&id)),
         ),
-        None => html_error(
-            ApiError::NotFound(format!("no sweep `{id}`")),
-            &format!("No sweep `{id}`"),
-        ),
+        Err(e) => html_error(e, &format!("Sweep `{id}`")),
     }
+}
+
+/// Waits (up to [`FIRST_BYTES_WAIT`]) until the recording at `path` exists,
+/// whole or being written: the viewer itself cannot say why a recording does
+/// not load, so a view of one that is not there is refused here, saying so.
+async fn recording_started(
+    what: &str,
+    path: &Path,
+    ended: impl Fn() -> bool,
+) -> Result<(), ApiError> {
+    open_recording(what, path, ended).await.map(|_| ())
 }
 
 fn html_error(e: ApiError, title: &str) -> Response {
@@ -188,28 +225,7 @@ async fn recording_response(
     path: PathBuf,
     ended: impl Fn() -> bool + Send + 'static,
 ) -> Result<Response, ApiError> {
-    let part = path.with_extension("rrd.part");
-    let started = tokio::time::Instant::now();
-    // A run just started may not have opened its recording yet.
-    let (file, live) = loop {
-        if let Ok(file) = tokio::fs::File::open(&path).await {
-            break (file, false);
-        }
-        if let Ok(file) = tokio::fs::File::open(&part).await {
-            break (file, true);
-        }
-        if ended() || started.elapsed() > FIRST_BYTES_WAIT {
-            return Err(ApiError::NotFound(format!(
-                "{what} has no recording{}",
-                if ended() {
-                    ""
-                } else {
-                    " yet: it has not started writing one"
-                }
-            )));
-        }
-        tokio::time::sleep(TAIL_POLL).await;
-    };
+    let (file, live) = open_recording(what, &path, &ended).await?;
     let mut headers = HeaderMap::new();
     headers.insert(
         header::CONTENT_TYPE,
@@ -230,6 +246,38 @@ async fn recording_response(
     tokio::spawn(follow(file, path, writer, ended));
     let body = Body::from_stream(tokio_util::io::ReaderStream::new(reader));
     Ok((StatusCode::OK, headers, body).into_response())
+}
+
+/// The recording at `path`, and whether it is still being written
+/// (`….rrd.part`); a run just started may not have opened it yet, so it is
+/// waited for up to [`FIRST_BYTES_WAIT`] while the run goes on.
+async fn open_recording(
+    what: &str,
+    path: &Path,
+    ended: impl Fn() -> bool,
+) -> Result<(tokio::fs::File, bool), ApiError> {
+    let part = path.with_extension("rrd.part");
+    let started = tokio::time::Instant::now();
+    loop {
+        if let Ok(file) = tokio::fs::File::open(path).await {
+            return Ok((file, false));
+        }
+        if let Ok(file) = tokio::fs::File::open(&part).await {
+            return Ok((file, true));
+        }
+        let over = ended();
+        if over || started.elapsed() > FIRST_BYTES_WAIT {
+            return Err(ApiError::NotFound(format!(
+                "{what} has no recording{}",
+                if over {
+                    " (it was not recorded, or its recording could not be written)"
+                } else {
+                    " yet: it has not started writing one"
+                }
+            )));
+        }
+        tokio::time::sleep(TAIL_POLL).await;
+    }
 }
 
 /// Copies a recording being written into `out` until it is complete: the
@@ -356,7 +404,10 @@ mod tests {
             .await
             .unwrap_err();
         assert_eq!(err.status(), StatusCode::NOT_FOUND);
-        assert_eq!(err.to_string(), "run `t` has no recording");
+        assert_eq!(
+            err.to_string(),
+            "run `t` has no recording (it was not recorded, or its recording could not be written)"
+        );
         let _ = std::fs::remove_dir_all(path.parent().unwrap());
     }
 }
