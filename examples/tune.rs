@@ -2,6 +2,7 @@
 //! dropout pair of the paper's table with seeds that `aic table` does not use.
 //! This is how the presets were found: `cargo run --release --example tune -- simo 400`.
 
+use aic_cosim::aic::UMax;
 use aic_cosim::rng::uniform;
 use aic_cosim::scenario::{ControllerOverrides, RunSpec};
 use aic_cosim::sim::simulate;
@@ -116,7 +117,9 @@ fn main() {
                     let a = f(-base.a_c.clone().unwrap_or(c.a_c.clone())[0]);
                     o.a_c = Some(vec![-a; c.n_x]);
                     o.rho = Some(f(pick(base.rho, c.rho)));
-                    o.u_max = Some(f(pick(base.u_max, c.u_max.unwrap_or(10.0))));
+                    let scalar = |u: &Option<UMax>| u.as_ref().map(|u| u.of(0));
+                    let u = f(pick(scalar(&base.u_max), scalar(&c.u_max).unwrap_or(10.0)));
+                    o.u_max = Some(UMax::One(u));
                 } else if i > 0 {
                     let normalized = base
                         .actor_normalized
@@ -153,7 +156,7 @@ fn main() {
                         .ok()
                         .and_then(|s| serde_json::from_str(&s).ok())
                         .unwrap_or((3.0, 50.0));
-                    o.u_max = Some(log_uniform(&mut rng, lo, hi));
+                    o.u_max = Some(UMax::One(log_uniform(&mut rng, lo, hi)));
                 }
                 let nseeds: u64 = std::env::var("SEEDS")
                     .ok()

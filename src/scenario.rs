@@ -10,7 +10,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::aic::AicConfig;
+use crate::aic::{AicConfig, Preview, UMax};
 pub use crate::error::FieldError;
 use crate::link::LinkSpec;
 use crate::plants::{Plant, PlantModel, VsmParams};
@@ -93,7 +93,11 @@ fn simo() -> Scenario {
             identifier_origin: vec![],
             actor_bias: true,
             identifier_bias: true,
-            u_max: Some(15.7),
+            u_max: Some(UMax::One(15.7)),
+            preview: None,
+            saturation_release: false,
+            actor_input_scale: vec![],
+            identifier_input_scale: vec![],
             delay_compensation: true,
             actuator_delay_steps: 0,
         },
@@ -141,7 +145,11 @@ fn mimo() -> Scenario {
             identifier_origin: vec![],
             actor_bias: true,
             identifier_bias: true,
-            u_max: Some(421.0),
+            u_max: Some(UMax::One(421.0)),
+            preview: None,
+            saturation_release: false,
+            actor_input_scale: vec![],
+            identifier_input_scale: vec![],
             delay_compensation: true,
             actuator_delay_steps: 0,
         },
@@ -196,7 +204,11 @@ fn vsm() -> Scenario {
             identifier_origin: vec![0.0, op[1]],
             actor_bias: true,
             identifier_bias: true,
-            u_max: Some(17.4),
+            u_max: Some(UMax::One(17.4)),
+            preview: None,
+            saturation_release: false,
+            actor_input_scale: vec![],
+            identifier_input_scale: vec![],
             delay_compensation: true,
             actuator_delay_steps: 0,
         },
@@ -238,7 +250,14 @@ pub struct ControllerOverrides {
     pub actor_normalized: Option<bool>,
     pub actor_bias: Option<bool>,
     pub identifier_bias: Option<bool>,
-    pub u_max: Option<f64>,
+    pub u_max: Option<UMax>,
+    /// The actor's look-ahead (see `AicConfig::preview`).
+    pub preview: Option<Preview>,
+    pub saturation_release: Option<bool>,
+    /// Per-state divisor of the actor's input (see `AicConfig::actor_input_scale`).
+    pub actor_input_scale: Option<Vec<f64>>,
+    /// Per-entry divisor of the identifier's input `[x; u]`.
+    pub identifier_input_scale: Option<Vec<f64>>,
     pub delay_compensation: Option<bool>,
     /// The actuator delay the controller assumes; the actuator link's
     /// `delay_steps + jitter_steps / 2` when absent.
@@ -246,7 +265,8 @@ pub struct ControllerOverrides {
 }
 
 impl ControllerOverrides {
-    fn apply(&self, c: &mut AicConfig) {
+    /// Sets every field given here in `c`.
+    pub fn apply(&self, c: &mut AicConfig) {
         macro_rules! set {
             ($($f:ident),*) => {$(if let Some(v) = &self.$f { c.$f = v.clone(); })*};
         }
@@ -272,10 +292,16 @@ impl ControllerOverrides {
             actor_bias,
             identifier_bias,
             delay_compensation,
-            actuator_delay_steps
+            actuator_delay_steps,
+            actor_input_scale,
+            identifier_input_scale,
+            saturation_release
         );
-        if let Some(u) = self.u_max {
-            c.u_max = Some(u);
+        if let Some(p) = self.preview {
+            c.preview = Some(p);
+        }
+        if let Some(u) = &self.u_max {
+            c.u_max = Some(u.clone());
         }
     }
 }

@@ -37,6 +37,10 @@ enum Command {
     Network(TableArgs),
     /// Speed of the controller step and of whole in-process runs.
     Bench(BenchArgs),
+    /// The unseen-plant suite: six plants no preset was tuned on, with the default
+    /// controller only (per plant and pair: OTE/PCTE NRMSE and PCC, settle time,
+    /// diverged runs), and SIMO/MIMO with the default controller beside their presets.
+    Suite(SuiteArgs),
     /// Every scenario preset with all its parameters, as JSON.
     Scenarios,
     /// The embedded default: zenoh, plant and controller services in one process;
@@ -256,6 +260,21 @@ struct TableArgs {
 }
 
 #[derive(clap::Args)]
+struct SuiteArgs {
+    /// Seeds per plant and dropout pair (seeds 0, 1, …).
+    #[arg(long, default_value_t = 5)]
+    seeds: usize,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Skip SIMO and MIMO's default-vs-preset rows.
+    #[arg(long)]
+    no_presets: bool,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(clap::Args)]
 struct BenchArgs {
     /// Repetitions per figure, the median is reported (default 11 in process, 5 with --bus;
     /// with --sweep, the rounds of the router comparison, default 5).
@@ -298,6 +317,7 @@ fn run(command: Command) -> Result<()> {
         Command::Table(a) => cmd_table(a),
         Command::Network(a) => cmd_network(a),
         Command::Bench(a) => cmd_bench(a),
+        Command::Suite(a) => cmd_suite(a),
         Command::Demo(a) => block_on(cmd_demo(a)),
         Command::Up(a) => block_on(cmd_up(a)),
         Command::Plant(a) => block_on(cmd_plant(a)),
@@ -454,6 +474,19 @@ fn cmd_table(a: TableArgs) -> Result<()> {
     let progress = |done, total| drop(text::table_progress(&mut std::io::stderr(), done, total));
     let table = jobs::run_table(a.reps, a.seed, a.threads, &progress)?;
     emit(a.json, &table, |out| text::table(out, &table))
+}
+
+fn cmd_suite(a: SuiteArgs) -> Result<()> {
+    let threads = match a.threads {
+        Some(0) => anyhow::bail!("--threads must be ≥ 1"),
+        Some(n) => n,
+        None => std::thread::available_parallelism().map_or(1, |n| n.get()),
+    };
+    let mut options = aic_cosim::suite::SuiteOptions::new(a.seeds, threads);
+    options.presets = !a.no_presets;
+    let progress = |done, total| drop(text::table_progress(&mut std::io::stderr(), done, total));
+    let report = aic_cosim::suite::run_suite(&options, &progress)?;
+    emit(a.json, &report, |out| text::suite(out, &report))
 }
 
 fn cmd_bench(a: BenchArgs) -> Result<()> {

@@ -29,6 +29,7 @@
 //! `L = ½ x̃ᵀ diag(−1/(a_j Δt)) x̃`, which is what the gradient tests check.
 
 pub mod critic;
+pub mod defaults;
 pub mod mlp;
 
 use nalgebra::{DMatrix, DVector};
@@ -38,7 +39,55 @@ use serde::{Deserialize, Serialize};
 use crate::reference::ReferenceSpec;
 use crate::rng::{uniform, StreamRng};
 pub use critic::QuadraticCritic;
+pub use defaults::default_controller;
 pub use mlp::{bipolar_sigmoid, MlpPass, SigmoidMlp};
+
+/// The actor's look-ahead ([`AicConfig::preview`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Preview {
+    /// The horizon `T`, seconds.
+    pub horizon_s: f64,
+    /// Explicit Euler steps of the identifier's model over the horizon (1..=16).
+    pub steps: u32,
+}
+
+/// A bound on the command: one value for every input, or one per input.
+/// JSON: a number, or a list of numbers.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(untagged)]
+pub enum UMax {
+    /// The same bound on every input.
+    One(f64),
+    /// One bound per input, in input order.
+    PerInput(Vec<f64>),
+}
+
+impl UMax {
+    /// The bound of input `i` (a list too short for `i` bounds nothing: validation rejects it).
+    pub fn of(&self, i: usize) -> f64 {
+        match self {
+            UMax::One(u) => *u,
+            UMax::PerInput(v) => v.get(i).copied().unwrap_or(f64::INFINITY),
+        }
+    }
+
+    /// Checks the bound for `n_u` inputs; the error names `field`.
+    pub fn validate(&self, field: &str, n_u: usize) -> Result<(), crate::error::FieldError> {
+        let bad = |reason: String| Err(crate::error::FieldError::new(field, reason));
+        let values: &[f64] = match self {
+            UMax::One(u) => std::slice::from_ref(u),
+            UMax::PerInput(v) if v.len() != n_u => {
+                return bad(format!("needs 1 or {n_u} entries, got {}", v.len()))
+            }
+            UMax::PerInput(v) => v,
+        };
+        if values.iter().any(|u| !(u.is_finite() && *u > 0.0)) {
+            return bad("must be finite numbers > 0".into());
+        }
+        Ok(())
+    }
+}
 
 /// Everything the controller is configured with. Learning rates are per second
 /// of simulated time where the update is a time derivative in the paper, so a
@@ -93,9 +142,31 @@ pub struct AicConfig {
     /// Append a constant 1 to the identifier's input `[x_s; u]`.
     #[serde(default)]
     pub identifier_bias: bool,
-    /// Bound on each command component, applied after the actor (`None`: no bound).
+    /// Bound on each command component, applied after the actor (`None`: no
+    /// bound): one for all inputs or one per input.
     #[serde(default)]
-    pub u_max: Option<f64>,
+    pub u_max: Option<UMax>,
+    /// At the bound, let the actor's gradient through when it points back
+    /// inside (off: the clamp's zero slope stops the actor while it is
+    /// saturated, and a saturated actor may never return).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub saturation_release: bool,
+    /// Look ahead with the identifier: the actor also descends
+    /// `ûᵀRû T + V̂(x̂(t+T) − x_d(t+T))`, `x̂(t+T)` the identifier's model
+    /// integrated over the horizon `T` with the command held (at its expected
+    /// value `γ̄_c û`). The one-step objective sees the command only through
+    /// the states it drives directly; the preview also sees the states those
+    /// drive (a position through its velocity). `None`: off.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub preview: Option<Preview>,
+    /// Divides the actor's input `ê` per state (a choice of units, so that the
+    /// sigmoids see errors of order 1 whatever the states' scales); empty: 1.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub actor_input_scale: Vec<f64>,
+    /// Divides the identifier's input `[x_s − origin; u]` per entry (`n_x + n_u`
+    /// entries; empty: 1), for the same reason.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub identifier_input_scale: Vec<f64>,
     /// Compensate network delay: a sample that arrives `a` steps after it was
     /// measured is rolled forward with the identifier through the commands
     /// applied since, to the step the new command will act on (the present
@@ -213,11 +284,38 @@ impl AicConfig {
                 return Err(invalid(field, "must be a finite number ≥ 0"));
             }
         }
-        if let Some(u) = self.u_max {
-            if !(u.is_finite() && u > 0.0) {
-                return Err(invalid("u_max", "must be a finite number > 0"));
+        if let Some(u) = &self.u_max {
+            u.validate("u_max", self.n_u)?;
+        }
+        if let Some(p) = &self.preview {
+            if !(p.horizon_s.is_finite() && p.horizon_s > 0.0 && p.horizon_s <= 100.0) {
+                return Err(invalid("preview.horizon_s", "must be in (0, 100] s"));
+            }
+            if !(1..=16).contains(&p.steps) {
+                return Err(invalid("preview.steps", "must be in 1..=16"));
             }
         }
+        let scale = |field: &'static str, v: &[f64], n: usize| -> Result<(), ConfigError> {
+            if v.is_empty() {
+                return Ok(());
+            }
+            if v.len() != n {
+                return Err(invalid(
+                    field,
+                    format!("needs {n} entries or none, got {}", v.len()),
+                ));
+            }
+            if v.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
+                return Err(invalid(field, "entries must be finite numbers > 0"));
+            }
+            Ok(())
+        };
+        scale("actor_input_scale", &self.actor_input_scale, self.n_x)?;
+        scale(
+            "identifier_input_scale",
+            &self.identifier_input_scale,
+            self.n_x + self.n_u,
+        )?;
         if u64::from(self.actuator_delay_steps) > MAX_SAMPLE_AGE_STEPS {
             return Err(invalid(
                 "actuator_delay_steps",
@@ -360,6 +458,20 @@ struct Workspace {
     /// Delay compensation's scratch: a state and the input applied with it.
     roll_x: DVector<f64>,
     roll_u: DVector<f64>,
+    /// `roll_x − identifier_origin`, the coordinates of the identifier's drift.
+    roll_shifted: DVector<f64>,
+    /// The preview: its state, its input to the identifier and pass, the
+    /// sensitivity `D = ∂x̂(t+T)/∂v` to the held input `v = γ̄_c û`, the
+    /// identifier's Jacobians, its error `ê_p` and `∇V̂(ê_p)`.
+    prev_y: DVector<f64>,
+    prev_in: DVector<f64>,
+    prev_pass: MlpPass,
+    prev_d: DMatrix<f64>,
+    prev_d_next: DMatrix<f64>,
+    prev_jx: DMatrix<f64>,
+    prev_ju: DMatrix<f64>,
+    prev_e: DVector<f64>,
+    prev_dv: DVector<f64>,
 }
 
 impl Workspace {
@@ -399,6 +511,16 @@ impl Workspace {
             g_hat_row_major: vec![0.0; nx * nu],
             roll_x: DVector::zeros(nx),
             roll_u: DVector::zeros(nu),
+            roll_shifted: DVector::zeros(nx),
+            prev_y: DVector::zeros(nx),
+            prev_in: DVector::from_element(nx + nu + c.identifier_bias as usize, 1.0),
+            prev_pass: MlpPass::new(ni, nx),
+            prev_d: DMatrix::zeros(nx, nu),
+            prev_d_next: DMatrix::zeros(nx, nu),
+            prev_jx: DMatrix::zeros(nx, nx),
+            prev_ju: DMatrix::zeros(nx, nu),
+            prev_e: DVector::zeros(nx),
+            prev_dv: DVector::zeros(nx),
         }
     }
 }
@@ -667,19 +789,28 @@ impl Controller {
         let c = &self.config;
         let ws = &mut self.ws;
         let nx = c.n_x;
+        let scale = &c.identifier_input_scale;
         for j in 0..nx {
             let shifted = ws.roll_x[j] - c.identifier_origin.get(j).copied().unwrap_or(0.0);
-            ws.xbar_u[j] = shifted;
-            ws.xbar_0[j] = shifted;
+            ws.roll_shifted[j] = shifted;
+            let input = match scale.get(j) {
+                Some(s) => shifted / s,
+                None => shifted,
+            };
+            ws.xbar_u[j] = input;
+            ws.xbar_0[j] = input;
         }
         for i in 0..c.n_u {
-            ws.xbar_u[nx + i] = ws.roll_u[i];
+            ws.xbar_u[nx + i] = match scale.get(nx + i) {
+                Some(s) => ws.roll_u[i] / s,
+                None => ws.roll_u[i],
+            };
             ws.xbar_0[nx + i] = 0.0;
         }
         self.identifier.forward(&ws.xbar_u, &mut ws.id_pass_u);
         self.identifier.forward(&ws.xbar_0, &mut ws.id_pass_0);
         for j in 0..nx {
-            let drift = c.a_c[j] * ws.xbar_u[j];
+            let drift = c.a_c[j] * ws.roll_shifted[j];
             ws.x_hat_u[j] = ws.roll_x[j] + c.dt_s * (drift + ws.id_pass_u.output[j]);
             ws.x_hat_0[j] = ws.roll_x[j] + c.dt_s * (drift + ws.id_pass_0.output[j]);
         }
@@ -697,13 +828,19 @@ impl Controller {
         ws.e.copy_from(&ws.x_s);
         ws.e -= &ws.x_d;
         for j in 0..nx {
-            ws.actor_in[j] = ws.e[j];
+            ws.actor_in[j] = match c.actor_input_scale.get(j) {
+                Some(s) => ws.e[j] / s,
+                None => ws.e[j],
+            };
         }
 
         self.actor.forward(&ws.actor_in, &mut ws.actor_pass);
         ws.u.copy_from(&ws.actor_pass.output);
-        if let Some(u_max) = c.u_max {
-            ws.u.apply(|u| *u = u.clamp(-u_max, u_max));
+        if let Some(u_max) = &c.u_max {
+            for (i, u) in ws.u.iter_mut().enumerate() {
+                let bound = u_max.of(i);
+                *u = u.clamp(-bound, bound);
+            }
         }
 
         ws.roll_x.copy_from(&ws.x_s);
@@ -717,6 +854,10 @@ impl Controller {
         }
         self.identifier
             .input_jacobian(&ws.id_pass_u, nx, &mut ws.g_hat, &mut ws.id_hidden_scratch);
+        // The identifier sees u / s: ∂F̂/∂u = ∂F̂/∂(u/s) / s.
+        for (i, s) in c.identifier_input_scale.iter().skip(nx).enumerate() {
+            ws.g_hat.column_mut(i).apply(|g| *g /= s);
+        }
 
         let stage = (quad(&c.q, &ws.e) + quad(&c.r, &ws.u)) * c.dt_s;
         let g = c.gamma_c;
@@ -725,6 +866,72 @@ impl Controller {
         self.value = self.critic.value(&ws.e);
         self.actor_objective = stage + g * v_u + (1.0 - g) * v_0;
         self.td_error = self.actor_objective - self.value;
+        if let Some(p) = self.config.preview {
+            self.actor_objective += self.preview(t_s, p);
+        }
+    }
+
+    /// Integrates the identifier's model `ẋ = A_c(x − o) + F̂(x, v)` from
+    /// `x_s` over the horizon with `v = γ̄_c û` held (explicit Euler, `steps`
+    /// steps), with the sensitivity `D = ∂x̂(t+T)/∂v`; returns the preview
+    /// objective `ûᵀRû T + V̂(x̂(t+T) − x_d(t+T))` and keeps `ê_p`, `D`.
+    fn preview(&mut self, t_s: f64, p: Preview) -> f64 {
+        let c = &self.config;
+        let ws = &mut self.ws;
+        let (nx, nu) = (c.n_x, c.n_u);
+        let h = p.horizon_s / p.steps as f64;
+        let scale = &c.identifier_input_scale;
+        let by = |k: usize| scale.get(k).copied().unwrap_or(1.0);
+        ws.prev_y.copy_from(&ws.x_s);
+        ws.prev_d.fill(0.0);
+        for i in 0..nu {
+            ws.prev_in[nx + i] = c.gamma_c * ws.u[i] / by(nx + i);
+        }
+        for _ in 0..p.steps {
+            for j in 0..nx {
+                let shifted = ws.prev_y[j] - c.identifier_origin.get(j).copied().unwrap_or(0.0);
+                ws.prev_in[j] = shifted / by(j);
+            }
+            self.identifier.forward(&ws.prev_in, &mut ws.prev_pass);
+            self.identifier.input_jacobian(
+                &ws.prev_pass,
+                0,
+                &mut ws.prev_jx,
+                &mut ws.id_hidden_scratch,
+            );
+            self.identifier.input_jacobian(
+                &ws.prev_pass,
+                nx,
+                &mut ws.prev_ju,
+                &mut ws.id_hidden_scratch,
+            );
+            for k in 0..nx {
+                ws.prev_jx.column_mut(k).apply(|v| *v /= by(k));
+            }
+            for i in 0..nu {
+                ws.prev_ju.column_mut(i).apply(|v| *v /= by(nx + i));
+            }
+            // D ← D + h((A_c + ∂F̂/∂x) D + ∂F̂/∂v), then x ← x + h ẋ.
+            ws.prev_d_next.copy_from(&ws.prev_d);
+            ws.prev_d_next.gemm(h, &ws.prev_jx, &ws.prev_d, 1.0);
+            for j in 0..nx {
+                for i in 0..nu {
+                    ws.prev_d_next[(j, i)] +=
+                        h * (c.a_c[j] * ws.prev_d[(j, i)] + ws.prev_ju[(j, i)]);
+                }
+            }
+            std::mem::swap(&mut ws.prev_d, &mut ws.prev_d_next);
+            for j in 0..nx {
+                let shifted = ws.prev_y[j] - c.identifier_origin.get(j).copied().unwrap_or(0.0);
+                ws.prev_y[j] += h * (c.a_c[j] * shifted + ws.prev_pass.output[j]);
+            }
+        }
+        self.reference
+            .value_into(t_s + p.horizon_s, ws.prev_e.as_mut_slice());
+        for j in 0..nx {
+            ws.prev_e[j] = ws.prev_y[j] - ws.prev_e[j];
+        }
+        quad(&c.r, &ws.u) * p.horizon_s + self.critic.value(&ws.prev_e)
     }
 
     /// ∂J_a/∂Ŵ_a and ∂J_a/∂V̂_a into the workspace (step 6, eqs. actor_update_1/2
@@ -739,10 +946,23 @@ impl Controller {
         for i in 0..c.n_u {
             ws.dj_du[i] += 2.0 * c.r[i] * ws.u[i] * c.dt_s;
         }
-        if let Some(u_max) = c.u_max {
+        if let Some(p) = &c.preview {
+            // + 2RûT + γ̄_c Dᵀ ∇V̂(ê_p).
+            self.critic.gradient(&ws.prev_e, &mut ws.prev_dv);
+            ws.dj_du.gemv_tr(c.gamma_c, &ws.prev_d, &ws.prev_dv, 1.0);
+            for i in 0..c.n_u {
+                ws.dj_du[i] += 2.0 * c.r[i] * ws.u[i] * p.horizon_s;
+            }
+        }
+        if let Some(u_max) = &c.u_max {
             // The clamp has zero slope where it is active.
             for i in 0..c.n_u {
-                if ws.actor_pass.output[i].abs() > u_max {
+                let out = ws.actor_pass.output[i];
+                // With `saturation_release`, a gradient that would bring the
+                // output back inside the bound still passes (descent moves
+                // the output by −∂J/∂û: inward when it has the output's sign).
+                let inward = c.saturation_release && ws.dj_du[i] * out > 0.0;
+                if out.abs() > u_max.of(i) && !inward {
                     ws.dj_du[i] = 0.0;
                 }
             }
@@ -771,10 +991,17 @@ impl Controller {
             // ĝ_iᵀ ∇²V̂ ĝ_i = 2 V̂(ĝ_i) for a quadratic V̂.
             ws.g_col.copy_from(&ws.g_hat.column(i));
             let quad_form = self.critic.value(&ws.g_col);
-            let floor = 2.0 * c.r[i] * c.dt_s;
-            let curvature = (floor + 2.0 * c.gamma_c * c.dt_s * c.dt_s * quad_form)
-                .max(floor)
-                .max(1e-12);
+            let mut floor = 2.0 * c.r[i] * c.dt_s;
+            let mut curvature = floor + 2.0 * c.gamma_c * c.dt_s * c.dt_s * quad_form;
+            if let Some(p) = &c.preview {
+                // The preview's Gauss-Newton curvature: 2RT + 2γ̄_c² V̂(D_i).
+                ws.g_col.copy_from(&ws.prev_d.column(i));
+                let preview_form = self.critic.value(&ws.g_col);
+                let preview_floor = 2.0 * c.r[i] * p.horizon_s;
+                floor += preview_floor;
+                curvature += preview_floor + 2.0 * c.gamma_c * c.gamma_c * preview_form;
+            }
+            let curvature = curvature.max(floor).max(1e-12);
             ws.dj_du[i] /= curvature * norm;
         }
         self.backpropagate_actor();

@@ -32,7 +32,11 @@ fn config(n_x: usize, n_u: usize) -> AicConfig {
         identifier_origin: (0..n_x).map(|j| 0.1 * j as f64).collect(),
         actor_bias: true,
         identifier_bias: true,
-        u_max: Some(50.0),
+        u_max: Some(UMax::One(50.0)),
+        preview: None,
+        saturation_release: false,
+        actor_input_scale: vec![],
+        identifier_input_scale: vec![],
         delay_compensation: true,
         actuator_delay_steps: 0,
     }
@@ -401,4 +405,165 @@ fn late_samples_are_rolled_forward_and_stale_ones_are_lost() {
         );
         assert!(c.telemetry().estimated, "age {age_steps}");
     }
+}
+
+/// The default controller's terms: inputs divided by their scales, a bound
+/// per input with its release, and the identifier's look-ahead.
+fn scaled_controller(n_x: usize, n_u: usize) -> Controller {
+    let mut config = config(n_x, n_u);
+    config.actor_input_scale = (0..n_x).map(|j| 0.5 + 0.7 * j as f64).collect();
+    config.identifier_input_scale = (0..n_x + n_u).map(|k| 0.8 + 0.4 * k as f64).collect();
+    config.u_max = Some(UMax::PerInput((0..n_u).map(|i| 40.0 + i as f64).collect()));
+    config.saturation_release = true;
+    config.preview = Some(Preview {
+        horizon_s: 0.3,
+        steps: 3,
+    });
+    let reference = ReferenceSpec::new(
+        (0..n_x)
+            .map(|j| SignalSpec::sin(1.0, 1.0 + j as f64, 0.3))
+            .collect(),
+    );
+    let mut c = Controller::new(
+        config,
+        reference,
+        &mut stream(11, Stream::ControllerWeights),
+    )
+    .unwrap();
+    for (k, w) in c.critic.w.iter_mut().enumerate() {
+        *w += 0.3 * k as f64 - 0.2;
+    }
+    c
+}
+
+/// ∂J_a/∂Ŵ_a and ∂J_a/∂V̂_a with the look-ahead and the input scales, against
+/// central differences of the whole objective (one-step part and preview).
+#[test]
+fn actor_gradient_with_preview_and_scales_matches_finite_difference() {
+    for (n_x, n_u) in [(2, 1), (2, 2), (3, 2), (4, 2)] {
+        let mut c = scaled_controller(n_x, n_u);
+        let x: Vec<f64> = (0..n_x).map(|j| 0.4 - 0.3 * j as f64).collect();
+        let t = 0.37;
+        set_state(&mut c, &x);
+        c.forward(t);
+        assert!(c.ws.prev_d.norm() > 1e-6, "the preview sees the command");
+        c.actor_gradient();
+        let (gw, gv) = (c.ws.grad_actor_w.clone(), c.ws.grad_actor_v.clone());
+        let objective = |c: &Controller| {
+            let mut c = c.clone();
+            c.forward(t);
+            c.actor_objective
+        };
+        for idx in 0..gw.len() {
+            let (mut p, mut m) = (c.clone(), c.clone());
+            p.actor.w[idx] += H;
+            m.actor.w[idx] -= H;
+            assert_close(
+                (objective(&p) - objective(&m)) / (2.0 * H),
+                gw[idx],
+                "preview ∂J/∂W_a",
+            );
+        }
+        for idx in 0..gv.len() {
+            let (mut p, mut m) = (c.clone(), c.clone());
+            p.actor.v[idx] += H;
+            m.actor.v[idx] -= H;
+            assert_close(
+                (objective(&p) - objective(&m)) / (2.0 * H),
+                gv[idx],
+                "preview ∂J/∂V_a",
+            );
+        }
+    }
+}
+
+/// The preview's sensitivity `D = ∂x̂(t+T)/∂v` to the held input, against
+/// central differences of the rolled-out state.
+#[test]
+fn preview_sensitivity_matches_finite_difference() {
+    let mut c = scaled_controller(3, 2);
+    set_state(&mut c, &[0.2, -0.5, 0.9]);
+    c.forward(0.1);
+    let d = c.ws.prev_d.clone();
+    let g = c.config.gamma_c;
+    for i in 0..2 {
+        let roll = |delta: f64| {
+            let mut c = c.clone();
+            // v = γ̄_c û: move û by δ/γ̄_c to move v by δ.
+            c.ws.u[i] += delta / g;
+            let p = c.config.preview.unwrap();
+            c.preview(0.1, p);
+            c.ws.prev_y.clone()
+        };
+        let (yp, ym) = (roll(H), roll(-H));
+        for j in 0..3 {
+            assert_close((yp[j] - ym[j]) / (2.0 * H), d[(j, i)], "∂x̂(t+T)/∂v");
+        }
+    }
+}
+
+/// `ĝ = ∂x̂⁺/∂u / Δt` with the identifier's inputs scaled.
+#[test]
+fn identifier_input_gradient_with_scales_matches_finite_difference() {
+    let mut c = scaled_controller(3, 2);
+    set_state(&mut c, &[0.2, -0.5, 0.9]);
+    c.forward(0.1);
+    let g_hat = c.ws.g_hat.clone();
+    let u = c.ws.u.clone();
+    for i in 0..2 {
+        let next = |delta: f64| {
+            let mut c = c.clone();
+            c.ws.roll_x.copy_from(&c.ws.x_s);
+            c.ws.roll_u.copy_from(&u);
+            c.ws.roll_u[i] += delta;
+            c.identifier_branches();
+            c.ws.x_hat_u.clone()
+        };
+        let (p, m) = (next(H), next(-H));
+        for j in 0..3 {
+            let fd = (p[j] - m[j]) / (2.0 * H) / c.config.dt_s;
+            assert_close(fd, g_hat[(j, i)], "scaled ĝ");
+        }
+    }
+}
+
+/// At the bound, a gradient pointing back inside passes with the release on
+/// and is stopped without it; one pointing further out is stopped either way.
+#[test]
+fn saturation_release_lets_only_inward_gradients_through() {
+    let mut c = scaled_controller(2, 1);
+    c.config.u_max = Some(UMax::One(1e-6));
+    set_state(&mut c, &[0.9, -0.7]);
+    c.forward(0.0);
+    c.actor_gradient();
+    let out = c.ws.actor_pass.output[0];
+    let dj = c.ws.dj_du[0];
+    assert!(out.abs() > 1e-6);
+    // Whatever passed points inward (descent moves û by −∂J/∂û).
+    assert!(dj == 0.0 || dj * out > 0.0, "dj {dj}, out {out}");
+    let mut off = c.clone();
+    off.config.saturation_release = false;
+    off.actor_gradient();
+    assert_eq!(off.ws.dj_du[0], 0.0);
+}
+
+/// The normalised step with the look-ahead still descends its objective.
+#[test]
+fn normalized_preview_step_descends_its_objective() {
+    let mut c = scaled_controller(2, 1);
+    c.config.actor_normalized = true;
+    set_state(&mut c, &[1.0, -0.4]);
+    c.forward(0.0);
+    let before = c.actor_objective;
+    c.actor_gradient();
+    c.normalize_actor_step();
+    let eta = 1e-3;
+    axpy(&mut c.actor.w, -eta, &c.ws.grad_actor_w, 1.0);
+    axpy(&mut c.actor.v, -eta, &c.ws.grad_actor_v, 1.0);
+    c.forward(0.0);
+    assert!(
+        c.actor_objective < before,
+        "{} ≥ {before}",
+        c.actor_objective
+    );
 }

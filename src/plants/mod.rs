@@ -6,6 +6,7 @@
 
 pub mod mimo;
 pub mod simo;
+pub mod suite;
 pub mod vsm;
 
 use serde::{Deserialize, Serialize};

@@ -386,6 +386,9 @@ pub type TableReport = Table;
 /// `aic network --json`.
 pub type NetworkReport = crate::network::NetworkTable;
 
+/// `aic suite --json`.
+pub type SuiteReport = crate::suite::SuiteReport;
+
 /// `aic scenarios`: every preset with all its parameters.
 pub type ScenariosReport = Vec<Scenario>;
 
@@ -405,6 +408,7 @@ pub fn schemas() -> Vec<(&'static str, schemars::Schema)> {
         ("table", schemars::schema_for!(TableReport)),
         ("network", schemars::schema_for!(NetworkReport)),
         ("scenarios", schemars::schema_for!(ScenariosReport)),
+        ("suite", schemars::schema_for!(SuiteReport)),
     ]
 }
 

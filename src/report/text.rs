@@ -507,3 +507,90 @@ fn warn_row(out: &mut impl Write, row: &TableRow) -> io::Result<()> {
     }
     Ok(())
 }
+
+/// `aic suite`: per suite plant and dropout pair, then the presets' systems
+/// with the default controller beside their presets, then the wall time.
+pub fn suite(out: &mut impl Write, r: &crate::suite::SuiteReport) -> io::Result<()> {
+    let t = &r.targets;
+    writeln!(
+        out,
+        "Unseen-plant suite, default controller only — {} seeds from {} (targets: PCTE NRMSE mean ≤ {}, PCTE PCC mean ≥ {}, no divergence)",
+        r.reps, r.first_seed, t.pcte_nrmse_mean_max, t.pcte_pcc_mean_min
+    )?;
+    writeln!(
+        out,
+        "{:18} {:>3} {:>3} {:>8}  {:>15}  {:>15}  {:>15}  {:>15}  {:>8} {:>4} {:>4}",
+        "model",
+        "n_x",
+        "n_u",
+        "γ̄_s/γ̄_c",
+        "PCTE NRMSE",
+        "PCTE PCC",
+        "OTE NRMSE",
+        "OTE PCC",
+        "settle s",
+        "div",
+        ""
+    )?;
+    writeln!(
+        out,
+        "{:18} {:>3} {:>3} {:>8}  {:>15}  {:>15}  {:>15}  {:>15}  {:>8}",
+        "", "", "", "", "mean     max", "mean     min", "mean     max", "mean     min", "mean"
+    )?;
+    for row in &r.rows {
+        let s = &row.stats;
+        writeln!(
+            out,
+            "{:18} {:>3} {:>3} {:>8}  {:>7.4} {:>7.4}  {:>7.4} {:>7.4}  {:>7.4} {:>7.4}  {:>7.4} {:>7.4}  {:>8.2} {:>4} {:>4}",
+            row.model,
+            row.n_x,
+            row.n_u,
+            format!("{}/{}", s.gamma_s, s.gamma_c),
+            s.pcte.nrmse.mean,
+            s.pcte.nrmse.max,
+            s.pcte.pcc.mean,
+            row.pcte_pcc_min,
+            s.ote.nrmse.mean,
+            s.ote.nrmse.max,
+            s.ote.pcc.mean,
+            row.ote_pcc_min,
+            s.settle_s.mean,
+            s.diverged,
+            if row.meets_targets { "ok" } else { "MISS" }
+        )?;
+    }
+    if !r.presets.is_empty() {
+        writeln!(
+            out,
+            "\nPresets' systems with the default controller (PCTE / OTE NRMSE mean; goal: within {}× of the preset)",
+            t.preset_ratio_goal
+        )?;
+        writeln!(
+            out,
+            "{:8} {:>8}  {:>17}  {:>17}  {:>13}  {:>4}",
+            "system", "γ̄_s/γ̄_c", "default PCTE/OTE", "preset PCTE/OTE", "ratio PCTE/OTE", "div"
+        )?;
+        for p in &r.presets {
+            writeln!(
+                out,
+                "{:8} {:>8}  {:>8.4} {:>8.4}  {:>8.4} {:>8.4}  {:>6.2} {:>6.2}  {:>4}",
+                p.scenario,
+                format!("{}/{}", p.gamma_s, p.gamma_c),
+                p.default.pcte.nrmse.mean,
+                p.default.ote.nrmse.mean,
+                p.preset.pcte.nrmse.mean,
+                p.preset.ote.nrmse.mean,
+                p.pcte_nrmse_ratio,
+                p.ote_nrmse_ratio,
+                p.default.diverged
+            )?;
+        }
+    }
+    let met = r.rows.iter().filter(|row| row.meets_targets).count();
+    writeln!(
+        out,
+        "\n{met}/{} rows meet the targets; {:.2} s wall",
+        r.rows.len(),
+        r.wall_s
+    )
+}

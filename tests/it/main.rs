@@ -4,3 +4,4 @@ mod determinism;
 mod model_free;
 mod paper_table;
 mod schemas;
+mod suite;

@@ -1,0 +1,249 @@
+//! The default controller: one rule that maps what a model advertises
+//! ([`ModelDescription`]: dimensions, `dt_s`, `Q`, `R`, `u_max`, the
+//! reference's scale) to a full [`AicConfig`], with no per-plant tuning.
+//! It never reads the plant's `f` or `g`, nor its name.
+//!
+//! What maps to what (the README's "The default controller" has the table):
+//! - units: the identifier models the dynamics around the reference's
+//!   centre (`identifier_origin`), and both networks see their inputs divided
+//!   by their scale (errors and states by the reference's amplitude, commands
+//!   by `u_max`), so the sigmoids work near their linear range for any units;
+//! - time: `A_c` and the preview horizon come from the reference's fastest
+//!   frequency; learning rates are per second (the controller multiplies
+//!   them by `dt_s` where its updates are time derivatives);
+//! - cost: `Q`, `R` as advertised; the critic starts at `V̂(e) = Σ q_j e_j² T`
+//!   with `T` the preview horizon (the cost a constant error accrues over it);
+//! - sizes: hidden layers grow with `n_x` and `n_u`;
+//! - the actor takes the normalised (Gauss-Newton) step, which makes its
+//!   learning rate independent of the input gain and of `R`.
+
+use super::{AicConfig, Preview, UMax};
+use crate::model::ModelDescription;
+use crate::reference::ReferenceSpec;
+
+/// The reference's scale per state: where it is centred, how far it swings,
+/// and how fast.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SignalScale {
+    pub centre: f64,
+    /// `Σ |amplitude|` of its sinusoids.
+    pub amplitude: f64,
+    /// Its fastest sinusoid's frequency (rad/s; 0 for a constant).
+    pub omega_rad_s: f64,
+}
+
+/// The scale of every state's reference.
+pub fn reference_scale(reference: &ReferenceSpec) -> Vec<SignalScale> {
+    reference
+        .states
+        .iter()
+        .map(|s| SignalScale {
+            centre: s.constant,
+            amplitude: s.sinusoids.iter().map(|w| w.amplitude.abs()).sum(),
+            omega_rad_s: s
+                .sinusoids
+                .iter()
+                .filter(|w| w.amplitude != 0.0)
+                .map(|w| w.omega_rad_s.abs())
+                .fold(0.0, f64::max),
+        })
+        .collect()
+}
+
+/// The constants of the rule. [`DefaultRule::STANDARD`] is the default
+/// controller; the fields are public so that an experiment can vary the rule
+/// (never per plant).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DefaultRule {
+    /// Actor hidden units per input.
+    pub actor_hidden_per_input: usize,
+    /// Identifier hidden units per state.
+    pub identifier_hidden_per_state: usize,
+    /// `A_c = −a_c_per_omega · ω_ref` (at least `a_c_min`).
+    pub a_c_per_omega: f64,
+    pub a_c_min: f64,
+    /// Preview horizon `T = preview_cycles / ω_ref`, at most `preview_max_s`.
+    pub preview_cycles: f64,
+    pub preview_max_s: f64,
+    /// The identifier sees `u / (u_scale_fraction · u_max)`.
+    pub u_scale_fraction: f64,
+    /// Euler steps of the preview.
+    pub preview_steps: usize,
+    pub eta_actor_w: f64,
+    pub eta_actor_v: f64,
+    pub eta_identifier_w: f64,
+    pub eta_identifier_v: f64,
+    pub eta_critic: f64,
+    pub rho: f64,
+    pub init_actor_w: f64,
+    pub init_actor_v: f64,
+    pub init_identifier_w: f64,
+    pub init_identifier_v: f64,
+    /// A state whose reference does not swing gets this fraction of the
+    /// largest swing as its scale (at least `scale_floor`).
+    pub flat_scale_fraction: f64,
+    pub scale_floor: f64,
+    /// The lowest reference frequency the rule assumes, rad/s.
+    pub omega_floor: f64,
+}
+
+impl DefaultRule {
+    pub const STANDARD: DefaultRule = DefaultRule {
+        actor_hidden_per_input: 8,
+        identifier_hidden_per_state: 4,
+        a_c_per_omega: 1.0,
+        a_c_min: 0.5,
+        preview_cycles: 0.25,
+        preview_max_s: 1.0,
+        preview_steps: 4,
+        u_scale_fraction: 0.1,
+        eta_actor_w: 50.0,
+        eta_actor_v: 1.0,
+        eta_identifier_w: 10.0,
+        eta_identifier_v: 1.0,
+        eta_critic: 0.0,
+        rho: 0.01,
+        init_actor_w: 0.1,
+        init_actor_v: 0.5,
+        init_identifier_w: 0.1,
+        init_identifier_v: 0.5,
+        flat_scale_fraction: 0.1,
+        scale_floor: 1e-3,
+        omega_floor: 0.1,
+    };
+
+    /// The configuration this rule gives `model` (links fully reliable;
+    /// the run sets `gamma_s`, `gamma_c`).
+    pub fn controller(&self, model: &ModelDescription) -> AicConfig {
+        let (n_x, n_u) = (model.n_x, model.n_u);
+        let scales = reference_scale(&model.reference);
+        let widest = scales.iter().map(|s| s.amplitude).fold(0.0, f64::max);
+        let x_scale: Vec<f64> = scales
+            .iter()
+            .map(|s| {
+                if s.amplitude > 0.0 {
+                    s.amplitude
+                } else {
+                    (self.flat_scale_fraction * widest).max(self.scale_floor)
+                }
+            })
+            .collect();
+        let omega = scales
+            .iter()
+            .map(|s| s.omega_rad_s)
+            .fold(self.omega_floor, f64::max);
+        let u_scale: Vec<f64> = (0..n_u)
+            .map(|i| {
+                model
+                    .u_max
+                    .as_ref()
+                    .map_or(1.0, |u| u.of(i) * self.u_scale_fraction)
+            })
+            .collect();
+        let preview_s = (self.preview_cycles / omega).min(self.preview_max_s);
+        let a = (self.a_c_per_omega * omega).max(self.a_c_min);
+        AicConfig {
+            n_x,
+            n_u,
+            actor_hidden: self.actor_hidden_per_input * n_u.max(1) + 2 * n_x,
+            identifier_hidden: self.identifier_hidden_per_state * n_x + 2 * n_u,
+            dt_s: model.dt_s,
+            a_c: vec![-a; n_x],
+            q: model.q.clone(),
+            r: model.r.clone(),
+            gamma_s: 1.0,
+            gamma_c: 1.0,
+            eta_actor_w: self.eta_actor_w,
+            eta_actor_v: self.eta_actor_v,
+            eta_identifier_w: self.eta_identifier_w,
+            eta_identifier_v: self.eta_identifier_v,
+            eta_critic: self.eta_critic,
+            rho: self.rho,
+            init_actor_w: self.init_actor_w,
+            init_actor_v: self.init_actor_v,
+            init_identifier_w: self.init_identifier_w,
+            init_identifier_v: self.init_identifier_v,
+            // V̂(e) = Σ q_j e_j² T: the cost of holding the error over the preview.
+            init_critic_diag: model
+                .q
+                .iter()
+                .map(|q| q * preview_s.max(model.dt_s))
+                .collect(),
+            actor_normalized: true,
+            identifier_origin: scales.iter().map(|s| s.centre).collect(),
+            actor_bias: true,
+            identifier_bias: true,
+            u_max: model.u_max.clone().map(|u| match u {
+                UMax::PerInput(v) if v.len() == 1 => UMax::One(v[0]),
+                u => u,
+            }),
+            saturation_release: true,
+            preview: (self.preview_steps > 0).then_some(Preview {
+                horizon_s: preview_s,
+                steps: self.preview_steps as u32,
+            }),
+            actor_input_scale: x_scale.clone(),
+            identifier_input_scale: x_scale.into_iter().chain(u_scale).collect(),
+            delay_compensation: true,
+            actuator_delay_steps: 0,
+        }
+    }
+}
+
+/// The default controller of a model: [`DefaultRule::STANDARD`] applied to
+/// what it advertises. The model's own `controller` hints are not applied
+/// here ([`ModelDescription::controller`] does).
+pub fn default_controller(model: &ModelDescription) -> AicConfig {
+    DefaultRule::STANDARD.controller(model)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::reference::SignalSpec;
+
+    fn model() -> ModelDescription {
+        ModelDescription {
+            name: "m".into(),
+            description: String::new(),
+            n_x: 2,
+            n_u: 1,
+            dt_s: 0.002,
+            duration_s: 10.0,
+            reference: ReferenceSpec::new(vec![
+                SignalSpec::constant(10.0).plus_sin(2.0, 0.5, 0.0),
+                SignalSpec::constant(-1.0),
+            ]),
+            q: vec![1.0, 0.5],
+            r: vec![0.01],
+            x0: None,
+            u_max: Some(UMax::One(4.0)),
+            state_bound: None,
+            controller: None,
+        }
+    }
+
+    #[test]
+    fn derives_from_what_the_model_advertises() {
+        let m = model();
+        let c = default_controller(&m);
+        c.validate().unwrap();
+        assert_eq!((c.n_x, c.n_u, c.dt_s), (2, 1, 0.002));
+        assert_eq!(c.identifier_origin, vec![10.0, -1.0]);
+        // The flat state gets a tenth of the widest swing as its scale.
+        assert_eq!(c.actor_input_scale, vec![2.0, 0.2]);
+        assert_eq!(c.identifier_input_scale, vec![2.0, 0.2, 0.4]);
+        assert_eq!(c.u_max, Some(UMax::One(4.0)));
+        assert_eq!((c.q.clone(), c.r.clone()), (m.q.clone(), m.r.clone()));
+        assert!(c.a_c.iter().all(|a| *a < 0.0));
+        // Units of the reference change the scales, not the rates.
+        let mut scaled = m.clone();
+        scaled.reference = ReferenceSpec::new(vec![
+            SignalSpec::constant(1000.0).plus_sin(200.0, 0.5, 0.0),
+            SignalSpec::constant(-100.0),
+        ]);
+        let s = default_controller(&scaled);
+        assert_eq!(s.eta_actor_w, c.eta_actor_w);
+        assert_eq!(s.actor_input_scale, vec![200.0, 20.0]);
+    }
+}
