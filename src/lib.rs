@@ -13,6 +13,9 @@
 //! - [`run`]: a run's life — [`run::Phase`], [`run::Outcome`], the end-of-step
 //!   rule, the report — one model on the wire, on disk, in recordings, sweeps
 //!   and REST.
+//! - [`model`]: what a plant advertises about a model
+//!   ([`model::ModelDescription`]) and a catalog's unit ([`model::PlantEntry`]);
+//!   [`aic::default_controller`] builds a controller from the description alone.
 //! - [`sim`]: the in-process lockstep loop and the plant side's per-step
 //!   record ([`sim::TruthView`]).
 //! - [`reference`], [`scenario`], [`rng`], [`error`]: reference trajectories,
@@ -29,6 +32,8 @@
 //! - [`record`]: Rerun recordings and the dashboards (blueprints); the only
 //!   module that calls the Rerun API.
 //! - [`api`]: the REST API (axum).
+//! - [`suite`]: the unseen-plant suite (`aic suite`) with the default
+//!   controller, and SIMO/MIMO with it beside their presets.
 //! - [`table`]: the paper's Table "tab:eval1" and the VSM case; [`network`]:
 //!   the same systems under bursty loss, delay and jitter (`aic network`).
 //! - [`bench`]: the timing harness behind `aic bench` and `cargo bench`.

@@ -27,6 +27,11 @@
 //! layer, where `σ̄` is the expectation of the hidden activations over the
 //! actuator dropout. Written as a loss, `ΔŴ_i = −η_i1 ∂L/∂Ŵ_i − ρ‖x̃‖Ŵ_i` with
 //! `L = ½ x̃ᵀ diag(−1/(a_j Δt)) x̃`, which is what the gradient tests check.
+//!
+//! Additions for models without a preset ([`defaults`]), all off in the
+//! presets: inputs divided by their scales, a bound per input released when
+//! the gradient points back inside, and a look-ahead ([`Preview`]) that adds
+//! the identifier's prediction over a horizon to the actor's objective.
 
 pub mod critic;
 pub mod defaults;

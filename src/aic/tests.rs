@@ -567,3 +567,44 @@ fn normalized_preview_step_descends_its_objective() {
         c.actor_objective
     );
 }
+
+/// The identifier's loss gradient with its inputs scaled (`[x − o; u]` divided
+/// per entry), against central differences, as for the unscaled identifier.
+#[test]
+fn identifier_gradient_with_scales_matches_finite_difference() {
+    let mut c = scaled_controller(2, 2);
+    let t = 0.2;
+    set_state(&mut c, &[0.3, -0.6]);
+    c.forward(t);
+    let x_next = [0.35, -0.52];
+    let loss = |c: &Controller| {
+        let mut c = c.clone();
+        c.forward(t);
+        let g = c.config.gamma_c;
+        (0..2)
+            .map(|j| {
+                let x_hat = g * c.ws.x_hat_u[j] + (1.0 - g) * c.ws.x_hat_0[j];
+                let x_tilde = x_next[j] - x_hat;
+                0.5 * x_tilde * x_tilde * (-1.0 / (c.config.a_c[j] * c.config.dt_s))
+            })
+            .sum::<f64>()
+    };
+    let g = c.config.gamma_c;
+    for j in 0..2 {
+        c.ws.x_tilde[j] = x_next[j] - (g * c.ws.x_hat_u[j] + (1.0 - g) * c.ws.x_hat_0[j]);
+    }
+    c.identifier_gradient();
+    let (gw, gv) = (c.ws.grad_id_w.clone(), c.ws.grad_id_v.clone());
+    for idx in 0..gw.len() {
+        let (mut p, mut m) = (c.clone(), c.clone());
+        p.identifier.w[idx] += H;
+        m.identifier.w[idx] -= H;
+        assert_close((loss(&p) - loss(&m)) / (2.0 * H), gw[idx], "scaled ∂L/∂W_i");
+    }
+    for idx in 0..gv.len() {
+        let (mut p, mut m) = (c.clone(), c.clone());
+        p.identifier.v[idx] += H;
+        m.identifier.v[idx] -= H;
+        assert_close((loss(&p) - loss(&m)) / (2.0 * H), gv[idx], "scaled ∂L/∂V_i");
+    }
+}

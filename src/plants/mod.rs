@@ -2,7 +2,8 @@
 //! integrated with classic RK4 while the input is held over the step.
 //!
 //! Only the plant side (the simulator, the metrics of identifier alignment)
-//! reads `f` and `g`; the controller never does.
+//! reads `f` and `g`; the controller never does. [`suite`] holds the six
+//! unseen plants the default controller is measured on.
 
 pub mod mimo;
 pub mod simo;
