@@ -2,10 +2,12 @@
 //! integrated with classic RK4 while the input is held over the step.
 //!
 //! Only the plant side (the simulator, the metrics of identifier alignment)
-//! reads `f` and `g`; the controller never does.
+//! reads `f` and `g`; the controller never does. [`suite`] holds the six
+//! unseen plants the default controller is measured on.
 
 pub mod mimo;
 pub mod simo;
+pub mod suite;
 pub mod vsm;
 
 use serde::{Deserialize, Serialize};
