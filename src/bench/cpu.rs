@@ -14,6 +14,14 @@ use std::collections::BTreeMap;
 /// user space on every architecture it runs on, whatever the kernel's HZ.
 pub const USER_HZ: f64 = 100.0;
 
+/// CPU seconds the calling thread has run, in nanoseconds' precision (the
+/// first field of `/proc/thread-self/schedstat`); `None` without `/proc`.
+pub fn thread_cpu_s() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    let ns: f64 = text.split_whitespace().next()?.parse().ok()?;
+    Some(ns * 1e-9)
+}
+
 /// User and system CPU seconds of one process or thread.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct CpuTime {

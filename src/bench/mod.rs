@@ -111,14 +111,46 @@ pub struct RecordingBench {
     pub steps: usize,
     /// The dense scalars the recorder logs a step.
     pub dense_signals: usize,
+    /// Median CPU milliseconds of the loop's thread, plain.
+    pub run_cpu_ms: Option<f64>,
+    /// Median CPU milliseconds of the loop's thread, recorded: what the
+    /// recording costs the loop itself (copying each step).
+    pub recorded_loop_cpu_ms: Option<f64>,
+    /// Median CPU milliseconds of the recorder's thread, from its start to
+    /// the file's close: replaying the steps, encoding and writing.
+    pub recorder_cpu_ms: Option<f64>,
+    /// `max(run_ms, recorder_cpu_ms) / run_ms`: the best ratio this machine
+    /// allows with the recorder on a core of its own beside the loop — the
+    /// recorded run cannot end before the recorder has done its work.
+    pub bound_ratio: Option<f64>,
     /// Median wall milliseconds of rerun writing just those scalars, as the
-    /// recorder does, with nothing else ([`crate::record::write_floor`]).
+    /// recorder does, with nothing else ([`crate::record::write_floor`]), on
+    /// the bench's thread.
     pub floor_ms: f64,
     /// `(run_ms + floor_ms) / run_ms`: the ratio with a recorder that cost
     /// no more than rerun's own writing, on the run's thread.
     pub floor_ratio: f64,
     /// Size of the floor's `.rrd` per 1000 steps.
     pub floor_bytes_per_1000_steps: f64,
+    /// The machine's 1-minute load average when the figures were taken
+    /// (`/proc/loadavg`): the other processes the runs shared the cores with.
+    pub load_1min: Option<f64>,
+}
+
+/// The 1-minute load average, where Linux's `/proc` tells it.
+pub fn load_1min() -> Option<f64> {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()
+}
+
+/// The median of samples that may be missing (no `/proc`): `None` unless all are there.
+fn median_of_some(samples: &[Option<f64>]) -> Option<f64> {
+    let mut all: Vec<f64> = samples.iter().copied().collect::<Option<_>>()?;
+    (!all.is_empty()).then(|| median(&mut all))
 }
 
 /// Times the run of `scenario` at (0.8, 0.7), alternating plain and recorded
@@ -128,38 +160,45 @@ pub fn bench_recording(scenario: &str, repeats: usize) -> Result<RecordingBench,
     let run = RunSpec::new(scenario, 0.8, 0.7, 0).resolve()?;
     let dir = std::env::temp_dir().join(format!("aic-bench-rec-{}", std::process::id()));
     let path = dir.join(format!("{scenario}.rrd"));
+    let record_error = |e| BenchError::Record(Box::new(e));
     let mut plain = Vec::with_capacity(repeats);
+    let mut plain_cpu = Vec::with_capacity(repeats);
     let mut recorded = Vec::with_capacity(repeats);
+    let mut loop_cpu = Vec::with_capacity(repeats);
+    let mut recorder_cpu = Vec::with_capacity(repeats);
     let mut bytes = 0u64;
     let mut floor = Vec::with_capacity(repeats);
     let mut floor_bytes = 0u64;
     let mut dense_signals = 0;
     let floor_path = dir.join(format!("{scenario}-floor.rrd"));
+    let thread_cpu = cpu::thread_cpu_s;
+    let cpu_ms = |start: Option<f64>| Some((thread_cpu()? - start?) * 1e3);
     for _ in 0..repeats.max(1) {
-        let started = Instant::now();
+        let (started, cpu_start) = (Instant::now(), thread_cpu());
         std::hint::black_box(simulate(&run)?);
         plain.push(started.elapsed().as_secs_f64() * 1e3);
+        plain_cpu.push(cpu_ms(cpu_start));
 
-        let started = Instant::now();
-        let mut recorder = crate::record::SimRecorder::new(&path, &run, "bench")
-            .map_err(|e| BenchError::Record(Box::new(e)))?;
+        let (started, cpu_start) = (Instant::now(), thread_cpu());
+        let mut recorder =
+            crate::record::SimRecorder::new(&path, &run, "bench").map_err(record_error)?;
         dense_signals = recorder.dense_signals_per_step();
         let result = crate::sim::simulate_observed(&run, &mut recorder)?;
-        recorder
-            .finish(&result)
-            .map_err(|e| BenchError::Record(Box::new(e)))?;
+        let written = recorder.finish(&result).map_err(record_error)?;
         recorded.push(started.elapsed().as_secs_f64() * 1e3);
+        loop_cpu.push(cpu_ms(cpu_start));
+        recorder_cpu.push(written.recorder_cpu_s.map(|s| s * 1e3));
         bytes = std::fs::metadata(&path).map_or(0, |m| m.len());
 
         let started = Instant::now();
-        crate::record::write_floor(&floor_path, dense_signals, run.steps)
-            .map_err(|e| BenchError::Record(Box::new(e)))?;
+        crate::record::write_floor(&floor_path, dense_signals, run.steps).map_err(record_error)?;
         floor.push(started.elapsed().as_secs_f64() * 1e3);
         floor_bytes = std::fs::metadata(&floor_path).map_or(0, |m| m.len());
     }
     let _ = std::fs::remove_dir_all(&dir);
     let (run_ms, recorded_run_ms) = (median(&mut plain), median(&mut recorded));
     let floor_ms = median(&mut floor);
+    let recorder_cpu_ms = median_of_some(&recorder_cpu);
     let per_1000 = |b: u64| b as f64 * 1000.0 / run.steps as f64;
     Ok(RecordingBench {
         run_ms,
@@ -168,9 +207,14 @@ pub fn bench_recording(scenario: &str, repeats: usize) -> Result<RecordingBench,
         bytes_per_1000_steps: per_1000(bytes),
         steps: run.steps,
         dense_signals,
+        run_cpu_ms: median_of_some(&plain_cpu),
+        recorded_loop_cpu_ms: median_of_some(&loop_cpu),
+        recorder_cpu_ms,
+        bound_ratio: recorder_cpu_ms.map(|r| r.max(run_ms) / run_ms),
         floor_ms,
         floor_ratio: (run_ms + floor_ms) / run_ms,
         floor_bytes_per_1000_steps: per_1000(floor_bytes),
+        load_1min: load_1min(),
     })
 }
 
@@ -191,11 +235,22 @@ mod tests {
         assert!(!path.with_extension("rrd.part").exists());
         let run = RunSpec::new("simo", 0.8, 0.7, 0).resolve().unwrap();
         let recorder = crate::record::SimRecorder::new(&dir.join("r.rrd"), &run, "t").unwrap();
+        // Dropped unfinished: its file stays a part, the thread ends.
         // SIMO: x, x_d, e per state and u applied; the controller's view and
         // identifier error per state, u, 4 learning signals, the critic's
         // weights; the present state; cos(ĝ, g).
         assert!(recorder.dense_signals_per_step() > 10);
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_median_of_some_needs_every_sample() {
+        assert_eq!(
+            median_of_some(&[Some(3.0), Some(1.0), Some(2.0)]),
+            Some(2.0)
+        );
+        assert_eq!(median_of_some(&[Some(3.0), None]), None);
+        assert_eq!(median_of_some(&[]), None);
     }
 
     #[test]

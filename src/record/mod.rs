@@ -5,7 +5,10 @@
 //! A [`Recorder`] takes per-step records of the plant side ([`TruthSample`])
 //! and of the controller side ([`ControllerSample`]) in any interleaving, buffers
 //! them in columns and writes one Rerun chunk per entity every [`CHUNK_STEPS`]
-//! steps (`send_columns`), never one log call per scalar. The file is written
+//! steps, never one log call per scalar; sparse events, the error plane's
+//! end points and the value surface's snapshots are gathered into chunks of
+//! their own. Chunks are encoded and appended to the file by the thread that
+//! owns the recorder ([`writer`]: no `RecordingStream`). The file is written
 //! as `….rrd.part` and renamed when [`Recorder::finish`] has closed it, so a
 //! `recording.rrd` on disk is always complete; a stopped, failed or diverged
 //! run finishes its file up to its last step like a finished one.
@@ -13,19 +16,21 @@
 //! Timelines: `step` (sequence) and `sim_time` (duration, `k Δt`).
 //!
 //! [`service`] is the recorder as an observer of the controller service (it
-//! is told every step of a bus run); the in-process `aic simulate --record`
-//! feeds the same recorder through [`SimRecorder`], a
-//! [`crate::sim::StepObserver`].
+//! is told every step of a bus run, and records on a thread of its own); the
+//! in-process `aic simulate --record` feeds the same recorder through
+//! [`SimRecorder`], a [`crate::sim::StepObserver`] that copies each step for
+//! a recorder thread ([`inprocess`]).
 
 pub mod dashboard;
+mod inprocess;
 pub mod service;
+mod writer;
 
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 
 use rerun::{
-    LineStrips2D, Mesh3D, Points2D, RecordingStream, Scalars, SeriesPoints, TextDocument, TextLog,
-    TimeColumn,
+    LineStrips2D, Mesh3D, Points2D, Scalars, SeriesPoints, TextDocument, TextLog, TimeColumn,
 };
 
 use rerun::external::re_log_types::LogMsg;
@@ -34,9 +39,16 @@ use crate::aic::Telemetry;
 use crate::run::{LoopStats, Outcome};
 use crate::sim::RunMetrics;
 pub use dashboard::{Dashboard, EntityNames, SeriesId, SweepEntityNames};
+pub use inprocess::{SimRecorder, SimRecording};
+use writer::{at_step, RrdWriter};
 
-/// Steps buffered before they go out as one chunk per entity.
+/// Steps buffered before they go out as one chunk per entity. Measured
+/// against 2048 and 4096: about as fast to write, and the smallest file —
+/// LZ4 finds each component's offsets (0, 1, 2, …, the same in every
+/// column) again within a chunk of 1000 rows, not in longer ones.
 pub const CHUNK_STEPS: usize = 1000;
+/// Steps per strip of the error-plane path.
+pub const PATH_STEPS: usize = 1000;
 /// Snapshots of the value surface over a run.
 pub const VALUE_SURFACE_SNAPSHOTS: u64 = 20;
 /// Grid points per side of the value surface.
@@ -57,11 +69,6 @@ pub enum RecordError {
         id: String,
         source: rerun::external::re_log_types::InvalidApplicationIdError,
     },
-    #[error("opening a recording stream into {path}: {source}")]
-    OpenFile {
-        path: PathBuf,
-        source: rerun::RecordingStreamError,
-    },
     #[error("opening a recording stream in memory: {source}")]
     OpenMemory { source: rerun::RecordingStreamError },
     #[error("sending the blueprint of {application_id}: {source}")]
@@ -69,20 +76,20 @@ pub enum RecordError {
         application_id: String,
         source: rerun::RecordingStreamError,
     },
-    #[error("logging {entity}: {source}")]
-    Log {
+    #[error("building a chunk of {entity}: {source}")]
+    Chunk {
         entity: String,
-        source: rerun::RecordingStreamError,
+        source: rerun::log::ChunkError,
+    },
+    #[error("writing the recording into {path}: {source}")]
+    Write {
+        path: PathBuf,
+        source: rerun::external::re_log_encoding::EncodeError,
     },
     #[error("serialising the values of {entity}: {source}")]
     Serialize {
         entity: String,
         source: rerun::SerializationError,
-    },
-    #[error("flushing the recording into {path}: {source}")]
-    Flush {
-        path: PathBuf,
-        source: rerun::sink::SinkFlushError,
     },
     #[error("encoding the blueprint file of {application_id}: {source}")]
     Encode {
@@ -91,6 +98,12 @@ pub enum RecordError {
     },
     #[error("{component:?} is not a Rerun component name")]
     Component { component: String },
+    /// A panic's payload is no error value: its message is all there is.
+    #[error("the recorder thread panicked: {0}")]
+    RecorderPanicked(String),
+    /// The recorder's thread was left without being told the run's end.
+    #[error("{path}: the recording was dropped before the run ended")]
+    NotFinished { path: PathBuf },
     /// A sample whose vectors do not have the lengths the recording was
     /// created for (a frame from a mismatched peer): the step is not recorded.
     #[error("step {step}: {what} has {found} values where the recording has {expected}")]
@@ -109,10 +122,19 @@ impl RecordError {
             source,
         }
     }
-    /// The error of logging to `entity`, for `map_err`.
-    fn log(entity: &str) -> impl FnOnce(rerun::RecordingStreamError) -> Self + '_ {
-        move |source| Self::Log {
+    /// The error of building a chunk of `entity`, for `map_err`.
+    fn chunk(entity: &str) -> impl FnOnce(rerun::log::ChunkError) -> Self + '_ {
+        move |source| Self::Chunk {
             entity: entity.to_string(),
+            source,
+        }
+    }
+    /// The error of writing into the file at `path`, for `map_err`.
+    fn write(
+        path: &Path,
+    ) -> impl FnOnce(rerun::external::re_log_encoding::EncodeError) -> Self + '_ {
+        move |source| Self::Write {
+            path: path.to_path_buf(),
             source,
         }
     }
@@ -173,36 +195,37 @@ fn app_id(id: &str) -> Result<rerun::external::re_log_types::ApplicationId, Reco
     })
 }
 
-/// Opens `path.rrd.part` for writing a recording whose default blueprint is
-/// `dashboard`'s; [`close_rrd`] moves it to `path` once complete.
+/// Opens `path.rrd.part` for writing a recording of `application_id`;
+/// [`RrdWriter::close`] moves it to `path` once complete.
 fn open_rrd(
     path: &Path,
-    dashboard: &Dashboard,
+    application_id: &str,
     recording_id: &str,
-) -> Result<(RecordingStream, PathBuf), RecordError> {
+) -> Result<RrdWriter, RecordError> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| RecordError::io(dir, e))?;
     }
     let part_path = path.with_extension("rrd.part");
-    let rec = rerun::RecordingStreamBuilder::new(app_id(&dashboard.application_id)?)
-        .recording_id(recording_id)
-        .save(&part_path)
-        .map_err(|source| RecordError::OpenFile {
-            path: part_path.clone(),
-            source,
-        })?;
+    let builder =
+        rerun::RecordingStreamBuilder::new(app_id(application_id)?).recording_id(recording_id);
+    RrdWriter::create(&part_path, builder)
+}
+
+/// Writes `dashboard`'s blueprint as the recording's default: the store's
+/// messages first, the command that makes it the default last (the viewer
+/// activates a blueprint once it has all of it).
+fn write_blueprint(writer: &mut RrdWriter, dashboard: &Dashboard) -> Result<(), RecordError> {
     let mut activation = None;
-    let mut messages = Vec::new();
     for msg in blueprint_messages(dashboard)? {
         match msg {
-            LogMsg::BlueprintActivationCommand(cmd) => activation = Some(cmd),
-            msg => messages.push(msg),
+            LogMsg::BlueprintActivationCommand(_) => activation = Some(msg),
+            msg => writer.append(&msg)?,
         }
     }
-    if let Some(activation) = activation {
-        rec.send_blueprint(messages, activation);
+    match activation {
+        Some(activation) => writer.append(&activation),
+        None => Ok(()),
     }
-    Ok((rec, part_path))
 }
 
 /// A dashboard's blueprint as the messages a recording carries (its store,
@@ -246,18 +269,6 @@ fn blueprint_store(
         .into_iter()
         .filter(|m| Some(m.store_id()) != carrier_store.as_ref())
         .collect())
-}
-
-/// Flushes and closes a recording opened by [`open_rrd`] and gives it its name.
-fn close_rrd(rec: RecordingStream, part_path: &Path, path: &Path) -> Result<PathBuf, RecordError> {
-    rec.flush_blocking().map_err(|source| RecordError::Flush {
-        path: part_path.to_path_buf(),
-        source,
-    })?;
-    // Dropping the last handle closes the sink, which writes the footer.
-    drop(rec);
-    std::fs::rename(part_path, path).map_err(|e| RecordError::io(path, e))?;
-    Ok(path.to_path_buf())
 }
 
 /// A blueprint as the bytes of an `.rbl` file: the blueprint store alone,
@@ -322,9 +333,6 @@ impl StepTimes {
     }
     fn len(&self) -> usize {
         self.steps.len()
-    }
-    fn last_step(&self) -> Option<i64> {
-        self.steps.last().copied()
     }
     /// Empties the buffer into the `step` and `sim_time` columns of a chunk;
     /// `None` when nothing is buffered.
@@ -398,7 +406,7 @@ impl SignalSet {
     fn push_step(&mut self, step: u64, t_s: f64) {
         self.times.push(step, t_s);
     }
-    fn flush(&mut self, rec: &RecordingStream) -> Result<(), RecordError> {
+    fn flush(&mut self, rec: &mut RrdWriter) -> Result<(), RecordError> {
         let Some(times) = self.times.take() else {
             return Ok(());
         };
@@ -407,8 +415,7 @@ impl SignalSet {
             .iter_mut()
             .map(Signal::take_column)
             .collect::<Result<Vec<_>, _>>()?;
-        rec.send_columns(self.entity.as_str(), times, columns)
-            .map_err(RecordError::log(&self.entity))
+        rec.send_columns(&self.entity, times, columns)
     }
     #[cfg(test)]
     fn ids(&self) -> impl Iterator<Item = &SeriesId> {
@@ -443,15 +450,20 @@ impl EventColumn {
         self.times.push(step, t_s);
         self.values.push(value);
     }
-    fn flush(&mut self, rec: &RecordingStream) -> Result<(), RecordError> {
+    /// Writes the buffered events once there are a chunk's worth of them,
+    /// or all of them when `all`: sparse events fill few rows per step, and
+    /// each chunk costs its schema whatever its length.
+    fn flush(&mut self, rec: &mut RrdWriter, all: bool) -> Result<(), RecordError> {
+        if !all && self.values.len() < CHUNK_STEPS {
+            return Ok(());
+        }
         let Some(times) = self.times.take() else {
             return Ok(());
         };
         let columns = Scalars::new(self.values.drain(..))
             .columns_of_unit_batches()
             .map_err(RecordError::serialize(&self.entity))?;
-        rec.send_columns(self.entity.as_str(), times, columns)
-            .map_err(RecordError::log(&self.entity))
+        rec.send_columns(&self.entity, times, columns)
     }
 }
 
@@ -490,9 +502,9 @@ impl LinkEvents {
             self.burst.push_value(step, t_s, length as f64);
         }
     }
-    fn flush(&mut self, rec: &RecordingStream) -> Result<(), RecordError> {
-        self.delay.flush(rec)?;
-        self.burst.flush(rec)
+    fn flush(&mut self, rec: &mut RrdWriter, all: bool) -> Result<(), RecordError> {
+        self.delay.flush(rec, all)?;
+        self.burst.flush(rec, all)
     }
     #[cfg(test)]
     fn entities(&self) -> [&str; 2] {
@@ -583,13 +595,15 @@ impl TruthColumns {
         self.actuator_events.close_burst();
     }
 
-    fn flush(&mut self, rec: &RecordingStream) -> Result<(), RecordError> {
+    /// Writes the signals' chunk, and the events' once they fill one (all
+    /// of them when `all`).
+    fn flush(&mut self, rec: &mut RrdWriter, all: bool) -> Result<(), RecordError> {
         self.signals.flush(rec)?;
-        self.sensor_dropped.flush(rec)?;
-        self.actuator_dropped.flush(rec)?;
-        self.command_missing.flush(rec)?;
-        self.sensor_events.flush(rec)?;
-        self.actuator_events.flush(rec)
+        self.sensor_dropped.flush(rec, all)?;
+        self.actuator_dropped.flush(rec, all)?;
+        self.command_missing.flush(rec, all)?;
+        self.sensor_events.flush(rec, all)?;
+        self.actuator_events.flush(rec, all)
     }
 
     /// Every event entity the set writes.
@@ -695,10 +709,10 @@ impl ControllerColumns {
         Ok(())
     }
 
-    fn flush(&mut self, rec: &RecordingStream) -> Result<(), RecordError> {
+    fn flush(&mut self, rec: &mut RrdWriter, all: bool) -> Result<(), RecordError> {
         self.signals.flush(rec)?;
         self.present.flush(rec)?;
-        self.state_estimated.flush(rec)
+        self.state_estimated.flush(rec, all)
     }
 }
 
@@ -721,7 +735,7 @@ impl AlignmentColumn {
             signal.push(cosine);
         }
     }
-    fn flush(&mut self, rec: &RecordingStream) -> Result<(), RecordError> {
+    fn flush(&mut self, rec: &mut RrdWriter) -> Result<(), RecordError> {
         self.alignment.flush(rec)
     }
 }
@@ -757,10 +771,9 @@ impl Pending {
 
 /// A recording being written.
 pub struct Recorder {
-    rec: RecordingStream,
+    rec: RrdWriter,
     names: EntityNames,
     meta: RecordingMeta,
-    part_path: PathBuf,
     path: PathBuf,
     truth: TruthColumns,
     controller: ControllerColumns,
@@ -773,6 +786,13 @@ pub struct Recorder {
     /// The error-plane path of the current chunk, `(e₁, e₂)`.
     path_segment: Vec<[f32; 2]>,
     path_segment_index: u64,
+    /// Steps in the current strip.
+    path_steps: usize,
+    /// Where the strips logged so far end, and when: the rows of one chunk
+    /// (at the end, or once a chunk's worth).
+    path_now: Vec<(rerun::TimePoint, [f32; 2])>,
+    /// Value-surface snapshots not written yet.
+    surfaces: Vec<(rerun::TimePoint, Mesh3D)>,
     /// The largest |e_i| seen, which scales the value surface.
     error_extent: f64,
     surface_every: u64,
@@ -797,13 +817,21 @@ const PALETTE: [[u8; 3]; 8] = [
 impl Recorder {
     /// Starts a recording at `path` (written as `path.part` until finished).
     pub fn create(path: &Path, meta: RecordingMeta) -> Result<Self, RecordError> {
+        let mut recorder = Self::open(path, meta)?;
+        recorder.write_preamble()?;
+        Ok(recorder)
+    }
+
+    /// Creates the file and its columns: what can fail at once. The
+    /// blueprint and the styles follow with [`Self::write_preamble`],
+    /// which the in-process recorder leaves to its own thread.
+    pub(crate) fn open(path: &Path, meta: RecordingMeta) -> Result<Self, RecordError> {
         let names = EntityNames::new(&meta.scenario, meta.n_x, meta.n_u);
-        let (rec, part_path) = open_rrd(path, &names.dashboard(), &meta.run)?;
+        let rec = open_rrd(path, &names.dashboard().application_id, &meta.run)?;
         let surface_every = (meta.total_steps / VALUE_SURFACE_SNAPSHOTS).max(1);
-        let mut recorder = Self {
+        let recorder = Self {
             rec,
             meta,
-            part_path,
             path: path.to_path_buf(),
             truth: TruthColumns::new(&names)?,
             controller: ControllerColumns::new(&names)?,
@@ -813,7 +841,10 @@ impl Recorder {
             bad_payloads: 0,
             path_segment: Vec::new(),
             path_segment_index: 0,
+            path_steps: 0,
+            path_now: Vec::new(),
             error_extent: 0.0,
+            surfaces: Vec::new(),
             surface_every,
             last_truth_step: None,
             last_controller_step: None,
@@ -821,8 +852,14 @@ impl Recorder {
             controller_steps: 0,
             names,
         };
-        recorder.log_styles()?;
         Ok(recorder)
+    }
+
+    /// The recording's default blueprint, and the names and colours of its
+    /// event series.
+    pub(crate) fn write_preamble(&mut self) -> Result<(), RecordError> {
+        write_blueprint(&mut self.rec, &self.names.dashboard())?;
+        self.log_styles()
     }
 
     pub fn names(&self) -> &EntityNames {
@@ -845,23 +882,29 @@ impl Recorder {
     pub fn path(&self) -> &Path {
         &self.path
     }
+    /// The dense scalars it logs a step: the plant's and the controller's
+    /// signals, the present-state estimate and `cos(ĝ, g)`.
+    pub fn dense_signals_per_step(&self) -> usize {
+        self.truth.signals.signals.len()
+            + self.controller.signals.signals.len()
+            + self.controller.present.signals.len()
+            + self.alignment.alignment.signals.len()
+    }
 
-    fn points(&self, entity: &str, name: &str, color: [u8; 3]) -> Result<(), RecordError> {
-        self.rec
-            .log_static(
-                entity,
-                &SeriesPoints::new()
-                    .with_names([name])
-                    .with_colors([color])
-                    .with_marker_sizes([2.0]),
-            )
-            .map_err(RecordError::log(entity))
+    fn points(&mut self, entity: &str, name: &str, color: [u8; 3]) -> Result<(), RecordError> {
+        self.rec.log_static(
+            entity,
+            &SeriesPoints::new()
+                .with_names([name])
+                .with_colors([color])
+                .with_marker_sizes([2.0]),
+        )
     }
 
     /// Names and colours of the event series, once, as static data (the
     /// dense signals get theirs from the dashboard's visualizers).
     fn log_styles(&mut self) -> Result<(), RecordError> {
-        let n = &self.names;
+        let n = self.names.clone();
         self.points(
             &n.links_sensor_dropped(),
             "sensor sample lost",
@@ -892,18 +935,14 @@ impl Recorder {
         );
         let summary = n.summary();
         self.rec
-            .log_static(summary.as_str(), &TextDocument::from_markdown(spec))
-            .map_err(RecordError::log(&summary))?;
-        let origin = n.error_plane_reference();
-        self.rec
-            .log_static(
-                origin.as_str(),
-                &Points2D::new([[0.0f32, 0.0]])
-                    .with_radii([0.004])
-                    .with_colors([[0u8, 0, 0]])
-                    .with_labels(["e = 0"]),
-            )
-            .map_err(RecordError::log(&origin))
+            .log_static(&summary, &TextDocument::from_markdown(spec))?;
+        self.rec.log_static(
+            &n.error_plane_reference(),
+            &Points2D::new([[0.0f32, 0.0]])
+                .with_radii([0.004])
+                .with_colors([[0u8, 0, 0]])
+                .with_labels(["e = 0"]),
+        )
     }
 
     /// Records the plant side of a step. Steps come in order; a repeated or
@@ -923,11 +962,15 @@ impl Recorder {
             let e2 = s.x[1] - s.x_d[1];
             self.error_extent = self.error_extent.max(e1.abs()).max(e2.abs());
             self.path_segment.push([e1 as f32, e2 as f32]);
+            self.path_steps += 1;
+            if self.path_steps >= PATH_STEPS {
+                self.log_strip(s.step)?;
+            }
         }
         self.g_pending.push(s.step, s.g);
         self.match_alignment();
         if self.truth.signals.times.len() >= CHUNK_STEPS {
-            self.flush_truth()?;
+            self.flush_truth(false)?;
         }
         Ok(())
     }
@@ -954,8 +997,8 @@ impl Recorder {
             self.value_surface(step, t_s, s.critic_weights)?;
         }
         if self.controller.signals.times.len() >= CHUNK_STEPS {
-            self.controller.flush(&self.rec)?;
-            self.alignment.flush(&self.rec)?;
+            self.controller.flush(&mut self.rec, false)?;
+            self.alignment.flush(&mut self.rec)?;
         }
         Ok(())
     }
@@ -981,38 +1024,58 @@ impl Recorder {
         }
     }
 
-    fn flush_truth(&mut self) -> Result<(), RecordError> {
-        let last = self.truth.signals.times.last_step();
-        self.truth.flush(&self.rec)?;
-        if let (Some(step), Some(&end)) = (last, self.path_segment.last()) {
-            // One strip per chunk, each its own entity: scrubbing the time line
-            // shows the path up to that chunk.
-            self.rec.set_time_sequence("step", step);
-            self.rec
-                .set_duration_secs("sim_time", step as f64 * self.meta.dt_s);
-            let segment = std::mem::take(&mut self.path_segment);
-            let strip = self.names.error_plane_path(self.path_segment_index);
-            self.rec
-                .log(
-                    strip.as_str(),
-                    &LineStrips2D::new([segment])
-                        .with_colors([PALETTE[0]])
-                        .with_radii([0.002]),
-                )
-                .map_err(RecordError::log(&strip))?;
-            let now = self.names.error_plane_now();
-            self.rec
-                .log(
-                    now.as_str(),
-                    &Points2D::new([end])
-                        .with_radii([0.006])
-                        .with_colors([PALETTE[3]]),
-                )
-                .map_err(RecordError::log(&now))?;
-            self.path_segment_index += 1;
-            // The next strip starts where this one ended: no gaps.
-            self.path_segment.push(end);
+    fn flush_truth(&mut self, all: bool) -> Result<(), RecordError> {
+        self.truth.flush(&mut self.rec, all)?;
+        // One point per strip: a chunk's worth only over a long run.
+        if self.path_now.is_empty() || (!all && self.path_now.len() < CHUNK_STEPS) {
+            return Ok(());
         }
+        let now = self.names.error_plane_now();
+        let chunk = self
+            .path_now
+            .drain(..)
+            .fold(
+                rerun::log::Chunk::builder(now.as_str()),
+                |rows, (at, end)| {
+                    rows.with_archetype(
+                        rerun::log::RowId::new(),
+                        at,
+                        &Points2D::new([end])
+                            .with_radii([0.006])
+                            .with_colors([PALETTE[3]]),
+                    )
+                },
+            )
+            .build()
+            .map_err(RecordError::chunk(&now))?;
+        self.rec.send_chunk(chunk)
+    }
+
+    /// Logs the error-plane path of the last [`PATH_STEPS`] steps (or
+    /// fewer, at the end) as a strip of its own, and where it ended.
+    fn log_strip(&mut self, step: u64) -> Result<(), RecordError> {
+        let Some(&end) = self.path_segment.last() else {
+            return Ok(());
+        };
+        // One strip per PATH_STEPS steps, each its own entity: scrubbing
+        // the time line shows the path up to that strip.
+        let at = at_step(step as i64, step as f64 * self.meta.dt_s);
+        let segment = std::mem::take(&mut self.path_segment);
+        let strip = self.names.error_plane_path(self.path_segment_index);
+        self.rec.log(
+            &strip,
+            &at,
+            &LineStrips2D::new([segment])
+                .with_colors([PALETTE[0]])
+                .with_radii([0.002]),
+        )?;
+        // The points where strips end share an entity: gathered into one
+        // chunk rather than a chunk each.
+        self.path_now.push((at, end));
+        self.path_segment_index += 1;
+        self.path_steps = 0;
+        // The next strip starts where this one ended: no gaps.
+        self.path_segment.push(end);
         Ok(())
     }
 
@@ -1056,35 +1119,55 @@ impl Recorder {
                 triangles.push([at(a, b), at(a + 1, b + 1), at(a, b + 1)]);
             }
         }
-        self.rec.set_time_sequence("step", step as i64);
-        self.rec.set_duration_secs("sim_time", t_s);
-        let surface = self.names.value_surface();
-        self.rec
-            .log(
-                surface.as_str(),
-                &Mesh3D::new(positions)
-                    .with_triangle_indices(triangles)
-                    .with_vertex_colors(colors),
+        // Gathered into one chunk at the end: the snapshots share their
+        // triangles and most of their vertices, which compress away within
+        // a chunk and not across chunks.
+        self.surfaces.push((
+            at_step(step as i64, t_s),
+            Mesh3D::new(positions)
+                .with_triangle_indices(triangles)
+                .with_vertex_colors(colors),
+        ));
+        Ok(())
+    }
+
+    fn flush_surfaces(&mut self) -> Result<(), RecordError> {
+        if self.surfaces.is_empty() {
+            return Ok(());
+        }
+        let entity = self.names.value_surface();
+        let chunk = self
+            .surfaces
+            .drain(..)
+            .fold(
+                rerun::log::Chunk::builder(entity.as_str()),
+                |rows, (at, mesh)| rows.with_archetype(rerun::log::RowId::new(), at, &mesh),
             )
-            .map_err(RecordError::log(&surface))
+            .build()
+            .map_err(RecordError::chunk(&entity))?;
+        self.rec.send_chunk(chunk)
     }
 
     /// Writes what is buffered, the run's end and final metrics, closes the
     /// file and moves it to its final name.
     pub fn finish(mut self, end: &RunEnd) -> Result<PathBuf, RecordError> {
         self.truth.close_bursts();
-        self.flush_truth()?;
-        self.controller.flush(&self.rec)?;
-        self.alignment.flush(&self.rec)?;
+        if self.path_steps > 0 {
+            if let Some(step) = self.last_truth_step {
+                self.log_strip(step)?;
+            }
+        }
+        self.flush_truth(true)?;
+        self.controller.flush(&mut self.rec, true)?;
+        self.alignment.flush(&mut self.rec)?;
+        self.flush_surfaces()?;
         // At or after every event already logged, so that each entity stays in order.
         let last = self
             .last_truth_step
             .max(self.last_controller_step)
             .unwrap_or(0)
             .max(end.steps) as i64;
-        self.rec.set_time_sequence("step", last);
-        self.rec
-            .set_duration_secs("sim_time", last as f64 * self.meta.dt_s);
+        let at = at_step(last, last as f64 * self.meta.dt_s);
         let mut text = format!(
             "# Run `{}`: {} — {}\n\n",
             self.meta.run, self.meta.scenario, end.outcome
@@ -1114,9 +1197,7 @@ impl Recorder {
             let alignment = m.alignment.map(|a| ("alignment", a));
             for (name, v) in metric_scalars(m).chain(alignment) {
                 let entity = self.names.metric(name);
-                self.rec
-                    .log(entity.as_str(), &Scalars::single(v))
-                    .map_err(RecordError::log(&entity))?;
+                self.rec.log(&entity, &at, &Scalars::single(v))?;
                 self.points(&entity, name, PALETTE[0])?;
             }
         }
@@ -1146,53 +1227,42 @@ impl Recorder {
                 );
             }
         }
-        let summary = self.names.summary();
-        self.rec
-            .log(summary.as_str(), &TextDocument::from_markdown(text))
-            .map_err(RecordError::log(&summary))?;
+        self.rec.log(
+            &self.names.summary(),
+            &at,
+            &TextDocument::from_markdown(text),
+        )?;
         let level = if end.outcome == Outcome::Finished {
             "INFO"
         } else {
             "WARN"
         };
-        let events = self.names.events();
-        self.rec
-            .log(
-                events.as_str(),
-                &TextLog::new(format!(
-                    "run {} {} after {} steps{}",
-                    self.meta.run,
-                    end.outcome,
-                    end.steps,
-                    end.reason
-                        .as_deref()
-                        .map(|r| format!(": {r}"))
-                        .unwrap_or_default()
-                ))
-                .with_level(level),
-            )
-            .map_err(RecordError::log(&events))?;
-        let Self {
-            rec,
-            part_path,
-            path,
-            ..
-        } = self;
-        close_rrd(rec, &part_path, &path)
+        self.rec.log(
+            &self.names.events(),
+            &at,
+            &TextLog::new(format!(
+                "run {} {} after {} steps{}",
+                self.meta.run,
+                end.outcome,
+                end.steps,
+                end.reason
+                    .as_deref()
+                    .map(|r| format!(": {r}"))
+                    .unwrap_or_default()
+            ))
+            .with_level(level),
+        )?;
+        let Self { rec, path, .. } = self;
+        rec.close(&path)
     }
 
     /// Logs a status event (started, …) as a line of the event log.
     pub fn event(&mut self, step: u64, text: &str) -> Result<(), RecordError> {
-        self.rec.set_time_sequence("step", step as i64);
-        self.rec
-            .set_duration_secs("sim_time", step as f64 * self.meta.dt_s);
-        let events = self.names.events();
-        self.rec
-            .log(
-                events.as_str(),
-                &TextLog::new(text.to_string()).with_level("INFO"),
-            )
-            .map_err(RecordError::log(&events))
+        self.rec.log(
+            &self.names.events(),
+            &at_step(step as i64, step as f64 * self.meta.dt_s),
+            &TextLog::new(text.to_string()).with_level("INFO"),
+        )
     }
 }
 
@@ -1200,26 +1270,34 @@ impl Recorder {
 /// in the grid (timeline `run`), and the aggregated table as text at the end,
 /// laid out by [`dashboard::sweep_dashboard`].
 pub struct SweepRecorder {
-    rec: RecordingStream,
-    part_path: PathBuf,
+    rec: RrdWriter,
     path: PathBuf,
+    /// The index of the last run logged: the table's place on the timeline.
+    last_index: i64,
+}
+
+/// The point of run `index` on a sweep's `run` timeline.
+fn at_run(index: i64) -> rerun::TimePoint {
+    let mut at = rerun::TimePoint::default();
+    at.insert_cell("run", rerun::TimeCell::from_sequence(index));
+    at
 }
 
 impl SweepRecorder {
     pub fn create(path: &Path, sweep_id: &str, spec_json: &str) -> Result<Self, RecordError> {
-        let (rec, part_path) = open_rrd(path, &dashboard::sweep_dashboard(), sweep_id)?;
-        let table = SweepEntityNames.table();
+        let dashboard = dashboard::sweep_dashboard();
+        let mut rec = open_rrd(path, &dashboard.application_id, sweep_id)?;
+        write_blueprint(&mut rec, &dashboard)?;
         rec.log_static(
-            table.as_str(),
+            &SweepEntityNames.table(),
             &TextDocument::from_markdown(format!(
                 "# Sweep `{sweep_id}`\n\nRunning.\n\n```json\n{spec_json}\n```\n"
             )),
-        )
-        .map_err(RecordError::log(&table))?;
+        )?;
         Ok(Self {
             rec,
-            part_path,
             path: path.to_path_buf(),
+            last_index: 0,
         })
     }
 
@@ -1231,39 +1309,29 @@ impl SweepRecorder {
         label: &str,
         metrics: Option<&RunMetrics>,
     ) -> Result<(), RecordError> {
-        self.rec.set_time_sequence("run", index as i64);
+        self.last_index = self.last_index.max(index as i64);
+        let at = at_run(index as i64);
         if let Some(m) = metrics {
             for (name, v) in metric_scalars(m) {
                 let entity = SweepEntityNames.metric(scenario, name);
-                self.rec
-                    .log(entity.as_str(), &Scalars::single(v))
-                    .map_err(RecordError::log(&entity))?;
+                self.rec.log(&entity, &at, &Scalars::single(v))?;
             }
         }
-        let events = SweepEntityNames.events();
-        self.rec
-            .log(
-                events.as_str(),
-                &TextLog::new(format!("run {index}: {label}")).with_level("INFO"),
-            )
-            .map_err(RecordError::log(&events))
+        self.rec.log(
+            &SweepEntityNames.events(),
+            &at,
+            &TextLog::new(format!("run {index}: {label}")).with_level("INFO"),
+        )
     }
 
     /// Writes the table text, closes the file and moves it to its name.
-    pub fn finish(self, table_markdown: &str) -> Result<PathBuf, RecordError> {
-        let table = SweepEntityNames.table();
-        self.rec
-            .log(
-                table.as_str(),
-                &TextDocument::from_markdown(table_markdown.to_string()),
-            )
-            .map_err(RecordError::log(&table))?;
-        let Self {
-            rec,
-            part_path,
-            path,
-        } = self;
-        close_rrd(rec, &part_path, &path)
+    pub fn finish(mut self, table_markdown: &str) -> Result<PathBuf, RecordError> {
+        self.rec.log(
+            &SweepEntityNames.table(),
+            &at_run(self.last_index),
+            &TextDocument::from_markdown(table_markdown.to_string()),
+        )?;
+        self.rec.close(&self.path)
     }
 }
 
@@ -1277,76 +1345,17 @@ fn heat(u: f64) -> [u8; 3] {
     ]
 }
 
-/// Records an in-process run: a [`crate::sim::StepObserver`] over a [`Recorder`].
-/// The first error stops recording (the run goes on) and is kept for
-/// [`SimRecorder::finish`].
-pub struct SimRecorder {
-    recorder: Recorder,
-    error: Option<RecordError>,
-}
-
-impl SimRecorder {
-    pub fn new(
-        path: &Path,
-        run: &crate::scenario::ResolvedRun,
-        run_id: &str,
-    ) -> Result<Self, RecordError> {
-        let sc = &run.scenario;
-        let meta = RecordingMeta {
-            run: run_id.to_string(),
-            scenario: run.spec.scenario.clone(),
-            n_x: sc.x0.len(),
-            n_u: run.controller.n_u,
-            dt_s: sc.dt_s,
-            total_steps: run.steps as u64,
-            spec_json: serde_json::to_string_pretty(&run.spec).unwrap_or_default(),
-        };
-        Ok(Self {
-            recorder: Recorder::create(path, meta)?,
-            error: None,
-        })
-    }
-
-    pub fn finish(self, result: &crate::sim::RunResult) -> Result<PathBuf, RecordError> {
-        if let Some(e) = self.error {
-            return Err(e);
-        }
-        self.recorder.finish(&RunEnd {
-            outcome: result.ending.outcome,
-            reason: result.ending.reason.clone(),
-            steps: result.trajectory.steps() as u64,
-            metrics: Some(result.metrics),
-            stats: None,
-            links: Some(result.links),
-        })
-    }
-}
-
-impl SimRecorder {
-    /// The dense scalars it logs a step: the plant's and the controller's
-    /// signals, the present-state estimate and `cos(ĝ, g)`.
-    pub fn dense_signals_per_step(&self) -> usize {
-        let r = &self.recorder;
-        r.truth.signals.signals.len()
-            + r.controller.signals.signals.len()
-            + r.controller.present.signals.len()
-            + r.alignment.alignment.signals.len()
-    }
-}
-
 /// The floor under a recording's cost: `signals` scalars a step for `steps`
 /// steps written as the recorder writes its dense signals (components of
-/// one entity, a chunk of [`CHUNK_STEPS`] rows at a time, the same file
-/// sink), with nothing else to compute or log: what rerun itself takes for
+/// one entity, a chunk of [`CHUNK_STEPS`] rows at a time, the same
+/// [`RrdWriter`]), on the calling thread, with nothing else to compute or log: what rerun itself takes for
 /// that many values. Written to `path`, closed.
 pub fn write_floor(path: &Path, signals: usize, steps: usize) -> Result<PathBuf, RecordError> {
     let part_path = path.with_extension("rrd.part");
-    let rec = rerun::RecordingStreamBuilder::new(app_id("aic-floor")?)
-        .save(&part_path)
-        .map_err(|source| RecordError::OpenFile {
-            path: part_path.clone(),
-            source,
-        })?;
+    let mut rec = RrdWriter::create(
+        &part_path,
+        rerun::RecordingStreamBuilder::new(app_id("aic-floor")?),
+    )?;
     let ids = (0..signals).map(|i| SeriesId {
         entity: "floor".into(),
         component: format!("floor:s{i}"),
@@ -1358,30 +1367,11 @@ pub fn write_floor(path: &Path, signals: usize, steps: usize) -> Result<PathBuf,
             signal.push((step * signals + i) as f64);
         }
         if (step + 1) % CHUNK_STEPS == 0 {
-            set.flush(&rec)?;
+            set.flush(&mut rec)?;
         }
     }
-    set.flush(&rec)?;
-    close_rrd(rec, &part_path, path)
-}
-
-impl crate::sim::StepObserver for SimRecorder {
-    fn on_step(
-        &mut self,
-        truth: &crate::sim::TruthView<'_>,
-        telemetry: Option<&crate::aic::Telemetry<'_>>,
-    ) {
-        if self.error.is_some() {
-            return;
-        }
-        let mut result = self.recorder.truth(*truth);
-        if let (Ok(()), Some(tel)) = (&result, telemetry) {
-            result = self.recorder.controller(truth.step, truth.t_s, tel);
-        }
-        if let Err(e) = result {
-            self.error = Some(e);
-        }
-    }
+    set.flush(&mut rec)?;
+    rec.close(path)
 }
 
 /// The final metrics every recording shows as scalars, by entity name (the
@@ -1519,7 +1509,7 @@ mod tests {
         run.steps = 600;
         let mut rec = SimRecorder::new(&path, &run, "delayed").unwrap();
         let result = crate::sim::simulate_observed(&run, &mut rec).unwrap();
-        let names = rec.recorder.names().clone();
+        let names = rec.names().clone();
         rec.finish(&result).unwrap();
         let written = timed_entities(&path);
         for entity in [
@@ -1550,8 +1540,8 @@ mod tests {
             run.steps = 400;
             let mut rec = SimRecorder::new(&path, &run, scenario).unwrap();
             let result = crate::sim::simulate_observed(&run, &mut rec).unwrap();
-            let dashboard = rec.recorder.names().dashboard();
-            let names_present = rec.recorder.names().present();
+            let dashboard = rec.names().dashboard();
+            let names_present = rec.names().present();
             rec.finish(&result).unwrap();
             let written = timed_entities(&path);
             assert!(written.len() > 20, "{scenario}: {written:?}");
@@ -1671,10 +1661,11 @@ mod tests {
         assert!(path.with_extension("rrd.part").exists());
         assert!(!path.exists());
         let result = crate::sim::simulate_observed(&run, &mut rec).unwrap();
-        assert_eq!(rec.recorder.truth_steps(), 2500);
-        assert_eq!(rec.recorder.controller_steps(), 2500);
         let written = rec.finish(&result).unwrap();
-        assert_eq!(written, path);
+        assert_eq!(written.truth_steps, 2500);
+        assert_eq!(written.controller_steps, 2500);
+        assert_eq!(written.bad_payloads, 0);
+        assert_eq!(written.path, path);
         assert!(path.exists() && !path.with_extension("rrd.part").exists());
         assert!(std::fs::metadata(&path).unwrap().len() > 10_000);
         std::fs::remove_dir_all(&dir).ok();

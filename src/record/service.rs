@@ -102,7 +102,9 @@ impl RunRecorder {
     pub fn start(meta: RecordingMeta, path: PathBuf) -> Result<Self, RecorderError> {
         let run = meta.run.clone();
         let (tx, rx) = mpsc::channel::<Incoming>();
-        let recorder = Recorder::create(&path, meta)?;
+        // The file is made here, so that one that cannot be fails the run's
+        // start; its blueprint is written on the thread, beside the run.
+        let recorder = Recorder::open(&path, meta)?;
         let thread = std::thread::Builder::new()
             .name(format!("recorder-{run}"))
             .spawn(move || record_loop(recorder, rx))
@@ -168,7 +170,7 @@ fn record_loop(
     mut recorder: Recorder,
     rx: mpsc::Receiver<Incoming>,
 ) -> Result<RecordingSummary, RecordError> {
-    let mut first_error: Option<RecordError> = None;
+    let mut first_error: Option<RecordError> = recorder.write_preamble().err();
     let mut end = None;
     // The controller service tells the end after every step it saw: what
     // comes before it is the whole run.

@@ -644,9 +644,14 @@ mod tests {
             bytes_per_1000_steps: 1e5,
             steps: 20_000,
             dense_signals: 20,
+            run_cpu_ms: Some(9.0),
+            recorded_loop_cpu_ms: Some(10.0),
+            recorder_cpu_ms: Some(15.0),
+            bound_ratio: Some(1.5),
             floor_ms: 5.0,
             floor_ratio: 1.5,
             floor_bytes_per_1000_steps: 9e4,
+            load_1min: Some(1.0),
         };
         let report = BenchReport {
             step_ns: PerSystem {
@@ -680,9 +685,14 @@ mod tests {
             "bytes_per_1000_steps",
             "steps",
             "dense_signals",
+            "run_cpu_ms",
+            "recorded_loop_cpu_ms",
+            "recorder_cpu_ms",
+            "bound_ratio",
             "floor_ms",
             "floor_ratio",
             "floor_bytes_per_1000_steps",
+            "load_1min",
         ];
         assert_eq!(children(&paths, "recording.mimo"), per_recording.into());
     }

@@ -140,9 +140,19 @@ pub fn bench(out: &mut impl Write, b: &BenchReport) -> io::Result<()> {
             "  {name}  {:8.2} ms vs {:.2} ms plain: {:.2}×, {:.0} bytes per 1000 steps",
             r.recorded_run_ms, r.run_ms, r.ratio, r.bytes_per_1000_steps
         )?;
+        let ms = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{v:.2} ms"));
         writeln!(
             out,
-            "        rerun alone writing its {} scalars a step: {:.2} ms, so {:.2}× at best, {:.0} bytes per 1000 steps",
+            "        CPU: loop {} plain, {} recorded; recorder thread {}, so {} at best beside the loop",
+            ms(r.run_cpu_ms),
+            ms(r.recorded_loop_cpu_ms),
+            ms(r.recorder_cpu_ms),
+            r.bound_ratio
+                .map_or("n/a".to_string(), |b| format!("{b:.2}×"))
+        )?;
+        writeln!(
+            out,
+            "        rerun alone writing its {} scalars a step: {:.2} ms ({:.2}× on the loop's thread), {:.0} bytes per 1000 steps",
             r.dense_signals, r.floor_ms, r.floor_ratio, r.floor_bytes_per_1000_steps
         )?;
     }
