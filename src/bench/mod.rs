@@ -119,14 +119,18 @@ pub struct RecordingBench {
     /// Median CPU milliseconds of the recorder's thread, from its start to
     /// the file's close: replaying the steps, encoding and writing.
     pub recorder_cpu_ms: Option<f64>,
-    /// `max(run_ms, recorder_cpu_ms) / run_ms`: the best ratio this machine
-    /// allows with the recorder on a core of its own beside the loop — the
-    /// recorded run cannot end before the recorder has done its work.
+    /// `max(run_cpu_ms, recorder_cpu_ms) / run_cpu_ms`: the best ratio the
+    /// recorder allows, on a core of its own beside the loop — the recorded
+    /// run cannot end before the recorder has done its work. From CPU times,
+    /// so that the load of other processes does not move it.
     pub bound_ratio: Option<f64>,
     /// Median wall milliseconds of rerun writing just those scalars, as the
     /// recorder does, with nothing else ([`crate::record::write_floor`]), on
     /// the bench's thread.
     pub floor_ms: f64,
+    /// Median CPU milliseconds of that thread for it (the floor runs on no
+    /// other thread).
+    pub floor_cpu_ms: Option<f64>,
     /// `(run_ms + floor_ms) / run_ms`: the ratio with a recorder that cost
     /// no more than rerun's own writing, on the run's thread.
     pub floor_ratio: f64,
@@ -168,6 +172,7 @@ pub fn bench_recording(scenario: &str, repeats: usize) -> Result<RecordingBench,
     let mut recorder_cpu = Vec::with_capacity(repeats);
     let mut bytes = 0u64;
     let mut floor = Vec::with_capacity(repeats);
+    let mut floor_cpu = Vec::with_capacity(repeats);
     let mut floor_bytes = 0u64;
     let mut dense_signals = 0;
     let floor_path = dir.join(format!("{scenario}-floor.rrd"));
@@ -190,15 +195,17 @@ pub fn bench_recording(scenario: &str, repeats: usize) -> Result<RecordingBench,
         recorder_cpu.push(written.recorder_cpu_s.map(|s| s * 1e3));
         bytes = std::fs::metadata(&path).map_or(0, |m| m.len());
 
-        let started = Instant::now();
+        let (started, cpu_start) = (Instant::now(), thread_cpu());
         crate::record::write_floor(&floor_path, dense_signals, run.steps).map_err(record_error)?;
         floor.push(started.elapsed().as_secs_f64() * 1e3);
+        floor_cpu.push(cpu_ms(cpu_start));
         floor_bytes = std::fs::metadata(&floor_path).map_or(0, |m| m.len());
     }
     let _ = std::fs::remove_dir_all(&dir);
     let (run_ms, recorded_run_ms) = (median(&mut plain), median(&mut recorded));
     let floor_ms = median(&mut floor);
     let recorder_cpu_ms = median_of_some(&recorder_cpu);
+    let run_cpu_ms = median_of_some(&plain_cpu);
     let per_1000 = |b: u64| b as f64 * 1000.0 / run.steps as f64;
     Ok(RecordingBench {
         run_ms,
@@ -207,11 +214,14 @@ pub fn bench_recording(scenario: &str, repeats: usize) -> Result<RecordingBench,
         bytes_per_1000_steps: per_1000(bytes),
         steps: run.steps,
         dense_signals,
-        run_cpu_ms: median_of_some(&plain_cpu),
+        run_cpu_ms,
         recorded_loop_cpu_ms: median_of_some(&loop_cpu),
         recorder_cpu_ms,
-        bound_ratio: recorder_cpu_ms.map(|r| r.max(run_ms) / run_ms),
+        bound_ratio: run_cpu_ms
+            .zip(recorder_cpu_ms)
+            .map(|(run, recorder)| run.max(recorder) / run),
         floor_ms,
+        floor_cpu_ms: median_of_some(&floor_cpu),
         floor_ratio: (run_ms + floor_ms) / run_ms,
         floor_bytes_per_1000_steps: per_1000(floor_bytes),
         load_1min: load_1min(),

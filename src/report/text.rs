@@ -152,9 +152,16 @@ pub fn bench(out: &mut impl Write, b: &BenchReport) -> io::Result<()> {
         )?;
         writeln!(
             out,
-            "        rerun alone writing its {} scalars a step: {:.2} ms ({:.2}× on the loop's thread), {:.0} bytes per 1000 steps",
-            r.dense_signals, r.floor_ms, r.floor_ratio, r.floor_bytes_per_1000_steps
+            "        rerun alone writing its {} scalars a step: {:.2} ms (CPU {}; {:.2}× on the loop's thread), {:.0} bytes per 1000 steps",
+            r.dense_signals,
+            r.floor_ms,
+            ms(r.floor_cpu_ms),
+            r.floor_ratio,
+            r.floor_bytes_per_1000_steps
         )?;
+        if let Some(load) = r.load_1min {
+            writeln!(out, "        load average {load:.2}")?;
+        }
     }
     Ok(())
 }
