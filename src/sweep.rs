@@ -293,7 +293,8 @@ pub enum SweepState {
 pub struct Attempt {
     /// The run's id, once it had one.
     pub run: Option<String>,
-    /// The plant it ran on, once it had one.
+    /// The plant it ran on, or the one it was sent to when the bus failed
+    /// on the way there; `null` when it never got that far.
     pub plant: Option<String>,
     pub outcome: Outcome,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -543,7 +544,12 @@ impl OverTheBus {
                 }
                 Err(e) => {
                     tracing::warn!(error = %e, "a sweep run did not start");
-                    return (CellRun::not_started(format!("did not start: {e}")), None);
+                    // The plant it was sent to, when the bus failed on the way.
+                    let plant = match &e {
+                        StartError::PlantFailed { plant, .. } => Some(plant.clone()),
+                        _ => None,
+                    };
+                    return (CellRun::not_started(format!("did not start: {e}")), plant);
                 }
             }
         }

@@ -212,7 +212,7 @@ impl From<crate::bus::controller::StartError> for ApiError {
             S::Busy(_) => ApiError::Unavailable(e.to_string()),
             S::Duplicate(_) => ApiError::Conflict(e.to_string()),
             S::Observer { .. } => ApiError::Internal(e.to_string()),
-            S::Bus(_) => ApiError::Unavailable(e.to_string()),
+            S::Bus(_) | S::PlantFailed { .. } => ApiError::Unavailable(e.to_string()),
         }
     }
 }

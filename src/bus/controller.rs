@@ -77,6 +77,10 @@ pub enum StartError {
     },
     #[error(transparent)]
     Bus(#[from] BusError),
+    /// The bus failed while asking `plant` to take the run (it went away,
+    /// or did not answer in time).
+    #[error("{source}")]
+    PlantFailed { plant: String, source: BusError },
 }
 
 /// Counters of the whole service.
@@ -541,7 +545,13 @@ impl ControllerService {
                 }
                 Err(e) => {
                     watchers.each(|w| w.refused());
-                    return Err(e);
+                    return Err(match e {
+                        StartError::Bus(source) => StartError::PlantFailed {
+                            plant: plant.clone(),
+                            source,
+                        },
+                        e => e,
+                    });
                 }
             }
         }
