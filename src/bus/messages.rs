@@ -9,7 +9,6 @@ use serde::{Deserialize, Serialize};
 
 use crate::aic::{Sample, Telemetry};
 use crate::error::FieldError;
-use crate::reference::ReferenceSpec;
 pub use crate::run::{LoopStats, Phase};
 use crate::scenario::RunSpec;
 use crate::sim::{LinksStats, RunMetrics, TruthView};
@@ -271,19 +270,10 @@ pub struct StatusEvent {
     pub links: Option<LinksStats>,
 }
 
-/// One model a plant service simulates.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-pub struct ModelInfo {
-    pub name: String,
-    pub description: String,
-    pub n_x: usize,
-    pub n_u: usize,
-    pub dt_s: f64,
-    pub duration_s: f64,
-    pub reference: ReferenceSpec,
-    pub q: Vec<f64>,
-    pub r: Vec<f64>,
-}
+/// One model a plant service simulates, as it advertises it: the model
+/// description of the core (the optional fields may be left out, so that
+/// payloads from before they existed still read).
+pub type ModelInfo = crate::model::ModelDescription;
 
 /// plant → controller, the reply on `…/plants/{id}/models`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -473,6 +463,33 @@ mod tests {
         // Old plants' replies without a capacity still read.
         let old: LoadReply = decode(br#"{"v":1,"plant":"p","active_runs":2}"#).unwrap();
         assert_eq!(old.capacity, None);
+    }
+
+    #[test]
+    fn models_read_with_and_without_the_optional_fields() {
+        // A reply from before `x0`, `u_max`, `state_bound` and `controller`.
+        let old = r#"{"v": 1, "plant": "p", "models": [{"name": "tank", "description": "",
+            "n_x": 2, "n_u": 1, "dt_s": 0.01, "duration_s": 5.0,
+            "reference": [{"constant": 1.0}, {"constant": 0.0}], "q": [1, 1], "r": [0.1]}]}"#;
+        let reply: ModelsReply = decode(old.as_bytes()).unwrap();
+        let tank = &reply.models[0];
+        assert_eq!((tank.x0.as_ref(), tank.u_max.as_ref()), (None, None));
+        assert_eq!((tank.state_bound, tank.controller.as_ref()), (None, None));
+        tank.validate().unwrap();
+        // What our plant advertises: its presets' every field, and back.
+        let ours = ModelsReply {
+            v: VERSION,
+            plant: "p".into(),
+            models: crate::bus::plant::model_infos(),
+        };
+        assert_eq!(decode::<ModelsReply>(&encode(&ours)).unwrap(), ours);
+        let simo = &ours.models[0];
+        assert_eq!(simo.x0.as_deref(), Some(&[0.5, 0.5][..]));
+        assert!(simo.u_max.is_some() && simo.state_bound == Some(1e3));
+        assert!(
+            simo.controller.is_none(),
+            "no hints: presets run their presets"
+        );
     }
 
     #[test]

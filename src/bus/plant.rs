@@ -57,17 +57,7 @@ pub struct PlantCounters {
 pub fn model_infos() -> Vec<ModelInfo> {
     all_scenarios()
         .into_iter()
-        .map(|s| ModelInfo {
-            n_x: s.x0.len(),
-            n_u: s.controller.n_u,
-            dt_s: s.dt_s,
-            duration_s: s.duration_s,
-            reference: s.reference.clone(),
-            q: s.controller.q.clone(),
-            r: s.controller.r.clone(),
-            description: s.description,
-            name: s.name,
-        })
+        .map(|s| ModelInfo::of_scenario(&s))
         .collect()
 }
 
