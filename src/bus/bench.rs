@@ -227,12 +227,12 @@ pub async fn paced_pingpong(
             let sent = Instant::now();
             pinger.ping.put(PAYLOAD).wait()?;
             let next_tick = started + period * (k as u32 + 1);
-            let on_time = pinger
+            let back = pinger
                 .pongs
                 .recv_deadline(next_tick)
                 .map_err(|_| pongs_closed())?
                 .is_some();
-            if !on_time {
+            if !back {
                 late += 1;
                 // The late pong must not be taken for the next one.
                 pinger
@@ -240,6 +240,11 @@ pub async fn paced_pingpong(
                     .recv_timeout(PONG_TIMEOUT)
                     .map_err(|_| pongs_closed())?
                     .ok_or_else(no_pong)?;
+            } else if Instant::now() > next_tick {
+                // Behind the schedule (a stalled thread), a deadline already
+                // past still hands over a pong that is waiting: it came back
+                // after its tick all the same.
+                late += 1;
             }
             latencies_us.push(sent.elapsed().as_secs_f64() * 1e6);
             precise_sleep_until(next_tick);
