@@ -294,8 +294,12 @@ async fn follow(
 ) {
     let mut buf = vec![0u8; TAIL_CHUNK];
     let mut ended_at: Option<tokio::time::Instant> = None;
+    // Seen renamed at an end of the file: the file is closed, so the reads
+    // after that reach its true end.
+    let mut renamed = false;
     loop {
         match file.read(&mut buf).await {
+            Ok(0) if renamed => break,
             Ok(0) => {}
             Ok(n) => {
                 if out.write_all(&buf[..n]).await.is_err() {
@@ -308,34 +312,19 @@ async fn follow(
                 return;
             }
         }
-        if is_complete(&path) {
-            // Renamed: the file is closed, so one more read reaches its end.
-            loop {
-                match file.read(&mut buf).await {
-                    Ok(n) if n > 0 => {
-                        if out.write_all(&buf[..n]).await.is_err() {
-                            return;
-                        }
-                    }
-                    _ => break,
-                }
-            }
-            let _ = out.shutdown().await;
-            return;
+        if path.exists() {
+            renamed = true;
+            continue;
         }
         if ended() {
             let since = *ended_at.get_or_insert_with(tokio::time::Instant::now);
             if since.elapsed() > FINISH_GRACE {
-                let _ = out.shutdown().await;
-                return;
+                break;
             }
         }
         tokio::time::sleep(TAIL_POLL).await;
     }
-}
-
-fn is_complete(path: &Path) -> bool {
-    path.exists()
+    let _ = out.shutdown().await;
 }
 
 #[cfg(test)]
