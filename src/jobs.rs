@@ -16,13 +16,15 @@ use std::time::Duration;
 use zenoh::Session;
 
 use crate::bus::controller::{ControllerService, StartError};
-use crate::bus::plant::{serve_plant, PlantCounters, PlantOptions};
+use crate::bus::plant::{serve_catalog, PlantCounters, PlantOptions};
 use crate::bus::session::listen_endpoints;
 use crate::bus::{BusConfig, BusError, BusMode, KeySpace};
+use crate::model::PlantCatalog;
+use crate::plants::Plant;
 use crate::record::{RecordError, SimRecorder};
 use crate::report::{BusRunReport, ControllerRunsReport, SimulateReport};
 use crate::scenario::{ResolvedRun, RunSpec, SpecError};
-use crate::sim::{simulate, simulate_observed, RunResult, SimError};
+use crate::sim::{simulate_plant, NoObserver, RunResult, SimError};
 use crate::table::{Table, TableError};
 use crate::wiring::ControllerStack;
 
@@ -180,11 +182,14 @@ pub struct SimulateOutcome {
     pub report: SimulateReport,
 }
 
+/// Runs a job in process; its scenario is a preset or a model of the
+/// unseen-plant suite (as `aic plant --models presets,suite` serves them).
 pub fn run_simulate(job: &SimulateJob) -> Result<SimulateOutcome, JobError> {
-    let run = job.spec.resolve().map_err(JobError::Spec)?;
+    let catalog = PlantCatalog::presets().with_suite();
+    let (run, plant) = catalog.resolve(&job.spec).map_err(JobError::Spec)?;
     let result = match &job.record {
-        Some(path) => simulate_recorded(&run, path)?,
-        None => simulate(&run)?,
+        Some(path) => simulate_recorded(&run, plant.as_ref(), path)?,
+        None => simulate_plant(&run, plant.as_ref(), &mut NoObserver)?,
     };
     if let Some(path) = &job.csv {
         write_csv(path, &result).map_err(|source| JobError::Write {
@@ -197,7 +202,11 @@ pub fn run_simulate(job: &SimulateJob) -> Result<SimulateOutcome, JobError> {
     })
 }
 
-fn simulate_recorded(run: &ResolvedRun, path: &Path) -> Result<RunResult, JobError> {
+fn simulate_recorded(
+    run: &ResolvedRun,
+    plant: &dyn Plant,
+    path: &Path,
+) -> Result<RunResult, JobError> {
     let record_error = |what| {
         move |source| JobError::Record {
             what,
@@ -209,7 +218,7 @@ fn simulate_recorded(run: &ResolvedRun, path: &Path) -> Result<RunResult, JobErr
         .file_stem()
         .map_or("run".into(), |s| s.to_string_lossy());
     let mut recorder = SimRecorder::new(path, run, &id).map_err(record_error("starting"))?;
-    let result = simulate_observed(run, &mut recorder)?;
+    let result = simulate_plant(run, plant, &mut recorder)?;
     recorder.finish(&result).map_err(record_error("writing"))?;
     Ok(result)
 }
@@ -226,6 +235,7 @@ pub async fn run_plant(
     session: Session,
     keys: KeySpace,
     id: String,
+    catalog: Arc<PlantCatalog>,
     options: PlantOptions,
     pong: bool,
     shutdown: impl Future<Output = ()>,
@@ -237,7 +247,16 @@ pub async fn run_plant(
             crate::bus::bench::serve_pong(session.clone(), keys.clone(), std::future::pending());
         tokio::spawn(pongs);
     }
-    serve_plant(session, keys, id, options, counters.clone(), shutdown).await?;
+    serve_catalog(
+        session,
+        keys,
+        id,
+        catalog,
+        options,
+        counters.clone(),
+        shutdown,
+    )
+    .await?;
     tracing::info!(
         bad_payloads = counters.bad_payloads.load(Ordering::Relaxed),
         "plant counters"

@@ -174,7 +174,7 @@ pub fn run_network(
     for (run, cell) in runs.iter_mut().zip(&cells) {
         run.ended(cell);
     }
-    let systems = aggregate(&spec, &runs);
+    let systems = aggregate(&spec, &[], &runs);
     let omega_nom_hz = crate::scenario::vsm_params().omega_nom_hz;
     let vsm = spec
         .links

@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::observe::{lock, ObserverError, RunObserver, RunStart, RunWatcher};
 use crate::run::{LoopStats, Outcome, Phase, RunReport};
-use crate::scenario::RunSpec;
+use crate::scenario::{ResolvedValues, RunSpec};
 use crate::sim::RunMetrics;
 
 /// `state.json`: where a run is in its life.
@@ -133,6 +133,17 @@ impl RunDir {
     pub fn recording_path(&self) -> PathBuf {
         self.dir.join("recording.rrd")
     }
+    /// The values the run was resolved to (`resolved.json`).
+    pub fn resolved_path(&self) -> PathBuf {
+        self.dir.join("resolved.json")
+    }
+    pub fn write_resolved(&self, values: &ResolvedValues) -> Result<(), RegistryError> {
+        write_json(&self.resolved_path(), values)
+    }
+    /// `None` for a run from before `resolved.json` was written.
+    pub fn resolved(&self) -> Option<ResolvedValues> {
+        read_json(&self.resolved_path()).ok()
+    }
     pub fn write_spec(&self, spec: &RunSpec) -> Result<(), RegistryError> {
         write_json(&self.spec_path(), spec)
     }
@@ -233,6 +244,7 @@ impl RunObserver for RunFiles {
         let dir = RunDir::new(&self.runs_dir, start.run);
         dir.create()?;
         dir.write_spec(start.spec)?;
+        dir.write_resolved(&start.resolved.values())?;
         let now = now_unix_ms();
         let record = RunRecord {
             id: start.run.to_string(),

@@ -13,7 +13,8 @@ use serde::{Deserialize, Serialize};
 use crate::aic::{AicConfig, Preview, UMax};
 pub use crate::error::FieldError;
 use crate::link::LinkSpec;
-use crate::plants::{Plant, PlantModel, VsmParams};
+use crate::model::ModelDescription;
+use crate::plants::{PlantModel, VsmOverrides, VsmParams};
 use crate::reference::{ReferenceSpec, SignalSpec};
 
 /// Longest run a spec may ask for, in steps (bounds memory and wall time).
@@ -162,8 +163,13 @@ pub fn vsm_params() -> VsmParams {
 }
 
 fn vsm() -> Scenario {
+    vsm_with(vsm_params())
+}
+
+/// The VSM preset on another machine: the reference and the initial state
+/// are that machine's operating point, the controller stays the preset's.
+fn vsm_with(params: VsmParams) -> Scenario {
     let dt_s = 0.001;
-    let params = vsm_params();
     let op = params.operating_point();
     Scenario {
         name: "vsm".into(),
@@ -339,6 +345,22 @@ pub struct RunSpec {
     pub open_loop: bool,
     #[serde(default)]
     pub controller: Option<ControllerOverrides>,
+    /// The initial state (`n_x` entries); the model's when absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub x0: Option<Vec<f64>>,
+    /// The reference `x_d(t)`, one signal per state (a constant plus
+    /// sinusoids); the model's when absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference: Option<ReferenceSpec>,
+    /// The plant's parameters; only `vsm` has any (its machine). Changing
+    /// the machine moves its operating point, which is then the default
+    /// reference and initial state.
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "object_or_null"
+    )]
+    pub plant_params: Option<VsmOverrides>,
     /// The two links' models (loss, then delay). An absent link is Bernoulli
     /// with `gamma_s`/`gamma_c` and no delay; a link given here replaces that
     /// shorthand, which must then stay at its default 1.
@@ -418,6 +440,9 @@ impl RunSpec {
             plant: None,
             open_loop: false,
             controller: None,
+            x0: None,
+            reference: None,
+            plant_params: None,
             links: None,
         }
     }
@@ -467,17 +492,76 @@ impl RunSpec {
 
     /// Checks the spec and resolves it against its scenario preset.
     pub fn resolve(&self) -> Result<ResolvedRun, SpecError> {
-        let mut sc = scenario(&self.scenario).ok_or_else(|| {
+        let mut sc =
+            scenario(&self.scenario).ok_or_else(|| unknown_scenario(&self.scenario, &[]))?;
+        let links = self.resolve_links()?;
+        if let Some(overrides) = &self.plant_params {
+            sc = match &sc.plant {
+                PlantModel::Vsm(machine) => vsm_with(overrides.apply(machine).map_err(|e| {
+                    let field = format!("plant_params.{}", e.field);
+                    e.at(field)
+                })?),
+                _ => return Err(no_plant_params(&sc.name)),
+            };
+        }
+        self.set_run_values(&mut sc)?;
+        let base = sc.controller.clone();
+        self.finish(sc, links, base)
+    }
+
+    /// Checks the spec and resolves it against a model a plant advertises:
+    /// the default controller for the run's values (step, reference, cost,
+    /// bound), then the model's hints, then the spec's `controller`.
+    pub fn resolve_model(&self, model: &ModelDescription) -> Result<ResolvedRun, SpecError> {
+        model.validate().map_err(|e| {
             FieldError::new(
                 "scenario",
                 format!(
-                    "unknown scenario `{}` (known: {})",
-                    self.scenario,
-                    SCENARIO_NAMES.join(", ")
+                    "the plant's model `{}` is invalid: {}: {}",
+                    model.name, e.field, e.reason
                 ),
             )
         })?;
         let links = self.resolve_links()?;
+        if self.plant_params.is_some() {
+            return Err(no_plant_params(&model.name));
+        }
+        let mut sc = Scenario {
+            name: model.name.clone(),
+            description: model.description.clone(),
+            plant: PlantModel::Advertised {
+                n_x: model.n_x,
+                n_u: model.n_u,
+            },
+            reference: model.reference.clone(),
+            x0: Vec::new(),
+            dt_s: model.dt_s,
+            duration_s: model.duration_s,
+            state_bound: model.divergence_bound(),
+            // Replaced below by the default controller of the run's own values.
+            controller: crate::aic::default_controller(model),
+        };
+        // The initial state follows a new reference unless the model fixes it.
+        let reference = self.reference.as_ref().unwrap_or(&model.reference);
+        sc.x0 = model.x0.clone().unwrap_or_else(|| reference.value(0.0));
+        self.set_run_values(&mut sc)?;
+        let run_model = ModelDescription {
+            dt_s: sc.dt_s,
+            duration_s: sc.duration_s,
+            reference: sc.reference.clone(),
+            x0: Some(sc.x0.clone()),
+            ..model.clone()
+        };
+        let base = run_model.controller(
+            links.sensor.delivery_probability(),
+            links.actuator.delivery_probability(),
+        )?;
+        sc.controller = base.clone();
+        self.finish(sc, links, base)
+    }
+
+    /// The step, horizon, initial state and reference this spec sets on `sc`, checked.
+    fn set_run_values(&self, sc: &mut Scenario) -> Result<(), SpecError> {
         if let Some(dt) = self.dt {
             if !(dt.is_finite() && dt > 0.0) {
                 return Err(FieldError::new(
@@ -499,6 +583,48 @@ impl RunSpec {
             }
             sc.duration_s = d;
         }
+        let n_x = sc.plant.n_x();
+        if let Some(reference) = &self.reference {
+            if reference.n_x() != n_x {
+                return Err(FieldError::new(
+                    "reference",
+                    format!(
+                        "needs one signal per state ({n_x}), got {}",
+                        reference.n_x()
+                    ),
+                ));
+            }
+            if !reference.is_finite() {
+                return Err(FieldError::new("reference", "entries must be finite"));
+            }
+            sc.reference = reference.clone();
+        }
+        if let Some(x0) = &self.x0 {
+            if x0.len() != n_x {
+                return Err(FieldError::new(
+                    "x0",
+                    format!("needs {n_x} entries, got {}", x0.len()),
+                ));
+            }
+            if let Some(bad) = x0.iter().position(|x| !x.is_finite()) {
+                return Err(FieldError::new(
+                    format!("x0[{bad}]"),
+                    format!("must be finite, got {}", x0[bad]),
+                ));
+            }
+            sc.x0 = x0.clone();
+        }
+        Ok(())
+    }
+
+    /// The run of `sc` with `base` as its controller before the links and
+    /// the spec's overrides act on it.
+    fn finish(
+        &self,
+        sc: Scenario,
+        links: NetworkLinks,
+        base: AicConfig,
+    ) -> Result<ResolvedRun, SpecError> {
         let steps = (sc.duration_s / sc.dt_s).round();
         if steps < 1.0 || steps > MAX_STEPS as f64 {
             return Err(FieldError::new(
@@ -509,7 +635,7 @@ impl RunSpec {
                 ),
             ));
         }
-        let mut controller = sc.controller.clone();
+        let mut controller = base;
         controller.dt_s = sc.dt_s;
         controller.gamma_s = links.sensor.delivery_probability();
         controller.gamma_c = links.actuator.delivery_probability();
@@ -535,6 +661,84 @@ impl RunSpec {
             scenario: sc,
         })
     }
+
+    /// Resolves against a preset, or else against the model of that name among `models`.
+    pub fn resolve_among(&self, models: &[ModelDescription]) -> Result<ResolvedRun, SpecError> {
+        if scenario(&self.scenario).is_some() {
+            return self.resolve();
+        }
+        match models.iter().find(|m| m.name == self.scenario) {
+            Some(model) => self.resolve_model(model),
+            None => Err(unknown_scenario(
+                &self.scenario,
+                &models.iter().map(|m| m.name.as_str()).collect::<Vec<_>>(),
+            )),
+        }
+    }
+}
+
+/// The error of a scenario that is neither a preset nor among `advertised`.
+pub fn unknown_scenario(name: &str, advertised: &[&str]) -> FieldError {
+    let mut known: Vec<&str> = SCENARIO_NAMES.to_vec();
+    for m in advertised {
+        if !known.contains(m) {
+            known.push(m);
+        }
+    }
+    FieldError::new(
+        "scenario",
+        format!("unknown scenario `{name}` (known: {})", known.join(", ")),
+    )
+}
+
+fn no_plant_params(model: &str) -> FieldError {
+    FieldError::new(
+        "plant_params",
+        format!("model `{model}` has no parameters a run may set (only `vsm` has)"),
+    )
+}
+
+/// The values a run uses, resolved from its spec and its model: what the
+/// controller sends the plant with the run request (so that both sides use
+/// the same reference), and what the run's files keep.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct RunParameters {
+    pub dt_s: f64,
+    pub steps: u64,
+    pub x0: Vec<f64>,
+    pub reference: ReferenceSpec,
+    /// A run whose state norm exceeds this has diverged.
+    pub state_bound: f64,
+    /// The machine of a `vsm` run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plant_params: Option<VsmParams>,
+}
+
+impl RunParameters {
+    /// The first field in which `other` differs from these, if any.
+    pub fn first_difference(&self, other: &RunParameters) -> Option<&'static str> {
+        [
+            ("dt_s", self.dt_s.to_bits() != other.dt_s.to_bits()),
+            ("steps", self.steps != other.steps),
+            ("x0", self.x0 != other.x0),
+            ("reference", self.reference != other.reference),
+            (
+                "state_bound",
+                self.state_bound.to_bits() != other.state_bound.to_bits(),
+            ),
+            ("plant_params", self.plant_params != other.plant_params),
+        ]
+        .into_iter()
+        .find_map(|(field, differs)| differs.then_some(field))
+    }
+}
+
+/// What a run's files keep of its resolution: the values and the exact controller.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct ResolvedValues {
+    #[serde(flatten)]
+    pub parameters: RunParameters,
+    pub controller: AicConfig,
 }
 
 /// A checked run: the spec, its scenario with the run's step and horizon, and
@@ -546,6 +750,32 @@ pub struct ResolvedRun {
     pub scenario: Scenario,
     pub controller: AicConfig,
     pub steps: usize,
+}
+
+impl ResolvedRun {
+    /// The values the run uses (see [`RunParameters`]).
+    pub fn parameters(&self) -> RunParameters {
+        let sc = &self.scenario;
+        RunParameters {
+            dt_s: sc.dt_s,
+            steps: self.steps as u64,
+            x0: sc.x0.clone(),
+            reference: sc.reference.clone(),
+            state_bound: sc.state_bound,
+            plant_params: match &sc.plant {
+                PlantModel::Vsm(p) => Some(p.clone()),
+                _ => None,
+            },
+        }
+    }
+
+    /// The parameters with the exact controller, as the run's files keep them.
+    pub fn values(&self) -> ResolvedValues {
+        ResolvedValues {
+            parameters: self.parameters(),
+            controller: self.controller.clone(),
+        }
+    }
 }
 
 /// What a run spec that does not resolve reports: the field and why.
@@ -671,5 +901,242 @@ mod tests {
             serde_json::from_str::<RunSpec>(r#"{"scenario":"simo","links":[null,null]}"#).is_err()
         );
         assert!(serde_json::from_str::<RunSpec>(r#"{"scenario":"simo","links":null}"#).is_ok());
+    }
+
+    #[test]
+    fn x0_reference_and_the_machine_can_be_set_per_run() {
+        let spec: RunSpec = serde_json::from_str(
+            r#"{"scenario": "simo", "x0": [0.1, -0.2],
+                "reference": [{"constant": 0.5}, {"sinusoids": [{"amplitude": 2, "omega_rad_s": 3}]}]}"#,
+        )
+        .unwrap();
+        let run = spec.resolve().unwrap();
+        assert_eq!(run.scenario.x0, vec![0.1, -0.2]);
+        assert_eq!(run.scenario.reference.value(0.0), vec![0.5, 0.0]);
+        let p = run.parameters();
+        assert_eq!(
+            (p.x0.clone(), p.reference.clone()),
+            (run.scenario.x0.clone(), run.scenario.reference.clone())
+        );
+        assert_eq!(p.plant_params, None);
+        // Everything else stays the preset's.
+        let preset = RunSpec::new("simo", 1.0, 1.0, 0).resolve().unwrap();
+        assert_eq!(run.controller, preset.controller);
+        assert_eq!(run.steps, preset.steps);
+
+        // A heavier, weaker machine: its operating point moves, and with it
+        // the default reference and initial state.
+        let spec: RunSpec = serde_json::from_str(
+            r#"{"scenario": "vsm", "plant_params": {"h": 0.8, "x_eq": 0.6, "p_m_before": 0.9, "p_m": 2.0, "step_time_s": 1.5}}"#,
+        )
+        .unwrap();
+        let run = spec.resolve().unwrap();
+        let PlantModel::Vsm(machine) = &run.scenario.plant else {
+            panic!("not a VSM")
+        };
+        assert_eq!(
+            (
+                machine.h,
+                machine.x_eq,
+                machine.p_m_before,
+                machine.p_m_after,
+                machine.step_time_s
+            ),
+            (0.8, 0.6, 0.9, 2.0, 1.5)
+        );
+        assert_eq!(machine.d_p, vsm_params().d_p);
+        let delta_0 = (0.9f64 / (1.0 / 0.6)).asin();
+        assert_eq!(run.scenario.x0, vec![delta_0, 50.0]);
+        assert_eq!(run.scenario.reference.value(3.0), vec![delta_0, 50.0]);
+        assert_eq!(run.parameters().plant_params.as_ref(), Some(machine));
+        assert_eq!(
+            run.controller,
+            RunSpec::new("vsm", 1.0, 1.0, 0)
+                .resolve()
+                .unwrap()
+                .controller
+        );
+    }
+
+    #[test]
+    fn bad_run_values_name_their_field() {
+        let cases: [(&str, &str); 9] = [
+            (r#"{"scenario":"simo","x0":[1.0]}"#, "x0"),
+            (r#"{"scenario":"mimo","x0":[1.0, 2.0, 3.0]}"#, "x0"),
+            (
+                r#"{"scenario":"simo","reference":[{"constant":1}]}"#,
+                "reference",
+            ),
+            (
+                r#"{"scenario":"simo","reference":[{"constant":1},{"sinusoids":[{"amplitude":1e309,"omega_rad_s":1}]}]}"#,
+                "reference",
+            ),
+            (
+                r#"{"scenario":"simo","plant_params":{"h":1}}"#,
+                "plant_params",
+            ),
+            (
+                r#"{"scenario":"vsm","plant_params":{"h":0}}"#,
+                "plant_params.h",
+            ),
+            (
+                r#"{"scenario":"vsm","plant_params":{"x_eq":-1}}"#,
+                "plant_params.x_eq",
+            ),
+            (
+                r#"{"scenario":"vsm","plant_params":{"p_m_before":5}}"#,
+                "plant_params.p_m_before",
+            ),
+            (
+                r#"{"scenario":"vsm","plant_params":{"step_time_s":-1}}"#,
+                "plant_params.step_time_s",
+            ),
+        ];
+        for (json, field) in cases {
+            let spec: RunSpec = match serde_json::from_str(json) {
+                Ok(s) => s,
+                // 1e309 is not an f64: serde refuses it, which is a refusal too.
+                Err(_) if json.contains("1e309") => continue,
+                Err(e) => panic!("{json}: {e}"),
+            };
+            let err = spec.resolve().unwrap_err();
+            assert_eq!(err.field, field, "{json}: {err}");
+        }
+        let mut spec = RunSpec::new("simo", 1.0, 1.0, 0);
+        spec.x0 = Some(vec![0.0, f64::NAN]);
+        assert_eq!(spec.resolve().unwrap_err().field, "x0[1]");
+        assert!(serde_json::from_str::<RunSpec>(
+            r#"{"scenario":"vsm","plant_params":{"inertia":1}}"#
+        )
+        .is_err());
+    }
+
+    /// A model as a plant of a new system would advertise it.
+    fn advertised() -> ModelDescription {
+        ModelDescription {
+            name: "tank".into(),
+            description: "a tank".into(),
+            n_x: 2,
+            n_u: 1,
+            dt_s: 0.01,
+            duration_s: 5.0,
+            reference: ReferenceSpec::new(vec![
+                SignalSpec::constant(1.0).plus_sin(0.2, 0.5, 0.0),
+                SignalSpec::constant(0.5),
+            ]),
+            q: vec![1.0, 0.5],
+            r: vec![1e-3],
+            x0: None,
+            u_max: Some(UMax::One(4.0)),
+            state_bound: None,
+            controller: Some(ControllerOverrides {
+                rho: Some(0.5),
+                eta_critic: Some(0.25),
+                ..Default::default()
+            }),
+        }
+    }
+
+    #[test]
+    fn a_model_resolves_to_the_default_controller_then_its_hints_then_the_spec() {
+        let model = advertised();
+        let mut spec = RunSpec::new("tank", 0.8, 0.7, 3);
+        spec.controller = Some(ControllerOverrides {
+            eta_critic: Some(0.125),
+            ..Default::default()
+        });
+        let run = spec.resolve_model(&model).unwrap();
+        let default = crate::aic::default_controller(&model);
+        assert_eq!(run.controller.actor_hidden, default.actor_hidden);
+        assert_eq!(run.controller.rho, 0.5, "the model's hint");
+        assert_eq!(run.controller.eta_critic, 0.125, "the spec over the hint");
+        assert_eq!((run.controller.gamma_s, run.controller.gamma_c), (0.8, 0.7));
+        assert_eq!(run.steps, 500);
+        assert_eq!(
+            run.scenario.plant,
+            PlantModel::Advertised { n_x: 2, n_u: 1 }
+        );
+        assert_eq!(run.scenario.x0, vec![1.0, 0.5], "the reference at t = 0");
+        assert_eq!(run.scenario.state_bound, 1.2e3);
+        // A new reference moves the default initial state and the
+        // controller's scales with it.
+        spec.reference = Some(ReferenceSpec::new(vec![
+            SignalSpec::constant(3.0).plus_sin(1.0, 2.0, 0.0),
+            SignalSpec::constant(2.0),
+        ]));
+        spec.dt = Some(0.005);
+        let moved = spec.resolve_model(&model).unwrap();
+        assert_eq!(moved.scenario.x0, vec![3.0, 2.0]);
+        assert_eq!(moved.steps, 1000);
+        assert_ne!(moved.controller, run.controller);
+        // The default controller of a preset's description is not the preset.
+        assert_ne!(
+            RunSpec::new("x", 1.0, 1.0, 0)
+                .resolve_model(&ModelDescription {
+                    name: "x".into(),
+                    ..ModelDescription::of_scenario(&scenario("simo").unwrap())
+                })
+                .unwrap()
+                .controller,
+            RunSpec::new("simo", 1.0, 1.0, 0)
+                .resolve()
+                .unwrap()
+                .controller
+        );
+    }
+
+    #[test]
+    fn a_bad_model_or_a_bad_spec_of_it_names_the_field() {
+        let mut bad = advertised();
+        bad.q = vec![1.0];
+        let err = RunSpec::new("tank", 1.0, 1.0, 0)
+            .resolve_model(&bad)
+            .unwrap_err();
+        assert_eq!(err.field, "scenario");
+        assert!(err.reason.contains("q: needs 2 entries"), "{err}");
+        let mut spec = RunSpec::new("tank", 1.0, 1.0, 0);
+        spec.plant_params = Some(Default::default());
+        assert_eq!(
+            spec.resolve_model(&advertised()).unwrap_err().field,
+            "plant_params"
+        );
+        let mut spec = RunSpec::new("tank", 1.0, 1.0, 0);
+        spec.x0 = Some(vec![1.0]);
+        assert_eq!(spec.resolve_model(&advertised()).unwrap_err().field, "x0");
+        let mut hinted = advertised();
+        hinted.controller = Some(ControllerOverrides {
+            a_c: Some(vec![1.0, 1.0]),
+            ..Default::default()
+        });
+        let err = RunSpec::new("tank", 1.0, 1.0, 0)
+            .resolve_model(&hinted)
+            .unwrap_err();
+        assert_eq!(err.field, "controller.a_c");
+        let err = RunSpec::new("nope", 1.0, 1.0, 0)
+            .resolve_among(&[advertised()])
+            .unwrap_err();
+        assert_eq!(err.field, "scenario");
+        assert!(err.reason.contains("simo, mimo, vsm, tank"), "{err}");
+        assert!(RunSpec::new("tank", 1.0, 1.0, 0)
+            .resolve_among(&[advertised()])
+            .is_ok());
+    }
+
+    #[test]
+    fn resolved_parameters_name_their_first_difference() {
+        let a = RunSpec::new("simo", 1.0, 1.0, 0)
+            .resolve()
+            .unwrap()
+            .parameters();
+        assert_eq!(a.first_difference(&a), None);
+        let mut b = a.clone();
+        b.x0[1] += 1e-12;
+        assert_eq!(a.first_difference(&b), Some("x0"));
+        let mut c = a.clone();
+        c.steps += 1;
+        assert_eq!(a.first_difference(&c), Some("steps"));
+        let json = serde_json::to_string(&a).unwrap();
+        assert!(!json.contains("plant_params"), "{json}");
+        assert_eq!(serde_json::from_str::<RunParameters>(&json).unwrap(), a);
     }
 }

@@ -341,6 +341,10 @@ pub struct RunResult {
 pub enum SimError {
     #[error(transparent)]
     Config(#[from] crate::aic::ConfigError),
+    /// The run's model is one a plant service advertises: only that service,
+    /// or a catalog holding the plant ([`simulate_plant`]), can simulate it.
+    #[error("model `{0}` is simulated by the plant service that advertises it, not here")]
+    NoSimulator(String),
 }
 
 /// Runs a resolved spec in process.
@@ -351,6 +355,21 @@ pub fn simulate(run: &ResolvedRun) -> Result<RunResult, SimError> {
 /// Runs a resolved spec in process, showing every step to `observer`.
 pub fn simulate_observed(
     run: &ResolvedRun,
+    observer: &mut dyn StepObserver,
+) -> Result<RunResult, SimError> {
+    let sc = &run.scenario;
+    let plant = sc
+        .plant
+        .simulator()
+        .ok_or_else(|| SimError::NoSimulator(sc.name.clone()))?;
+    simulate_plant(run, plant, observer)
+}
+
+/// Runs a resolved spec in process on `plant` (which must have the run's
+/// dimensions: a catalog's entry for an advertised model).
+pub fn simulate_plant(
+    run: &ResolvedRun,
+    plant: &dyn Plant,
     observer: &mut dyn StepObserver,
 ) -> Result<RunResult, SimError> {
     let sc = &run.scenario;
@@ -365,7 +384,7 @@ pub fn simulate_observed(
         )?)
     };
     Ok(run_loop(
-        &sc.plant,
+        plant,
         &sc.x0,
         sc.dt_s,
         run.steps,

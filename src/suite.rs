@@ -202,7 +202,7 @@ pub fn scenario_entry(name: &str) -> Option<PlantEntry> {
     let sc = scenario(name)?;
     Some(PlantEntry {
         model: ModelDescription::of_scenario(&sc),
-        plant: std::sync::Arc::new(sc.plant),
+        plant: sc.plant.shared_simulator()?,
     })
 }
 

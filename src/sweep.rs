@@ -19,6 +19,7 @@ use serde::{Deserialize, Serialize};
 use crate::bus::controller::{ControllerService, StartError};
 use crate::error::FieldError;
 use crate::link::LinkSpec;
+use crate::model::ModelDescription;
 use crate::observe::lock;
 use crate::record::SweepRecorder;
 use crate::registry::{self, RegistryError};
@@ -203,8 +204,14 @@ impl SweepSpec {
     }
 
     /// The grid's run specs, scenario-major, then pair, then seed; checked,
-    /// a bad value named by its place in the sweep spec.
+    /// a bad value named by its place in the sweep spec. Scenarios are presets.
     pub fn run_specs(&self) -> Result<Vec<RunSpec>, FieldError> {
+        self.run_specs_among(&[])
+    }
+
+    /// [`Self::run_specs`] where a scenario may also be one of `models`
+    /// (what alive plants advertise).
+    pub fn run_specs_among(&self, models: &[ModelDescription]) -> Result<Vec<RunSpec>, FieldError> {
         if self.scenarios.is_empty() {
             return Err(FieldError::new(
                 "scenarios",
@@ -258,7 +265,7 @@ impl SweepSpec {
             for (ci, cell) in cells.iter().enumerate() {
                 for rep in 0..self.reps as u64 {
                     let spec = cell.spec(scenario, self.first_seed + rep, self.duration);
-                    spec.resolve().map_err(|e| {
+                    spec.resolve_among(models).map_err(|e| {
                         let field = match (e.field.as_str(), cell) {
                             ("scenario", _) => format!("scenarios[{si}]"),
                             ("gamma_s", Cell::Pair(..)) => format!("pairs[{ci}][0]"),
@@ -424,6 +431,10 @@ pub struct SweepView {
     /// resumes it (another service on the same runs folder leaves it be).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub controller: Option<String>,
+    /// The scenarios that are plants' models, as they were advertised when
+    /// the sweep was created: its runs (and a resumed sweep's) are resolved from these.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub models: Vec<ModelDescription>,
 }
 
 fn is_zero(n: &u32) -> bool {
@@ -650,7 +661,11 @@ pub fn run_grid(
 
 /// The table of a sweep's runs, one row per scenario and pair, over the
 /// cells whose runs have all ended with metrics (`aic table` is this too).
-pub fn aggregate(spec: &SweepSpec, runs: &[SweepRun]) -> BTreeMap<String, Vec<TableRow>> {
+pub fn aggregate(
+    spec: &SweepSpec,
+    models: &[ModelDescription],
+    runs: &[SweepRun],
+) -> BTreeMap<String, Vec<TableRow>> {
     let mut table = BTreeMap::new();
     for scenario in &spec.scenarios {
         let mut rows = Vec::new();
@@ -673,7 +688,9 @@ pub fn aggregate(spec: &SweepSpec, runs: &[SweepRun]) -> BTreeMap<String, Vec<Ta
                 continue;
             }
             let run_spec = cell.spec(scenario, 0, spec.duration);
-            let duration_s = run_spec.resolve().map_or(0.0, |r| r.scenario.duration_s);
+            let duration_s = run_spec
+                .resolve_among(models)
+                .map_or(0.0, |r| r.scenario.duration_s);
             let (gs, gc) = cell_runs
                 .first()
                 .map_or((1.0, 1.0), |r| (r.gamma_s, r.gamma_c));
@@ -749,7 +766,7 @@ impl Sweep {
     pub fn view(&self) -> SweepView {
         let mut v = lock(&self.view).clone();
         if v.state == SweepState::Running {
-            v.table = aggregate(&v.spec, &v.runs);
+            v.table = aggregate(&v.spec, &v.models, &v.runs);
         }
         v
     }
@@ -774,14 +791,14 @@ impl Sweep {
     /// Runs what a restart of the service cut short (blocking): the runs
     /// that had not ended, the ended ones kept as they are.
     pub fn resume(&self, executor: &dyn Executor) {
-        let (spec, pending, total) = {
+        let (spec, pending, total, models) = {
             let v = lock(&self.view);
             let pending: Vec<usize> = (0..v.runs.len())
                 .filter(|&i| !v.runs[i].state.is_final())
                 .collect();
-            (v.spec.clone(), pending, v.runs.len())
+            (v.spec.clone(), pending, v.runs.len(), v.models.clone())
         };
-        match spec.run_specs() {
+        match spec.run_specs_among(&models) {
             Ok(specs) if specs.len() == total => self.run_only(&specs, &pending, executor),
             Ok(specs) => self.fail(format!(
                 "cannot resume it: its spec now makes {} runs, it had {total}",
@@ -806,7 +823,7 @@ impl Sweep {
                 v.done += 1;
                 v.failed += 1;
             }
-            v.table = aggregate(&v.spec, &v.runs);
+            v.table = aggregate(&v.spec, &v.models, &v.runs);
             v.reason = Some(reason);
             v.state = SweepState::Failed;
         });
@@ -868,7 +885,7 @@ impl Sweep {
         );
         let table = {
             let v = lock(&self.view);
-            aggregate(&v.spec, &v.runs)
+            aggregate(&v.spec, &v.models, &v.runs)
         };
         let recording = lock(&recorder)
             .take()
@@ -975,9 +992,14 @@ impl Sweeps {
         views
     }
 
-    /// A new sweep of `spec`, queued (nothing runs until [`Sweep::run`]), with its grid.
-    pub fn create(&self, spec: SweepSpec) -> Result<(Arc<Sweep>, Vec<RunSpec>), FieldError> {
-        let specs = spec.run_specs()?;
+    /// A new sweep of `spec`, queued (nothing runs until [`Sweep::run`]),
+    /// with its grid; `models` describe its scenarios that are not presets.
+    pub fn create(
+        &self,
+        spec: SweepSpec,
+        models: Vec<ModelDescription>,
+    ) -> Result<(Arc<Sweep>, Vec<RunSpec>), FieldError> {
+        let specs = spec.run_specs_among(&models)?;
         let n = self.next.fetch_add(1, Ordering::Relaxed) + 1;
         let id = format!("sweep-{}-{n}", registry::now_unix_ms());
         let view = SweepView {
@@ -992,6 +1014,7 @@ impl Sweeps {
             recording: None,
             resumes: 0,
             controller: self.owner.clone(),
+            models,
             spec,
         };
         let dir = self.runs_dir.as_deref().map(|d| SweepDir::new(d, &id));
@@ -1050,7 +1073,7 @@ mod tests {
         spec.pairs.truncate(2);
         spec.duration = Some(0.5);
         let sweeps = Sweeps::load(Some(dir.clone()), Some("c1"));
-        let (sweep, specs) = sweeps.create(spec.clone()).unwrap();
+        let (sweep, specs) = sweeps.create(spec.clone(), Vec::new()).unwrap();
         sweep.run(&specs, &InProcess);
         let done = sweep.view();
         assert_eq!(done.state, SweepState::Finished);
@@ -1064,7 +1087,7 @@ mod tests {
         }
         // Cut short by a restart: one run ended, one in flight, two queued.
         let cut_short = |sweeps: &Sweeps| {
-            let (cut, specs) = sweeps.create(spec.clone()).unwrap();
+            let (cut, specs) = sweeps.create(spec.clone(), Vec::new()).unwrap();
             cut.update(|v| {
                 v.runs[0].ended(&InProcess.run(&specs[0], &|_| {}));
                 v.done = 1;

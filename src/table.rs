@@ -347,7 +347,7 @@ pub fn run_table(
             run
         })
         .collect();
-    let table_systems = aggregate(&paper, &paper_runs);
+    let table_systems = aggregate(&paper, &[], &paper_runs);
     let omega_nom = match &resolved[at].scenario.plant {
         crate::plants::PlantModel::Vsm(p) => p.omega_nom_hz,
         _ => 50.0,

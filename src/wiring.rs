@@ -12,8 +12,9 @@ use std::time::Duration;
 use zenoh::Session;
 
 use crate::bus::controller::ControllerService;
-use crate::bus::plant::{serve_plant, PlantOptions};
+use crate::bus::plant::{serve_catalog, PlantOptions};
 use crate::bus::{BusConfig, BusError, KeySpace};
+use crate::model::PlantCatalog;
 use crate::observe::{LiveRuns, RunObserver};
 use crate::record::service::Recording;
 use crate::registry::{self, RunFiles};
@@ -73,9 +74,9 @@ pub struct Embedded {
     stop: tokio::sync::watch::Sender<bool>,
 }
 
-/// Opens a session with `config`, starts the plant service `plant_id` and the
-/// controller service `controller_id` on it (its runs' files in `runs_dir`),
-/// and waits until the controller sees the plant.
+/// Opens a session with `config`, starts the plant service `plant_id` (of
+/// the presets) and the controller service `controller_id` on it (its runs'
+/// files in `runs_dir`), and waits until the controller sees the plant.
 pub async fn start_embedded(
     config: &BusConfig,
     keys: KeySpace,
@@ -83,12 +84,26 @@ pub async fn start_embedded(
     controller_id: &str,
     runs_dir: Option<PathBuf>,
 ) -> Result<Embedded, BusError> {
+    let catalog = Arc::new(PlantCatalog::presets());
+    start_embedded_with(config, keys, plant_id, controller_id, runs_dir, catalog).await
+}
+
+/// [`start_embedded`] with the plant service serving `catalog`'s models.
+pub async fn start_embedded_with(
+    config: &BusConfig,
+    keys: KeySpace,
+    plant_id: &str,
+    controller_id: &str,
+    runs_dir: Option<PathBuf>,
+    catalog: Arc<PlantCatalog>,
+) -> Result<Embedded, BusError> {
     let session = config.open().await?;
     let (stop, mut stopped) = tokio::sync::watch::channel(false);
-    let plant = tokio::spawn(serve_plant(
+    let plant = tokio::spawn(serve_catalog(
         session.clone(),
         keys.clone(),
         plant_id.to_string(),
+        catalog,
         PlantOptions::default(),
         Default::default(),
         async move {

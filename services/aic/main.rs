@@ -4,6 +4,7 @@
 
 use std::io::Write;
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
@@ -14,10 +15,11 @@ use aic_cosim::bench::sweep::{bench_sweep, SweepBenchOptions};
 use aic_cosim::bus::{BusConfig, BusMode, KeySpace};
 use aic_cosim::demo::{run_demo, DemoOptions};
 use aic_cosim::jobs::{self, ctrl_c, run_simulate, serve_rest, SimulateJob};
+use aic_cosim::model::PlantCatalog;
 use aic_cosim::record::dashboard::export_dashboards;
 use aic_cosim::report::{text, BenchReport, DemoReport};
 use aic_cosim::scenario::RunSpec;
-use aic_cosim::wiring::{start_controller, start_embedded};
+use aic_cosim::wiring::{start_controller, start_embedded_with};
 
 /// Actor-Identifier-Critic control over lossy networks
 #[derive(Parser)]
@@ -161,6 +163,29 @@ struct UpArgs {
     plant_id: String,
     #[arg(long, default_value = "controller-1")]
     controller_id: String,
+    /// The models the embedded plant serves.
+    #[arg(long, value_delimiter = ',', default_value = "presets,suite")]
+    models: Vec<ModelSet>,
+}
+
+/// A set of models a plant service can serve.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum ModelSet {
+    /// SIMO, MIMO and VSM.
+    Presets,
+    /// The unseen-plant suite (`aic suite`).
+    Suite,
+}
+
+fn catalog_of(sets: &[ModelSet]) -> Arc<PlantCatalog> {
+    let mut catalog = match sets.contains(&ModelSet::Presets) {
+        true => PlantCatalog::presets(),
+        false => PlantCatalog::empty(),
+    };
+    if sets.contains(&ModelSet::Suite) {
+        catalog = catalog.with_suite();
+    }
+    Arc::new(catalog)
 }
 
 #[derive(clap::Args)]
@@ -169,6 +194,9 @@ struct PlantArgs {
     bus: BusArgs,
     #[arg(long, default_value = "plant-1")]
     id: String,
+    /// The models to serve.
+    #[arg(long, value_delimiter = ',', default_value = "presets,suite")]
+    models: Vec<ModelSet>,
     /// Lockstep: milliseconds to wait for a command before counting it lost.
     #[arg(long, default_value_t = 500)]
     command_timeout_ms: u64,
@@ -208,7 +236,7 @@ struct ControllerArgs {
 
 #[derive(clap::Args)]
 struct SimulateArgs {
-    /// simo, mimo or vsm.
+    /// A preset (simo, mimo, vsm) or a model of the unseen-plant suite (vanderpol, two_tank, …).
     #[arg(long, default_value = "simo")]
     scenario: String,
     /// Sensor link reliability γ̄_s in [0, 1].
@@ -390,7 +418,10 @@ async fn cmd_up(a: UpArgs) -> Result<()> {
     jobs::init_logging("info");
     let (config, keys) = (a.bus.config(), a.bus.keys()?);
     let (plant_id, controller_id) = (&a.plant_id, &a.controller_id);
-    let embedded = start_embedded(&config, keys, plant_id, controller_id, Some(a.runs_dir)).await?;
+    let catalog = catalog_of(&a.models);
+    let runs_dir = Some(a.runs_dir);
+    let embedded =
+        start_embedded_with(&config, keys, plant_id, controller_id, runs_dir, catalog).await?;
     serve_rest(a.http, &embedded.controller, ctrl_c(), print_listening).await?;
     Ok(embedded.shutdown().await?)
 }
@@ -403,7 +434,9 @@ async fn cmd_plant(a: PlantArgs) -> Result<()> {
         max_consecutive_missing: a.max_missing.max(1),
         capacity: a.capacity.map(|c| c as usize),
     };
-    Ok(jobs::run_plant(session, a.bus.keys()?, a.id, options, a.pong, ctrl_c()).await?)
+    let catalog = catalog_of(&a.models);
+    let keys = a.bus.keys()?;
+    Ok(jobs::run_plant(session, keys, a.id, catalog, options, a.pong, ctrl_c()).await?)
 }
 
 async fn cmd_controller(a: ControllerArgs) -> Result<()> {

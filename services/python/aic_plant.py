@@ -45,6 +45,23 @@ order of floating-point operations as ``src/plants/mod.rs``) or as a
 Running this file itself serves that SIMO model (``python aic_plant.py
 --connect tcp/127.0.0.1:7447``).
 
+A run spec (``spec`` of a request on ``…/runs``) may set, besides the
+scenario, links, seed, step, horizon, mode and controller overrides, the
+run's initial state ``x0`` (``n_x`` finite numbers) and its ``reference``
+(one signal per state, ``{"constant": c, "sinusoids": [{"amplitude": a,
+"omega_rad_s": w, "phase_rad": p}]}``); ``plant_params`` is refused (only
+the Rust ``vsm`` preset has parameters). As in Rust's ``ModelDescription``,
+a run without ``x0`` (neither the spec's nor the model's) starts at the
+run's reference at t = 0, and a model without ``state_bound`` diverges past
+``default_state_bound`` of its reference (10³ × the reference's size, at
+least 10³; the size is the largest ``|constant| + Σ |amplitude|`` of a
+state). A run request may carry ``resolved``: the ``dt_s``, ``steps``,
+``x0``, ``reference`` and ``state_bound`` the controller resolved the spec
+to. When it does, the run uses those values (so both sides share one
+reference and bound), and a malformed one is refused naming
+``resolved.<name>``; without it (older controllers) the plant resolves the
+spec itself (``resolve``, ``plan_of_request``).
+
 Real time (``"mode": "realtime"``) steps on the wall clock every Δt as the
 Rust plant does; a command after its deadline counts as an actuator drop.
 Python's clock and threads make misses likelier than in Rust at Δt = 1 ms
@@ -60,7 +77,7 @@ import queue
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable, Iterable, Mapping, Optional, Sequence, Union
 
 __all__ = [
@@ -86,8 +103,10 @@ __all__ = [
     "ACTUATOR_LINK",
     "CONTROLLER_WEIGHTS",
     "DEFAULT_STATE_BOUND",
+    "default_state_bound",
     "RunPlan",
     "resolve",
+    "plan_of_request",
     "encode",
     "decode",
     "simo_example",
@@ -512,8 +531,23 @@ DriftFn = Callable[[float, list[float]], Vector]
 InputFn = Callable[[float, list[float]], Sequence[Any]]
 StepFn = Callable[[float, list[float], list[float], float], Vector]
 
-#: The state bound of a model that gives none (the SIMO and MIMO presets').
+#: The least state bound of a model that gives none: ``default_state_bound``
+#: is this times the reference's size, and at least this.
 DEFAULT_STATE_BOUND = 1e3
+
+
+def default_state_bound(reference: Iterable[Union[Signal, Mapping[str, Any], float]]) -> float:
+    """The divergence bound of a model that advertises none, as Rust's
+    ``model::default_state_bound``: ``1e3 · max(1, max over states of
+    (|constant| + Σ |amplitude|))`` of ``reference``."""
+    size = 1.0
+    for signal in reference:
+        s = Signal.parse(signal)
+        amplitudes = -0.0
+        for w in s.sinusoids:
+            amplitudes += abs(w.amplitude)
+        size = max(size, abs(s.constant) + amplitudes)
+    return DEFAULT_STATE_BOUND * size
 
 
 @dataclass
@@ -528,10 +562,13 @@ class Model:
     identifier-alignment metric; without it the truth frames carry zeros and
     the alignment metric is meaningless).
 
-    ``x0`` is the initial state (zeros when absent); ``state_bound`` the
-    state norm past which a run has diverged (``DEFAULT_STATE_BOUND`` when
-    absent). ``x0``, ``u_max``, ``state_bound`` and ``controller`` (a mapping
-    of controller parameters) are advertised only when set.
+    ``x0`` is the initial state (when absent, the run's reference at t = 0:
+    the model's, or the one the run spec gives); ``state_bound`` the state
+    norm past which a run has diverged (when absent,
+    ``default_state_bound(reference)`` of the model's reference: 10³ × its
+    size, at least 10³). ``x0``, ``u_max``, ``state_bound`` and
+    ``controller`` (a mapping of controller parameters) are advertised only
+    when set.
     """
 
     name: str
@@ -600,9 +637,18 @@ class Model:
             info["controller"] = dict(self.controller)
         return info
 
-    def initial_state(self) -> list[float]:
-        """``x0``, or zeros."""
-        return [float(v) for v in self.x0] if self.x0 is not None else [0.0] * self.n_x
+    def initial_state(self, reference: Optional[Sequence[Signal]] = None) -> list[float]:
+        """``x0``, or the reference at t = 0: ``reference`` (a run's own)
+        when given, else the model's (``ModelDescription::initial_state``)."""
+        if self.x0 is not None:
+            return [float(v) for v in self.x0]
+        return [s.value(0.0) for s in (self.signals if reference is None else reference)]
+
+    def divergence_bound(self) -> float:
+        """``state_bound``, or ``default_state_bound`` of the model's reference."""
+        if self.state_bound is not None:
+            return float(self.state_bound)
+        return default_state_bound(self.signals)
 
     def reference_at(self, t_s: float) -> list[float]:
         """``x_d(t)``."""
@@ -719,7 +765,10 @@ def decode(payload: bytes) -> dict[str, Any]:
     return message
 
 
-_SPEC_FIELDS = {"scenario", "gamma_s", "gamma_c", "seed", "duration", "dt", "mode", "plant", "open_loop", "controller", "links"}
+_SPEC_FIELDS = {
+    "scenario", "gamma_s", "gamma_c", "seed", "duration", "dt", "mode", "plant", "open_loop", "controller", "links",
+    "x0", "reference", "plant_params",
+}
 #: Longest run a spec may ask for, in steps (``scenario::MAX_STEPS``).
 MAX_STEPS = 10_000_000
 #: Controller overrides that are vectors, with the dimension each must have.
@@ -728,7 +777,12 @@ _OVERRIDE_DIMS = {"a_c": "n_x", "q": "n_x", "r": "n_u", "init_critic_diag": "n_x
 
 @dataclass(frozen=True)
 class RunPlan:
-    """A checked run spec: what the plant side of the run needs."""
+    """A checked run spec: what the plant side of the run needs.
+
+    ``x0``, ``reference`` (the signals of the truth frames' ``x_d``) and
+    ``state_bound`` are the run's own; left out, they are the model's
+    (``x0`` then the reference at t = 0, ``state_bound`` then
+    ``Model.divergence_bound``)."""
 
     model: Model
     seed: int
@@ -737,6 +791,22 @@ class RunPlan:
     dt_s: float
     steps: int
     realtime: bool = False
+    x0: Optional[tuple[float, ...]] = None
+    reference: Optional[tuple[Signal, ...]] = None
+    state_bound: Optional[float] = None
+
+    def __post_init__(self) -> None:
+        reference = self.model.signals if self.reference is None else tuple(Signal.parse(s) for s in self.reference)
+        object.__setattr__(self, "reference", reference)
+        x0 = self.model.initial_state(reference) if self.x0 is None else self.x0
+        object.__setattr__(self, "x0", tuple(float(v) for v in x0))
+        bound = self.model.divergence_bound() if self.state_bound is None else self.state_bound
+        object.__setattr__(self, "state_bound", float(bound))
+
+    def reference_at(self, t_s: float) -> list[float]:
+        """The run's ``x_d(t)``."""
+        assert self.reference is not None
+        return [s.value(t_s) for s in self.reference]
 
 
 def _round_half_away(v: float) -> float:
@@ -755,9 +825,101 @@ def _link(spec: Mapping[str, Any], name: str, shorthand: str, links: Mapping[str
     return LinkSpec.parse(given, f"links.{name}")
 
 
+def _as_float(v: Any) -> Optional[float]:
+    """``v`` as a float, if it is a JSON number (ints too large for a float are infinite)."""
+    if not _is_number(v):
+        return None
+    try:
+        return float(v)
+    except OverflowError:
+        return math.inf if v > 0 else -math.inf
+
+
+def _shown(v: Any) -> str:
+    """A value in a reason: non-finite floats as Rust writes them (``inf``, ``NaN``)."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return "NaN" if math.isnan(v) else ("inf" if v > 0 else "-inf")
+    try:
+        return json.dumps(v)
+    except (TypeError, ValueError):
+        return repr(v)
+
+
+def _parse_x0(value: Any, n_x: int, at: str, index_in_field: bool = True) -> tuple[float, ...]:
+    """An initial state of ``n_x`` finite numbers (``RunSpec::set_run_values``):
+    ``FieldError`` at ``at`` (``at[i]`` for entry i, or ``at`` naming the
+    entry in the reason when ``index_in_field`` is false)."""
+    if not isinstance(value, (list, tuple)):
+        raise FieldError(at, f"must be a list of {n_x} numbers, got {_shown(value)}")
+    if len(value) != n_x:
+        raise FieldError(at, f"needs {n_x} entries, got {len(value)}")
+    out = []
+    for i, v in enumerate(value):
+        x = _as_float(v)
+        if x is None or not math.isfinite(x):
+            shown = _shown(v if x is None else x)
+            if index_in_field:
+                raise FieldError(f"{at}[{i}]", f"must be finite, got {shown}")
+            raise FieldError(at, f"entry {i} must be finite, got {shown}")
+        out.append(x)
+    return tuple(out)
+
+
+def _parse_reference(value: Any, n_x: int, at: str) -> tuple[Signal, ...]:
+    """A reference of ``n_x`` signals, as JSON (``ReferenceSpec``): each
+    ``{"constant": c, "sinusoids": [{"amplitude": a, "omega_rad_s": w,
+    "phase_rad": p}]}``, ``constant``, ``sinusoids`` and ``phase_rad``
+    defaulting to 0, [] and 0; every ``FieldError`` is at ``at``."""
+    if not isinstance(value, (list, tuple)):
+        raise FieldError(at, f"must be a list of {n_x} signals, got {_shown(value)}")
+    signals: list[Signal] = []
+    finite = True
+    for i, signal in enumerate(value):
+        if not isinstance(signal, Mapping):
+            raise FieldError(at, f"signal {i} must be an object {{constant, sinusoids}}, got {_shown(signal)}")
+        c = _as_float(signal.get("constant", 0.0))
+        if c is None:
+            raise FieldError(at, f"signal {i}: `constant` must be a number, got {_shown(signal.get('constant'))}")
+        waves = signal.get("sinusoids", [])
+        if not isinstance(waves, (list, tuple)):
+            raise FieldError(at, f"signal {i}: `sinusoids` must be a list, got {_shown(waves)}")
+        parsed: list[Sinusoid] = []
+        for j, w in enumerate(waves):
+            if not isinstance(w, Mapping):
+                raise FieldError(at, f"signal {i}: sinusoid {j} must be an object, got {_shown(w)}")
+            numbers = []
+            for key in ("amplitude", "omega_rad_s", "phase_rad"):
+                if key not in w and key != "phase_rad":
+                    raise FieldError(at, f"signal {i}: sinusoid {j} has no `{key}`")
+                v = _as_float(w.get(key, 0.0))
+                if v is None:
+                    raise FieldError(at, f"signal {i}: sinusoid {j}: `{key}` must be a number, got {_shown(w.get(key))}")
+                numbers.append(v)
+            parsed.append(Sinusoid(*numbers))
+        s = Signal(c, tuple(parsed))
+        finite = finite and math.isfinite(s.constant) and all(
+            math.isfinite(w.amplitude) and math.isfinite(w.omega_rad_s) and math.isfinite(w.phase_rad) for w in s.sinusoids
+        )
+        signals.append(s)
+    if len(signals) != n_x:
+        raise FieldError(at, f"needs one signal per state ({n_x}), got {len(signals)}")
+    if not finite:
+        raise FieldError(at, "entries must be finite")
+    return tuple(signals)
+
+
+def _no_plant_params(model: Model) -> FieldError:
+    return FieldError("plant_params", f"model `{model.name}` has no parameters a run may set (only `vsm` has)")
+
+
 def resolve(spec: Any, models: Mapping[str, Model]) -> RunPlan:
-    """Checks a run spec as the Rust plant does (``RunSpec::resolve``) against
-    the models this plant simulates; ``FieldError`` names what is wrong."""
+    """Checks a run spec as the Rust plant does (``RunSpec::resolve_model``)
+    against the models this plant simulates; ``FieldError`` names what is
+    wrong. The plan's ``x0`` is the spec's, else the model's, else the
+    run's reference (the spec's, else the model's) at t = 0; its
+    ``reference`` the spec's, else the model's; its ``state_bound`` the
+    model's ``divergence_bound()`` (of the model's reference, whatever the
+    spec's)."""
     if not isinstance(spec, Mapping):
         raise FieldError("spec", "must be an object")
     for key in spec:
@@ -781,6 +943,8 @@ def resolve(spec: Any, models: Mapping[str, Model]) -> RunPlan:
     mode = spec.get("mode", "lockstep")
     if mode not in ("lockstep", "realtime"):
         raise FieldError("mode", f"unknown mode `{mode}` (known: lockstep, realtime)")
+    if spec.get("plant_params") is not None:
+        raise _no_plant_params(model)
     dt = spec.get("dt")
     dt_s = float(model.dt_s)
     if dt is not None:
@@ -795,6 +959,12 @@ def resolve(spec: Any, models: Mapping[str, Model]) -> RunPlan:
         if not (_is_number(duration) and math.isfinite(duration) and duration > 0):
             raise FieldError("duration", f"must be a number of seconds > 0, got {duration}")
         duration_s = float(duration)
+    reference: Optional[tuple[Signal, ...]] = None
+    if spec.get("reference") is not None:
+        reference = _parse_reference(spec["reference"], model.n_x, "reference")
+    x0: Optional[tuple[float, ...]] = None
+    if spec.get("x0") is not None:
+        x0 = _parse_x0(spec["x0"], model.n_x, "x0")
     steps = _round_half_away(duration_s / dt_s)
     if steps < 1 or steps > MAX_STEPS:
         raise FieldError("duration", f"gives {steps} steps of dt = {dt_s} s; allowed 1..={MAX_STEPS}")
@@ -809,7 +979,53 @@ def resolve(spec: Any, models: Mapping[str, Model]) -> RunPlan:
         if not isinstance(value, list) or len(value) != expected:
             got = len(value) if isinstance(value, list) else value
             raise FieldError(f"controller.{key}", f"must have {dim} = {expected} entries for model `{model.name}`, got {got}")
-    return RunPlan(model, seed, sensor, actuator, dt_s, int(steps), mode == "realtime")
+    return RunPlan(
+        model, seed, sensor, actuator, dt_s, int(steps), mode == "realtime",
+        x0=x0, reference=reference, state_bound=model.divergence_bound(),
+    )
+
+
+def _resolved_number(resolved: Mapping[str, Any], key: str) -> float:
+    if key not in resolved or resolved[key] is None:
+        raise FieldError(f"resolved.{key}", "missing")
+    v = _as_float(resolved[key])
+    if v is None or not (math.isfinite(v) and v > 0):
+        raise FieldError(f"resolved.{key}", f"must be a finite number > 0, got {_shown(resolved[key])}")
+    return v
+
+
+def plan_of_request(request: Mapping[str, Any], models: Mapping[str, Model]) -> RunPlan:
+    """The plan of a run request (``{"v": 1, "run": …, "spec": {…},
+    "resolved": {…}}``): its spec checked by ``resolve``, then, when the
+    request carries ``resolved`` (the values the controller resolved the
+    spec to: ``dt_s``, ``steps``, ``x0``, ``reference``, ``state_bound``),
+    those values in place of the plant's own, so that the run uses the
+    controller's step, horizon, initial state, reference and bound.
+    A malformed ``resolved`` is a ``FieldError`` at ``resolved.<name>``;
+    an absent (or null) one leaves the plant's own resolution."""
+    plan = resolve(request.get("spec"), models)
+    resolved = request.get("resolved")
+    if resolved is None:
+        return plan
+    if not isinstance(resolved, Mapping):
+        raise FieldError("resolved", f"must be an object, got {_shown(resolved)}")
+    model = plan.model
+    dt_s = _resolved_number(resolved, "dt_s")
+    if "steps" not in resolved or resolved["steps"] is None:
+        raise FieldError("resolved.steps", "missing")
+    steps = resolved["steps"]
+    if isinstance(steps, bool) or not isinstance(steps, int) or not 1 <= steps <= MAX_STEPS:
+        raise FieldError("resolved.steps", f"must be a whole number of steps in 1..={MAX_STEPS}, got {_shown(steps)}")
+    if "x0" not in resolved or resolved["x0"] is None:
+        raise FieldError("resolved.x0", "missing")
+    x0 = _parse_x0(resolved["x0"], model.n_x, "resolved.x0", index_in_field=False)
+    if "reference" not in resolved or resolved["reference"] is None:
+        raise FieldError("resolved.reference", "missing")
+    reference = _parse_reference(resolved["reference"], model.n_x, "resolved.reference")
+    state_bound = _resolved_number(resolved, "state_bound")
+    if resolved.get("plant_params") is not None:
+        raise FieldError("resolved.plant_params", _no_plant_params(model).reason)
+    return replace(plan, dt_s=dt_s, steps=steps, x0=x0, reference=reference, state_bound=state_bound)
 
 
 def _percentile(sorted_values: Sequence[float], p: float) -> Optional[float]:
@@ -965,7 +1181,9 @@ class PlantService:
     def _start_run(self, payload: bytes) -> dict[str, Any]:
         try:
             request = decode(payload)
-            run_id, spec = request["run"], request["spec"]
+            run_id = request["run"]
+            if "spec" not in request:
+                raise KeyError("spec")
             if not isinstance(run_id, str):
                 raise ValueError("`run` is not a string")
         except (ValueError, KeyError, TypeError) as e:
@@ -975,7 +1193,7 @@ class PlantService:
         if problem:
             return _rejection(run_id, "run", f"run id `{run_id}` {problem}")
         try:
-            plan = resolve(spec, self.models)
+            plan = plan_of_request(request, self.models)
         except FieldError as e:
             return _rejection(run_id, e.field, e.reason)
         with self._lock:
@@ -1107,8 +1325,9 @@ class _Run:
 
     def _run(self) -> None:
         model, plan = self.model, self.plan
-        x = model.initial_state()
-        bound = model.state_bound if model.state_bound is not None else DEFAULT_STATE_BOUND
+        assert plan.x0 is not None and plan.state_bound is not None
+        x = list(plan.x0)
+        bound = plan.state_bound
         timeout = self.service.command_timeout_s
         realtime = plan.realtime
         pending_truth: Optional[bytes] = None
@@ -1171,7 +1390,7 @@ class _Run:
                 if delivery is not None and delivery[1] is not None:
                     applied_delay, applied = k - delivery[0], delivery[1]
                 try:
-                    x_d = model.reference_at(t)
+                    x_d = plan.reference_at(t)
                     g = model.input_matrix(t, x)
                     x_next = model.advance_by(t, plan.dt_s, x, applied)
                 except Exception as e:  # noqa: BLE001 — the user's model

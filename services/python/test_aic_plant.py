@@ -195,6 +195,35 @@ class Models(unittest.TestCase):
                 k.Model(**{**base, **change})
             self.assertIn(word, str(e.exception))
 
+    def test_without_x0_a_run_starts_at_the_reference_at_zero(self) -> None:
+        lag = _first_order()
+        self.assertEqual(lag.initial_state(), [1.0])
+        waves = k.Model(**{**_fields(lag), "reference": [k.constant(0.5) + k.sin(2.0, 3.0, 0.25)]})
+        self.assertEqual(waves.initial_state(), [0.5 + 2.0 * math.sin(0.25)])
+        # A run's own reference moves it; a model's x0 does not move.
+        self.assertEqual(lag.initial_state([k.constant(-3.0)]), [-3.0])
+        self.assertEqual(k.simo_example().initial_state([k.constant(7.0), k.constant(7.0)]), [0.5, 0.5])
+        self.assertEqual(k.simo_example().initial_state(), [0.5, 0.5])
+
+    def test_the_default_state_bound_follows_the_reference(self) -> None:
+        # 1e3 · max(1, max_i |c_i| + Σ|a|): the SIMO reference is 2 in size.
+        self.assertEqual(k.simo_example().divergence_bound(), 2e3)
+        self.assertEqual(k.default_state_bound(k.simo_example().signals), 2e3)
+        self.assertEqual(k.default_state_bound([k.constant(-5.0) + k.sin(-3.0, 1.0), k.constant(1.0)]), 8e3)
+        self.assertEqual(k.default_state_bound([k.constant(0.25) + k.sin(0.5, 9.0)]), k.DEFAULT_STATE_BOUND)
+        self.assertEqual(k.default_state_bound([{"constant": 0.0, "sinusoids": []}]), 1e3)
+        self.assertEqual(_first_order().divergence_bound(), 1e3)
+        bounded = k.Model(**{**_fields(k.simo_example()), "state_bound": 50.0})
+        self.assertEqual(bounded.divergence_bound(), 50.0)
+
+    def test_a_run_plan_defaults_to_the_models_values(self) -> None:
+        simo = k.simo_example()
+        plan = k.RunPlan(simo, 0, k.LinkSpec(), k.LinkSpec(), 0.001, 10)
+        self.assertEqual((plan.x0, plan.reference, plan.state_bound), ((0.5, 0.5), simo.signals, 2e3))
+        self.assertEqual(plan.reference_at(1.0), simo.reference_at(1.0))
+        lag = k.RunPlan(_first_order(), 0, k.LinkSpec(), k.LinkSpec(), 0.1, 10, reference=(k.constant(4.0),))
+        self.assertEqual((lag.x0, lag.state_bound), ((4.0,), 1e3))
+
     def test_the_reference_sums_as_rust_does(self) -> None:
         simo = k.simo_example()
         t = 1.234
@@ -256,6 +285,61 @@ class Specs(unittest.TestCase):
         ]:
             self.assertEqual(self.field_of(spec), field, spec)
 
+    def reason_of(self, spec: dict[str, Any]) -> tuple[str, str]:
+        with self.assertRaises(k.FieldError) as e:
+            k.resolve(spec, self.models)
+        return e.exception.field, e.exception.reason
+
+    def test_x0_and_reference_of_a_spec(self) -> None:
+        models = {"simo": k.simo_example(), "lag": _first_order()}
+        reference = [{"constant": 1.5}, {"sinusoids": [{"amplitude": 2, "omega_rad_s": 3.0, "phase_rad": 0.5}]}]
+        plan = k.resolve({"scenario": "simo", "x0": [0.25, -1], "reference": reference}, models)
+        self.assertEqual(plan.x0, (0.25, -1.0))
+        self.assertEqual(plan.reference, (k.constant(1.5), k.sin(2.0, 3.0, 0.5)))
+        self.assertEqual(plan.reference_at(0.1), [1.5, 2.0 * math.sin(3.0 * 0.1 + 0.5)])
+        # The bound stays the model's: of its own reference, not the run's.
+        self.assertEqual(plan.state_bound, 2e3)
+        # The model's x0 stands when the spec gives none, even with a new reference.
+        plan = k.resolve({"scenario": "simo", "reference": reference}, models)
+        self.assertEqual(plan.x0, (0.5, 0.5))
+        # A model without x0 starts at the run's reference at 0: the spec's, else its own.
+        lag = k.resolve({"scenario": "lag", "reference": [{"constant": -2.0}]}, models)
+        self.assertEqual((lag.x0, lag.reference, lag.state_bound), ((-2.0,), (k.constant(-2.0),), 1e3))
+        lag = k.resolve({"scenario": "lag"}, models)
+        self.assertEqual((lag.x0, lag.reference), ((1.0,), (k.constant(1.0),)))
+        # Null is absent.
+        plan = k.resolve({"scenario": "simo", "x0": None, "reference": None, "plant_params": None}, models)
+        self.assertEqual((plan.x0, plan.reference), ((0.5, 0.5), models["simo"].signals))
+
+    def test_bad_x0_reference_and_plant_params_name_the_field(self) -> None:
+        sig = {"constant": 0.0, "sinusoids": []}
+        for spec, expected in [
+            ({"scenario": "simo", "x0": [0.0, 1.0, 2.0]}, ("x0", "needs 2 entries, got 3")),
+            ({"scenario": "simo", "x0": [0.0]}, ("x0", "needs 2 entries, got 1")),
+            ({"scenario": "simo", "x0": [0.0, math.nan]}, ("x0[1]", "must be finite, got NaN")),
+            ({"scenario": "simo", "x0": [-math.inf, 0.0]}, ("x0[0]", "must be finite, got -inf")),
+            ({"scenario": "simo", "x0": [0.0, "1"]}, ("x0[1]", 'must be finite, got "1"')),
+            ({"scenario": "simo", "x0": [True, 0.0]}, ("x0[0]", "must be finite, got true")),
+            ({"scenario": "simo", "reference": [sig, sig, sig]}, ("reference", "needs one signal per state (2), got 3")),
+            ({"scenario": "simo", "reference": [{"constant": math.inf}, sig]}, ("reference", "entries must be finite")),
+            ({"scenario": "simo", "reference": [sig, {"sinusoids": [{"amplitude": 1.0, "omega_rad_s": math.nan}]}]},
+             ("reference", "entries must be finite")),
+            ({"scenario": "simo", "plant_params": {}},
+             ("plant_params", "model `simo` has no parameters a run may set (only `vsm` has)")),
+            ({"scenario": "simo", "plant_params": {"h_s": 5.0}},
+             ("plant_params", "model `simo` has no parameters a run may set (only `vsm` has)")),
+        ]:
+            self.assertEqual(self.reason_of(spec), expected, spec)
+        for spec in [
+            {"scenario": "simo", "x0": "0.5"},
+            {"scenario": "simo", "reference": {"constant": 1.0}},
+            {"scenario": "simo", "reference": [1.0, 2.0]},
+            {"scenario": "simo", "reference": [sig, {"sinusoids": [{"omega_rad_s": 1.0}]}]},
+            {"scenario": "simo", "reference": [sig, {"constant": "1"}]},
+            {"scenario": "simo", "reference": [sig, {"sinusoids": {"amplitude": 1.0}}]},
+        ]:
+            self.assertEqual(self.field_of(spec), "x0" if "x0" in spec else "reference", spec)
+
     def test_messages_round_trip_floats_and_refuse_other_versions(self) -> None:
         xs = [0.1, 1.0 / 3.0, -2.718281828459045e-300, 5e-324, 1.7976931348623157e308, 12345.678901234567]
         back = k.decode(k.encode({"x": xs}))
@@ -265,6 +349,109 @@ class Specs(unittest.TestCase):
                 k.decode(bad)
         with self.assertRaises(ValueError):
             k.encode({"x": [math.nan]})
+
+
+def _simo_resolved() -> dict[str, Any]:
+    """What a Rust controller sends with a `simo` run of 2 s (the preset's values)."""
+    return {
+        "dt_s": 0.001,
+        "steps": 2000,
+        "x0": [0.5, 0.5],
+        "reference": [
+            {"constant": 0.0, "sinusoids": [{"amplitude": 1.0, "omega_rad_s": 1.0, "phase_rad": 0.0}]},
+            {"constant": 0.0, "sinusoids": [{"amplitude": 1.0, "omega_rad_s": 1.0, "phase_rad": 0.0},
+                                            {"amplitude": 1.0, "omega_rad_s": 1.0, "phase_rad": math.pi / 2}]},
+        ],
+        "state_bound": 1000.0,
+    }
+
+
+class Requests(unittest.TestCase):
+    models = {"simo": k.simo_example(), "lag": _first_order()}
+    spec = {"scenario": "simo", "duration": 2.0, "seed": 3}
+
+    def field_of(self, resolved: Any, spec: Any = None) -> tuple[str, str]:
+        request = {"v": 1, "run": "r", "spec": spec or self.spec, "resolved": resolved}
+        with self.assertRaises(k.FieldError) as e:
+            k.plan_of_request(request, self.models)
+        return e.exception.field, e.exception.reason
+
+    def test_without_resolved_the_plant_resolves_the_spec(self) -> None:
+        for request in ({"v": 1, "run": "r", "spec": self.spec}, {"v": 1, "run": "r", "spec": self.spec, "resolved": None}):
+            self.assertEqual(k.plan_of_request(request, self.models), k.resolve(self.spec, self.models))
+
+    def test_the_controllers_resolved_values_are_used(self) -> None:
+        ours = k.resolve(self.spec, self.models)
+        plan = k.plan_of_request({"v": 1, "run": "r", "spec": self.spec, "resolved": _simo_resolved()}, self.models)
+        # The preset's values: the same step, horizon, x0 and reference; its bound (1e3, not 2e3).
+        self.assertEqual((plan.dt_s, plan.steps, plan.x0, plan.reference), (ours.dt_s, ours.steps, ours.x0, ours.reference))
+        self.assertEqual((ours.state_bound, plan.state_bound), (2e3, 1e3))
+        self.assertEqual((plan.seed, plan.sensor, plan.actuator, plan.model), (3, ours.sensor, ours.actuator, ours.model))
+        # Other values than the plant's own: the controller's rule.
+        theirs = {
+            "dt_s": 0.01, "steps": 7, "x0": [1, -2.5], "state_bound": 42,
+            "reference": [{"constant": 3.0}, {"sinusoids": [{"amplitude": 2.0, "omega_rad_s": 5.0}]}],
+            "controller": {"ignored": True},
+        }
+        plan = k.plan_of_request({"v": 1, "run": "r", "spec": self.spec, "resolved": theirs}, self.models)
+        self.assertEqual((plan.dt_s, plan.steps, plan.x0, plan.state_bound), (0.01, 7, (1.0, -2.5), 42.0))
+        self.assertEqual(plan.reference_at(0.1), [3.0, 2.0 * math.sin(0.5)])
+        self.assertIsInstance(plan.steps, int)
+
+    def test_a_malformed_resolved_names_the_field(self) -> None:
+        good = _simo_resolved()
+        sig = good["reference"][0]
+        for change, field in [
+            ({"dt_s": 0.0}, "resolved.dt_s"),
+            ({"dt_s": -0.001}, "resolved.dt_s"),
+            ({"dt_s": math.inf}, "resolved.dt_s"),
+            ({"dt_s": "0.001"}, "resolved.dt_s"),
+            ({"steps": 0}, "resolved.steps"),
+            ({"steps": 2000.0}, "resolved.steps"),
+            ({"steps": True}, "resolved.steps"),
+            ({"steps": k.MAX_STEPS + 1}, "resolved.steps"),
+            ({"x0": [0.5]}, "resolved.x0"),
+            ({"x0": [0.5, math.nan]}, "resolved.x0"),
+            ({"x0": [0.5, None]}, "resolved.x0"),
+            ({"x0": 0.5}, "resolved.x0"),
+            ({"reference": [sig]}, "resolved.reference"),
+            ({"reference": [sig, {"constant": math.inf}]}, "resolved.reference"),
+            ({"reference": [sig, {"sinusoids": [{"amplitude": 1.0}]}]}, "resolved.reference"),
+            ({"reference": "sin"}, "resolved.reference"),
+            ({"state_bound": 0.0}, "resolved.state_bound"),
+            ({"state_bound": -1e3}, "resolved.state_bound"),
+            ({"state_bound": math.nan}, "resolved.state_bound"),
+            ({"plant_params": {"h_s": 5.0}}, "resolved.plant_params"),
+        ]:
+            self.assertEqual(self.field_of({**good, **change})[0], field, change)
+        for missing in ("dt_s", "steps", "x0", "reference", "state_bound"):
+            resolved = {key: v for key, v in good.items() if key != missing}
+            self.assertEqual(self.field_of(resolved), (f"resolved.{missing}", "missing"))
+        self.assertEqual(self.field_of({**good, "x0": [0.5, 0.5, 0.5]}), ("resolved.x0", "needs 2 entries, got 3"))
+        self.assertEqual(self.field_of({**good, "x0": [0.5, math.inf]}), ("resolved.x0", "entry 1 must be finite, got inf"))
+        self.assertEqual(
+            self.field_of({**good, "reference": [sig] * 3}), ("resolved.reference", "needs one signal per state (2), got 3")
+        )
+        self.assertEqual(self.field_of([good])[0], "resolved")
+        # A null plant_params is absent.
+        plan = k.plan_of_request({"spec": self.spec, "resolved": {**good, "plant_params": None}}, self.models)
+        self.assertEqual(plan.state_bound, 1e3)
+        # The spec is checked first, whatever the controller resolved it to.
+        self.assertEqual(self.field_of(good, {"scenario": "simo", "x0": [1.0]})[0], "x0")
+        self.assertEqual(self.field_of(good, {"scenario": "simo", "plant_params": {}})[0], "plant_params")
+
+    def test_the_service_refuses_a_malformed_resolved_naming_it(self) -> None:
+        # Refusals never reach the bus: no session needed.
+        service = k.PlantService(None, self.models.values(), "p1")
+        request = {"v": 1, "run": "r1", "spec": self.spec, "resolved": {**_simo_resolved(), "x0": [1.0]}}
+        reply = service._start_run(json.dumps(request).encode())
+        self.assertEqual(
+            reply, {"run": "r1", "accepted": False, "field": "resolved.x0", "reason": "needs 2 entries, got 1"}
+        )
+        reply = service._start_run(json.dumps({"v": 1, "run": "r1", "spec": {"scenario": "lag", "plant_params": {}}}).encode())
+        self.assertEqual((reply["field"], reply["reason"]), ("plant_params", "model `lag` has no parameters a run may set (only `vsm` has)"))
+        reply = service._start_run(b'{"v": 1, "run": "r1"}')
+        self.assertEqual(reply["field"], "payload")
 
 
 try:
@@ -316,14 +503,7 @@ class OverTheBus(unittest.TestCase):
         return [json.loads(r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
 
     def start_run(self, run: str, spec: dict[str, Any]) -> tuple[dict[str, Any], Frames]:
-        frames: Frames = {name: queue.Queue() for name in ("sensor", "truth", "status")}
-        subs = [
-            self.session.declare_subscriber(self.key("runs", run, name), lambda s, q=q: q.put(json.loads(s.payload.to_bytes())))
-            for name, q in frames.items()
-        ]
-        self.addCleanup(lambda: [s.undeclare() for s in subs])
-        [reply] = self.get("plants/p1/runs", {"v": 1, "run": run, "spec": spec})
-        return reply, frames
+        return self.start_run_with(run, spec)
 
     def next_of(self, frames: Frames, kind: str) -> dict[str, Any]:
         return frames[kind].get(timeout=10)
@@ -358,7 +538,8 @@ class OverTheBus(unittest.TestCase):
         busy, _ = self.start_run("r2", {"scenario": "lag"})
         self.assertEqual((busy["accepted"], busy["field"]), (False, "plant"))
         link = k.Link.sensor(k.LinkSpec.bernoulli(0.5), 1)
-        x = [0.0]
+        # No x0: the run starts at the reference at t = 0.
+        x = [1.0]
         for step in range(5):
             sensor = self.next_of(frames, "sensor")
             self.assertEqual(sensor["step"], step)
@@ -380,6 +561,55 @@ class OverTheBus(unittest.TestCase):
         self.assertEqual((status["state"], status["steps"]), ("failed", 1), status)
         self.assertEqual(status["stats"]["commands_missing"], 2)
         self.assertIn("the controller is gone", status["reason"])
+
+    def answer_with_zeros(self, run: str) -> None:
+        command = self.session.declare_publisher(self.key("runs", run, "command"))
+        self.addCleanup(command.undeclare)
+        answer = lambda s: command.put(json.dumps({"v": 1, "run": run, "step": json.loads(s.payload.to_bytes())["step"], "u": [0.0]}))  # noqa: E731
+        sub = self.session.declare_subscriber(self.key("runs", run, "sensor"), answer)
+        self.addCleanup(sub.undeclare)
+
+    def test_a_run_uses_the_resolved_values_else_the_specs(self) -> None:
+        self.answer_with_zeros("res")
+        resolved = {"dt_s": 0.05, "steps": 3, "x0": [3.0], "reference": [{"constant": 2.0}], "state_bound": 1e6}
+        reply, frames = self.start_run_with("res", {"scenario": "lag", "x0": [9.0]}, resolved)
+        self.assertTrue(reply["accepted"], reply)
+        status = self.final_status(frames)
+        self.assertEqual((status["state"], status["steps"], status["total_steps"]), ("finished", 3, 3), status)
+        truths = [self.next_of(frames, "truth") for _ in range(3)]
+        self.assertEqual([t["t"] for t in truths], [0.0, 0.05, 0.1])
+        self.assertEqual([t["x_d"] for t in truths], [[2.0]] * 3)
+        x = [3.0]
+        for step, truth in enumerate(truths):
+            self.assertEqual(truth["x"], x)
+            x = _first_order().advance_by(step * 0.05, 0.05, x, [0.0])
+        # Without `resolved`: the spec's x0 and reference.
+        self.answer_with_zeros("own")
+        reply, frames = self.start_run_with("own", {"scenario": "lag", "x0": [9.0], "reference": [{"constant": -1.0}], "duration": 0.2})
+        self.assertTrue(reply["accepted"], reply)
+        self.assertEqual(self.final_status(frames)["state"], "finished")
+        truth = self.next_of(frames, "truth")
+        self.assertEqual((truth["step"], truth["x"], truth["x_d"]), (0, [9.0], [-1.0]))
+        # The resolved bound is the run's: x0 past it diverges at the first step.
+        self.answer_with_zeros("tight")
+        reply, frames = self.start_run_with("tight", {"scenario": "lag"}, {**resolved, "state_bound": 1.0})
+        self.assertTrue(reply["accepted"], reply)
+        status = self.final_status(frames)
+        self.assertEqual(status["state"], "diverged", status)
+        self.assertIn("exceeds the bound 1.000e0", status["reason"])
+
+    def start_run_with(self, run: str, spec: dict[str, Any], resolved: Any = None) -> tuple[dict[str, Any], Frames]:
+        frames: Frames = {name: queue.Queue() for name in ("sensor", "truth", "status")}
+        subs = [
+            self.session.declare_subscriber(self.key("runs", run, name), lambda s, q=q: q.put(json.loads(s.payload.to_bytes())))
+            for name, q in frames.items()
+        ]
+        self.addCleanup(lambda: [s.undeclare() for s in subs])
+        request: dict[str, Any] = {"v": 1, "run": run, "spec": spec}
+        if resolved is not None:
+            request["resolved"] = resolved
+        [reply] = self.get("plants/p1/runs", request)
+        return reply, frames
 
     def test_a_real_time_run_steps_on_the_clock(self) -> None:
         command = self.session.declare_publisher(self.key("runs", "rt", "command"))

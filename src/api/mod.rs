@@ -34,7 +34,7 @@ use crate::bus::controller::ControllerService;
 use crate::observe::LiveRuns;
 use crate::registry::{self, RunDir, RunOutcome};
 use crate::run::Phase;
-use crate::scenario::RunSpec;
+use crate::scenario::{ResolvedValues, RunSpec};
 use crate::sweep::Sweeps;
 use crate::wiring::ControllerStack;
 pub use error::{ApiError, ErrorBody};
@@ -315,6 +315,10 @@ pub struct RunView {
     pub recording_bad_payloads: u64,
     /// The run's spec as it was posted (`spec.json`).
     pub spec: Option<RunSpec>,
+    /// What the spec resolved to: step, steps, initial state, reference,
+    /// machine and the exact controller (`resolved.json`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub resolved: Option<ResolvedValues>,
     pub links: RunLinks,
 }
 
@@ -386,6 +390,7 @@ fn run_view(state: &AppState, id: &str) -> Result<RunView, ApiError> {
         },
         recording_ready: st.state.is_final() && dir.recording_path().exists(),
         spec: dir.spec().ok(),
+        resolved: dir.resolved(),
         links: RunLinks::of(id),
         outcome,
         id: st.id,
@@ -411,7 +416,6 @@ async fn create_run(
     ApiJson(spec): ApiJson<RunSpec>,
 ) -> Result<(StatusCode, Json<RunCreated>), ApiError> {
     state.runs_dir()?;
-    spec.resolve()?;
     let handle = state.controller.start_run(spec, None).await?;
     Ok((
         StatusCode::CREATED,

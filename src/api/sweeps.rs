@@ -10,6 +10,8 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use super::{ApiError, ApiJson, ApiPath, AppState};
+use crate::model::ModelDescription;
+use crate::scenario::scenario;
 use crate::sweep::OverTheBus;
 pub use crate::sweep::{SweepSpec, SweepView, MAX_CONCURRENT, MAX_SWEEP_RUNS};
 
@@ -35,7 +37,11 @@ pub async fn create_sweep(
     State(state): State<AppState>,
     ApiJson(spec): ApiJson<SweepSpec>,
 ) -> Result<(StatusCode, Json<SweepCreated>), ApiError> {
-    spec.run_specs()?;
+    // A grid of presets only is checked before the bus is asked anything.
+    let presets_only = spec.scenarios.iter().all(|s| scenario(s).is_some());
+    if presets_only {
+        spec.run_specs()?;
+    }
     state.runs_dir()?;
     let alive = state
         .controller
@@ -60,8 +66,12 @@ pub async fn create_sweep(
             ),
         ));
     }
+    let models = match presets_only {
+        true => Vec::new(),
+        false => advertised_models(&state, &spec).await?,
+    };
     let executor = over_the_bus(state.controller.clone(), &spec);
-    let (sweep, specs) = state.sweeps.create(spec)?;
+    let (sweep, specs) = state.sweeps.create(spec, models)?;
     let id = sweep.view().id;
     // The grid runner blocks its threads on the runtime for each run.
     let total = specs.len();
@@ -158,4 +168,31 @@ pub fn resume_sweeps(state: &AppState) -> Vec<tokio::task::JoinHandle<()>> {
             })
         })
         .collect()
+}
+
+/// The description of each of the sweep's scenarios that is not a preset,
+/// as the first alive plant (of the sweep's `plants`, when it names some)
+/// advertising it does; a scenario none advertises is left out, for the
+/// grid's check to name.
+async fn advertised_models(
+    state: &AppState,
+    spec: &SweepSpec,
+) -> Result<Vec<ModelDescription>, ApiError> {
+    let plants = state
+        .controller
+        .plants()
+        .await
+        .map_err(|e| ApiError::Unavailable(e.to_string()))?;
+    let mut models: Vec<ModelDescription> = Vec::new();
+    for name in spec.scenarios.iter().filter(|s| scenario(s).is_none()) {
+        let found = plants
+            .iter()
+            .filter(|p| spec.plants.is_empty() || spec.plants.contains(&p.id))
+            .flat_map(|p| &p.models)
+            .find(|m| &m.name == name);
+        if let (Some(model), false) = (found, models.iter().any(|m| &m.name == name)) {
+            models.push(model.clone());
+        }
+    }
+    Ok(models)
 }

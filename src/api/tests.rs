@@ -790,7 +790,7 @@ async fn a_sweep_of_network_conditions_aggregates_like_in_process() {
             &|_| {},
         ));
     }
-    let expected = crate::sweep::aggregate(&spec, &runs);
+    let expected = crate::sweep::aggregate(&spec, &[], &runs);
     assert_eq!(sweep["table"], serde_json::to_value(&expected).unwrap());
     assert_eq!(sweep["table"]["simo"][1]["network"], "delay off");
 }

@@ -353,7 +353,7 @@ async fn timed_sweep(
 async fn in_process_sweep(grid: &SweepSpec, threads: usize) -> Result<SweepMeasure, BusBenchError> {
     let mut grid = grid.clone();
     grid.max_concurrent = threads.clamp(1, MAX_CONCURRENT);
-    let (sweep, specs) = Sweeps::default().create(grid)?;
+    let (sweep, specs) = Sweeps::default().create(grid, Vec::new())?;
     let (before, machine_before) = (CpuSample::of_self(), MachineSample::now());
     let wall_s = timed_sweep(sweep, specs, InProcess, "in process".into()).await?;
     let (after, machine_after) = (CpuSample::of_self(), MachineSample::now());
@@ -459,7 +459,7 @@ async fn bus_sweep(
     let controller = controller_seeing(&session, &keys, count).await?;
     let mut grid = grid.clone();
     (grid.record, grid.plants) = (false, ids.clone());
-    let (sweep, specs) = Sweeps::default().create(grid)?;
+    let (sweep, specs) = Sweeps::default().create(grid, Vec::new())?;
     let executor = OverTheBus {
         runtime: tokio::runtime::Handle::current(),
         controller: controller.clone(),

@@ -28,7 +28,7 @@ use crate::error::FieldError;
 use crate::observe::{lock, ObserverError, RunObserver, RunStart, RunWatcher};
 use crate::rng::{stream, Stream};
 use crate::run::{EndOfStep, Ending, Outcome, Phase, RunReport};
-use crate::scenario::RunSpec;
+use crate::scenario::{scenario, ResolvedRun, RunSpec};
 use crate::sim::{RunMetrics, Trajectory};
 
 /// The watchers of one run, told in the order their observers were wired.
@@ -61,7 +61,10 @@ pub enum StartError {
         model: String,
         known: String,
     },
-    #[error("no alive plant simulates model `{model}` (they have: {known})")]
+    #[error(
+        "unknown scenario `{model}`: no alive plant advertises it (they have: {known}; \
+         the presets are simo, mimo, vsm)"
+    )]
     NoPlantWithModel { model: String, known: String },
     /// Every plant that could take the run refused it for its load.
     #[error("every plant that simulates the model is at capacity ({0})")]
@@ -291,7 +294,11 @@ impl ControllerService {
     /// The alive plants that simulate `model`, the least loaded first (those
     /// whose load is unknown last, then by id); those at capacity are left
     /// out, and named in `Busy` if no other remains.
-    async fn plants_for(&self, model: &str, alive: &[String]) -> Result<Vec<String>, StartError> {
+    async fn plants_for(
+        &self,
+        model: &str,
+        alive: &[String],
+    ) -> Result<Vec<(String, ModelInfo)>, StartError> {
         let mut fitting = Vec::new();
         let mut busy = Vec::new();
         let mut known = std::collections::BTreeSet::new();
@@ -299,17 +306,17 @@ impl ControllerService {
             let Ok(models) = self.models(plant).await else {
                 continue;
             };
-            if !models.models.iter().any(|m| m.name == model) {
+            let Some(info) = models.models.iter().find(|m| m.name == model).cloned() else {
                 known.extend(models.models.into_iter().map(|m| m.name));
                 continue;
-            }
+            };
             match self.load(plant).await.ok() {
                 Some(load) if !load.has_room() => busy.push(format!(
                     "{plant}: {} of {} runs",
                     load.active_runs,
                     load.capacity.unwrap_or(0)
                 )),
-                load => fitting.push((load.map(|l| l.fill()), plant.clone())),
+                load => fitting.push((load.map(|l| l.fill()), plant.clone(), info)),
             }
         }
         if fitting.is_empty() && !busy.is_empty() {
@@ -321,11 +328,11 @@ impl ControllerService {
                 known: known.into_iter().collect::<Vec<_>>().join(", "),
             });
         }
-        fitting.sort_by(|(a, pa), (b, pb)| {
+        fitting.sort_by(|(a, pa, _), (b, pb, _)| {
             let key = |f: &Option<f64>| f.unwrap_or(f64::INFINITY);
             key(a).total_cmp(&key(b)).then_with(|| pa.cmp(pb))
         });
-        Ok(fitting.into_iter().map(|(_, p)| p).collect())
+        Ok(fitting.into_iter().map(|(_, p, m)| (p, m)).collect())
     }
 
     /// The handle of a run this service started and that has not ended.
@@ -378,7 +385,12 @@ impl ControllerService {
         record: bool,
         among: &[String],
     ) -> Result<RunHandle, StartError> {
-        let resolved = spec.resolve()?;
+        // A preset's spec is checked before the bus is asked anything; a
+        // plant's model is resolved once the plant that advertises it is known.
+        let preset = match scenario(&spec.scenario) {
+            Some(_) => Some(spec.resolve()?),
+            None => None,
+        };
         let run = match run_id {
             Some(r) => r,
             None => format!(
@@ -395,10 +407,14 @@ impl ControllerService {
         if !among.is_empty() && spec.plant.is_none() {
             alive.retain(|p| among.contains(p));
         }
-        let candidates = match &spec.plant {
+        let resolve = |model: &ModelInfo| match &preset {
+            Some(run) => Ok(run.clone()),
+            None => spec.resolve_model(model).map_err(StartError::from),
+        };
+        let (candidates, resolved) = match &spec.plant {
             Some(p) if alive.contains(p) => {
                 let models = self.models(p).await?;
-                if !models.models.iter().any(|m| m.name == spec.scenario) {
+                let Some(model) = models.models.iter().find(|m| m.name == spec.scenario) else {
                     return Err(StartError::UnknownModel {
                         plant: p.clone(),
                         model: spec.scenario.clone(),
@@ -409,14 +425,25 @@ impl ControllerService {
                             .collect::<Vec<_>>()
                             .join(", "),
                     });
-                }
-                vec![p.clone()]
+                };
+                (vec![p.clone()], resolve(model)?)
             }
             Some(p) => return Err(StartError::PlantNotAlive(p.clone())),
             None if alive.is_empty() => {
                 return Err(StartError::NoPlant(self.keys.prefix().to_string()))
             }
-            None => self.plants_for(&spec.scenario, &alive).await?,
+            None => {
+                let fitting = self.plants_for(&spec.scenario, &alive).await?;
+                // Plants that describe the model otherwise would run another
+                // model under the same name: the first one's description rules.
+                let model = fitting[0].1.clone();
+                let candidates = fitting
+                    .into_iter()
+                    .filter(|(_, m)| preset.is_some() || *m == model)
+                    .map(|(p, _)| p)
+                    .collect();
+                (candidates, resolve(&model)?)
+            }
         };
         let controller = Controller::new(
             resolved.controller.clone(),
@@ -535,7 +562,7 @@ impl ControllerService {
                     return Err(BusError::from(e).into());
                 }
             };
-            match self.request_run(plant, &run, &spec).await {
+            match self.request_run(plant, &run, &resolved).await {
                 Ok(()) => {
                     accepted = Some((plant.clone(), plant_alive));
                     break;
@@ -590,11 +617,17 @@ impl ControllerService {
     }
 
     /// Sends the run request to the plant and reads its answer.
-    async fn request_run(&self, plant: &str, run: &str, spec: &RunSpec) -> Result<(), StartError> {
+    async fn request_run(
+        &self,
+        plant: &str,
+        run: &str,
+        resolved: &ResolvedRun,
+    ) -> Result<(), StartError> {
         let request = RunRequest {
             v: VERSION,
             run: run.to_string(),
-            spec: spec.clone(),
+            spec: resolved.spec.clone(),
+            resolved: Some(resolved.parameters()),
         };
         let answer: RunReply = self
             .query_plant(
@@ -668,7 +701,23 @@ impl SensorSide {
             self.bad += 1;
             self.counters.bad_payloads.fetch_add(1, Ordering::Relaxed);
         }
-        let u = self.controller.step_sample(frame.t, frame.sample());
+        let n_x = self.controller.config().n_x;
+        let mut sample = frame.sample();
+        if let Some(x) = frame.x.as_deref().filter(|x| x.len() != n_x) {
+            // Counted and taken as lost; the first one of a run is named in the log.
+            self.bad += 1;
+            self.counters.bad_payloads.fetch_add(1, Ordering::Relaxed);
+            if self.bad == 1 {
+                tracing::warn!(
+                    run = %self.run,
+                    step = frame.step,
+                    "sensor frame refused: `x` has {} entries, the model has n_x = {n_x}",
+                    x.len()
+                );
+            }
+            sample = None;
+        }
+        let u = self.controller.step_sample(frame.t, sample);
         // The end-of-step rule, as in process: a non-finite command ends the
         // run before it acts; the plant is told so in place of the command.
         let diverged = self.end_of_step.command(u);

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use crate::aic::{Sample, Telemetry};
 use crate::error::FieldError;
 pub use crate::run::{LoopStats, Phase};
-use crate::scenario::RunSpec;
+use crate::scenario::{RunParameters, RunSpec};
 use crate::sim::{LinksStats, RunMetrics, TruthView};
 
 /// The version every message carries in `"v"`.
@@ -321,6 +321,13 @@ pub struct RunRequest {
     pub v: u32,
     pub run: String,
     pub spec: RunSpec,
+    /// The values the controller resolved the spec to (step, steps, initial
+    /// state, reference, bound, machine). A plant that resolves the spec
+    /// itself refuses the run (naming `resolved.…`) when it comes to other
+    /// values; one that does not (a gateway, a rig) uses these. Absent from
+    /// older controllers.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub resolved: Option<RunParameters>,
 }
 
 /// plant → controller, the reply to a [`RunRequest`].

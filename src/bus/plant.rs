@@ -1,5 +1,6 @@
-//! The plant service: simulates the built-in models for any number of
-//! concurrent runs, each with its own seeded links, and speaks the bus
+//! The plant service: simulates the models of its [`PlantCatalog`] (the
+//! presets by default, the unseen-plant suite, a library user's own plants)
+//! for any number of concurrent runs, each with its own seeded links, and speaks the bus
 //! contract (DESIGN §5). The stepping is [`PlantRunner`], the same code the
 //! in-process loop uses, so a lockstep run over the bus reproduces it to the bit.
 
@@ -19,9 +20,11 @@ use super::messages::{
 };
 use super::session::BusError;
 use crate::error::FieldError;
+use crate::model::PlantCatalog;
 use crate::observe::lock;
+use crate::plants::Plant;
 use crate::run::{EndOfStep, Ending, LoopStats, Outcome, Phase};
-use crate::scenario::{all_scenarios, Mode, ResolvedRun, Scenario};
+use crate::scenario::{Mode, ResolvedRun, Scenario};
 use crate::sim::PlantRunner;
 
 /// How patient the plant is with its controller.
@@ -53,19 +56,16 @@ pub struct PlantCounters {
     pub runs_rejected: AtomicU64,
 }
 
-/// The models this service simulates.
+/// The models a plant service of the presets advertises.
 pub fn model_infos() -> Vec<ModelInfo> {
-    all_scenarios()
-        .into_iter()
-        .map(|s| ModelInfo::of_scenario(&s))
-        .collect()
+    PlantCatalog::presets().models()
 }
 
 fn rejection(run: &str, field: &str, reason: impl Into<String>) -> RunReply {
     RunReply::rejected(run, FieldError::new(field, reason))
 }
 
-/// Runs the plant service until `shutdown` resolves.
+/// Runs the plant service of the presets until `shutdown` resolves.
 pub async fn serve_plant(
     session: Session,
     keys: KeySpace,
@@ -74,8 +74,22 @@ pub async fn serve_plant(
     counters: Arc<PlantCounters>,
     shutdown: impl Future<Output = ()>,
 ) -> Result<(), BusError> {
+    let catalog = Arc::new(PlantCatalog::presets());
+    serve_catalog(session, keys, id, catalog, options, counters, shutdown).await
+}
+
+/// Runs the plant service of `catalog`'s models until `shutdown` resolves.
+pub async fn serve_catalog(
+    session: Session,
+    keys: KeySpace,
+    id: String,
+    catalog: Arc<PlantCatalog>,
+    options: PlantOptions,
+    counters: Arc<PlantCounters>,
+    shutdown: impl Future<Output = ()>,
+) -> Result<(), BusError> {
     check_chunk("plant id", &id)?;
-    let models = model_infos();
+    let models = catalog.models();
     let models_reply = encode(&ModelsReply {
         v: VERSION,
         plant: id.clone(),
@@ -123,7 +137,7 @@ pub async fn serve_plant(
                         rejection("", "payload", e.to_string())
                     }
                     Ok(request) => {
-                        start_run(&session, &keys, &active, request, options, &counters).await
+                        start_run(&session, &keys, &active, &catalog, request, options, &counters).await
                     }
                 };
                 if !reply.accepted {
@@ -166,6 +180,7 @@ async fn start_run(
     session: &Session,
     keys: &KeySpace,
     active: &Arc<Mutex<HashMap<String, ActiveRun>>>,
+    catalog: &PlantCatalog,
     request: RunRequest,
     options: PlantOptions,
     counters: &Arc<PlantCounters>,
@@ -174,10 +189,23 @@ async fn start_run(
     if let Err(e) = check_chunk("run id", &run) {
         return rejection(&run, "run", e.to_string());
     }
-    let resolved = match request.spec.resolve() {
+    let (resolved, plant) = match catalog.resolve(&request.spec) {
         Ok(r) => r,
         Err(e) => return RunReply::rejected(&run, e),
     };
+    if let Some(theirs) = &request.resolved {
+        let ours = resolved.parameters();
+        if let Some(field) = ours.first_difference(theirs) {
+            return rejection(
+                &run,
+                &format!("resolved.{field}"),
+                format!(
+                    "the controller resolved the spec to another `{field}` than this plant \
+                     (different versions or models of the same name?)"
+                ),
+            );
+        }
+    }
     let ending = {
         let mut active = lock(active);
         active.retain(|_, r| !r.task.is_finished());
@@ -217,7 +245,7 @@ async fn start_run(
     };
     counters.runs_started.fetch_add(1, Ordering::Relaxed);
     let ended = channels.ended.clone();
-    let task = tokio::spawn(run_plant(channels, resolved, options, run.clone()));
+    let task = tokio::spawn(run_plant(channels, resolved, plant, options, run.clone()));
     lock(active).insert(run.clone(), ActiveRun { task, ended });
     RunReply::accepted(&run)
 }
@@ -305,7 +333,7 @@ struct PlantLoop<'a> {
 impl<'a> PlantLoop<'a> {
     fn new(
         run: &'a ResolvedRun,
-        plant: &'a dyn crate::plants::Plant,
+        plant: &'a dyn Plant,
         options: PlantOptions,
         run_id: String,
     ) -> Self {
@@ -509,19 +537,25 @@ fn publish_failed(what: &str, e: impl std::fmt::Display) -> End {
 const YIELD_EVERY_STEPS: usize = 16;
 
 /// One run on the plant side.
-async fn run_plant(ch: RunChannels, run: ResolvedRun, options: PlantOptions, run_id: String) {
+async fn run_plant(
+    ch: RunChannels,
+    run: ResolvedRun,
+    plant: Arc<dyn Plant>,
+    options: PlantOptions,
+    run_id: String,
+) {
     if run.spec.mode == Mode::Realtime {
         // The wall clock wants a thread of its own: tokio's timer has a 1 ms
         // grain and its workers are shared with every other run.
         let cancel = Arc::new(AtomicBool::new(false));
         let _cancel_on_drop = CancelOnDrop(cancel.clone());
-        let thread =
-            tokio::task::spawn_blocking(move || realtime_run(ch, run, options, run_id, &cancel));
+        let thread = tokio::task::spawn_blocking(move || {
+            realtime_run(ch, run, plant.as_ref(), options, run_id, &cancel)
+        });
         let _ = thread.await;
         return;
     }
-    let plant = run.scenario.plant.clone();
-    let mut lp = PlantLoop::new(&run, &plant, options, run_id);
+    let mut lp = PlantLoop::new(&run, plant.as_ref(), options, run_id);
     let _ = ch.status.put(lp.status(Phase::Running, None, None)).await;
     let timeout = tokio::time::sleep(options.command_timeout);
     tokio::pin!(timeout);
@@ -589,12 +623,12 @@ impl Drop for CancelOnDrop {
 fn realtime_run(
     ch: RunChannels,
     run: ResolvedRun,
+    plant: &dyn Plant,
     options: PlantOptions,
     run_id: String,
     cancel: &AtomicBool,
 ) {
-    let plant = run.scenario.plant.clone();
-    let mut lp = PlantLoop::new(&run, &plant, options, run_id);
+    let mut lp = PlantLoop::new(&run, plant, options, run_id);
     let _ = ch.status.put(lp.status(Phase::Running, None, None)).wait();
     let step_period = Duration::from_secs_f64(run.scenario.dt_s);
     let started = Instant::now();

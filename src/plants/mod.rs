@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 
 pub use mimo::Mimo;
 pub use simo::Simo;
-pub use vsm::{Vsm, VsmParams};
+pub use vsm::{Vsm, VsmOverrides, VsmParams};
 
 /// An input-affine plant `ẋ = f(t, x) + g(t, x) u`.
 pub trait Plant: Send + Sync {
@@ -26,37 +26,55 @@ pub trait Plant: Send + Sync {
     fn g(&self, t_s: f64, x: &[f64], out: &mut [f64]);
 }
 
-/// The built-in models, by name.
+/// The plant of a run: one of the built-in models, or a model that only the
+/// plant service advertising it can simulate.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(tag = "model", rename_all = "lowercase")]
 pub enum PlantModel {
     Simo,
     Mimo,
     Vsm(VsmParams),
+    /// A model a plant service advertises ([`crate::model::ModelDescription`]):
+    /// its `f` and `g` live with that service, so nothing here can simulate it.
+    Advertised {
+        n_x: usize,
+        n_u: usize,
+    },
 }
 
 impl PlantModel {
-    fn as_plant(&self) -> &dyn Plant {
+    /// The built-in model that simulates this one; `None` for an advertised model.
+    pub fn simulator(&self) -> Option<&dyn Plant> {
         match self {
-            PlantModel::Simo => &Simo,
-            PlantModel::Mimo => &Mimo,
-            PlantModel::Vsm(p) => p,
+            PlantModel::Simo => Some(&Simo),
+            PlantModel::Mimo => Some(&Mimo),
+            PlantModel::Vsm(p) => Some(p),
+            PlantModel::Advertised { .. } => None,
         }
     }
-}
 
-impl Plant for PlantModel {
-    fn n_x(&self) -> usize {
-        self.as_plant().n_x()
+    /// [`Self::simulator`], owned (for a run on its own task or thread).
+    pub fn shared_simulator(&self) -> Option<std::sync::Arc<dyn Plant>> {
+        Some(match self {
+            PlantModel::Simo => std::sync::Arc::new(Simo),
+            PlantModel::Mimo => std::sync::Arc::new(Mimo),
+            PlantModel::Vsm(p) => std::sync::Arc::new(p.clone()),
+            PlantModel::Advertised { .. } => return None,
+        })
     }
-    fn n_u(&self) -> usize {
-        self.as_plant().n_u()
+
+    pub fn n_x(&self) -> usize {
+        match self {
+            PlantModel::Advertised { n_x, .. } => *n_x,
+            built_in => built_in.simulator().map_or(0, |p| p.n_x()),
+        }
     }
-    fn f(&self, t_s: f64, x: &[f64], out: &mut [f64]) {
-        self.as_plant().f(t_s, x, out)
-    }
-    fn g(&self, t_s: f64, x: &[f64], out: &mut [f64]) {
-        self.as_plant().g(t_s, x, out)
+
+    pub fn n_u(&self) -> usize {
+        match self {
+            PlantModel::Advertised { n_u, .. } => *n_u,
+            built_in => built_in.simulator().map_or(0, |p| p.n_u()),
+        }
     }
 }
 

@@ -15,6 +15,7 @@ use std::f64::consts::TAU;
 use serde::{Deserialize, Serialize};
 
 use super::Plant;
+use crate::error::FieldError;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct VsmParams {
@@ -65,6 +66,100 @@ impl VsmParams {
     /// The pre-disturbance operating point `[δ₀, ω_nom]`, `P_max sin δ₀ = p_m_before`.
     pub fn operating_point(&self) -> [f64; 2] {
         [(self.p_m_before / self.p_max()).asin(), self.omega_nom_hz]
+    }
+}
+
+impl VsmParams {
+    /// Checks the machine; the error names the field (`h`, `x_eq`, …).
+    pub fn validate(&self) -> Result<(), FieldError> {
+        let positive = [
+            ("h", self.h),
+            ("e", self.e),
+            ("v_c", self.v_c),
+            ("x_eq", self.x_eq),
+            ("omega_nom_hz", self.omega_nom_hz),
+        ];
+        for (field, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(FieldError::new(
+                    field,
+                    format!("must be a finite number > 0, got {v}"),
+                ));
+            }
+        }
+        let finite = [
+            ("d_p", self.d_p),
+            ("p_m_before", self.p_m_before),
+            ("p_m_after", self.p_m_after),
+        ];
+        for (field, v) in finite {
+            if !v.is_finite() {
+                return Err(FieldError::new(field, format!("must be finite, got {v}")));
+            }
+        }
+        if self.d_p < 0.0 {
+            return Err(FieldError::new(
+                "d_p",
+                format!("must be ≥ 0, got {}", self.d_p),
+            ));
+        }
+        if !(self.step_time_s.is_finite() && self.step_time_s >= 0.0) {
+            return Err(FieldError::new(
+                "step_time_s",
+                format!("must be a number of seconds ≥ 0, got {}", self.step_time_s),
+            ));
+        }
+        // The run starts at the operating point, which exists only below P_max.
+        if self.p_m_before.abs() > self.p_max() {
+            return Err(FieldError::new(
+                "p_m_before",
+                format!(
+                    "must be within ±P_max = E·V_c/X_eq = {} for the machine to have an \
+                     operating point before the step, got {}",
+                    self.p_max(),
+                    self.p_m_before
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The machine parameters a run may change (a `vsm` run spec's
+/// `plant_params`); the others stay the preset's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default, schemars::JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct VsmOverrides {
+    /// Virtual inertia (p.u. power per Hz/s).
+    pub h: Option<f64>,
+    /// Damping (p.u. power per Hz).
+    pub d_p: Option<f64>,
+    /// Inverter EMF (p.u.).
+    pub e: Option<f64>,
+    /// Grid voltage (p.u.).
+    pub v_c: Option<f64>,
+    /// Equivalent reactance (p.u.).
+    pub x_eq: Option<f64>,
+    /// Mechanical power before the step (p.u.): sets the operating point
+    /// the run starts from, `P_max sin δ₀ = p_m_before`.
+    pub p_m_before: Option<f64>,
+    /// Mechanical power after the step (p.u.; `p_m` is the same field).
+    #[serde(alias = "p_m")]
+    pub p_m_after: Option<f64>,
+    /// When the mechanical power steps, in seconds from the run's start.
+    pub step_time_s: Option<f64>,
+}
+
+impl VsmOverrides {
+    /// `base` with every parameter given here, checked.
+    pub fn apply(&self, base: &VsmParams) -> Result<VsmParams, FieldError> {
+        let mut p = base.clone();
+        macro_rules! set {
+            ($($f:ident),*) => {$(if let Some(v) = self.$f { p.$f = v; })*};
+        }
+        set!(h, d_p, e, v_c, x_eq, p_m_before, p_m_after, step_time_s);
+        p.validate()?;
+        Ok(p)
     }
 }
 

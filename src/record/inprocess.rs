@@ -237,6 +237,7 @@ impl SimRecorder {
             dt_s: sc.dt_s,
             total_steps: run.steps as u64,
             spec_json: serde_json::to_string_pretty(&run.spec).unwrap_or_default(),
+            resolved_json: serde_json::to_string_pretty(&run.values()).unwrap_or_default(),
         };
         let (n_x, n_u) = (meta.n_x, meta.n_u);
         // Opened here, so that a file that cannot be made fails the call;
@@ -399,6 +400,7 @@ mod tests {
             dt_s: 0.01,
             total_steps: 3,
             spec_json: "{}".into(),
+            resolved_json: String::new(),
         };
         let mut recorder = Recorder::open(&dir.join("b.rrd"), meta).unwrap();
         let truth = |step| TruthView {

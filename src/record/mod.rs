@@ -296,6 +296,9 @@ pub struct RecordingMeta {
     pub total_steps: u64,
     /// The run spec as JSON, shown in the summary panel.
     pub spec_json: String,
+    /// What the spec resolved to ([`crate::scenario::ResolvedValues`]) as
+    /// JSON, shown below the spec; empty to leave it out.
+    pub resolved_json: String,
 }
 
 /// The plant side of one step: the shared per-step record of the loop.
@@ -925,7 +928,7 @@ impl Recorder {
             "state estimated",
             [31, 119, 180],
         )?;
-        let spec = format!(
+        let mut spec = format!(
             "# Run `{}`: {}\n\n{} steps of {} s.\n\n```json\n{}\n```\n",
             self.meta.run,
             self.meta.scenario,
@@ -933,6 +936,13 @@ impl Recorder {
             self.meta.dt_s,
             self.meta.spec_json
         );
+        if !self.meta.resolved_json.is_empty() {
+            spec.push_str(&format!(
+                "\n## Resolved\n\nStep, initial state, reference, machine and the exact \
+                 controller the run used.\n\n```json\n{}\n```\n",
+                self.meta.resolved_json
+            ));
+        }
         let summary = n.summary();
         self.rec
             .log_static(&summary, &TextDocument::from_markdown(spec))?;
@@ -1588,6 +1598,7 @@ mod tests {
             dt_s: 0.01,
             total_steps: 3,
             spec_json: "{}".into(),
+            resolved_json: String::new(),
         };
         let mut r = Recorder::create(&dir.join("s.rrd"), meta).unwrap();
         let short = TruthSample {
@@ -1682,6 +1693,7 @@ mod tests {
             dt_s: 0.01,
             total_steps: 3,
             spec_json: "{}".into(),
+            resolved_json: String::new(),
         };
         let mut r = Recorder::create(&dir.join("a.rrd"), meta).unwrap();
         let g = [0.0, 1.0];

@@ -73,6 +73,7 @@ impl RunObserver for Recording {
             dt_s: start.resolved.scenario.dt_s,
             total_steps: start.total_steps(),
             spec_json: serde_json::to_string_pretty(start.spec)?,
+            resolved_json: serde_json::to_string_pretty(&start.resolved.values())?,
         };
         let path = self.runs_dir.join(start.run).join("recording.rrd");
         Ok(Some(Arc::new(RunRecorder::start(meta, path)?)))
@@ -246,6 +247,7 @@ mod tests {
             dt_s: 0.01,
             total_steps: 2,
             spec_json: "{}".into(),
+            resolved_json: String::new(),
         };
         let recorder = RunRecorder::start(meta, dir.join("bad.rrd")).unwrap();
         let step = |step, x: &'static [f64]| TruthView {

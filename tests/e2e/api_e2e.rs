@@ -7,33 +7,13 @@
 use crate::support;
 
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use serde_json::Value;
-use support::{http, http_json, rrd_verify, start_up, unique_prefix};
-
-/// GET `path` until `pred` holds (failing after `within`); the last answer.
-fn wait_until(addr: &str, path: &str, within: Duration, pred: impl Fn(&Value) -> bool) -> Value {
-    let until = Instant::now() + within;
-    loop {
-        let (status, value) = http_json(addr, "GET", path, None);
-        assert_eq!(status, 200, "{value}");
-        if pred(&value) {
-            return value;
-        }
-        assert!(Instant::now() < until, "{path} stuck: {value}");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
+use support::{http, http_json, post_run, rrd_verify, start_up, unique_prefix, wait_until};
 
 fn wait_state(addr: &str, id: &str, pred: impl Fn(&Value) -> bool) -> Value {
     wait_until(addr, &format!("/runs/{id}"), Duration::from_secs(120), pred)
-}
-
-fn post_run(addr: &str, spec: &str) -> String {
-    let (status, created) = http_json(addr, "POST", "/runs", Some(spec));
-    assert_eq!(status, 201, "{created}");
-    created["id"].as_str().unwrap().to_string()
 }
 
 fn download(addr: &str, id: &str, dir: &Path) -> std::path::PathBuf {

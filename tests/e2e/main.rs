@@ -12,6 +12,7 @@ mod bus_e2e;
 mod bus_faults;
 mod bus_realtime;
 mod multihost;
+mod own_plant;
 mod plant_load;
 mod python_plant;
 mod recording;

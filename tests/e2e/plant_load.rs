@@ -150,7 +150,7 @@ async fn a_sweep_loses_nothing_when_a_plant_goes_away() {
         ..SweepSpec::paper(4, 20)
     };
     let sweeps = Sweeps::load(None, None);
-    let (sweep, specs) = sweeps.create(spec).unwrap();
+    let (sweep, specs) = sweeps.create(spec, Vec::new()).unwrap();
     let executor = OverTheBus {
         runtime: tokio::runtime::Handle::current(),
         controller: controller.clone(),

@@ -10,9 +10,8 @@
 
 use crate::support;
 
-use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 
@@ -29,7 +28,8 @@ use rand::RngCore;
 use tokio::time::timeout;
 
 use support::{
-    controller_with_plant, free_port, start, unique_keys, venv, wait_for_steps, Service,
+    controller_with_plant, free_port, start, start_python_script, unique_keys, venv,
+    wait_for_steps, Service,
 };
 
 const WAIT: Duration = Duration::from_secs(60);
@@ -37,32 +37,9 @@ const PLANT: &str = "py-plant";
 
 /// Starts the Python plant against `endpoint` and waits for its "ready" line.
 fn start_python_plant(endpoint: &str, prefix: &str) -> Service {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/support/py_plant.py");
-    let mut child = Command::new(venv().join("bin/python"))
-        // No __pycache__ next to the kit in the source tree.
-        .env("PYTHONDONTWRITEBYTECODE", "1")
-        .arg(script)
-        .args(["--connect", endpoint, "--prefix", prefix, "--id", PLANT])
-        // A load report the controller cannot read: counted, and the plant still used.
-        .arg("--garbage-load")
-        .args(["--capacity", "1"])
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("starting the Python plant");
-    let stdout = child.stdout.take().unwrap();
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        let mut line = String::new();
-        let _ = BufReader::new(stdout).read_line(&mut line);
-        let _ = tx.send(line);
-    });
-    let line = rx
-        .recv_timeout(WAIT)
-        .expect("the Python plant did not start within a minute");
-    assert_eq!(line.trim(), "ready", "the Python plant said {line:?}");
-    Service(child)
+    // A load report the controller cannot read: counted, and the plant still used.
+    let flags = ["--id", PLANT, "--garbage-load", "--capacity", "1"];
+    start_python_script("py_plant.py", endpoint, prefix, &flags)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -349,6 +349,11 @@ static HEAVY: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
 
 /// Starts `aic up` on a free port and returns it with its address.
 pub fn start_up(runs: &Path, prefix: &str) -> (Service, String) {
+    start_up_with(runs, prefix, &[])
+}
+
+/// [`start_up`] with more of `aic up`'s flags (`--listen`, `--models`, …).
+pub fn start_up_with(runs: &Path, prefix: &str, flags: &[&str]) -> (Service, String) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_aic"))
         .args([
             "up",
@@ -359,6 +364,7 @@ pub fn start_up(runs: &Path, prefix: &str) -> (Service, String) {
             "--runs-dir",
         ])
         .arg(runs)
+        .args(flags)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -389,4 +395,61 @@ pub fn wait_for(within: Duration, mut ok: impl FnMut() -> bool) {
         assert!(Instant::now() < until, "timed out");
         std::thread::sleep(Duration::from_millis(50));
     }
+}
+
+/// GET `path` until `pred` holds (failing after `within`); the last answer.
+pub fn wait_until(
+    addr: &str,
+    path: &str,
+    within: Duration,
+    pred: impl Fn(&serde_json::Value) -> bool,
+) -> serde_json::Value {
+    let until = Instant::now() + within;
+    loop {
+        let (status, value) = http_json(addr, "GET", path, None);
+        assert_eq!(status, 200, "{value}");
+        if pred(&value) {
+            return value;
+        }
+        assert!(Instant::now() < until, "{path} stuck: {value}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// POST /runs with `spec` (it must be created); the run's id.
+pub fn post_run(addr: &str, spec: &str) -> String {
+    let (status, created) = http_json(addr, "POST", "/runs", Some(spec));
+    assert_eq!(status, 201, "{created}");
+    created["id"].as_str().unwrap().to_string()
+}
+
+/// Starts a Python plant script of `tests/support` against `endpoint` with
+/// `flags`, and waits (a minute at most) for its "ready" line.
+pub fn start_python_script(script: &str, endpoint: &str, prefix: &str, flags: &[&str]) -> Service {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/support")
+        .join(script);
+    let mut child = Command::new(venv().join("bin/python"))
+        // No __pycache__ next to the kit in the source tree.
+        .env("PYTHONDONTWRITEBYTECODE", "1")
+        .arg(&script)
+        .args(["--connect", endpoint, "--prefix", prefix])
+        .args(flags)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("starting the Python plant");
+    let stdout = child.stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let mut line = String::new();
+        let _ = BufReader::new(stdout).read_line(&mut line);
+        let _ = tx.send(line);
+    });
+    let line = rx
+        .recv_timeout(Duration::from_secs(60))
+        .expect("the Python plant did not start within a minute");
+    assert_eq!(line.trim(), "ready", "{} said {line:?}", script.display());
+    Service(child)
 }
