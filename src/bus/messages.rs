@@ -500,6 +500,23 @@ mod tests {
     }
 
     #[test]
+    fn run_requests_read_with_and_without_the_resolved_values() {
+        // From a controller before `resolved`, and with the new spec fields absent.
+        let old = r#"{"v": 1, "run": "r1", "spec": {"scenario": "simo", "seed": 3}}"#;
+        let request: RunRequest = decode(old.as_bytes()).unwrap();
+        assert_eq!(request.resolved, None);
+        assert_eq!(request.spec, RunSpec::new("simo", 1.0, 1.0, 3));
+        let json = String::from_utf8(encode(&request)).unwrap();
+        assert!(!json.contains("resolved") && !json.contains("x0"), "{json}");
+        let run = request.spec.resolve().unwrap();
+        let new = RunRequest {
+            resolved: Some(run.parameters()),
+            ..request
+        };
+        assert_eq!(decode::<RunRequest>(&encode(&new)).unwrap(), new);
+    }
+
+    #[test]
     fn lost_samples_are_null() {
         let frame = SensorFrame {
             v: VERSION,

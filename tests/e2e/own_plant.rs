@@ -19,6 +19,7 @@ use aic_cosim::run::Outcome;
 use aic_cosim::scenario::RunSpec;
 use aic_cosim::wiring::start_embedded_with;
 use tokio::time::timeout;
+use zenoh::Wait as _;
 
 use support::{
     free_port, http_json, post_run, rrd_verify, start, start_python_script, start_up_with,
@@ -200,4 +201,97 @@ async fn suite_models_over_the_bus_repeat_the_catalog_in_process() {
     assert!(!reply.accepted);
     assert_eq!(reply.field.as_deref(), Some("resolved.x0"), "{reply:?}");
     timeout(WAIT, embedded.shutdown()).await.unwrap().unwrap();
+}
+
+/// A plant of its own making (this test, speaking the bus by hand) whose
+/// sensor frames carry an `x` of the wrong length: each is counted as a bad
+/// payload and taken as a lost sample, the controller keeps answering (a
+/// command per step, no panic), and the run fails once the plant is gone.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sensor_frames_of_the_wrong_size_are_counted_and_taken_as_lost() {
+    use aic_cosim::bus::messages::{CommandFrame, ModelInfo, ModelsReply, SensorFrame};
+    use aic_cosim::reference::{ReferenceSpec, SignalSpec};
+
+    let keys = unique_keys("wrong-size");
+    let config = BusConfig::loopback(None, None);
+    // One session for both sides: zenoh delivers locally.
+    let session = timeout(WAIT, config.open()).await.unwrap().unwrap();
+    let model = ModelInfo {
+        name: "lag".into(),
+        description: "ẋ = −x + u, twice".into(),
+        n_x: 2,
+        n_u: 1,
+        dt_s: 0.01,
+        duration_s: 1.0,
+        reference: ReferenceSpec::new(vec![SignalSpec::constant(1.0), SignalSpec::constant(0.5)]),
+        q: vec![1.0, 1.0],
+        r: vec![1e-3],
+        x0: None,
+        u_max: None,
+        state_bound: None,
+        controller: None,
+    };
+    let models = encode(&ModelsReply {
+        v: VERSION,
+        plant: "by-hand".into(),
+        models: vec![model],
+    });
+    let models_q = session
+        .declare_queryable(keys.models("by-hand"))
+        .callback(move |q| {
+            let _ = q.reply(q.key_expr().clone(), models.clone()).wait();
+        })
+        .await
+        .unwrap();
+    let runs_q = session
+        .declare_queryable(keys.runs("by-hand"))
+        .callback(|q| {
+            let request: RunRequest =
+                decode(&q.payload().unwrap().to_bytes()).expect("a run request");
+            let reply = encode(&RunReply::accepted(&request.run));
+            let _ = q.reply(q.key_expr().clone(), reply).wait();
+        })
+        .await
+        .unwrap();
+    let commands = session
+        .declare_subscriber(keys.command("w1"))
+        .await
+        .unwrap();
+    let token = session
+        .liveliness()
+        .declare_token(keys.alive_plant("by-hand"))
+        .await
+        .unwrap();
+
+    let (controller, _) = support::controller_with_plant(session.clone(), &keys).await;
+    let handle = timeout(
+        WAIT,
+        controller.start_run(RunSpec::new("lag", 1.0, 1.0, 0), Some("w1".into())),
+    )
+    .await
+    .unwrap()
+    .unwrap();
+    for step in 0..10u64 {
+        let frame = SensorFrame {
+            v: VERSION,
+            run: "w1".into(),
+            step,
+            t: step as f64 * 0.01,
+            measured_step: None,
+            x: Some(vec![1.0, 2.0, 3.0]),
+        };
+        session
+            .put(keys.sensor("w1"), encode(&frame))
+            .await
+            .unwrap();
+        let sample = timeout(WAIT, commands.recv_async()).await.unwrap().unwrap();
+        let command: CommandFrame = decode(&sample.payload().to_bytes()).unwrap();
+        assert_eq!((command.step, command.u.len()), (step, 1), "{command:?}");
+        assert!(command.u.iter().all(|u| u.is_finite()), "{command:?}");
+    }
+    drop(token);
+    let report = timeout(WAIT, handle.wait()).await.unwrap();
+    assert_eq!(report.outcome, Outcome::Failed, "{:?}", report.reason);
+    assert_eq!(report.bad_payloads, 10, "{report:?}");
+    drop((models_q, runs_q));
 }
