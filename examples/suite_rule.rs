@@ -1,6 +1,7 @@
 //! Evaluates a variant of the default controller's rule on the unseen-plant
 //! suite and on SIMO/MIMO: `RULE='{"eta_actor_w": 80}' cargo run --release
-//! --example suite_rule -- REPS`. The rule is iterated as a whole, never per plant.
+//! --example suite_rule -- REPS` (`FIRST_SEED=5`: seeds from 5; `NOPRESETS=1`: the
+//! suite only). The rule is iterated as a whole, never per plant.
 
 use aic_cosim::aic::defaults::DefaultRule;
 use aic_cosim::suite::{run_suite, SuiteOptions};
@@ -23,7 +24,9 @@ fn main() {
                 "preview_cycles" => rule.preview_cycles = x,
                 "preview_max_s" => rule.preview_max_s = x,
                 "preview_steps" => rule.preview_steps = x as usize,
+                "riccati_rate" => rule.riccati_rate = x,
                 "u_scale_fraction" => rule.u_scale_fraction = x,
+                "u_scale_per_rate" => rule.u_scale_per_rate = x,
                 "eta_actor_w" => rule.eta_actor_w = x,
                 "eta_actor_v" => rule.eta_actor_v = x,
                 "eta_identifier_w" => rule.eta_identifier_w = x,
@@ -40,6 +43,12 @@ fn main() {
     }
     let mut options = SuiteOptions::new(reps, 2);
     options.rule = rule;
+    if let Some(first) = std::env::var("FIRST_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+    {
+        options.first_seed = first;
+    }
     options.presets = std::env::var("NOPRESETS").is_err();
     let r = run_suite(&options, &|_, _| {}).unwrap();
     for row in &r.rows {

@@ -1,5 +1,6 @@
 //! One run of the default controller on a suite plant (or simo/mimo), printed
-//! every `EVERY` seconds: `cargo run --release --example suite_trace -- vanderpol 0.8 0.7 0`.
+//! every `EVERY` seconds: `cargo run --release --example suite_trace -- vanderpol 0.8 0.7 0`
+//! (`RULE='{"riccati_rate": 2}'` varies some of the rule's fields, as in `suite_rule`).
 
 use aic_cosim::aic::defaults::DefaultRule;
 use aic_cosim::plants::suite::suite;
@@ -20,7 +21,25 @@ fn main() {
         .find(|e| e.model.name == name)
         .or_else(|| scenario_entry(&name))
         .unwrap();
-    let rule = DefaultRule::STANDARD;
+    let mut rule = DefaultRule::STANDARD;
+    if let Ok(json) = std::env::var("RULE") {
+        let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+        for (k, x) in v.as_object().unwrap() {
+            let x = x.as_f64().unwrap();
+            match k.as_str() {
+                "riccati_rate" => rule.riccati_rate = x,
+                "u_scale_per_rate" => rule.u_scale_per_rate = x,
+                "preview_cycles" => rule.preview_cycles = x,
+                "preview_steps" => rule.preview_steps = x as usize,
+                "eta_actor_w" => rule.eta_actor_w = x,
+                "eta_actor_v" => rule.eta_actor_v = x,
+                "eta_identifier_w" => rule.eta_identifier_w = x,
+                "eta_identifier_v" => rule.eta_identifier_v = x,
+                "a_c_per_omega" => rule.a_c_per_omega = x,
+                other => panic!("unknown rule field {other}"),
+            }
+        }
+    }
     let c = entry.model.controller_by(&rule, gs, gc).unwrap();
     eprintln!("{}", serde_json::to_string(&c).unwrap());
     let r = run_by_rule(&entry, &rule, gs, gc, seed).unwrap();

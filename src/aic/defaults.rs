@@ -7,15 +7,29 @@
 //! - units: the identifier models the dynamics around the reference's
 //!   centre (`identifier_origin`), and both networks see their inputs divided
 //!   by their scale (errors and states by the reference's amplitude, commands
-//!   by `u_max`), so the sigmoids work near their linear range for any units;
+//!   by a tenth of `u_max`, but at most three times the reference's fastest
+//!   rate `max_j a_j ω_j`: a bound far above what the reference needs must
+//!   not leave the identifier a command too small to learn `ĝ` from), so the
+//!   sigmoids work near their linear range for any units;
 //! - time: `A_c` and the preview horizon come from the reference's fastest
 //!   frequency; learning rates are per second (the controller multiplies
 //!   them by `dt_s` where its updates are time derivatives);
 //! - cost: `Q`, `R` as advertised; the critic starts at `V̂(e) = Σ q_j e_j² T`
-//!   with `T` the preview horizon (the cost a constant error accrues over it);
+//!   with `T` the preview horizon (the cost a constant error accrues over it)
+//!   and from then on is the LQR value `eᵀPe` of the identifier's
+//!   linearisation (a Riccati recursion at one second of pseudo-time per
+//!   second, [`super::Preview::riccati_rate`]): its cross terms give a state
+//!   that no input drives directly (a position) the feedback through the
+//!   states that drive it, which a diagonal critic does not; the preview
+//!   (`T = 0.1 / ω_ref`, at most 1 s)
+//!   then prices the terminal error only, so the command it settles on holds
+//!   the reference's feedforward instead of trading it against `R`;
 //! - sizes: hidden layers grow with `n_x` and `n_u`;
 //! - the actor takes the normalised (Gauss-Newton) step, which makes its
-//!   learning rate independent of the input gain and of `R`.
+//!   learning rate independent of the input gain and of `R`; the
+//!   identifier's hidden layer learns slower than its output layer
+//!   (`η_v = 0.3`, `η_w = 10` per second), so that its features, and with
+//!   them `ĝ`, do not drift while the output layer fits the dynamics.
 
 use super::{AicConfig, Preview, UMax};
 use crate::model::ModelDescription;
@@ -65,10 +79,16 @@ pub struct DefaultRule {
     /// Preview horizon `T = preview_cycles / ω_ref`, at most `preview_max_s`.
     pub preview_cycles: f64,
     pub preview_max_s: f64,
-    /// The identifier sees `u / (u_scale_fraction · u_max)`.
+    /// The identifier sees `u / s_u` with
+    /// `s_u = min(u_scale_fraction · u_max, u_scale_per_rate · max_j a_j ω_j)`,
+    /// `a_j ω_j` the fastest rate of state `j`'s reference (0: no such bound).
     pub u_scale_fraction: f64,
+    pub u_scale_per_rate: f64,
     /// Euler steps of the preview.
     pub preview_steps: usize,
+    /// [`super::Preview::riccati_rate`]: the critic from the identifier's
+    /// Riccati recursion (0: the fixed diagonal critic).
+    pub riccati_rate: f64,
     pub eta_actor_w: f64,
     pub eta_actor_v: f64,
     pub eta_identifier_w: f64,
@@ -93,14 +113,16 @@ impl DefaultRule {
         identifier_hidden_per_state: 4,
         a_c_per_omega: 1.0,
         a_c_min: 0.5,
-        preview_cycles: 0.25,
+        preview_cycles: 0.1,
         preview_max_s: 1.0,
         preview_steps: 4,
+        riccati_rate: 1.0,
         u_scale_fraction: 0.1,
+        u_scale_per_rate: 3.0,
         eta_actor_w: 50.0,
         eta_actor_v: 1.0,
         eta_identifier_w: 10.0,
-        eta_identifier_v: 1.0,
+        eta_identifier_v: 0.3,
         eta_critic: 0.0,
         rho: 0.01,
         init_actor_w: 0.1,
@@ -132,12 +154,22 @@ impl DefaultRule {
             .iter()
             .map(|s| s.omega_rad_s)
             .fold(self.omega_floor, f64::max);
+        let fastest_rate = scales
+            .iter()
+            .map(|s| s.amplitude * s.omega_rad_s)
+            .fold(0.0, f64::max);
+        let rate_bound = if self.u_scale_per_rate > 0.0 && fastest_rate > 0.0 {
+            self.u_scale_per_rate * fastest_rate
+        } else {
+            f64::INFINITY
+        };
         let u_scale: Vec<f64> = (0..n_u)
             .map(|i| {
                 model
                     .u_max
                     .as_ref()
                     .map_or(1.0, |u| u.of(i) * self.u_scale_fraction)
+                    .min(rate_bound)
             })
             .collect();
         let preview_s = (self.preview_cycles / omega).min(self.preview_max_s);
@@ -181,6 +213,7 @@ impl DefaultRule {
             preview: (self.preview_steps > 0).then_some(Preview {
                 horizon_s: preview_s,
                 steps: self.preview_steps as u32,
+                riccati_rate: self.riccati_rate,
             }),
             actor_input_scale: x_scale.clone(),
             identifier_input_scale: x_scale.into_iter().chain(u_scale).collect(),
@@ -245,5 +278,17 @@ mod tests {
         let s = default_controller(&scaled);
         assert_eq!(s.eta_actor_w, c.eta_actor_w);
         assert_eq!(s.actor_input_scale, vec![200.0, 20.0]);
+        // The critic follows the identifier's Riccati recursion.
+        assert!(c.preview.unwrap().riccati_rate > 0.0);
+    }
+
+    #[test]
+    fn a_bound_far_above_the_reference_does_not_set_the_command_scale() {
+        let mut m = model();
+        m.u_max = Some(UMax::One(400.0));
+        // The reference's fastest rate is 2 · 0.5 = 1: three times that.
+        let c = default_controller(&m);
+        assert_eq!(c.identifier_input_scale, vec![2.0, 0.2, 3.0]);
+        assert_eq!(c.u_max, Some(UMax::One(400.0)));
     }
 }

@@ -30,8 +30,10 @@
 //!
 //! Additions for models without a preset ([`defaults`]), all off in the
 //! presets: inputs divided by their scales, a bound per input released when
-//! the gradient points back inside, and a look-ahead ([`Preview`]) that adds
-//! the identifier's prediction over a horizon to the actor's objective.
+//! the gradient points back inside, a look-ahead ([`Preview`]) that adds
+//! the identifier's prediction over a horizon to the actor's objective, and a
+//! critic that is the LQR value of the identifier's linearisation, kept by a
+//! Riccati recursion ([`Preview::riccati_rate`]).
 
 pub mod critic;
 pub mod defaults;
@@ -55,6 +57,37 @@ pub struct Preview {
     pub horizon_s: f64,
     /// Explicit Euler steps of the identifier's model over the horizon (1..=16).
     pub steps: u32,
+    /// The critic from the identifier: each step, `riccati_rate · Δt` of
+    /// pseudo-time of the Riccati recursion of the identifier's linearisation
+    /// at `x_s` (`A = A_c + ∂F̂/∂x`, `B = ĝ`, the command delivered with
+    /// probability `γ̄_c`), and `V̂(e) = eᵀPe` (the TD step is then off). Its
+    /// fixed point is the LQR value of the identified model (the continuous
+    /// `AᵀP + PA − γ̄_c² P B R⁻¹ Bᵀ P + Q = 0` as the rate's step shrinks), so
+    /// the critic carries the cross terms (a position's error through its
+    /// velocity) that a diagonal critic lacks. As that value already prices
+    /// the commands of the corrections to come, the preview's objective then
+    /// drops its `ûᵀRûT` (which would also price the feedforward a feasible
+    /// reference needs, and so leave an error that holds it); the step's
+    /// curvature keeps `2RT` as its floor. 0: off (the TD critic, `ûᵀRûT` in
+    /// the preview).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub riccati_rate: f64,
+}
+
+impl Preview {
+    /// The time the preview prices the command over: the horizon, or none
+    /// with the Riccati critic ([`Preview::riccati_rate`]).
+    fn command_cost_s(&self) -> f64 {
+        if self.riccati_rate > 0.0 {
+            0.0
+        } else {
+            self.horizon_s
+        }
+    }
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 /// A bound on the command: one value for every input, or one per input.
@@ -299,6 +332,12 @@ impl AicConfig {
             if !(1..=16).contains(&p.steps) {
                 return Err(invalid("preview.steps", "must be in 1..=16"));
             }
+            if !(p.riccati_rate.is_finite() && p.riccati_rate >= 0.0) {
+                return Err(invalid(
+                    "preview.riccati_rate",
+                    "must be a finite number ≥ 0",
+                ));
+            }
         }
         let scale = |field: &'static str, v: &[f64], n: usize| -> Result<(), ConfigError> {
             if v.is_empty() {
@@ -477,6 +516,13 @@ struct Workspace {
     prev_ju: DMatrix<f64>,
     prev_e: DVector<f64>,
     prev_dv: DVector<f64>,
+    /// The Riccati critic ([`Preview::riccati_rate`]): `P`, `F = I + hA`,
+    /// `PF`, one column of `G` and `P g_i`.
+    ric_p: DMatrix<f64>,
+    ric_a: DMatrix<f64>,
+    ric_m: DMatrix<f64>,
+    ric_gi: DVector<f64>,
+    ric_pg: DVector<f64>,
 }
 
 impl Workspace {
@@ -526,6 +572,11 @@ impl Workspace {
             prev_ju: DMatrix::zeros(nx, nu),
             prev_e: DVector::zeros(nx),
             prev_dv: DVector::zeros(nx),
+            ric_p: DMatrix::from_diagonal(&DVector::from_column_slice(&c.init_critic_diag)),
+            ric_a: DMatrix::zeros(nx, nx),
+            ric_m: DMatrix::zeros(nx, nx),
+            ric_gi: DVector::zeros(nx),
+            ric_pg: DVector::zeros(nx),
         }
     }
 }
@@ -703,11 +754,16 @@ impl Controller {
         axpy(&mut self.actor.w, -eta_w, &self.ws.grad_actor_w, 1.0);
         axpy(&mut self.actor.v, -eta_v, &self.ws.grad_actor_v, 1.0);
 
-        // Critic: semi-gradient TD step, Ŵ_c += η_c δ Ψ(ê).
-        critic::basis(&self.ws.e, &mut self.ws.psi);
-        self.critic
-            .w
-            .axpy(self.config.eta_critic * self.td_error, &self.ws.psi, 1.0);
+        match self.config.preview {
+            Some(p) if p.riccati_rate > 0.0 => self.riccati_step(p.riccati_rate),
+            _ => {
+                // Critic: semi-gradient TD step, Ŵ_c += η_c δ Ψ(ê).
+                critic::basis(&self.ws.e, &mut self.ws.psi);
+                self.critic
+                    .w
+                    .axpy(self.config.eta_critic * self.td_error, &self.ws.psi, 1.0);
+            }
+        }
 
         let g = self.config.gamma_c;
         self.ws.x_hat_next.copy_from(&self.ws.x_hat_u);
@@ -936,7 +992,68 @@ impl Controller {
         for j in 0..nx {
             ws.prev_e[j] = ws.prev_y[j] - ws.prev_e[j];
         }
-        quad(&c.r, &ws.u) * p.horizon_s + self.critic.value(&ws.prev_e)
+        quad(&c.r, &ws.u) * p.command_cost_s() + self.critic.value(&ws.prev_e)
+    }
+
+    /// One step of the Riccati recursion of [`Preview::riccati_rate`] on the
+    /// identifier's linearisation at the pass of this step (`x_s`, `û`), into
+    /// `P` and the critic's weights: the value iteration of the model
+    /// discretised over `h = riccati_rate · Δt`, `x⁺ = F x + δ G u` with
+    /// `F = I + hA`, `G = hĝ`, `δ` the actuator's Bernoulli(γ̄_c) delivery and
+    /// stage cost `(xᵀQx + uᵀRu) h`:
+    /// `P ← hQ + Fᵀ(P − γ̄_c Σ_i (P g_i)(P g_i)ᵀ / (h R_i / γ̄_c + g_iᵀ P g_i))F`,
+    /// the inputs taken one after the other (exact for γ̄_c = 1, where it is
+    /// the information form of the joint update). Unlike the flow's explicit
+    /// Euler step it cannot overshoot, whatever `h` and the input gain. A `P`
+    /// that leaves the finite numbers starts again from the initial critic.
+    fn riccati_step(&mut self, rate: f64) {
+        let c = &self.config;
+        let ws = &mut self.ws;
+        let (nx, nu) = (c.n_x, c.n_u);
+        let h = rate * c.dt_s;
+        let g = c.gamma_c;
+        // F = I + hA, A = A_c + ∂F̂/∂x (the identifier sees x / scale).
+        self.identifier
+            .input_jacobian(&ws.id_pass_u, 0, &mut ws.ric_a, &mut ws.id_hidden_scratch);
+        for k in 0..nx {
+            let s = c.identifier_input_scale.get(k).copied().unwrap_or(1.0);
+            ws.ric_a.column_mut(k).apply(|v| *v *= h / s);
+            ws.ric_a[(k, k)] += 1.0 + h * c.a_c[k];
+        }
+        if g > 0.0 {
+            for i in 0..nu {
+                ws.ric_gi.copy_from(&ws.g_hat.column(i));
+                ws.ric_gi *= h;
+                ws.ric_pg.gemv(1.0, &ws.ric_p, &ws.ric_gi, 0.0);
+                let denominator = h * c.r[i] / g + ws.ric_gi.dot(&ws.ric_pg);
+                if denominator > 0.0 {
+                    ws.ric_p.ger(-g / denominator, &ws.ric_pg, &ws.ric_pg, 1.0);
+                }
+            }
+        }
+        ws.ric_m.gemm(1.0, &ws.ric_p, &ws.ric_a, 0.0);
+        ws.ric_p.gemm_tr(1.0, &ws.ric_a, &ws.ric_m, 0.0);
+        for i in 0..nx {
+            ws.ric_p[(i, i)] += h * c.q[i];
+            for j in i + 1..nx {
+                let v = 0.5 * (ws.ric_p[(i, j)] + ws.ric_p[(j, i)]);
+                ws.ric_p[(i, j)] = v;
+                ws.ric_p[(j, i)] = v;
+            }
+        }
+        if !ws.ric_p.iter().all(|v| v.is_finite()) {
+            ws.ric_p.fill(0.0);
+            ws.ric_p
+                .set_diagonal(&DVector::from_column_slice(&c.init_critic_diag));
+        }
+        let mut k = 0;
+        for i in 0..nx {
+            for j in i..nx {
+                let p = ws.ric_p[(i, j)];
+                self.critic.w[k] = if i == j { p } else { 2.0 * p };
+                k += 1;
+            }
+        }
     }
 
     /// ∂J_a/∂Ŵ_a and ∂J_a/∂V̂_a into the workspace (step 6, eqs. actor_update_1/2
@@ -956,7 +1073,7 @@ impl Controller {
             self.critic.gradient(&ws.prev_e, &mut ws.prev_dv);
             ws.dj_du.gemv_tr(c.gamma_c, &ws.prev_d, &ws.prev_dv, 1.0);
             for i in 0..c.n_u {
-                ws.dj_du[i] += 2.0 * c.r[i] * ws.u[i] * p.horizon_s;
+                ws.dj_du[i] += 2.0 * c.r[i] * ws.u[i] * p.command_cost_s();
             }
         }
         if let Some(u_max) = &c.u_max {

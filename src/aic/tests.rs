@@ -263,6 +263,13 @@ fn config_errors_name_the_field() {
     let mut cfg = config(2, 1);
     cfg.gamma_c = 1.1;
     assert_eq!(cfg.validate().unwrap_err().field, "gamma_c");
+    let mut cfg = config(2, 1);
+    cfg.preview = Some(Preview {
+        horizon_s: 0.2,
+        steps: 2,
+        riccati_rate: -1.0,
+    });
+    assert_eq!(cfg.validate().unwrap_err().field, "preview.riccati_rate");
 }
 
 /// The identifier's gradient for a sample that arrived late, taken against
@@ -418,6 +425,7 @@ fn scaled_controller(n_x: usize, n_u: usize) -> Controller {
     config.preview = Some(Preview {
         horizon_s: 0.3,
         steps: 3,
+        riccati_rate: 0.0,
     });
     let reference = ReferenceSpec::new(
         (0..n_x)
@@ -440,8 +448,17 @@ fn scaled_controller(n_x: usize, n_u: usize) -> Controller {
 /// central differences of the whole objective (one-step part and preview).
 #[test]
 fn actor_gradient_with_preview_and_scales_matches_finite_difference() {
-    for (n_x, n_u) in [(2, 1), (2, 2), (3, 2), (4, 2)] {
+    for (n_x, n_u, riccati_rate) in [
+        (2, 1, 0.0),
+        (2, 2, 0.0),
+        (3, 2, 0.0),
+        (4, 2, 0.0),
+        (2, 1, 0.5),
+        (3, 2, 0.5),
+    ] {
         let mut c = scaled_controller(n_x, n_u);
+        // With the Riccati critic the preview drops its command cost.
+        c.config.preview.as_mut().unwrap().riccati_rate = riccati_rate;
         let x: Vec<f64> = (0..n_x).map(|j| 0.4 - 0.3 * j as f64).collect();
         let t = 0.37;
         set_state(&mut c, &x);
@@ -606,5 +623,76 @@ fn identifier_gradient_with_scales_matches_finite_difference() {
         p.identifier.v[idx] += H;
         m.identifier.v[idx] -= H;
         assert_close((loss(&p) - loss(&m)) / (2.0 * H), gv[idx], "scaled ∂L/∂V_i");
+    }
+}
+
+/// The Riccati critic: with the identifier held, the recursion converges to
+/// the LQR value of its linearisation, `P` with
+/// `AᵀP + PA − γ̄_c² P B R⁻¹ Bᵀ P + Q = 0` (to the order of its step), `A` and
+/// `B` taken here from central differences of the identifier's model
+/// `A_c(x − o) + F̂(x, u)`; the critic's weights are `P`'s quadratic form.
+#[test]
+fn riccati_critic_converges_to_the_identified_lqr_value() {
+    for (n_x, n_u) in [(2, 1), (2, 2), (3, 2)] {
+        let mut c = scaled_controller(n_x, n_u);
+        // A step of h = 2·10⁻⁴ s of pseudo-time per call.
+        let rate = 2e-4 / c.config.dt_s;
+        c.config.preview.as_mut().unwrap().riccati_rate = rate;
+        let x: Vec<f64> = (0..n_x).map(|j| 0.3 - 0.2 * j as f64).collect();
+        set_state(&mut c, &x);
+        c.forward(0.2);
+        for _ in 0..200_000 {
+            c.riccati_step(rate);
+        }
+        let drift = |c: &Controller, x: &[f64], u: &[f64]| -> Vec<f64> {
+            let mut c = c.clone();
+            c.ws.roll_x.as_mut_slice().copy_from_slice(x);
+            c.ws.roll_u.as_mut_slice().copy_from_slice(u);
+            c.identifier_branches();
+            (0..n_x)
+                .map(|j| (c.ws.x_hat_u[j] - x[j]) / c.config.dt_s)
+                .collect()
+        };
+        let u = c.ws.u.as_slice().to_vec();
+        let mut a = DMatrix::zeros(n_x, n_x);
+        for k in 0..n_x {
+            let (mut xp, mut xm) = (x.clone(), x.clone());
+            xp[k] += H;
+            xm[k] -= H;
+            let (fp, fm) = (drift(&c, &xp, &u), drift(&c, &xm, &u));
+            for j in 0..n_x {
+                a[(j, k)] = (fp[j] - fm[j]) / (2.0 * H);
+            }
+        }
+        let mut b = DMatrix::zeros(n_x, n_u);
+        for i in 0..n_u {
+            let (mut up, mut um) = (u.clone(), u.clone());
+            up[i] += H;
+            um[i] -= H;
+            let (fp, fm) = (drift(&c, &x, &up), drift(&c, &x, &um));
+            for j in 0..n_x {
+                b[(j, i)] = (fp[j] - fm[j]) / (2.0 * H);
+            }
+        }
+        let p = c.ws.ric_p.clone();
+        let g = c.config.gamma_c;
+        let r_inv = DMatrix::from_diagonal(&DVector::from_iterator(
+            n_u,
+            c.config.r.iter().map(|r| 1.0 / r),
+        ));
+        let q = DMatrix::from_diagonal(&DVector::from_column_slice(&c.config.q));
+        let residual =
+            a.transpose() * &p + &p * &a - &p * &b * r_inv * b.transpose() * &p * (g * g) + &q;
+        assert!(
+            residual.norm() < 1e-2 * q.norm(),
+            "({n_x}, {n_u}): ARE residual {} with P = {p}",
+            residual.norm()
+        );
+        assert!(
+            p.symmetric_eigenvalues().min() > 0.0,
+            "P is positive definite"
+        );
+        let e = DVector::from_iterator(n_x, (0..n_x).map(|j| 0.7 - 0.4 * j as f64));
+        assert_close(c.critic.value(&e), (e.transpose() * &p * &e)[0], "V̂ = eᵀPe");
     }
 }

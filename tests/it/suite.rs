@@ -11,13 +11,8 @@
 use aic_cosim::suite::{run_suite, SuiteOptions, TARGETS};
 
 /// The rows that miss the targets, as the README's table shows, each with
-/// the PCTE NRMSE mean it must stay under.
-const KNOWN_MISSES: &[(&str, f64, f64, f64)] = &[
-    ("inverted_pendulum", 1.0, 1.0, 0.5),
-    ("inverted_pendulum", 0.8, 0.7, 0.5),
-    ("two_tank", 0.8, 0.7, 0.2),
-    ("duffing_pair", 0.8, 0.7, 0.2),
-];
+/// the PCTE NRMSE mean it must stay under (none since the Riccati critic).
+const KNOWN_MISSES: &[(&str, f64, f64, f64)] = &[];
 
 #[test]
 fn the_default_controller_meets_the_targets_on_every_suite_plant() {
