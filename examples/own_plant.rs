@@ -42,15 +42,15 @@ impl Plant for Pendulum {
 
 /// What the plant advertises: all the controller will know of it.
 fn pendulum_model() -> ModelDescription {
-    // Swing ±0.8 rad at 0.5 rad/s: θ_d = 0.8 sin(t/2), θ̇_d = 0.4 cos(t/2).
-    let (amplitude, omega) = (0.8, 0.5);
+    // Swing ±0.5 rad at 2 rad/s: θ_d = 0.5 sin 2t, θ̇_d = cos 2t.
+    let (amplitude, omega) = (0.5, 2.0);
     ModelDescription {
         name: "pendulum".into(),
         description: "Damped pendulum, torque input (examples/own_plant.rs)".into(),
         n_x: 2,
         n_u: 1,
         dt_s: 0.001,
-        duration_s: 40.0,
+        duration_s: 20.0,
         reference: ReferenceSpec::new(vec![
             SignalSpec::sin(amplitude, omega, 0.0),
             SignalSpec::sin(amplitude * omega, omega, std::f64::consts::FRAC_PI_2),
@@ -84,7 +84,8 @@ async fn main() -> anyhow::Result<()> {
     let catalog = Arc::new(PlantCatalog::presets().with(entry)?);
 
     // In process first: the same code the plant service runs, to the bit.
-    let (_, result) = catalog.simulate(&RunSpec::new("pendulum", 0.8, 0.7, 1))?;
+    let seed: u64 = flag("--seed").and_then(|s| s.parse().ok()).unwrap_or(1);
+    let (_, result) = catalog.simulate(&RunSpec::new("pendulum", 0.8, 0.7, seed))?;
     let pcte = result.metrics.tracking.pcte;
     println!(
         "in process, γ̄ = (0.8, 0.7): PCTE NRMSE {:?}, PCC {:?}",

@@ -104,7 +104,7 @@ fn a_python_plant_of_a_new_system_is_listed_run_tracked_and_recorded_over_rest()
     // What the run was resolved to: the model's values and the default controller.
     let resolved = &run["resolved"];
     assert_eq!(resolved["x0"], serde_json::json!([0.0, 0.0]), "{resolved}");
-    assert_eq!(resolved["steps"], 40_000, "{resolved}");
+    assert_eq!(resolved["steps"], 20_000, "{resolved}");
     assert_eq!(resolved["controller"]["gamma_c"], 0.7, "{resolved}");
     rrd_verify(&runs.join(&id).join("recording.rrd"));
 

@@ -31,15 +31,15 @@ def g(t: float, x: list[float]) -> list[list[float]]:
     return [[0.0], [1.0 / INERTIA]]
 
 
-# Swing ±0.8 rad at 0.5 rad/s: θ_d = 0.8 sin(t/2), θ̇_d = 0.4 cos(t/2).
+# Swing ±0.5 rad at 2 rad/s: θ_d = 0.5 sin 2t, θ̇_d = cos 2t.
 PENDULUM = aic_plant.Model(
     name="pendulum",
     description="Damped pendulum, torque input (a Python plant)",
     n_x=2,
     n_u=1,
     dt_s=0.001,
-    duration_s=40.0,
-    reference=[aic_plant.sin(0.8, 0.5), aic_plant.sin(0.4, 0.5, math.pi / 2)],
+    duration_s=20.0,
+    reference=[aic_plant.sin(0.5, 2.0), aic_plant.sin(1.0, 2.0, math.pi / 2)],
     q=[1.0, 0.2],
     r=[1e-3],
     x0=[0.0, 0.0],
