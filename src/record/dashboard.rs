@@ -96,10 +96,12 @@ fn lines(name: &str, series: Vec<Series>) -> Panel {
     }
 }
 
-/// One dense signal of a run: a component of an entity. The signals logged
-/// at the same steps share an entity (one chunk, one set of row ids and
-/// time columns for all of them), each its own component, which a panel
-/// plots through a visualizer mapped onto it.
+/// One signal of a run: a component of an entity. Every signal of a step
+/// (the plant's, the controller's, the alignment and the link events)
+/// is a component of one entity, [`SIGNALS`]: one chunk per flush, one set of
+/// row ids and time columns for all of them, a signal absent at a step
+/// (an event, a side that did not report) null in its column. A panel plots
+/// a signal through a visualizer mapped onto its component.
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
 pub struct SeriesId {
     /// The entity path, without a leading `/`.
@@ -109,10 +111,12 @@ pub struct SeriesId {
 }
 
 impl SeriesId {
-    fn new(entity: &str, field: &str) -> Self {
+    /// Signal `field` of `group` (`plant`, `controller`, …): component
+    /// `group:field` of [`SIGNALS`].
+    fn new(group: &str, field: &str) -> Self {
         Self {
-            entity: entity.to_string(),
-            component: format!("{}:{field}", entity.rsplit('/').next().unwrap_or(entity)),
+            entity: SIGNALS.to_string(),
+            component: format!("{group}:{field}"),
         }
     }
     /// The archetype part of the component.
@@ -125,6 +129,15 @@ impl SeriesId {
     }
 }
 
+/// How a panel draws a signal: as a line, or as a point at each step it has
+/// a value (an event).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SeriesStyle {
+    Line,
+    Points,
+}
+
 /// A signal as a panel draws it.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Series {
@@ -133,6 +146,8 @@ pub struct Series {
     /// Its name in the legend.
     pub name: String,
     pub color: [u8; 3],
+    pub style: SeriesStyle,
+    /// The line's width, or the points' size.
     pub width: f32,
 }
 
@@ -142,7 +157,15 @@ impl Series {
             id,
             name: name.into(),
             color,
+            style: SeriesStyle::Line,
             width,
+        }
+    }
+    /// A signal drawn as points of `size`.
+    fn points(id: SeriesId, name: impl Into<String>, color: [u8; 3], size: f32) -> Self {
+        Self {
+            style: SeriesStyle::Points,
+            ..Self::new(id, name, color, size)
         }
     }
 }
@@ -171,18 +194,22 @@ pub fn application_id(scenario: &str) -> String {
 }
 
 // The roots of the entity tree that more than one path hangs from.
-const LINKS: &str = "links";
 const ERROR_PLANE: &str = "error_plane";
 const METRICS: &str = "metrics";
 const EVENTS: &str = "events";
+/// The entity of every signal of a step, each a component `group:field`.
+pub const SIGNALS: &str = "signals";
+// The groups of signals, the first part of their components.
 /// The plant side's signals of every step (truth frames).
 const PLANT: &str = "plant";
 /// The controller side's signals of every step (telemetry).
 const CONTROLLER: &str = "controller";
 /// The controller's estimate of the present state, at the steps it makes one.
-const PRESENT: &str = "controller/present";
+const PRESENT: &str = "present";
 /// `cos(ĝ, g)`, at the steps both sides are known.
-const ALIGNMENT: &str = "identifier/alignment";
+const ALIGNMENT: &str = "alignment";
+/// The link events, at the steps they happen.
+const LINKS: &str = "links";
 const GREY: [u8; 3] = [90, 90, 90];
 
 /// Names of a scenario's states and inputs, used in legends,
@@ -220,21 +247,9 @@ impl EntityNames {
         }
     }
 
-    /// The entity of the plant side's signals.
-    pub fn plant(&self) -> String {
-        PLANT.into()
-    }
-    /// The entity of the controller side's signals of every step.
-    pub fn controller(&self) -> String {
-        CONTROLLER.into()
-    }
-    /// The entity of the present-state estimates (with delay only).
-    pub fn present(&self) -> String {
-        PRESENT.into()
-    }
-    /// The entity of the identifier alignment.
-    pub fn alignment(&self) -> String {
-        ALIGNMENT.into()
+    /// The entity of every signal of a step.
+    pub fn signals(&self) -> String {
+        SIGNALS.into()
     }
     /// State `i` as the plant has it.
     pub fn tracking_actual(&self, i: usize) -> SeriesId {
@@ -260,40 +275,40 @@ impl EntityNames {
     pub fn control_applied(&self, j: usize) -> SeriesId {
         SeriesId::new(PLANT, &format!("{}_applied", self.inputs[j]))
     }
-    /// The group of the link events.
-    pub fn link_group(&self) -> String {
-        LINKS.into()
+    /// No sensor sample reached the controller (at level 1).
+    pub fn links_sensor_dropped(&self) -> SeriesId {
+        SeriesId::new(LINKS, "sensor_dropped")
     }
-    pub fn links_sensor_dropped(&self) -> String {
-        format!("{LINKS}/sensor_dropped")
+    /// No command was applied (at level 2).
+    pub fn links_actuator_dropped(&self) -> SeriesId {
+        SeriesId::new(LINKS, "actuator_dropped")
     }
-    pub fn links_actuator_dropped(&self) -> String {
-        format!("{LINKS}/actuator_dropped")
-    }
-    pub fn links_command_missing(&self) -> String {
-        format!("{LINKS}/command_missing")
+    /// The command never arrived (at level 3).
+    pub fn links_command_missing(&self) -> SeriesId {
+        SeriesId::new(LINKS, "command_missing")
     }
     /// The delay of each late sample, at its arrival.
-    pub fn links_sensor_delay(&self) -> String {
-        format!("{LINKS}/sensor_delay_steps")
+    pub fn links_sensor_delay(&self) -> SeriesId {
+        SeriesId::new(LINKS, "sensor_delay_steps")
     }
-    pub fn links_actuator_delay(&self) -> String {
-        format!("{LINKS}/actuator_delay_steps")
+    pub fn links_actuator_delay(&self) -> SeriesId {
+        SeriesId::new(LINKS, "actuator_delay_steps")
     }
     /// The length of each burst of lost samples, at its first step.
-    pub fn links_sensor_burst(&self) -> String {
-        format!("{LINKS}/sensor_burst_steps")
+    pub fn links_sensor_burst(&self) -> SeriesId {
+        SeriesId::new(LINKS, "sensor_burst_steps")
     }
-    pub fn links_actuator_burst(&self) -> String {
-        format!("{LINKS}/actuator_burst_steps")
+    pub fn links_actuator_burst(&self) -> SeriesId {
+        SeriesId::new(LINKS, "actuator_burst_steps")
     }
     /// The controller's estimate of state `i` at the present step, when it
     /// compensates a delay.
     pub fn tracking_present_estimate(&self, i: usize) -> SeriesId {
         SeriesId::new(PRESENT, &self.states[i])
     }
-    pub fn links_state_estimated(&self) -> String {
-        format!("{LINKS}/state_estimated")
+    /// The controller estimated the state (at level 0.5).
+    pub fn links_state_estimated(&self) -> SeriesId {
+        SeriesId::new(LINKS, "state_estimated")
     }
     pub fn critic_td_error(&self) -> SeriesId {
         SeriesId::new(CONTROLLER, "td_error")
@@ -363,16 +378,11 @@ impl EntityNames {
                 let s = &self.states[i];
                 let c = palette[i % palette.len()];
                 let light = [c[0] / 2 + 100, c[1] / 2 + 100, c[2] / 2 + 100];
+                // Drawn in this order: the plant's state and its
+                // reference over the controller's views of it.
                 lines(
                     &format!("{s} and its reference"),
                     vec![
-                        Series::new(self.tracking_actual(i), format!("{s} (plant)"), c, 2.0),
-                        Series::new(
-                            self.tracking_reference(i),
-                            format!("{s}_d (reference)"),
-                            GREY,
-                            1.5,
-                        ),
                         Series::new(
                             self.tracking_controller_view(i),
                             format!("{s} as the controller saw it"),
@@ -384,6 +394,13 @@ impl EntityNames {
                             format!("{s} estimated at the present step"),
                             palette[(i + 4) % palette.len()],
                             1.0,
+                        ),
+                        Series::new(self.tracking_actual(i), format!("{s} (plant)"), c, 2.0),
+                        Series::new(
+                            self.tracking_reference(i),
+                            format!("{s}_d (reference)"),
+                            GREY,
+                            1.5,
                         ),
                     ],
                 )
@@ -412,9 +429,61 @@ impl EntityNames {
                 )
             })
             .collect();
-        control.push(series(
+        // The values (delays, bursts' lengths) first, small, so that the
+        // dropouts' levels drawn over them stay visible where a burst of
+        // one or two steps sits on them.
+        control.push(lines(
             "Dropouts (sensor, actuator, missing command), delays and loss bursts (steps)",
-            &self.link_group(),
+            vec![
+                Series::points(
+                    self.links_sensor_delay(),
+                    "sensor sample delay (steps)",
+                    [44, 160, 44],
+                    1.5,
+                ),
+                Series::points(
+                    self.links_actuator_delay(),
+                    "command delay (steps)",
+                    [140, 86, 75],
+                    1.5,
+                ),
+                Series::points(
+                    self.links_sensor_burst(),
+                    "sensor loss burst (steps)",
+                    [23, 190, 207],
+                    1.5,
+                ),
+                Series::points(
+                    self.links_actuator_burst(),
+                    "actuator loss burst (steps)",
+                    [188, 80, 200],
+                    1.5,
+                ),
+                Series::points(
+                    self.links_state_estimated(),
+                    "state estimated",
+                    [31, 119, 180],
+                    2.0,
+                ),
+                Series::points(
+                    self.links_sensor_dropped(),
+                    "sensor sample lost",
+                    [214, 39, 40],
+                    2.0,
+                ),
+                Series::points(
+                    self.links_actuator_dropped(),
+                    "command not applied",
+                    [255, 127, 14],
+                    2.0,
+                ),
+                Series::points(
+                    self.links_command_missing(),
+                    "command never arrived",
+                    [148, 103, 189],
+                    2.0,
+                ),
+            ],
         ));
         let one = |name: &str, id: SeriesId, legend: &str, color: [u8; 3], width: f32| {
             lines(name, vec![Series::new(id, legend, color, width)])
@@ -681,16 +750,23 @@ fn with_series(
     let mut view = view.with_contents(entities.iter().map(|e| format!("/{e}")));
     for entity in entities {
         let visualizers = series.iter().filter(|s| s.id.entity == entity).map(|s| {
-            rerun::SeriesLines::new()
-                .with_names([s.name.as_str()])
-                .with_colors([s.color])
-                .with_widths([s.width])
-                .visualizer()
-                .with_mappings([VisualizerComponentMapping::new_source_component(
-                    "Scalars:scalars",
-                    s.id.component.as_str(),
-                )
-                .into()])
+            let visualizer = match s.style {
+                SeriesStyle::Line => rerun::SeriesLines::new()
+                    .with_names([s.name.as_str()])
+                    .with_colors([s.color])
+                    .with_widths([s.width])
+                    .visualizer(),
+                SeriesStyle::Points => rerun::SeriesPoints::new()
+                    .with_names([s.name.as_str()])
+                    .with_colors([s.color])
+                    .with_marker_sizes([s.width])
+                    .visualizer(),
+            };
+            visualizer.with_mappings([VisualizerComponentMapping::new_source_component(
+                "Scalars:scalars",
+                s.id.component.as_str(),
+            )
+            .into()])
         });
         view = view.with_overrides(entity, visualizers.collect::<Vec<_>>());
     }
@@ -735,7 +811,7 @@ mod tests {
         let Panel::TimeSeries { series, .. } = &vsm.tabs[0].panels[1] else {
             panic!("a time series");
         };
-        assert_eq!(series[0].id.key(), "/plant#plant:omega");
+        assert_eq!(series[2].id.key(), "/signals#plant:omega");
         assert_eq!(vsm.application_id, "aic-cosim-vsm");
     }
 

@@ -3,11 +3,15 @@
 //! that calls the Rerun API.
 //!
 //! A [`Recorder`] takes per-step records of the plant side ([`TruthSample`])
-//! and of the controller side ([`ControllerSample`]) in any interleaving, buffers
-//! them in columns and writes one Rerun chunk per entity every [`CHUNK_STEPS`]
-//! steps, never one log call per scalar; sparse events, the error plane's
-//! end points and the value surface's snapshots are gathered into chunks of
-//! their own. Chunks are encoded and appended to the file by the thread that
+//! and of the controller side ([`Telemetry`]) in any interleaving and
+//! buffers them as the columns of one entity, [`dashboard::SIGNALS`]: a row
+//! per step, a column per signal (the plant's, the controller's, the
+//! present-state estimate, `cos(ĝ, g)` and the link events, an event null
+//! at the steps it did not happen). Every [`CHUNK_STEPS`] steps the oldest
+//! rows go out as one Rerun chunk, never one log call per scalar nor a
+//! chunk per side: one set of row ids and time columns for every signal of
+//! a step. The error plane's end points and the value surface's snapshots
+//! are gathered into chunks of their own. Chunks are encoded and appended to the file by the thread that
 //! owns the recorder ([`writer`]: no `RecordingStream`). The file is written
 //! as `….rrd.part` and renamed when [`Recorder::finish`] has closed it, so a
 //! `recording.rrd` on disk is always complete; a stopped, failed or diverged
@@ -316,50 +320,22 @@ pub struct RunEnd {
     pub links: Option<crate::sim::LinksStats>,
 }
 
-/// The steps buffered for a set of columns, each with its simulated time.
-#[derive(Debug, Default)]
-struct StepTimes {
-    steps: Vec<i64>,
-    times_s: Vec<f64>,
-}
-
-impl StepTimes {
-    fn with_capacity(capacity: usize) -> Self {
-        Self {
-            steps: Vec::with_capacity(capacity),
-            times_s: Vec::with_capacity(capacity),
-        }
-    }
-    fn push(&mut self, step: u64, t_s: f64) {
-        self.steps.push(step as i64);
-        self.times_s.push(t_s);
-    }
-    fn len(&self) -> usize {
-        self.steps.len()
-    }
-    /// Empties the buffer into the `step` and `sim_time` columns of a chunk;
-    /// `None` when nothing is buffered.
-    fn take(&mut self) -> Option<[TimeColumn; 2]> {
-        if self.steps.is_empty() {
-            return None;
-        }
-        Some([
-            TimeColumn::new_sequence("step", self.steps.drain(..)),
-            TimeColumn::new_duration_secs("sim_time", self.times_s.drain(..)),
-        ])
-    }
-}
-
-/// One dense signal: its component and its values at the buffered steps of
-/// the set it belongs to.
+/// One signal's column of a [`StepTable`]: a value, or none, at each row.
 #[derive(Debug)]
-struct Signal {
+struct Column {
     id: SeriesId,
     descriptor: rerun::ComponentDescriptor,
+    /// One per row; `0.0` where the row has none.
     values: Vec<f64>,
+    /// Whether each row has a value.
+    present: Vec<bool>,
+    /// Rows without a value.
+    absent: usize,
+    /// Whether a chunk has held the column yet.
+    written: bool,
 }
 
-impl Signal {
+impl Column {
     fn new(id: SeriesId) -> Result<Self, RecordError> {
         let invalid = || RecordError::Component {
             component: id.component.clone(),
@@ -371,324 +347,377 @@ impl Signal {
         Ok(Self {
             id,
             descriptor,
-            values: Vec::with_capacity(CHUNK_STEPS),
+            values: Vec::with_capacity(TABLE_ROWS),
+            present: Vec::with_capacity(TABLE_ROWS),
+            absent: 0,
+            written: false,
         })
     }
-    fn push(&mut self, value: f64) {
-        self.values.push(value);
-    }
-    /// The buffered values as a column of one value per row, emptying the buffer.
-    fn take_column(&mut self) -> Result<rerun::SerializedComponentColumn, RecordError> {
-        let values = std::mem::replace(&mut self.values, Vec::with_capacity(CHUNK_STEPS));
-        let array: rerun::external::arrow::array::ArrayRef =
-            std::sync::Arc::new(rerun::external::arrow::array::Float64Array::from(values));
-        rerun::SerializedComponentBatch::new(array, self.descriptor.clone())
-            .column_of_unit_batches()
-            .map_err(RecordError::serialize(&self.id.key()))
+
+    /// The first `n` rows as a column of one value or none per row,
+    /// removed from the buffer; `None` when none of them has a value (the
+    /// chunk leaves the component out), except in the first chunk: there
+    /// every signal is, valued or not, so that the viewer knows each
+    /// component a panel maps (a signal that a run never has — the present
+    /// estimate without delay, a command never missing — shows an empty
+    /// series rather than an error). Nulls compress to a few bytes.
+    fn take_column(
+        &mut self,
+        n: usize,
+    ) -> Result<Option<rerun::SerializedComponentColumn>, RecordError> {
+        use rerun::external::arrow::array::{Float64Array, ListArray};
+        use rerun::external::arrow::buffer::{NullBuffer, OffsetBuffer};
+        use rerun::external::arrow::datatypes::{DataType, Field};
+        let absent = self.present[..n].iter().filter(|p| !**p).count();
+        let column = if absent == n && self.written {
+            None
+        } else {
+            let values: Float64Array = if absent == 0 {
+                self.values[..n].iter().copied().collect()
+            } else {
+                self.values[..n]
+                    .iter()
+                    .zip(&self.present[..n])
+                    .filter_map(|(v, p)| p.then_some(*v))
+                    .collect()
+            };
+            let offsets = OffsetBuffer::from_lengths(self.present[..n].iter().map(|p| *p as usize));
+            let nulls = (absent > 0).then(|| NullBuffer::from(&self.present[..n]));
+            let field = Field::new_list_field(DataType::Float64, true);
+            let list_array =
+                ListArray::try_new(field.into(), offsets, std::sync::Arc::new(values), nulls)
+                    .map_err(|e| RecordError::serialize(&self.id.key())(e.into()))?;
+            self.written = true;
+            Some(rerun::SerializedComponentColumn {
+                list_array,
+                descriptor: self.descriptor.clone(),
+            })
+        };
+        self.values.drain(..n);
+        self.present.drain(..n);
+        self.absent -= absent;
+        Ok(column)
     }
 }
 
-/// Signals logged at the same steps, as the components of one entity: each
-/// flush is one chunk, whose row ids and time columns all of them share.
+/// Rows buffered before a [`StepTable`] writes its oldest [`CHUNK_STEPS`]:
+/// room for one side to run that far ahead of the other (over the bus the
+/// truth and the telemetry of a step arrive apart) before a value comes
+/// too late for its row.
+const TABLE_SLACK: usize = CHUNK_STEPS / 8;
+const TABLE_ROWS: usize = CHUNK_STEPS + TABLE_SLACK;
+
+/// Signals by step: the components of one entity, a row per step that any
+/// of them has a value at, rows in step order. Each flush is one chunk,
+/// whose row ids and time columns all of them share; a signal without a
+/// value at a row (an event that did not happen, a side that did not
+/// report) is null there, which costs a bit and an offset, not a row.
 #[derive(Debug)]
-struct SignalSet {
+struct StepTable {
     entity: String,
-    times: StepTimes,
-    signals: Vec<Signal>,
+    steps: Vec<i64>,
+    times_s: Vec<f64>,
+    columns: Vec<Column>,
 }
 
-impl SignalSet {
+impl StepTable {
     fn new(entity: String, ids: impl IntoIterator<Item = SeriesId>) -> Result<Self, RecordError> {
         Ok(Self {
             entity,
-            times: StepTimes::with_capacity(CHUNK_STEPS),
-            signals: ids.into_iter().map(Signal::new).collect::<Result<_, _>>()?,
+            steps: Vec::with_capacity(TABLE_ROWS),
+            times_s: Vec::with_capacity(TABLE_ROWS),
+            columns: ids.into_iter().map(Column::new).collect::<Result<_, _>>()?,
         })
     }
-    /// Starts a step: its values follow, one per signal, in order.
-    fn push_step(&mut self, step: u64, t_s: f64) {
-        self.times.push(step, t_s);
+
+    fn len(&self) -> usize {
+        self.steps.len()
     }
-    fn flush(&mut self, rec: &mut RrdWriter) -> Result<(), RecordError> {
-        let Some(times) = self.times.take() else {
-            return Ok(());
+
+    /// The row of `step`, made (every signal absent) if there is none yet.
+    fn row(&mut self, step: u64, t_s: f64) -> usize {
+        let step = step as i64;
+        // Steps come in order, mostly: the last row first.
+        let at = match self.steps.last() {
+            Some(last) if *last == step => return self.steps.len() - 1,
+            Some(last) if *last < step => self.steps.len(),
+            None => 0,
+            Some(_) => match self.steps.binary_search(&step) {
+                Ok(row) => return row,
+                Err(at) => at,
+            },
         };
-        let columns = self
-            .signals
-            .iter_mut()
-            .map(Signal::take_column)
-            .collect::<Result<Vec<_>, _>>()?;
-        rec.send_columns(&self.entity, times, columns)
-    }
-    #[cfg(test)]
-    fn ids(&self) -> impl Iterator<Item = &SeriesId> {
-        self.signals.iter().map(|s| &s.id)
-    }
-}
-
-/// Sparse events (a dropout at some steps): a scalar at a fixed level, so
-/// that the kinds of event sit on separate rows of one plot, or with a
-/// value of its own (a delay, a burst's length).
-#[derive(Debug)]
-struct EventColumn {
-    entity: String,
-    level: f64,
-    times: StepTimes,
-    values: Vec<f64>,
-}
-
-impl EventColumn {
-    fn new(entity: String, level: f64) -> Self {
-        Self {
-            entity,
-            level,
-            times: StepTimes::default(),
-            values: Vec::new(),
+        self.steps.insert(at, step);
+        self.times_s.insert(at, t_s);
+        for c in &mut self.columns {
+            c.values.insert(at, 0.0);
+            c.present.insert(at, false);
+            c.absent += 1;
         }
+        at
     }
-    fn push(&mut self, step: u64, t_s: f64) {
-        self.push_value(step, t_s, self.level);
+
+    /// Sets signal `column` at `row`.
+    fn set(&mut self, row: usize, column: usize, value: f64) {
+        let c = &mut self.columns[column];
+        if !std::mem::replace(&mut c.present[row], true) {
+            c.absent -= 1;
+        }
+        c.values[row] = value;
     }
-    fn push_value(&mut self, step: u64, t_s: f64, value: f64) {
-        self.times.push(step, t_s);
-        self.values.push(value);
-    }
-    /// Writes the buffered events once there are a chunk's worth of them,
-    /// or all of them when `all`: sparse events fill few rows per step, and
-    /// each chunk costs its schema whatever its length.
-    fn flush(&mut self, rec: &mut RrdWriter, all: bool) -> Result<(), RecordError> {
-        if !all && self.values.len() < CHUNK_STEPS {
+
+    /// Writes the oldest `n` rows (all when fewer) as one chunk.
+    fn flush(&mut self, rec: &mut RrdWriter, n: usize) -> Result<(), RecordError> {
+        let n = n.min(self.len());
+        if n == 0 {
             return Ok(());
         }
-        let Some(times) = self.times.take() else {
+        let mut columns = Vec::with_capacity(self.columns.len());
+        for c in &mut self.columns {
+            columns.extend(c.take_column(n)?);
+        }
+        let times = [
+            TimeColumn::new_sequence("step", self.steps.drain(..n)),
+            TimeColumn::new_duration_secs("sim_time", self.times_s.drain(..n)),
+        ];
+        if columns.is_empty() {
             return Ok(());
-        };
-        let columns = Scalars::new(self.values.drain(..))
-            .columns_of_unit_batches()
-            .map_err(RecordError::serialize(&self.entity))?;
+        }
         rec.send_columns(&self.entity, times, columns)
     }
 }
 
-/// One link's delays and loss bursts as events: each delivery that took
-/// longer than a step, at its arrival, valued by its delay; each burst of
-/// consecutive losses, at its first step, valued by its length (logged when
-/// it ends, or when the recording does).
-#[derive(Debug)]
-struct LinkEvents {
-    delay: EventColumn,
-    burst: EventColumn,
-    /// The burst going on: its first step and time, and its length so far.
-    open_burst: Option<(u64, f64, u64)>,
-}
-
-impl LinkEvents {
-    fn new(delay_entity: String, burst_entity: String) -> Self {
-        Self {
-            delay: EventColumn::new(delay_entity, 0.0),
-            burst: EventColumn::new(burst_entity, 0.0),
-            open_burst: None,
-        }
-    }
-    fn push(&mut self, step: u64, t_s: f64, lost: bool, delay_steps: u64) {
-        if delay_steps > 0 {
-            self.delay.push_value(step, t_s, delay_steps as f64);
-        }
-        match (lost, &mut self.open_burst) {
-            (true, Some((_, _, length))) => *length += 1,
-            (true, None) => self.open_burst = Some((step, t_s, 1)),
-            (false, _) => self.close_burst(),
-        }
-    }
-    fn close_burst(&mut self) {
-        if let Some((step, t_s, length)) = self.open_burst.take() {
-            self.burst.push_value(step, t_s, length as f64);
-        }
-    }
-    fn flush(&mut self, rec: &mut RrdWriter, all: bool) -> Result<(), RecordError> {
-        self.delay.flush(rec, all)?;
-        self.burst.flush(rec, all)
-    }
-    #[cfg(test)]
-    fn entities(&self) -> [&str; 2] {
-        [self.delay.entity.as_str(), self.burst.entity.as_str()]
-    }
-}
-
-/// Everything a recording takes from the plant side per step: per state its
-/// value, reference and error, per input the applied value (one entity),
-/// and the link events.
-#[derive(Debug)]
-struct TruthColumns {
-    n_x: usize,
-    n_u: usize,
-    signals: SignalSet,
-    sensor_dropped: EventColumn,
-    actuator_dropped: EventColumn,
-    command_missing: EventColumn,
-    sensor_events: LinkEvents,
-    actuator_events: LinkEvents,
-}
-
-impl TruthColumns {
-    fn new(names: &EntityNames) -> Result<Self, RecordError> {
-        let (n_x, n_u) = (names.states.len(), names.inputs.len());
-        let states = (0..n_x).flat_map(|i| {
-            [
-                names.tracking_actual(i),
-                names.tracking_reference(i),
-                names.error(i),
-            ]
-        });
-        let inputs = (0..n_u).map(|j| names.control_applied(j));
-        Ok(Self {
-            n_x,
-            n_u,
-            signals: SignalSet::new(names.plant(), states.chain(inputs))?,
-            // Levels keep the three kinds of dropout on separate rows.
-            sensor_dropped: EventColumn::new(names.links_sensor_dropped(), 1.0),
-            actuator_dropped: EventColumn::new(names.links_actuator_dropped(), 2.0),
-            command_missing: EventColumn::new(names.links_command_missing(), 3.0),
-            sensor_events: LinkEvents::new(names.links_sensor_delay(), names.links_sensor_burst()),
-            actuator_events: LinkEvents::new(
-                names.links_actuator_delay(),
-                names.links_actuator_burst(),
-            ),
-        })
-    }
-
-    /// Fails, recording nothing, when the sample's vectors do not fit.
-    fn push(&mut self, s: &TruthSample<'_>) -> Result<(), RecordError> {
-        let (n_x, n_u) = (self.n_x, self.n_u);
-        check_len(s.step, "x", s.x, n_x)?;
-        check_len(s.step, "x_d", s.x_d, n_x)?;
-        check_len(s.step, "u_applied", s.u_applied, n_u)?;
-        self.signals.push_step(s.step, s.t_s);
-        let mut signals = self.signals.signals.iter_mut();
-        let mut put = |v: f64| {
-            if let Some(signal) = signals.next() {
-                signal.push(v);
-            }
-        };
-        for (x, x_d) in s.x.iter().zip(s.x_d) {
-            put(*x);
-            put(*x_d);
-            put(x - x_d);
-        }
-        s.u_applied.iter().for_each(|u| put(*u));
-        for (happened, events) in [
-            (s.sensor_dropped, &mut self.sensor_dropped),
-            (s.actuator_dropped, &mut self.actuator_dropped),
-            (s.command_missing, &mut self.command_missing),
-        ] {
-            if happened {
-                events.push(s.step, s.t_s);
-            }
-        }
-        self.sensor_events
-            .push(s.step, s.t_s, s.sensor_lost, s.sensor_delay_steps);
-        self.actuator_events
-            .push(s.step, s.t_s, s.actuator_lost, s.actuator_delay_steps);
-        Ok(())
-    }
-
-    /// Logs the bursts still going on: the recording ends.
-    fn close_bursts(&mut self) {
-        self.sensor_events.close_burst();
-        self.actuator_events.close_burst();
-    }
-
-    /// Writes the signals' chunk, and the events' once they fill one (all
-    /// of them when `all`).
-    fn flush(&mut self, rec: &mut RrdWriter, all: bool) -> Result<(), RecordError> {
-        self.signals.flush(rec)?;
-        self.sensor_dropped.flush(rec, all)?;
-        self.actuator_dropped.flush(rec, all)?;
-        self.command_missing.flush(rec, all)?;
-        self.sensor_events.flush(rec, all)?;
-        self.actuator_events.flush(rec, all)
-    }
-
-    /// Every event entity the set writes.
-    #[cfg(test)]
-    fn event_entities(&self) -> Vec<&str> {
-        [
-            &self.sensor_dropped,
-            &self.actuator_dropped,
-            &self.command_missing,
-        ]
-        .map(|e| e.entity.as_str())
-        .into_iter()
-        .chain(self.sensor_events.entities())
-        .chain(self.actuator_events.entities())
-        .collect()
-    }
-}
-
-/// Everything a recording takes from the controller's telemetry per step:
-/// per state its view and the identifier's error, per input the command,
-/// the learning signals and the critic weights (one entity); the
-/// delay-compensated present state (another, at the steps it is sent).
-#[derive(Debug)]
-struct ControllerColumns {
+/// Where each signal sits among the columns of the recording's
+/// [`StepTable`]: per state its value, reference and error from the plant
+/// and the input it applied; per state the controller's view and the
+/// identifier's error, the command, the learning signals and the critic
+/// weights from the controller; the delay-compensated present state;
+/// `cos(ĝ, g)`; the link events.
+#[derive(Debug, Clone, Copy)]
+struct Layout {
     n_x: usize,
     n_u: usize,
     n_w: usize,
-    signals: SignalSet,
-    state_estimated: EventColumn,
-    present: SignalSet,
 }
 
-impl ControllerColumns {
-    fn new(names: &EntityNames) -> Result<Self, RecordError> {
-        let (n_x, n_u, n_w) = (
-            names.states.len(),
-            names.inputs.len(),
-            names.critic_weights.len(),
-        );
-        let states =
-            (0..n_x).flat_map(|i| [names.tracking_controller_view(i), names.identifier_error(i)]);
-        let inputs = (0..n_u).map(|j| names.control_computed(j));
-        let learning = [
-            names.critic_td_error(),
-            names.critic_value(),
-            names.actor_objective(),
-            names.actor_gradient_mean(),
+/// The link events, in their columns' order after the dense signals.
+#[derive(Debug, Clone, Copy)]
+enum Event {
+    SensorDropped,
+    ActuatorDropped,
+    CommandMissing,
+    StateEstimated,
+    SensorDelay,
+    ActuatorDelay,
+    SensorBurst,
+    ActuatorBurst,
+}
+
+impl Event {
+    /// The levels that keep the kinds of dropout on separate rows of their
+    /// plot; an estimate follows a lost sample, below them.
+    const SENSOR_DROPPED: f64 = 1.0;
+    const ACTUATOR_DROPPED: f64 = 2.0;
+    const COMMAND_MISSING: f64 = 3.0;
+    const STATE_ESTIMATED: f64 = 0.5;
+}
+
+impl Layout {
+    fn new(names: &EntityNames) -> Self {
+        Self {
+            n_x: names.states.len(),
+            n_u: names.inputs.len(),
+            n_w: names.critic_weights.len(),
+        }
+    }
+    /// The plant's `x, x_d, e` of state 0, then of state 1, …, then `u` applied.
+    fn plant(&self) -> usize {
+        0
+    }
+    /// The controller's `x_s, x̃` of state 0, …, then `u`, `δ`, `V̂`, `J_a`,
+    /// the mean actor gradient and the weights.
+    fn controller(&self) -> usize {
+        3 * self.n_x + self.n_u
+    }
+    fn present(&self) -> usize {
+        self.controller() + 2 * self.n_x + self.n_u + 4 + self.n_w
+    }
+    fn alignment(&self) -> usize {
+        self.present() + self.n_x
+    }
+    /// The signals every step has (some of them).
+    fn dense(&self) -> usize {
+        self.alignment() + 1
+    }
+    fn event(&self, event: Event) -> usize {
+        self.dense() + event as usize
+    }
+
+    /// Every signal, in column order.
+    fn ids(&self, names: &EntityNames) -> Vec<SeriesId> {
+        let plant = (0..self.n_x)
+            .flat_map(|i| {
+                [
+                    names.tracking_actual(i),
+                    names.tracking_reference(i),
+                    names.error(i),
+                ]
+            })
+            .chain((0..self.n_u).map(|j| names.control_applied(j)));
+        let controller = (0..self.n_x)
+            .flat_map(|i| [names.tracking_controller_view(i), names.identifier_error(i)])
+            .chain((0..self.n_u).map(|j| names.control_computed(j)))
+            .chain([
+                names.critic_td_error(),
+                names.critic_value(),
+                names.actor_objective(),
+                names.actor_gradient_mean(),
+            ])
+            .chain((0..self.n_w).map(|k| names.critic_weight(k)));
+        let present = (0..self.n_x).map(|i| names.tracking_present_estimate(i));
+        let events = [
+            names.links_sensor_dropped(),
+            names.links_actuator_dropped(),
+            names.links_command_missing(),
+            names.links_state_estimated(),
+            names.links_sensor_delay(),
+            names.links_actuator_delay(),
+            names.links_sensor_burst(),
+            names.links_actuator_burst(),
         ];
-        let weights = (0..n_w).map(|k| names.critic_weight(k));
+        plant
+            .chain(controller)
+            .chain(present)
+            .chain([names.identifier_alignment()])
+            .chain(events)
+            .collect()
+    }
+}
+
+/// The recording's signals: a table of the steps not written yet, and one
+/// of values that came after their step's row had been written (a loss
+/// burst's length, known when it ends; a side far behind the other),
+/// written once it holds a chunk's worth or at the end.
+#[derive(Debug)]
+struct Signals {
+    layout: Layout,
+    table: StepTable,
+    late: StepTable,
+    /// The last step written from `table`.
+    written_through: Option<i64>,
+    /// Per link, the burst of losses going on: its first step and time,
+    /// and its length so far.
+    open_bursts: [Option<(u64, f64, u64)>; 2],
+}
+
+impl Signals {
+    fn new(names: &EntityNames) -> Result<Self, RecordError> {
+        let layout = Layout::new(names);
         Ok(Self {
-            n_x,
-            n_u,
-            n_w,
-            signals: SignalSet::new(
-                names.controller(),
-                states.chain(inputs).chain(learning).chain(weights),
-            )?,
-            // Below the dropouts' levels: an estimate follows a lost sample.
-            state_estimated: EventColumn::new(names.links_state_estimated(), 0.5),
-            present: SignalSet::new(
-                names.present(),
-                (0..n_x).map(|i| names.tracking_present_estimate(i)),
-            )?,
+            layout,
+            table: StepTable::new(names.signals(), layout.ids(names))?,
+            late: StepTable::new(names.signals(), layout.ids(names))?,
+            written_through: None,
+            open_bursts: [None, None],
         })
     }
 
+    /// The table that holds `step`'s row, and the row.
+    fn row(&mut self, step: u64, t_s: f64) -> (&mut StepTable, usize) {
+        let table = if self.written_through.is_some_and(|w| step as i64 <= w) {
+            &mut self.late
+        } else {
+            &mut self.table
+        };
+        let row = table.row(step, t_s);
+        (table, row)
+    }
+
+    /// Fails, recording nothing, when the sample's vectors do not fit.
+    fn truth(&mut self, s: &TruthSample<'_>) -> Result<(), RecordError> {
+        let Layout { n_x, n_u, .. } = self.layout;
+        check_len(s.step, "x", s.x, n_x)?;
+        check_len(s.step, "x_d", s.x_d, n_x)?;
+        check_len(s.step, "u_applied", s.u_applied, n_u)?;
+        let layout = self.layout;
+        let (table, row) = self.row(s.step, s.t_s);
+        let mut column = layout.plant();
+        for (x, x_d) in s.x.iter().zip(s.x_d) {
+            for v in [*x, *x_d, x - x_d] {
+                table.set(row, column, v);
+                column += 1;
+            }
+        }
+        for u in s.u_applied {
+            table.set(row, column, *u);
+            column += 1;
+        }
+        for (happened, event, level) in [
+            (
+                s.sensor_dropped,
+                Event::SensorDropped,
+                Event::SENSOR_DROPPED,
+            ),
+            (
+                s.actuator_dropped,
+                Event::ActuatorDropped,
+                Event::ACTUATOR_DROPPED,
+            ),
+            (
+                s.command_missing,
+                Event::CommandMissing,
+                Event::COMMAND_MISSING,
+            ),
+        ] {
+            if happened {
+                table.set(row, layout.event(event), level);
+            }
+        }
+        for (delay, event) in [
+            (s.sensor_delay_steps, Event::SensorDelay),
+            (s.actuator_delay_steps, Event::ActuatorDelay),
+        ] {
+            if delay > 0 {
+                table.set(row, layout.event(event), delay as f64);
+            }
+        }
+        for (link, lost) in [s.sensor_lost, s.actuator_lost].into_iter().enumerate() {
+            match (lost, &mut self.open_bursts[link]) {
+                (true, Some((_, _, length))) => *length += 1,
+                (true, None) => self.open_bursts[link] = Some((s.step, s.t_s, 1)),
+                (false, _) => self.close_burst(link),
+            }
+        }
+        Ok(())
+    }
+
+    /// Logs the burst of link `link` (0 sensor, 1 actuator) going on, if
+    /// any, at its first step.
+    fn close_burst(&mut self, link: usize) {
+        if let Some((step, t_s, length)) = self.open_bursts[link].take() {
+            let event = [Event::SensorBurst, Event::ActuatorBurst][link];
+            let column = self.layout.event(event);
+            let (table, row) = self.row(step, t_s);
+            table.set(row, column, length as f64);
+        }
+    }
+
     /// Fails, recording nothing, when the telemetry's vectors do not fit.
-    fn push(&mut self, step: u64, t_s: f64, s: &Telemetry<'_>) -> Result<(), RecordError> {
-        let (n_x, n_u) = (self.n_x, self.n_u);
+    fn controller(&mut self, step: u64, t_s: f64, s: &Telemetry<'_>) -> Result<(), RecordError> {
+        let Layout { n_x, n_u, n_w } = self.layout;
         check_len(step, "x_s", s.x_s, n_x)?;
         check_len(step, "identifier_error", s.identifier_error, n_x)?;
         check_len(step, "u", s.u, n_u)?;
-        check_len(step, "critic_weights", s.critic_weights, self.n_w)?;
+        check_len(step, "critic_weights", s.critic_weights, n_w)?;
         if !s.x_present.is_empty() {
             check_len(step, "x_present", s.x_present, n_x)?;
         }
-        self.signals.push_step(step, t_s);
-        let mut signals = self.signals.signals.iter_mut();
+        let layout = self.layout;
+        let (table, row) = self.row(step, t_s);
+        let mut column = layout.controller();
         let mut put = |v: f64| {
-            if let Some(signal) = signals.next() {
-                signal.push(v);
-            }
+            table.set(row, column, v);
+            column += 1;
         };
         for (x_s, x_tilde) in s.x_s.iter().zip(s.identifier_error) {
             put(*x_s);
@@ -700,46 +729,41 @@ impl ControllerColumns {
         put(s.actor_objective);
         put(s.actor_gradient_mean);
         s.critic_weights.iter().for_each(|w| put(*w));
-        if s.estimated {
-            self.state_estimated.push(step, t_s);
+        for (i, x) in s.x_present.iter().enumerate() {
+            table.set(row, layout.present() + i, *x);
         }
-        if !s.x_present.is_empty() {
-            self.present.push_step(step, t_s);
-            for (signal, x) in self.present.signals.iter_mut().zip(s.x_present) {
-                signal.push(*x);
-            }
+        if s.estimated {
+            table.set(
+                row,
+                layout.event(Event::StateEstimated),
+                Event::STATE_ESTIMATED,
+            );
         }
         Ok(())
     }
 
+    /// `cos(ĝ, g)` of `step`.
+    fn alignment(&mut self, step: u64, t_s: f64, cosine: f64) {
+        let column = self.layout.alignment();
+        let (table, row) = self.row(step, t_s);
+        table.set(row, column, cosine);
+    }
+
+    /// Writes the oldest chunk's worth of rows once the table holds more
+    /// than that and its slack, and the late values once they fill a chunk;
+    /// everything when `all`.
     fn flush(&mut self, rec: &mut RrdWriter, all: bool) -> Result<(), RecordError> {
-        self.signals.flush(rec)?;
-        self.present.flush(rec)?;
-        self.state_estimated.flush(rec, all)
-    }
-}
-
-/// `cos(ĝ, g)` at the steps where both sides' `g` are known: its own steps,
-/// since a step's truth and telemetry arrive apart.
-#[derive(Debug)]
-struct AlignmentColumn {
-    alignment: SignalSet,
-}
-
-impl AlignmentColumn {
-    fn new(names: &EntityNames) -> Result<Self, RecordError> {
-        Ok(Self {
-            alignment: SignalSet::new(names.alignment(), [names.identifier_alignment()])?,
-        })
-    }
-    fn push(&mut self, step: u64, t_s: f64, cosine: f64) {
-        self.alignment.push_step(step, t_s);
-        if let Some(signal) = self.alignment.signals.first_mut() {
-            signal.push(cosine);
+        while self.table.len() >= TABLE_ROWS || (all && self.table.len() > 0) {
+            let n = CHUNK_STEPS.min(self.table.len());
+            self.written_through = Some(self.table.steps[n - 1]);
+            self.table.flush(rec, n)?;
         }
-    }
-    fn flush(&mut self, rec: &mut RrdWriter) -> Result<(), RecordError> {
-        self.alignment.flush(rec)
+        if all || self.late.len() >= CHUNK_STEPS {
+            while self.late.len() > 0 {
+                self.late.flush(rec, CHUNK_STEPS)?;
+            }
+        }
+        Ok(())
     }
 }
 
@@ -778,9 +802,7 @@ pub struct Recorder {
     names: EntityNames,
     meta: RecordingMeta,
     path: PathBuf,
-    truth: TruthColumns,
-    controller: ControllerColumns,
-    alignment: AlignmentColumn,
+    signals: Signals,
     /// `g` of truth steps not yet matched with a controller step, and vice versa.
     g_pending: Pending,
     g_hat_pending: Pending,
@@ -836,9 +858,7 @@ impl Recorder {
             rec,
             meta,
             path: path.to_path_buf(),
-            truth: TruthColumns::new(&names)?,
-            controller: ControllerColumns::new(&names)?,
-            alignment: AlignmentColumn::new(&names)?,
+            signals: Signals::new(&names)?,
             g_pending: Pending::default(),
             g_hat_pending: Pending::default(),
             bad_payloads: 0,
@@ -888,10 +908,7 @@ impl Recorder {
     /// The dense scalars it logs a step: the plant's and the controller's
     /// signals, the present-state estimate and `cos(ĝ, g)`.
     pub fn dense_signals_per_step(&self) -> usize {
-        self.truth.signals.signals.len()
-            + self.controller.signals.signals.len()
-            + self.controller.present.signals.len()
-            + self.alignment.alignment.signals.len()
+        self.signals.layout.dense()
     }
 
     fn points(&mut self, entity: &str, name: &str, color: [u8; 3]) -> Result<(), RecordError> {
@@ -904,30 +921,11 @@ impl Recorder {
         )
     }
 
-    /// Names and colours of the event series, once, as static data (the
-    /// dense signals get theirs from the dashboard's visualizers).
+    /// The run's spec and the error plane's origin, once, as static data
+    /// (the signals get their names and colours from the dashboard's
+    /// visualizers).
     fn log_styles(&mut self) -> Result<(), RecordError> {
         let n = self.names.clone();
-        self.points(
-            &n.links_sensor_dropped(),
-            "sensor sample lost",
-            [214, 39, 40],
-        )?;
-        self.points(
-            &n.links_actuator_dropped(),
-            "command not applied",
-            [255, 127, 14],
-        )?;
-        self.points(
-            &n.links_command_missing(),
-            "command never arrived",
-            [148, 103, 189],
-        )?;
-        self.points(
-            &n.links_state_estimated(),
-            "state estimated",
-            [31, 119, 180],
-        )?;
         let mut spec = format!(
             "# Run `{}`: {}\n\n{} steps of {} s.\n\n```json\n{}\n```\n",
             self.meta.run,
@@ -961,7 +959,7 @@ impl Recorder {
         if self.last_truth_step.is_some_and(|l| s.step <= l) {
             return Ok(());
         }
-        if let Err(e) = self.truth.push(&s) {
+        if let Err(e) = self.signals.truth(&s) {
             self.bad_payloads += 1;
             return Err(e);
         }
@@ -979,10 +977,7 @@ impl Recorder {
         }
         self.g_pending.push(s.step, s.g);
         self.match_alignment();
-        if self.truth.signals.times.len() >= CHUNK_STEPS {
-            self.flush_truth(false)?;
-        }
-        Ok(())
+        self.flush(false)
     }
 
     /// Records the controller side of step `step` at `t_s`.
@@ -995,7 +990,7 @@ impl Recorder {
         if self.last_controller_step.is_some_and(|l| step <= l) {
             return Ok(());
         }
-        if let Err(e) = self.controller.push(step, t_s, s) {
+        if let Err(e) = self.signals.controller(step, t_s, s) {
             self.bad_payloads += 1;
             return Err(e);
         }
@@ -1006,11 +1001,7 @@ impl Recorder {
         if step.is_multiple_of(self.surface_every) && self.meta.n_x >= 2 {
             self.value_surface(step, t_s, s.critic_weights)?;
         }
-        if self.controller.signals.times.len() >= CHUNK_STEPS {
-            self.controller.flush(&mut self.rec, false)?;
-            self.alignment.flush(&mut self.rec)?;
-        }
-        Ok(())
+        self.flush(false)
     }
 
     /// Pairs `g` and `ĝ` of the same step into an alignment sample.
@@ -1025,7 +1016,7 @@ impl Recorder {
                         self.g_pending.front_values(),
                     );
                     if let Some(cos) = cos {
-                        self.alignment.push(sg, sg as f64 * self.meta.dt_s, cos);
+                        self.signals.alignment(sg, sg as f64 * self.meta.dt_s, cos);
                     }
                     self.g_pending.pop_front();
                     self.g_hat_pending.pop_front();
@@ -1034,8 +1025,10 @@ impl Recorder {
         }
     }
 
-    fn flush_truth(&mut self, all: bool) -> Result<(), RecordError> {
-        self.truth.flush(&mut self.rec, all)?;
+    /// Writes the signals' chunks that are due (all when `all`), and the
+    /// ends of the error plane's strips once a chunk's worth.
+    fn flush(&mut self, all: bool) -> Result<(), RecordError> {
+        self.signals.flush(&mut self.rec, all)?;
         // One point per strip: a chunk's worth only over a long run.
         if self.path_now.is_empty() || (!all && self.path_now.len() < CHUNK_STEPS) {
             return Ok(());
@@ -1161,15 +1154,14 @@ impl Recorder {
     /// Writes what is buffered, the run's end and final metrics, closes the
     /// file and moves it to its final name.
     pub fn finish(mut self, end: &RunEnd) -> Result<PathBuf, RecordError> {
-        self.truth.close_bursts();
+        self.signals.close_burst(0);
+        self.signals.close_burst(1);
         if self.path_steps > 0 {
             if let Some(step) = self.last_truth_step {
                 self.log_strip(step)?;
             }
         }
-        self.flush_truth(true)?;
-        self.controller.flush(&mut self.rec, true)?;
-        self.alignment.flush(&mut self.rec)?;
+        self.flush(true)?;
         self.flush_surfaces()?;
         // At or after every event already logged, so that each entity stays in order.
         let last = self
@@ -1358,8 +1350,9 @@ fn heat(u: f64) -> [u8; 3] {
 /// The floor under a recording's cost: `signals` scalars a step for `steps`
 /// steps written as the recorder writes its dense signals (components of
 /// one entity, a chunk of [`CHUNK_STEPS`] rows at a time, the same
-/// [`RrdWriter`]), on the calling thread, with nothing else to compute or log: what rerun itself takes for
-/// that many values. Written to `path`, closed.
+/// [`RrdWriter`]), on the calling thread, with nothing else to compute or
+/// log: what rerun itself takes for that many values. Written to `path`,
+/// closed.
 pub fn write_floor(path: &Path, signals: usize, steps: usize) -> Result<PathBuf, RecordError> {
     let part_path = path.with_extension("rrd.part");
     let mut rec = RrdWriter::create(
@@ -1370,17 +1363,17 @@ pub fn write_floor(path: &Path, signals: usize, steps: usize) -> Result<PathBuf,
         entity: "floor".into(),
         component: format!("floor:s{i}"),
     });
-    let mut set = SignalSet::new("floor".into(), ids)?;
+    let mut table = StepTable::new("floor".into(), ids)?;
     for step in 0..steps {
-        set.push_step(step as u64, step as f64 * 1e-3);
-        for (i, signal) in set.signals.iter_mut().enumerate() {
-            signal.push((step * signals + i) as f64);
+        let row = table.row(step as u64, step as f64 * 1e-3);
+        for i in 0..signals {
+            table.set(row, i, (step * signals + i) as f64);
         }
-        if (step + 1) % CHUNK_STEPS == 0 {
-            set.flush(&mut rec)?;
+        if table.len() == CHUNK_STEPS {
+            table.flush(&mut rec, CHUNK_STEPS)?;
         }
     }
-    set.flush(&mut rec)?;
+    table.flush(&mut rec, CHUNK_STEPS)?;
     rec.close(path)
 }
 
@@ -1412,7 +1405,7 @@ mod tests {
 
     /// The entities a recording file holds data for at some step (a style or
     /// a note logged once as static data shows nothing in a time panel), and
-    /// the signals among them as [`SeriesId::key`]s.
+    /// the signals valued at some step among them as [`SeriesId::key`]s.
     fn timed_entities(path: &Path) -> BTreeSet<String> {
         use rerun::external::re_log_encoding::DecoderApp;
         use rerun::external::re_log_types::{LogMsg, StoreKind};
@@ -1423,8 +1416,16 @@ mod tests {
                 let chunk = rerun::log::Chunk::from_arrow_msg(&arrow).unwrap();
                 if store.kind() == StoreKind::Recording && !chunk.is_static() {
                     let entity = chunk.entity_path().to_string();
+                    // A component counts where it has a value: the first
+                    // chunk holds every signal, most of them null.
                     for component in chunk.components_identifiers() {
-                        entities.insert(format!("{entity}#{component}"));
+                        let valued = chunk.components().get_array(component).is_some_and(|a| {
+                            use rerun::external::arrow::array::Array as _;
+                            a.null_count() < a.len()
+                        });
+                        if valued {
+                            entities.insert(format!("{entity}#{component}"));
+                        }
                     }
                     entities.insert(entity);
                 }
@@ -1468,37 +1469,83 @@ mod tests {
     fn no_two_signals_share_a_component() {
         for sc in crate::scenario::all_scenarios() {
             let names = EntityNames::new(&sc.name, sc.x0.len(), sc.controller.n_u);
-            let truth = TruthColumns::new(&names).unwrap();
-            let controller = ControllerColumns::new(&names).unwrap();
-            let alignment = AlignmentColumn::new(&names).unwrap();
-            let signals: Vec<&SeriesId> = truth
-                .signals
-                .ids()
-                .chain(controller.signals.ids())
-                .chain(controller.present.ids())
-                .chain(alignment.alignment.ids())
-                .collect();
-            let distinct: BTreeSet<&SeriesId> = signals.iter().copied().collect();
-            assert_eq!(distinct.len(), signals.len(), "{}: {signals:?}", sc.name);
+            let signals = Signals::new(&names).unwrap();
+            let ids: Vec<&SeriesId> = signals.table.columns.iter().map(|c| &c.id).collect();
+            let distinct: BTreeSet<&SeriesId> = ids.iter().copied().collect();
+            assert_eq!(distinct.len(), ids.len(), "{}: {ids:?}", sc.name);
             // Three per state and one per input from the plant, three per
             // state (with the present estimate), one per input, four learning
-            // signals and the weights from the controller, the alignment.
+            // signals and the weights from the controller, the alignment;
+            // then four kinds of event and each link's delays and bursts.
             let (n_x, n_u) = (names.states.len(), names.inputs.len());
-            let expected = 3 * n_x + n_u + 3 * n_x + n_u + 4 + names.critic_weights.len() + 1;
-            assert_eq!(signals.len(), expected, "{}", sc.name);
-            // Four entities hold them all: one chunk each per flush.
-            let entities: BTreeSet<&str> = signals.iter().map(|s| s.entity.as_str()).collect();
-            assert_eq!(entities.len(), 4, "{}: {entities:?}", sc.name);
-            // Four kinds of event and each link's delays and bursts, each
-            // its own entity, none of them one of the signals' entities.
-            let events: BTreeSet<&str> = truth
-                .event_entities()
-                .into_iter()
-                .chain([controller.state_estimated.entity.as_str()])
-                .collect();
-            assert_eq!(events.len(), 4 + 4, "{}", sc.name);
-            assert!(events.is_disjoint(&entities), "{}", sc.name);
+            let dense = 3 * n_x + n_u + 3 * n_x + n_u + 4 + names.critic_weights.len() + 1;
+            assert_eq!(signals.layout.dense(), dense, "{}", sc.name);
+            assert_eq!(ids.len(), dense + 8, "{}", sc.name);
+            // One entity holds them all: one chunk per flush.
+            let entities: BTreeSet<&str> = ids.iter().map(|s| s.entity.as_str()).collect();
+            assert_eq!(
+                entities,
+                BTreeSet::from([dashboard::SIGNALS]),
+                "{}",
+                sc.name
+            );
+            // Each signal's column is where the layout says.
+            let layout = signals.layout;
+            let at = |column: usize| ids[column].clone();
+            assert_eq!(at(layout.plant() + 2), names.error(0));
+            assert_eq!(at(layout.controller()), names.tracking_controller_view(0));
+            assert_eq!(at(layout.present()), names.tracking_present_estimate(0));
+            assert_eq!(at(layout.alignment()), names.identifier_alignment());
+            assert_eq!(
+                at(layout.event(Event::StateEstimated)),
+                names.links_state_estimated()
+            );
+            assert_eq!(
+                at(layout.event(Event::ActuatorBurst)),
+                names.links_actuator_burst()
+            );
         }
+    }
+
+    /// A table's values of `column` by step, from its buffered rows.
+    fn buffered(table: &StepTable, column: usize) -> Vec<(i64, f64)> {
+        let c = &table.columns[column];
+        table
+            .steps
+            .iter()
+            .zip(&c.values)
+            .zip(&c.present)
+            .filter(|(_, p)| **p)
+            .map(|((s, v), _)| (*s, *v))
+            .collect()
+    }
+
+    #[test]
+    fn values_find_their_step_s_row_in_any_order_and_late_ones_a_row_of_their_own() {
+        let names = EntityNames::new("simo", 2, 1);
+        let mut signals = Signals::new(&names).unwrap();
+        let cos = signals.layout.alignment();
+        // The controller's side ahead of the truth's, then an older step.
+        signals.alignment(5, 0.05, 0.5);
+        signals.alignment(3, 0.03, 0.25);
+        signals.alignment(5, 0.05, 0.75);
+        signals.alignment(4, 0.04, 1.0);
+        assert_eq!(signals.table.steps, vec![3, 4, 5]);
+        assert_eq!(
+            buffered(&signals.table, cos),
+            vec![(3, 0.25), (4, 1.0), (5, 0.75)]
+        );
+        assert_eq!(signals.table.columns[cos].absent, 0);
+        assert_eq!(signals.table.columns[0].absent, 3);
+        // Once step 4's row is written, a value of step 4 goes to the late table.
+        signals.written_through = Some(4);
+        signals.alignment(4, 0.04, 2.0);
+        signals.alignment(6, 0.06, 3.0);
+        assert_eq!(buffered(&signals.late, cos), vec![(4, 2.0)]);
+        assert_eq!(
+            buffered(&signals.table, cos),
+            vec![(3, 0.25), (4, 1.0), (5, 0.75), (6, 3.0)]
+        );
     }
 
     #[test]
@@ -1526,13 +1573,11 @@ mod tests {
             names.links_sensor_delay(),
             names.links_actuator_delay(),
             names.links_sensor_burst(),
+            names.tracking_present_estimate(0),
+            names.tracking_present_estimate(1),
         ]
-        .into_iter()
-        .map(|e| format!("/{e}"))
-        .chain([
-            names.tracking_present_estimate(0).key(),
-            names.tracking_present_estimate(1).key(),
-        ]) {
+        .map(|id| id.key())
+        {
             assert!(written.contains(&entity), "{entity} not in {written:?}");
         }
         assert!(result.links.sensor.lost > 0 && result.links.actuator.late > 0);
@@ -1551,15 +1596,24 @@ mod tests {
             let mut rec = SimRecorder::new(&path, &run, scenario).unwrap();
             let result = crate::sim::simulate_observed(&run, &mut rec).unwrap();
             let dashboard = rec.names().dashboard();
-            let names_present = rec.names().present();
+            let names = rec.names().clone();
             rec.finish(&result).unwrap();
             let written = timed_entities(&path);
             assert!(written.len() > 20, "{scenario}: {written:?}");
-            // The present-state estimate exists only with delay (the
-            // delayed run's test looks for it).
-            let present = format!("/{names_present}#");
+            // The present-state estimate and the delays exist only with
+            // delay (the delayed run's test looks for them); without loss
+            // at the actuator, no command goes missing.
+            let absent: Vec<String> = (0..names.states.len())
+                .map(|i| names.tracking_present_estimate(i))
+                .chain([
+                    names.links_sensor_delay(),
+                    names.links_actuator_delay(),
+                    names.links_command_missing(),
+                ])
+                .map(|id| id.key())
+                .collect();
             let mut empty = panels_showing_nothing(&dashboard, &written);
-            empty.retain(|e| !e.contains(&present));
+            empty.retain(|e| !absent.iter().any(|a| e.ends_with(a.as_str())));
             assert!(empty.is_empty(), "{scenario}: {empty:?} of {written:?}");
         }
         std::fs::remove_dir_all(&dir).ok();
@@ -1631,8 +1685,8 @@ mod tests {
         );
         assert_eq!(r.truth_steps(), 0);
         assert_eq!(r.bad_payloads(), 1);
-        assert_eq!(r.truth.signals.times.len(), 0);
-        assert!(r.truth.signals.signals.iter().all(|s| s.values.is_empty()));
+        assert_eq!(r.signals.table.len(), 0);
+        assert!(r.signals.table.columns.iter().all(|c| c.values.is_empty()));
         r.finish(&RunEnd {
             outcome: Outcome::Stopped,
             reason: None,
@@ -1736,11 +1790,11 @@ mod tests {
         r.truth(truth(1)).unwrap(); // a repeat is ignored
         r.controller(1, 0.01, &tel(&[1.0, 1.0])).unwrap();
         assert_eq!(r.truth_steps(), 2);
-        let cosines = &r.alignment.alignment.signals[0].values;
+        let cosines = buffered(&r.signals.table, r.signals.layout.alignment());
         assert_eq!(cosines.len(), 2);
-        assert_eq!(cosines[0], 1.0);
-        assert!((cosines[1] - std::f64::consts::FRAC_1_SQRT_2).abs() < 1e-15);
-        assert_eq!(r.alignment.alignment.times.steps, vec![0, 1]);
+        assert_eq!(cosines[0], (0, 1.0));
+        assert_eq!(cosines[1].0, 1);
+        assert!((cosines[1].1 - std::f64::consts::FRAC_1_SQRT_2).abs() < 1e-15);
         r.finish(&RunEnd {
             outcome: Outcome::Stopped,
             reason: None,

@@ -73,11 +73,41 @@ fn assert_recording_matches(path: &Path, scenario: &str, tr: &Trajectory) {
             );
         }
     }
-    let dropped = tr.sensor_dropped.iter().filter(|d| **d).count();
-    let logged_drops = doc["scalars"]["/links/sensor_dropped"]["step"]
-        .as_array()
-        .map_or(0, Vec::len);
-    assert_eq!(logged_drops, dropped, "sensor dropout events");
+    // The error, derived in the recorder, to the bit too; the applied input.
+    for i in 0..tr.n_x {
+        let entity = names.error(i).key();
+        let values: Vec<f64> = serde_json::from_value(doc["scalars"][&entity]["value"].clone())
+            .unwrap_or_else(|_| panic!("{entity} is missing"));
+        assert_eq!(values.len(), steps, "{entity}");
+        for k in 0..steps {
+            let e = tr.x[k * tr.n_x + i] - tr.x_d[k * tr.n_x + i];
+            assert_eq!(values[k].to_bits(), e.to_bits(), "{entity} at {k}");
+        }
+    }
+    for j in 0..tr.n_u {
+        let entity = names.control_applied(j).key();
+        let values: Vec<f64> = serde_json::from_value(doc["scalars"][&entity]["value"].clone())
+            .unwrap_or_else(|_| panic!("{entity} is missing"));
+        assert_eq!(values.len(), steps, "{entity}");
+        for k in 0..steps {
+            assert_eq!(
+                values[k].to_bits(),
+                tr.u_applied[k * tr.n_u + j].to_bits(),
+                "{entity} at {k}"
+            );
+        }
+    }
+    // Each dropout event at exactly the steps of the trajectory's drops.
+    for (id, dropped) in [
+        (names.links_sensor_dropped(), &tr.sensor_dropped),
+        (names.links_actuator_dropped(), &tr.actuator_dropped),
+    ] {
+        let entity = id.key();
+        let logged: Vec<u64> =
+            serde_json::from_value(doc["scalars"][&entity]["step"].clone()).unwrap_or_default();
+        let expected: Vec<u64> = (0..steps as u64).filter(|k| dropped[*k as usize]).collect();
+        assert_eq!(logged, expected, "{entity}: dropout events");
+    }
     for entity in [
         names.critic_td_error(),
         names.critic_value(),
