@@ -320,18 +320,12 @@ pub struct RunEnd {
     pub links: Option<crate::sim::LinksStats>,
 }
 
-/// One signal's column of a [`StepTable`]: a value, or none, at each row.
+/// One signal of a [`StepTable`]: its component, and whether a chunk has
+/// held it yet.
 #[derive(Debug)]
 struct Column {
     id: SeriesId,
     descriptor: rerun::ComponentDescriptor,
-    /// One per row; `0.0` where the row has none.
-    values: Vec<f64>,
-    /// Whether each row has a value.
-    present: Vec<bool>,
-    /// Rows without a value.
-    absent: usize,
-    /// Whether a chunk has held the column yet.
     written: bool,
 }
 
@@ -347,56 +341,8 @@ impl Column {
         Ok(Self {
             id,
             descriptor,
-            values: Vec::with_capacity(TABLE_ROWS),
-            present: Vec::with_capacity(TABLE_ROWS),
-            absent: 0,
             written: false,
         })
-    }
-
-    /// The first `n` rows as a column of one value or none per row,
-    /// removed from the buffer; `None` when none of them has a value (the
-    /// chunk leaves the component out), except in the first chunk: there
-    /// every signal is, valued or not, so that the viewer knows each
-    /// component a panel maps (a signal that a run never has — the present
-    /// estimate without delay, a command never missing — shows an empty
-    /// series rather than an error). Nulls compress to a few bytes.
-    fn take_column(
-        &mut self,
-        n: usize,
-    ) -> Result<Option<rerun::SerializedComponentColumn>, RecordError> {
-        use rerun::external::arrow::array::{Float64Array, ListArray};
-        use rerun::external::arrow::buffer::{NullBuffer, OffsetBuffer};
-        use rerun::external::arrow::datatypes::{DataType, Field};
-        let absent = self.present[..n].iter().filter(|p| !**p).count();
-        let column = if absent == n && self.written {
-            None
-        } else {
-            let values: Float64Array = if absent == 0 {
-                self.values[..n].iter().copied().collect()
-            } else {
-                self.values[..n]
-                    .iter()
-                    .zip(&self.present[..n])
-                    .filter_map(|(v, p)| p.then_some(*v))
-                    .collect()
-            };
-            let offsets = OffsetBuffer::from_lengths(self.present[..n].iter().map(|p| *p as usize));
-            let nulls = (absent > 0).then(|| NullBuffer::from(&self.present[..n]));
-            let field = Field::new_list_field(DataType::Float64, true);
-            let list_array =
-                ListArray::try_new(field.into(), offsets, std::sync::Arc::new(values), nulls)
-                    .map_err(|e| RecordError::serialize(&self.id.key())(e.into()))?;
-            self.written = true;
-            Some(rerun::SerializedComponentColumn {
-                list_array,
-                descriptor: self.descriptor.clone(),
-            })
-        };
-        self.values.drain(..n);
-        self.present.drain(..n);
-        self.absent -= absent;
-        Ok(column)
     }
 }
 
@@ -412,21 +358,33 @@ const TABLE_ROWS: usize = CHUNK_STEPS + TABLE_SLACK;
 /// whose row ids and time columns all of them share; a signal without a
 /// value at a row (an event that did not happen, a side that did not
 /// report) is null there, which costs a bit and an offset, not a row.
+///
+/// Buffered row by row (a new row is one `resize`, a value one store) and
+/// turned into columns when written.
 #[derive(Debug)]
 struct StepTable {
     entity: String,
     steps: Vec<i64>,
     times_s: Vec<f64>,
     columns: Vec<Column>,
+    /// Row-major: `values[row * columns.len() + column]`, `0.0` where the
+    /// row has none.
+    values: Vec<f64>,
+    /// Whether each value is there, laid out as `values`.
+    present: Vec<bool>,
 }
 
 impl StepTable {
     fn new(entity: String, ids: impl IntoIterator<Item = SeriesId>) -> Result<Self, RecordError> {
+        let columns: Vec<Column> = ids.into_iter().map(Column::new).collect::<Result<_, _>>()?;
+        let cells = TABLE_ROWS * columns.len();
         Ok(Self {
             entity,
             steps: Vec::with_capacity(TABLE_ROWS),
             times_s: Vec::with_capacity(TABLE_ROWS),
-            columns: ids.into_iter().map(Column::new).collect::<Result<_, _>>()?,
+            columns,
+            values: Vec::with_capacity(cells),
+            present: Vec::with_capacity(cells),
         })
     }
 
@@ -434,36 +392,91 @@ impl StepTable {
         self.steps.len()
     }
 
+    fn width(&self) -> usize {
+        self.columns.len()
+    }
+
     /// The row of `step`, made (every signal absent) if there is none yet.
     fn row(&mut self, step: u64, t_s: f64) -> usize {
         let step = step as i64;
+        let width = self.width();
         // Steps come in order, mostly: the last row first.
         let at = match self.steps.last() {
             Some(last) if *last == step => return self.steps.len() - 1,
-            Some(last) if *last < step => self.steps.len(),
-            None => 0,
-            Some(_) => match self.steps.binary_search(&step) {
+            Some(last) if *last > step => match self.steps.binary_search(&step) {
                 Ok(row) => return row,
                 Err(at) => at,
             },
+            _ => {
+                self.steps.push(step);
+                self.times_s.push(t_s);
+                self.values.resize(self.values.len() + width, 0.0);
+                self.present.resize(self.present.len() + width, false);
+                return self.steps.len() - 1;
+            }
         };
         self.steps.insert(at, step);
         self.times_s.insert(at, t_s);
-        for c in &mut self.columns {
-            c.values.insert(at, 0.0);
-            c.present.insert(at, false);
-            c.absent += 1;
-        }
+        let cell = at * width;
+        self.values
+            .splice(cell..cell, std::iter::repeat_n(0.0, width));
+        self.present
+            .splice(cell..cell, std::iter::repeat_n(false, width));
         at
     }
 
     /// Sets signal `column` at `row`.
     fn set(&mut self, row: usize, column: usize, value: f64) {
+        let cell = row * self.width() + column;
+        self.values[cell] = value;
+        self.present[cell] = true;
+    }
+
+    /// Signal `column` at `row`, if there.
+    #[cfg(test)]
+    fn get(&self, row: usize, column: usize) -> Option<f64> {
+        let cell = row * self.width() + column;
+        self.present[cell].then(|| self.values[cell])
+    }
+
+    /// Signal `column` of the first `n` rows as a column of one value or
+    /// none per row; `None` when none of them has a value (the chunk leaves
+    /// the component out), except in the first chunk: there every signal
+    /// is, valued or not, so that the viewer knows each component a panel
+    /// maps (a signal that a run never has — the present estimate without
+    /// delay, a command never missing — shows an empty series rather than
+    /// an error). Nulls compress to a few bytes.
+    fn column(
+        &mut self,
+        column: usize,
+        n: usize,
+    ) -> Result<Option<rerun::SerializedComponentColumn>, RecordError> {
+        use rerun::external::arrow::array::{Float64Array, ListArray};
+        use rerun::external::arrow::buffer::{NullBuffer, OffsetBuffer};
+        use rerun::external::arrow::datatypes::{DataType, Field};
+        let width = self.width();
+        let cells = || (0..n).map(|row| row * width + column);
+        let present: Vec<bool> = cells().map(|cell| self.present[cell]).collect();
+        let valued = present.iter().filter(|p| **p).count();
         let c = &mut self.columns[column];
-        if !std::mem::replace(&mut c.present[row], true) {
-            c.absent -= 1;
+        if valued == 0 && c.written {
+            return Ok(None);
         }
-        c.values[row] = value;
+        c.written = true;
+        let values: Float64Array = cells()
+            .filter(|cell| self.present[*cell])
+            .map(|cell| self.values[cell])
+            .collect();
+        let offsets = OffsetBuffer::from_lengths(present.iter().map(|p| *p as usize));
+        let nulls = (valued < n).then(|| NullBuffer::from(present));
+        let field = Field::new_list_field(DataType::Float64, true);
+        let list_array =
+            ListArray::try_new(field.into(), offsets, std::sync::Arc::new(values), nulls)
+                .map_err(|e| RecordError::serialize(&c.id.key())(e.into()))?;
+        Ok(Some(rerun::SerializedComponentColumn {
+            list_array,
+            descriptor: c.descriptor.clone(),
+        }))
     }
 
     /// Writes the oldest `n` rows (all when fewer) as one chunk.
@@ -472,10 +485,13 @@ impl StepTable {
         if n == 0 {
             return Ok(());
         }
-        let mut columns = Vec::with_capacity(self.columns.len());
-        for c in &mut self.columns {
-            columns.extend(c.take_column(n)?);
+        let mut columns = Vec::with_capacity(self.width());
+        for column in 0..self.width() {
+            columns.extend(self.column(column, n)?);
         }
+        let cells = n * self.width();
+        self.values.drain(..cells);
+        self.present.drain(..cells);
         let times = [
             TimeColumn::new_sequence("step", self.steps.drain(..n)),
             TimeColumn::new_duration_secs("sim_time", self.times_s.drain(..n)),
@@ -1509,14 +1525,8 @@ mod tests {
 
     /// A table's values of `column` by step, from its buffered rows.
     fn buffered(table: &StepTable, column: usize) -> Vec<(i64, f64)> {
-        let c = &table.columns[column];
-        table
-            .steps
-            .iter()
-            .zip(&c.values)
-            .zip(&c.present)
-            .filter(|(_, p)| **p)
-            .map(|((s, v), _)| (*s, *v))
+        (0..table.len())
+            .filter_map(|row| table.get(row, column).map(|v| (table.steps[row], v)))
             .collect()
     }
 
@@ -1535,8 +1545,7 @@ mod tests {
             buffered(&signals.table, cos),
             vec![(3, 0.25), (4, 1.0), (5, 0.75)]
         );
-        assert_eq!(signals.table.columns[cos].absent, 0);
-        assert_eq!(signals.table.columns[0].absent, 3);
+        assert!(buffered(&signals.table, 0).is_empty());
         // Once step 4's row is written, a value of step 4 goes to the late table.
         signals.written_through = Some(4);
         signals.alignment(4, 0.04, 2.0);
@@ -1686,7 +1695,7 @@ mod tests {
         assert_eq!(r.truth_steps(), 0);
         assert_eq!(r.bad_payloads(), 1);
         assert_eq!(r.signals.table.len(), 0);
-        assert!(r.signals.table.columns.iter().all(|c| c.values.is_empty()));
+        assert!(r.signals.table.values.is_empty() && r.signals.table.present.is_empty());
         r.finish(&RunEnd {
             outcome: Outcome::Stopped,
             reason: None,
