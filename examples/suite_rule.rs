@@ -11,36 +11,10 @@ fn main() {
         .nth(1)
         .and_then(|s| s.parse().ok())
         .unwrap_or(2);
-    let mut rule = DefaultRule::STANDARD;
-    if let Ok(json) = std::env::var("RULE") {
-        let v: serde_json::Value = serde_json::from_str(&json).unwrap();
-        for (k, x) in v.as_object().unwrap() {
-            let x = x.as_f64().unwrap();
-            match k.as_str() {
-                "actor_hidden_per_input" => rule.actor_hidden_per_input = x as usize,
-                "identifier_hidden_per_state" => rule.identifier_hidden_per_state = x as usize,
-                "a_c_per_omega" => rule.a_c_per_omega = x,
-                "a_c_min" => rule.a_c_min = x,
-                "preview_cycles" => rule.preview_cycles = x,
-                "preview_max_s" => rule.preview_max_s = x,
-                "preview_steps" => rule.preview_steps = x as usize,
-                "riccati_rate" => rule.riccati_rate = x,
-                "u_scale_fraction" => rule.u_scale_fraction = x,
-                "u_scale_per_rate" => rule.u_scale_per_rate = x,
-                "eta_actor_w" => rule.eta_actor_w = x,
-                "eta_actor_v" => rule.eta_actor_v = x,
-                "eta_identifier_w" => rule.eta_identifier_w = x,
-                "eta_identifier_v" => rule.eta_identifier_v = x,
-                "eta_critic" => rule.eta_critic = x,
-                "rho" => rule.rho = x,
-                "init_actor_w" => rule.init_actor_w = x,
-                "init_actor_v" => rule.init_actor_v = x,
-                "init_identifier_w" => rule.init_identifier_w = x,
-                "init_identifier_v" => rule.init_identifier_v = x,
-                other => panic!("unknown rule field {other}"),
-            }
-        }
-    }
+    let rule = match std::env::var("RULE") {
+        Ok(json) => DefaultRule::STANDARD.with_json(&json).expect("RULE"),
+        Err(_) => DefaultRule::STANDARD,
+    };
     let mut options = SuiteOptions::new(reps, 2);
     options.rule = rule;
     if let Some(first) = std::env::var("FIRST_SEED")

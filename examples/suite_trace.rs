@@ -21,25 +21,10 @@ fn main() {
         .find(|e| e.model.name == name)
         .or_else(|| scenario_entry(&name))
         .unwrap();
-    let mut rule = DefaultRule::STANDARD;
-    if let Ok(json) = std::env::var("RULE") {
-        let v: serde_json::Value = serde_json::from_str(&json).unwrap();
-        for (k, x) in v.as_object().unwrap() {
-            let x = x.as_f64().unwrap();
-            match k.as_str() {
-                "riccati_rate" => rule.riccati_rate = x,
-                "u_scale_per_rate" => rule.u_scale_per_rate = x,
-                "preview_cycles" => rule.preview_cycles = x,
-                "preview_steps" => rule.preview_steps = x as usize,
-                "eta_actor_w" => rule.eta_actor_w = x,
-                "eta_actor_v" => rule.eta_actor_v = x,
-                "eta_identifier_w" => rule.eta_identifier_w = x,
-                "eta_identifier_v" => rule.eta_identifier_v = x,
-                "a_c_per_omega" => rule.a_c_per_omega = x,
-                other => panic!("unknown rule field {other}"),
-            }
-        }
-    }
+    let rule = match std::env::var("RULE") {
+        Ok(json) => DefaultRule::STANDARD.with_json(&json).expect("RULE"),
+        Err(_) => DefaultRule::STANDARD,
+    };
     let c = entry.model.controller_by(&rule, gs, gc).unwrap();
     eprintln!("{}", serde_json::to_string(&c).unwrap());
     let r = run_by_rule(&entry, &rule, gs, gc, seed).unwrap();

@@ -134,6 +134,36 @@ impl DefaultRule {
         omega_floor: 0.1,
     };
 
+    /// The rule with the constants of a JSON object changed
+    /// (`{"eta_actor_w": 80}`), for experiments with the rule as a whole;
+    /// the error names an unknown field or a value that is not a number.
+    pub fn with_json(mut self, json: &str) -> Result<Self, String> {
+        let value: serde_json::Value = serde_json::from_str(json).map_err(|e| e.to_string())?;
+        let fields = value
+            .as_object()
+            .ok_or("the rule's changes must be a JSON object")?;
+        for (field, x) in fields {
+            let x = x
+                .as_f64()
+                .ok_or_else(|| format!("`{field}`: not a number"))?;
+            macro_rules! set {
+                ($($f:ident),*; $($n:ident),*) => {
+                    match field.as_str() {
+                        $(stringify!($f) => self.$f = x,)*
+                        $(stringify!($n) => self.$n = x as usize,)*
+                        other => return Err(format!("unknown rule field `{other}`")),
+                    }
+                };
+            }
+            set!(a_c_per_omega, a_c_min, preview_cycles, preview_max_s, u_scale_fraction,
+                u_scale_per_rate, riccati_rate, eta_actor_w, eta_actor_v, eta_identifier_w,
+                eta_identifier_v, eta_critic, rho, init_actor_w, init_actor_v, init_identifier_w,
+                init_identifier_v, flat_scale_fraction, scale_floor, omega_floor;
+                actor_hidden_per_input, identifier_hidden_per_state, preview_steps);
+        }
+        Ok(self)
+    }
+
     /// The configuration this rule gives `model` (links fully reliable;
     /// the run sets `gamma_s`, `gamma_c`).
     pub fn controller(&self, model: &ModelDescription) -> AicConfig {
@@ -290,5 +320,20 @@ mod tests {
         let c = default_controller(&m);
         assert_eq!(c.identifier_input_scale, vec![2.0, 0.2, 3.0]);
         assert_eq!(c.u_max, Some(UMax::One(400.0)));
+    }
+
+    #[test]
+    fn rule_constants_change_by_name() {
+        let rule = DefaultRule::STANDARD
+            .with_json(r#"{"eta_actor_w": 80, "preview_steps": 2}"#)
+            .unwrap();
+        assert_eq!((rule.eta_actor_w, rule.preview_steps), (80.0, 2));
+        assert_eq!(rule.rho, DefaultRule::STANDARD.rho);
+        let err = DefaultRule::STANDARD
+            .with_json(r#"{"eta": 1}"#)
+            .unwrap_err();
+        assert!(err.contains("`eta`"), "{err}");
+        assert!(DefaultRule::STANDARD.with_json(r#"{"rho": "x"}"#).is_err());
+        assert!(DefaultRule::STANDARD.with_json("[1]").is_err());
     }
 }
