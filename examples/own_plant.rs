@@ -72,23 +72,21 @@ async fn main() -> anyhow::Result<()> {
             .position(|a| a == name)
             .and_then(|i| args.get(i + 1).cloned())
     };
-    let plant = Pendulum {
+    let plant = Arc::new(Pendulum {
         g_over_l: 9.81,
         damping: 0.2,
         inertia: 0.5,
-    };
-    let entry = PlantEntry {
+    });
+    let catalog = PlantCatalog::presets().with(PlantEntry {
         model: pendulum_model(),
-        plant: Arc::new(plant),
-    };
-    let catalog = Arc::new(PlantCatalog::presets().with(entry)?);
+        plant,
+    })?;
 
     // In process first: the same code the plant service runs, to the bit.
-    let seed: u64 = flag("--seed").and_then(|s| s.parse().ok()).unwrap_or(1);
-    let (_, result) = catalog.simulate(&RunSpec::new("pendulum", 0.8, 0.7, seed))?;
+    let (_, result) = catalog.simulate(&RunSpec::new("pendulum", 0.8, 0.7, 1))?;
     let pcte = result.metrics.tracking.pcte;
     println!(
-        "in process, γ̄ = (0.8, 0.7): PCTE NRMSE {:?}, PCC {:?}",
+        "in process, γ̄ (0.8, 0.7): PCTE NRMSE {:.4}, PCC {:.4}",
         pcte.nrmse, pcte.pcc
     );
     if args.iter().any(|a| a == "--no-serve") {
@@ -101,20 +99,18 @@ async fn main() -> anyhow::Result<()> {
         ..BusConfig::default()
     };
     let keys = KeySpace::new(&flag("--prefix").unwrap_or_else(|| "aic".into()))?;
-    let id = flag("--id").unwrap_or_else(|| "pendulum-plant".into());
-    println!("serving simo, mimo, vsm and pendulum as `{id}`; Ctrl-C stops");
-    let shutdown = async {
-        let _ = tokio::signal::ctrl_c().await;
-    };
     let session = config.open().await?;
-    let options = PlantOptions::default();
+    let (id, options) = ("pendulum-plant".to_string(), PlantOptions::default());
+    println!("serving simo, mimo, vsm and pendulum as `{id}`; Ctrl-C stops");
+    let shutdown = async { drop(tokio::signal::ctrl_c().await) };
+    let counters = Default::default();
     serve_catalog(
         session,
         keys,
         id,
-        catalog,
+        Arc::new(catalog),
         options,
-        Default::default(),
+        counters,
         shutdown,
     )
     .await?;
