@@ -334,17 +334,18 @@ impl PlantCatalog {
         match self.entries.iter().find(|e| e.model.name == spec.scenario) {
             Some(entry) => Ok((spec.resolve_model(&entry.model)?, entry.plant.clone())),
             None => {
-                let names: Vec<String> = self.models().into_iter().map(|m| m.name).collect();
-                let names: Vec<&str> = names.iter().map(String::as_str).collect();
-                let mut e = unknown_scenario(&spec.scenario, &names);
-                if !self.presets {
-                    e.reason = format!(
-                        "unknown scenario `{}` (known here: {})",
-                        spec.scenario,
-                        names.join(", ")
-                    );
-                }
-                Err(e)
+                let names: Vec<&str> = self.entries.iter().map(|e| e.model.name.as_str()).collect();
+                Err(match self.presets {
+                    true => unknown_scenario(&spec.scenario, &names),
+                    false => FieldError::new(
+                        "scenario",
+                        format!(
+                            "unknown scenario `{}` (known here: {})",
+                            spec.scenario,
+                            names.join(", ")
+                        ),
+                    ),
+                })
             }
         }
     }
