@@ -257,6 +257,51 @@ mod tests {
         }
     }
 
+    /// The figure on two seeds: MIMO with 50 steps of delay on both
+    /// links tracks with compensation (and its dead-time command weight) and
+    /// falls apart without; seed 0 diverges off, seed 1 finishes off with a
+    /// PCTE NRMSE in the thousands.
+    #[test]
+    fn mimo_with_fifty_steps_of_delay_tracks_only_with_compensation() {
+        use crate::run::Outcome;
+        let delay = delay(50, 0);
+        let run = |seed: u64, compensation: bool| {
+            let mut spec = crate::scenario::RunSpec::new("mimo", 1.0, 1.0, seed).with_links(
+                crate::scenario::NetworkLinks {
+                    sensor: delay,
+                    actuator: delay,
+                },
+            );
+            spec.controller = Some(crate::scenario::ControllerOverrides {
+                delay_compensation: Some(compensation),
+                ..Default::default()
+            });
+            crate::sim::simulate(&spec.resolve().unwrap()).unwrap()
+        };
+        for seed in [0, 1] {
+            let on = run(seed, true);
+            let off = run(seed, false);
+            assert_eq!(
+                on.ending.outcome,
+                Outcome::Finished,
+                "seed {seed}: {:?}",
+                on.ending
+            );
+            let pcte_on = on.metrics.tracking.pcte.nrmse;
+            assert!(
+                pcte_on < 0.05,
+                "seed {seed}: PCTE NRMSE {pcte_on} with compensation"
+            );
+            let off_tracks = off.ending.outcome == Outcome::Finished
+                && off.metrics.tracking.pcte.nrmse <= 2.0 * pcte_on;
+            assert!(
+                !off_tracks,
+                "seed {seed}: without compensation {:?}, {:?}",
+                off.ending, off.metrics.tracking.pcte
+            );
+        }
+    }
+
     #[test]
     fn the_grid_is_a_valid_sweep_with_unique_names() {
         let spec = network_sweep(5, 0);

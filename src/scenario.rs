@@ -101,6 +101,7 @@ fn simo() -> Scenario {
             identifier_input_scale: vec![],
             delay_compensation: true,
             actuator_delay_steps: 0,
+            delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
         },
     }
 }
@@ -153,6 +154,7 @@ fn mimo() -> Scenario {
             identifier_input_scale: vec![],
             delay_compensation: true,
             actuator_delay_steps: 0,
+            delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
         },
     }
 }
@@ -217,6 +219,7 @@ fn vsm_with(params: VsmParams) -> Scenario {
             identifier_input_scale: vec![],
             delay_compensation: true,
             actuator_delay_steps: 0,
+            delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
         },
     }
 }
@@ -268,6 +271,9 @@ pub struct ControllerOverrides {
     /// The actuator delay the controller assumes; the actuator link's
     /// `delay_steps + jitter_steps / 2` when absent.
     pub actuator_delay_steps: Option<u32>,
+    /// The dead time at which the command weight doubles under delay (see
+    /// `AicConfig::delay_detune_s`); 0: off.
+    pub delay_detune_s: Option<f64>,
 }
 
 impl ControllerOverrides {
@@ -299,6 +305,7 @@ impl ControllerOverrides {
             identifier_bias,
             delay_compensation,
             actuator_delay_steps,
+            delay_detune_s,
             actor_input_scale,
             identifier_input_scale,
             saturation_release

@@ -249,6 +249,7 @@ impl DefaultRule {
             identifier_input_scale: x_scale.into_iter().chain(u_scale).collect(),
             delay_compensation: true,
             actuator_delay_steps: 0,
+            delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
         }
     }
 }

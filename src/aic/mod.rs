@@ -219,10 +219,30 @@ pub struct AicConfig {
     /// `delay_compensation`; 0..=2000.
     #[serde(default)]
     pub actuator_delay_steps: u32,
+    /// With `delay_compensation`, the command weight `R` the controller
+    /// uses grows with the loop's dead time `T` as `R (1 + (T /
+    /// delay_detune_s)²)`, `T` the assumed actuator delay plus the mean age
+    /// of the samples used, in seconds. The roll-forward is only as good as
+    /// the identifier, and a loop whose prediction is wrong by an error that
+    /// shows `T` late must be slow against `T` to stay stable: its
+    /// bandwidth goes as `1/√R`, so `R` grows as `T²`. 0: off. Nothing
+    /// changes for a run without delay.
+    #[serde(default = "default_delay_detune_s")]
+    pub delay_detune_s: f64,
 }
 
 fn yes() -> bool {
     true
+}
+
+/// The dead time at which the command weight doubles: chosen on `aic
+/// network` (SIMO, MIMO and VSM at 5–50 steps of delay on both links, with
+/// and without jitter), where 5–15 ms all helped and 8 ms left no delayed
+/// MIMO run diverging.
+pub const DEFAULT_DELAY_DETUNE_S: f64 = 0.008;
+
+fn default_delay_detune_s() -> f64 {
+    DEFAULT_DELAY_DETUNE_S
 }
 
 /// The oldest sample, in steps, the controller still uses: the longest delay
@@ -360,6 +380,9 @@ impl AicConfig {
             &self.identifier_input_scale,
             self.n_x + self.n_u,
         )?;
+        if !(self.delay_detune_s.is_finite() && (0.0..=60.0).contains(&self.delay_detune_s)) {
+            return Err(invalid("delay_detune_s", "must be in 0..=60 seconds"));
+        }
         if u64::from(self.actuator_delay_steps) > MAX_SAMPLE_AGE_STEPS {
             return Err(invalid(
                 "actuator_delay_steps",
@@ -466,6 +489,8 @@ impl History {
 /// Scratch and caches of one step; sized once at construction.
 #[derive(Debug, Clone)]
 struct Workspace {
+    /// The command weight `R` in use ([`AicConfig::delay_detune_s`]).
+    command_weight: Vec<f64>,
     x_s: DVector<f64>,
     x_d: DVector<f64>,
     x_d_next: DVector<f64>,
@@ -529,6 +554,7 @@ impl Workspace {
     fn new(c: &AicConfig) -> Self {
         let (nx, nu, na, ni) = (c.n_x, c.n_u, c.actor_hidden, c.identifier_hidden);
         Self {
+            command_weight: c.r.clone(),
             x_s: DVector::zeros(nx),
             x_d: DVector::zeros(nx),
             x_d_next: DVector::zeros(nx),
@@ -605,6 +631,10 @@ pub struct Controller {
     /// The step the freshest sample used was measured at.
     freshest_measured: Option<u64>,
     sample_age_steps: u64,
+    /// The ages of the samples used so far, summed, and their count: the
+    /// loop's dead time for [`AicConfig::delay_detune_s`].
+    used_age_sum_steps: u64,
+    used_samples: u64,
 }
 
 impl Controller {
@@ -663,6 +693,8 @@ impl Controller {
             history,
             freshest_measured: None,
             sample_age_steps: 0,
+            used_age_sum_steps: 0,
+            used_samples: 0,
         })
     }
 
@@ -739,6 +771,11 @@ impl Controller {
         if let Some(h) = &mut self.history {
             h.set_x(acting_step, self.ws.x_s.as_slice());
         }
+        if !self.estimated {
+            self.used_age_sum_steps += self.sample_age_steps;
+            self.used_samples += 1;
+        }
+        self.detune_for_delay(actuator_delay);
 
         self.forward(acting_t_s);
         self.actor_gradient();
@@ -775,6 +812,30 @@ impl Controller {
         }
         self.steps_taken += 1;
         self.ws.u.as_slice()
+    }
+
+    /// The command weight of [`AicConfig::delay_detune_s`] for the dead time
+    /// seen so far (exactly `R` while there is none).
+    fn detune_for_delay(&mut self, actuator_delay_steps: u64) {
+        let tau = self.config.delay_detune_s;
+        if self.history.is_none() || tau <= 0.0 {
+            return;
+        }
+        let mean_age_steps = match self.used_samples {
+            0 => 0.0,
+            n => self.used_age_sum_steps as f64 / n as f64,
+        };
+        let dead_s = (actuator_delay_steps as f64 + mean_age_steps) * self.config.dt_s;
+        let factor = 1.0 + (dead_s / tau).powi(2);
+        for (r, base) in self.ws.command_weight.iter_mut().zip(&self.config.r) {
+            *r = base * factor;
+        }
+    }
+
+    /// The command weight `R` in use: the configured one, grown with the
+    /// loop's dead time by [`AicConfig::delay_detune_s`].
+    pub fn command_weight(&self) -> &[f64] {
+        &self.ws.command_weight
     }
 
     /// No usable sample: act on the prediction made last step, or, before any,
@@ -920,7 +981,7 @@ impl Controller {
             ws.g_hat.column_mut(i).apply(|g| *g /= s);
         }
 
-        let stage = (quad(&c.q, &ws.e) + quad(&c.r, &ws.u)) * c.dt_s;
+        let stage = (quad(&c.q, &ws.e) + quad(&ws.command_weight, &ws.u)) * c.dt_s;
         let g = c.gamma_c;
         let v_u = self.critic.value(&ws.e_next_u);
         let v_0 = self.critic.value(&ws.e_next_0);
@@ -992,7 +1053,7 @@ impl Controller {
         for j in 0..nx {
             ws.prev_e[j] = ws.prev_y[j] - ws.prev_e[j];
         }
-        quad(&c.r, &ws.u) * p.command_cost_s() + self.critic.value(&ws.prev_e)
+        quad(&ws.command_weight, &ws.u) * p.command_cost_s() + self.critic.value(&ws.prev_e)
     }
 
     /// One step of the Riccati recursion of [`Preview::riccati_rate`] on the
@@ -1025,7 +1086,7 @@ impl Controller {
                 ws.ric_gi.copy_from(&ws.g_hat.column(i));
                 ws.ric_gi *= h;
                 ws.ric_pg.gemv(1.0, &ws.ric_p, &ws.ric_gi, 0.0);
-                let denominator = h * c.r[i] / g + ws.ric_gi.dot(&ws.ric_pg);
+                let denominator = h * ws.command_weight[i] / g + ws.ric_gi.dot(&ws.ric_pg);
                 if denominator > 0.0 {
                     ws.ric_p.ger(-g / denominator, &ws.ric_pg, &ws.ric_pg, 1.0);
                 }
@@ -1066,14 +1127,14 @@ impl Controller {
         ws.dj_du
             .gemv_tr(c.gamma_c * c.dt_s, &ws.g_hat, &ws.dv_de, 0.0);
         for i in 0..c.n_u {
-            ws.dj_du[i] += 2.0 * c.r[i] * ws.u[i] * c.dt_s;
+            ws.dj_du[i] += 2.0 * ws.command_weight[i] * ws.u[i] * c.dt_s;
         }
         if let Some(p) = &c.preview {
             // + 2RûT + γ̄_c Dᵀ ∇V̂(ê_p).
             self.critic.gradient(&ws.prev_e, &mut ws.prev_dv);
             ws.dj_du.gemv_tr(c.gamma_c, &ws.prev_d, &ws.prev_dv, 1.0);
             for i in 0..c.n_u {
-                ws.dj_du[i] += 2.0 * c.r[i] * ws.u[i] * p.command_cost_s();
+                ws.dj_du[i] += 2.0 * ws.command_weight[i] * ws.u[i] * p.command_cost_s();
             }
         }
         if let Some(u_max) = &c.u_max {
@@ -1113,13 +1174,13 @@ impl Controller {
             // ĝ_iᵀ ∇²V̂ ĝ_i = 2 V̂(ĝ_i) for a quadratic V̂.
             ws.g_col.copy_from(&ws.g_hat.column(i));
             let quad_form = self.critic.value(&ws.g_col);
-            let mut floor = 2.0 * c.r[i] * c.dt_s;
+            let mut floor = 2.0 * ws.command_weight[i] * c.dt_s;
             let mut curvature = floor + 2.0 * c.gamma_c * c.dt_s * c.dt_s * quad_form;
             if let Some(p) = &c.preview {
                 // The preview's Gauss-Newton curvature: 2RT + 2γ̄_c² V̂(D_i).
                 ws.g_col.copy_from(&ws.prev_d.column(i));
                 let preview_form = self.critic.value(&ws.g_col);
-                let preview_floor = 2.0 * c.r[i] * p.horizon_s;
+                let preview_floor = 2.0 * ws.command_weight[i] * p.horizon_s;
                 floor += preview_floor;
                 curvature += preview_floor + 2.0 * c.gamma_c * c.gamma_c * preview_form;
             }

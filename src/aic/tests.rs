@@ -39,6 +39,7 @@ fn config(n_x: usize, n_u: usize) -> AicConfig {
         identifier_input_scale: vec![],
         delay_compensation: true,
         actuator_delay_steps: 0,
+        delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
     }
 }
 
@@ -58,7 +59,16 @@ fn controller(n_x: usize, n_u: usize) -> Controller {
     for (k, w) in c.critic.w.iter_mut().enumerate() {
         *w += 0.3 * k as f64 - 0.2;
     }
+    detune(&mut c);
     c
+}
+
+/// A command weight other than the configured `R`, as under delay
+/// ([`AicConfig::delay_detune_s`]): the gradients must use the one in force.
+fn detune(c: &mut Controller) {
+    for (i, r) in c.ws.command_weight.iter_mut().enumerate() {
+        *r *= 1.7 + 0.4 * i as f64;
+    }
 }
 
 fn set_state(c: &mut Controller, x: &[f64]) {
@@ -270,6 +280,11 @@ fn config_errors_name_the_field() {
         riccati_rate: -1.0,
     });
     assert_eq!(cfg.validate().unwrap_err().field, "preview.riccati_rate");
+    for tau in [-0.1, f64::NAN, 61.0] {
+        let mut cfg = config(2, 1);
+        cfg.delay_detune_s = tau;
+        assert_eq!(cfg.validate().unwrap_err().field, "delay_detune_s");
+    }
 }
 
 /// The identifier's gradient for a sample that arrived late, taken against
@@ -441,6 +456,7 @@ fn scaled_controller(n_x: usize, n_u: usize) -> Controller {
     for (k, w) in c.critic.w.iter_mut().enumerate() {
         *w += 0.3 * k as f64 - 0.2;
     }
+    detune(&mut c);
     c
 }
 
@@ -694,5 +710,67 @@ fn riccati_critic_converges_to_the_identified_lqr_value() {
         );
         let e = DVector::from_iterator(n_x, (0..n_x).map(|j| 0.7 - 0.4 * j as f64));
         assert_close(c.critic.value(&e), (e.transpose() * &p * &e)[0], "V̂ = eᵀPe");
+    }
+}
+
+/// Under delay the command weight is `R (1 + (T/τ)²)`, `T` the assumed
+/// actuator delay plus the mean age of the samples used; without delay, with
+/// compensation off or with `τ = 0` it is `R` to the bit.
+#[test]
+fn the_command_weight_grows_with_the_loops_dead_time() {
+    let reference = ReferenceSpec::new(vec![SignalSpec::sin(1.0, 1.0, 0.3); 2]);
+    let build = |actuator_delay_steps: u32, compensation: bool, tau: f64| {
+        let mut config = config(2, 1);
+        config.actuator_delay_steps = actuator_delay_steps;
+        config.delay_compensation = compensation;
+        config.delay_detune_s = tau;
+        Controller::new(
+            config,
+            reference.clone(),
+            &mut stream(5, Stream::ControllerWeights),
+        )
+        .unwrap()
+    };
+    let r = config(2, 1).r;
+    let tau = 0.02;
+    let mut c = build(3, true, tau);
+    let dt = c.config.dt_s;
+    // No sample yet: the dead time is the actuator's delay.
+    c.step(0.0, None);
+    let expected = |t_s: f64| r[0] * (1.0 + (t_s / tau).powi(2));
+    assert_eq!(c.command_weight()[0], expected(3.0 * dt));
+    // Samples 4 and 6 steps old (measured at steps 2 and 4): a mean age of 5.
+    for k in 1..=10u64 {
+        let x = [0.1, 0.2];
+        let age_steps = match k {
+            6 => 4,
+            10 => 6,
+            _ => {
+                c.step(k as f64 * dt, None);
+                continue;
+            }
+        };
+        c.step_sample(k as f64 * dt, Some(Sample { x: &x, age_steps }));
+        assert!(!c.telemetry().estimated, "step {k}");
+    }
+    let want = expected((3.0 + 5.0) * dt);
+    assert!(
+        (c.command_weight()[0] - want).abs() <= 1e-12 * want,
+        "{:?}",
+        c.command_weight()
+    );
+    assert!(c.command_weight()[0] > 10.0 * r[0]);
+
+    for mut unchanged in [
+        build(0, true, tau),
+        build(3, false, tau),
+        build(3, true, 0.0),
+    ] {
+        for k in 0..20 {
+            let x = [0.1 * k as f64, -0.2];
+            let sample = (k % 3 != 1).then_some(&x[..]);
+            unchanged.step(k as f64 * dt, sample);
+        }
+        assert_eq!(unchanged.command_weight(), &r[..]);
     }
 }
