@@ -96,12 +96,18 @@ fn lines(name: &str, series: Vec<Series>) -> Panel {
     }
 }
 
-/// One signal of a run: a component of an entity. Every signal of a step
-/// (the plant's, the controller's, the alignment and the link events)
-/// is a component of one entity, [`SIGNALS`]: one chunk per flush, one set of
-/// row ids and time columns for all of them, a signal absent at a step
-/// (an event, a side that did not report) null in its column. A panel plots
-/// a signal through a visualizer mapped onto its component.
+/// The component of [`SIGNALS`] every signal of a step is a field of: one
+/// struct per row.
+pub const STEP_COMPONENT: &str = "step:signals";
+
+/// One signal of a run, named as a component `group:field` of an entity.
+/// Every signal of a step (the plant's, the controller's, the alignment and
+/// the link events) is a field of [`STEP_COMPONENT`] of one entity,
+/// [`SIGNALS`]: one chunk per flush with one data column, one set of row ids
+/// and time columns for all of them, a signal absent at a step (an event, a
+/// side that did not report) null in its field. A panel plots a signal
+/// through a visualizer mapped onto that component with the signal's
+/// [`SeriesId::selector`].
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
 pub struct SeriesId {
     /// The entity path, without a leading `/`.
@@ -122,6 +128,17 @@ impl SeriesId {
     /// The archetype part of the component.
     pub fn archetype(&self) -> &str {
         self.component.split(':').next().unwrap_or_default()
+    }
+    /// The signal's field in [`STEP_COMPONENT`]: the component with `__`
+    /// for `:` (a selector takes bare names).
+    pub fn field(&self) -> String {
+        self.component.replace(':', "__")
+    }
+    /// The selector that picks the signal out of [`STEP_COMPONENT`]; `!`
+    /// makes a step without its value a null row (no point), not a null
+    /// point.
+    pub fn selector(&self) -> String {
+        format!(".{}!", self.field())
     }
     /// How `tests/support/read_rrd.py` names the signal: `/entity#component`.
     pub fn key(&self) -> String {
@@ -762,11 +779,14 @@ fn with_series(
                     .with_marker_sizes([s.width])
                     .visualizer(),
             };
-            visualizer.with_mappings([VisualizerComponentMapping::new_source_component(
-                "Scalars:scalars",
-                s.id.component.as_str(),
-            )
-            .into()])
+            visualizer.with_mappings([
+                VisualizerComponentMapping::new_source_component_with_selector(
+                    "Scalars:scalars",
+                    STEP_COMPONENT,
+                    s.id.selector(),
+                )
+                .into(),
+            ])
         });
         view = view.with_overrides(entity, visualizers.collect::<Vec<_>>());
     }

@@ -4,10 +4,11 @@
 //!
 //! A [`Recorder`] takes per-step records of the plant side ([`TruthSample`])
 //! and of the controller side ([`Telemetry`]) in any interleaving and
-//! buffers them as the columns of one entity, [`dashboard::SIGNALS`]: a row
-//! per step, a column per signal (the plant's, the controller's, the
-//! present-state estimate, `cos(ĝ, g)` and the link events, an event null
-//! at the steps it did not happen). Every [`CHUNK_STEPS`] steps the oldest
+//! buffers them as one struct component of one entity,
+//! [`dashboard::STEP_COMPONENT`] of [`dashboard::SIGNALS`]: a row per step,
+//! a field per signal (the plant's, the controller's, the present-state
+//! estimate, `cos(ĝ, g)` and the link events, an event null at the steps it
+//! did not happen). Every [`CHUNK_STEPS`] steps the oldest
 //! rows go out as one Rerun chunk, never one log call per scalar nor a
 //! chunk per side: one set of row ids and time columns for every signal of
 //! a step. The error plane's end points and the value surface's snapshots
@@ -320,29 +321,23 @@ pub struct RunEnd {
     pub links: Option<crate::sim::LinksStats>,
 }
 
-/// One signal of a [`StepTable`]: its component, and whether a chunk has
-/// held it yet.
+/// One signal of a [`StepTable`]: a field of its struct component.
 #[derive(Debug)]
 struct Column {
     id: SeriesId,
-    descriptor: rerun::ComponentDescriptor,
-    written: bool,
 }
 
 impl Column {
     fn new(id: SeriesId) -> Result<Self, RecordError> {
-        let invalid = || RecordError::Component {
-            component: id.component.clone(),
-        };
-        let component =
-            rerun::ComponentIdentifier::try_new(&id.component).map_err(|_| invalid())?;
-        let archetype = rerun::ArchetypeName::try_new(id.archetype()).map_err(|_| invalid())?;
-        let descriptor = rerun::ComponentDescriptor::partial(component).with_archetype(archetype);
-        Ok(Self {
-            id,
-            descriptor,
-            written: false,
-        })
+        // A selector names the field bare: letters, digits, `_` and `-`.
+        let field = id.field();
+        let bare = |c: char| c.is_ascii_alphanumeric() || c == '_' || c == '-';
+        if field.is_empty() || !field.chars().all(bare) {
+            return Err(RecordError::Component {
+                component: id.component.clone(),
+            });
+        }
+        Ok(Self { id })
     }
 }
 
@@ -353,11 +348,11 @@ impl Column {
 const TABLE_SLACK: usize = CHUNK_STEPS / 8;
 const TABLE_ROWS: usize = CHUNK_STEPS + TABLE_SLACK;
 
-/// Signals by step: the components of one entity, a row per step that any
-/// of them has a value at, rows in step order. Each flush is one chunk,
-/// whose row ids and time columns all of them share; a signal without a
-/// value at a row (an event that did not happen, a side that did not
-/// report) is null there, which costs a bit and an offset, not a row.
+/// Signals by step: the fields of one struct component of one entity, a
+/// row per step that any of them has a value at, rows in step order. Each
+/// flush is one chunk, whose row ids and time columns all of them share; a
+/// signal without a value at a row (an event that did not happen, a side
+/// that did not report) is null there, which costs a bit, not a row.
 ///
 /// Buffered row by row (a new row is one `resize`, a value one store) and
 /// turned into columns when written.
@@ -367,6 +362,8 @@ struct StepTable {
     steps: Vec<i64>,
     times_s: Vec<f64>,
     columns: Vec<Column>,
+    /// The component all of them are fields of, [`dashboard::STEP_COMPONENT`].
+    descriptor: rerun::ComponentDescriptor,
     /// Row-major: `values[row * columns.len() + column]`, `0.0` where the
     /// row has none.
     values: Vec<f64>,
@@ -378,11 +375,17 @@ impl StepTable {
     fn new(entity: String, ids: impl IntoIterator<Item = SeriesId>) -> Result<Self, RecordError> {
         let columns: Vec<Column> = ids.into_iter().map(Column::new).collect::<Result<_, _>>()?;
         let cells = TABLE_ROWS * columns.len();
+        let (archetype, _) = dashboard::STEP_COMPONENT
+            .split_once(':')
+            .unwrap_or_default();
+        let descriptor = rerun::ComponentDescriptor::partial(dashboard::STEP_COMPONENT)
+            .with_archetype(rerun::ArchetypeName::from(archetype));
         Ok(Self {
             entity,
             steps: Vec::with_capacity(TABLE_ROWS),
             times_s: Vec::with_capacity(TABLE_ROWS),
             columns,
+            descriptor,
             values: Vec::with_capacity(cells),
             present: Vec::with_capacity(cells),
         })
@@ -439,44 +442,59 @@ impl StepTable {
         self.present[cell].then(|| self.values[cell])
     }
 
-    /// Signal `column` of the first `n` rows as a column of one value or
-    /// none per row; `None` when none of them has a value (the chunk leaves
-    /// the component out), except in the first chunk: there every signal
-    /// is, valued or not, so that the viewer knows each component a panel
-    /// maps (a signal that a run never has — the present estimate without
-    /// delay, a command never missing — shows an empty series rather than
-    /// an error). Nulls compress to a few bytes.
-    fn column(
-        &mut self,
-        column: usize,
-        n: usize,
-    ) -> Result<Option<rerun::SerializedComponentColumn>, RecordError> {
-        use rerun::external::arrow::array::{Float64Array, ListArray};
+    /// The first `n` rows as one component: a struct per row with a field
+    /// per signal ([`SeriesId::field`]), null where the row has no value.
+    /// One column instead of one per signal: Rerun's encoder, its footer's
+    /// index and its reader pay per top-level column, and the signals of a
+    /// step are written together anyway. A panel picks a signal out of it
+    /// with a selector (`.field!`).
+    fn struct_column(&self, n: usize) -> Result<rerun::SerializedComponentColumn, RecordError> {
+        use rerun::external::arrow::array::{
+            Array as _, ArrayRef, Float64Array, ListArray, StructArray,
+        };
         use rerun::external::arrow::buffer::{NullBuffer, OffsetBuffer};
-        use rerun::external::arrow::datatypes::{DataType, Field};
+        use rerun::external::arrow::datatypes::{DataType, Field, Fields};
         let width = self.width();
-        let cells = || (0..n).map(|row| row * width + column);
-        let present: Vec<bool> = cells().map(|cell| self.present[cell]).collect();
-        let valued = present.iter().filter(|p| **p).count();
-        let c = &mut self.columns[column];
-        if valued == 0 && c.written {
-            return Ok(None);
+        let mut fields = Vec::with_capacity(width);
+        let mut children: Vec<ArrayRef> = Vec::with_capacity(width);
+        let mut values = Vec::with_capacity(n);
+        let mut present = Vec::with_capacity(n);
+        for (column, c) in self.columns.iter().enumerate() {
+            values.clear();
+            present.clear();
+            for row in 0..n {
+                let cell = row * width + column;
+                values.push(self.values[cell]);
+                present.push(self.present[cell]);
+            }
+            let nulls = present
+                .iter()
+                .any(|p| !p)
+                .then(|| NullBuffer::from(present.clone()));
+            children.push(std::sync::Arc::new(Float64Array::new(
+                values.clone().into(),
+                nulls,
+            )));
+            fields.push(Field::new(c.id.field(), DataType::Float64, true));
         }
-        c.written = true;
-        let values: Float64Array = cells()
-            .filter(|cell| self.present[*cell])
-            .map(|cell| self.values[cell])
-            .collect();
-        let offsets = OffsetBuffer::from_lengths(present.iter().map(|p| *p as usize));
-        let nulls = (valued < n).then(|| NullBuffer::from(present));
-        let field = Field::new_list_field(DataType::Float64, true);
-        let list_array =
-            ListArray::try_new(field.into(), offsets, std::sync::Arc::new(values), nulls)
-                .map_err(|e| RecordError::serialize(&c.id.key())(e.into()))?;
-        Ok(Some(rerun::SerializedComponentColumn {
+        let serialize = |e: rerun::external::arrow::error::ArrowError| {
+            RecordError::serialize(&format!("/{}#{}", self.entity, dashboard::STEP_COMPONENT))(
+                e.into(),
+            )
+        };
+        let rows = StructArray::try_new(Fields::from(fields), children, None).map_err(serialize)?;
+        let item = Field::new_list_field(rows.data_type().clone(), true);
+        let list_array = ListArray::try_new(
+            item.into(),
+            OffsetBuffer::from_lengths(std::iter::repeat_n(1, n)),
+            std::sync::Arc::new(rows),
+            None,
+        )
+        .map_err(serialize)?;
+        Ok(rerun::SerializedComponentColumn {
             list_array,
-            descriptor: c.descriptor.clone(),
-        }))
+            descriptor: self.descriptor.clone(),
+        })
     }
 
     /// Writes the oldest `n` rows (all when fewer) as one chunk.
@@ -485,10 +503,11 @@ impl StepTable {
         if n == 0 {
             return Ok(());
         }
-        let mut columns = Vec::with_capacity(self.width());
-        for column in 0..self.width() {
-            columns.extend(self.column(column, n)?);
-        }
+        let columns = if self.width() == 0 {
+            Vec::new()
+        } else {
+            vec![self.struct_column(n)?]
+        };
         let cells = n * self.width();
         self.values.drain(..cells);
         self.present.drain(..cells);
@@ -1432,14 +1451,23 @@ mod tests {
                 let chunk = rerun::log::Chunk::from_arrow_msg(&arrow).unwrap();
                 if store.kind() == StoreKind::Recording && !chunk.is_static() {
                     let entity = chunk.entity_path().to_string();
-                    // A component counts where it has a value: the first
-                    // chunk holds every signal, most of them null.
+                    // A signal counts where it has a value: every chunk
+                    // holds every field of the step component, most of the
+                    // events null.
+                    use rerun::external::arrow::array::{Array as _, AsArray as _};
                     for component in chunk.components_identifiers() {
-                        let valued = chunk.components().get_array(component).is_some_and(|a| {
-                            use rerun::external::arrow::array::Array as _;
-                            a.null_count() < a.len()
-                        });
-                        if valued {
+                        let Some(list) = chunk.components().get_array(component) else {
+                            continue;
+                        };
+                        if component.as_str() == dashboard::STEP_COMPONENT {
+                            let rows = list.values().as_struct();
+                            for (field, values) in rows.fields().iter().zip(rows.columns()) {
+                                if values.null_count() < values.len() {
+                                    let name = field.name().replace("__", ":");
+                                    entities.insert(format!("{entity}#{name}"));
+                                }
+                            }
+                        } else if list.null_count() < list.len() {
                             entities.insert(format!("{entity}#{component}"));
                         }
                     }

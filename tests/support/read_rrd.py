@@ -3,8 +3,8 @@
   read_rrd.py scalars FILE   -> {"application_id", "recording_id",
                                  "scalars": {key: {"step": [...], "value": [...]}}}
       key: the entity path for a `Scalars` entity; `entity#component` for
-      each float component of an entity that holds several signals
-      (`/plant#plant:x1`).
+      each float component of an entity that holds several signals, and
+      for each field of its `step:signals` struct (`/signals#plant:x1`).
   read_rrd.py views FILE     -> {"application_id", "views": [{"name", "class", "origin"}]}
 
 Used by tests/recording.rs to check what the Rust recorder wrote.
@@ -14,6 +14,9 @@ import json
 import sys
 
 from rerun.experimental import RrdReader
+
+# The component every signal of a step is a field of (`dashboard::STEP_COMPONENT`).
+STEP_COMPONENT = "step:signals"
 
 
 def scalars(path):
@@ -29,6 +32,20 @@ def scalars(path):
         steps = record.column("step").to_pylist()
         entity = chunk.entity_path
         for field in record.schema:
+            if field.name == STEP_COMPONENT:
+                # One struct per row, a field per signal (`group__name` for
+                # the component `group:name`), null where the step has none.
+                for row_step, row in zip(steps, record.column(field.name).to_pylist()):
+                    if not row:
+                        continue
+                    for name, value in row[0].items():
+                        if value is None:
+                            continue
+                        key = f"{entity}#{name.replace('__', ':')}"
+                        series = out.setdefault(key, {"step": [], "value": []})
+                        series["step"].append(row_step)
+                        series["value"].append(value)
+                continue
             if ":" not in field.name or str(field.type) != "list<item: double>":
                 continue
             key = entity if field.name == "Scalars:scalars" else f"{entity}#{field.name}"
