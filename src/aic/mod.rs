@@ -237,8 +237,9 @@ fn yes() -> bool {
 
 /// The dead time at which the command weight doubles: chosen on `aic
 /// network` (SIMO, MIMO and VSM at 5–50 steps of delay on both links, with
-/// and without jitter), where 5–15 ms all helped and 8 ms left no delayed
-/// MIMO run diverging.
+/// and without jitter, seeds 0–4), where 5–15 ms all helped and 8 ms left
+/// no delayed MIMO run diverging (on seeds 5–9, 2 of 5 MIMO runs at 50
+/// steps still diverge).
 pub const DEFAULT_DELAY_DETUNE_S: f64 = 0.008;
 
 fn default_delay_detune_s() -> f64 {

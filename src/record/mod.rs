@@ -457,24 +457,12 @@ impl StepTable {
         let width = self.width();
         let mut fields = Vec::with_capacity(width);
         let mut children: Vec<ArrayRef> = Vec::with_capacity(width);
-        let mut values = Vec::with_capacity(n);
-        let mut present = Vec::with_capacity(n);
         for (column, c) in self.columns.iter().enumerate() {
-            values.clear();
-            present.clear();
-            for row in 0..n {
-                let cell = row * width + column;
-                values.push(self.values[cell]);
-                present.push(self.present[cell]);
-            }
-            let nulls = present
-                .iter()
-                .any(|p| !p)
-                .then(|| NullBuffer::from(present.clone()));
-            children.push(std::sync::Arc::new(Float64Array::new(
-                values.clone().into(),
-                nulls,
-            )));
+            let cells = || (0..n).map(|row| row * width + column);
+            let values: Vec<f64> = cells().map(|cell| self.values[cell]).collect();
+            let present: Vec<bool> = cells().map(|cell| self.present[cell]).collect();
+            let nulls = present.contains(&false).then(|| NullBuffer::from(present));
+            children.push(std::sync::Arc::new(Float64Array::new(values.into(), nulls)));
             fields.push(Field::new(c.id.field(), DataType::Float64, true));
         }
         let serialize = |e: rerun::external::arrow::error::ArrowError| {

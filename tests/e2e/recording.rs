@@ -33,6 +33,13 @@ fn scratch(name: &str) -> PathBuf {
 
 /// The recording holds exactly the run's steps, and each state and reference
 /// sample equals the trajectory's to the bit.
+/// The values `read_rrd.py scalars` read back for the signal `entity` (a
+/// [`aic_cosim::record::dashboard::SeriesId::key`]).
+fn logged_values(doc: &serde_json::Value, entity: &str) -> Vec<f64> {
+    serde_json::from_value(doc["scalars"][entity]["value"].clone())
+        .unwrap_or_else(|_| panic!("{entity} is missing"))
+}
+
 fn assert_recording_matches(path: &Path, scenario: &str, tr: &Trajectory) {
     let doc = read_back("scalars", path);
     assert_eq!(doc["application_id"], format!("aic-cosim-{scenario}"));
@@ -50,7 +57,7 @@ fn assert_recording_matches(path: &Path, scenario: &str, tr: &Trajectory) {
                 .unwrap_or_else(|_| panic!("{entity} is missing"));
             assert_eq!(logged.len(), steps, "{entity}: logged steps");
             assert!(logged.iter().enumerate().all(|(k, s)| *s == k as u64));
-            let values: Vec<f64> = serde_json::from_value(series["value"].clone()).unwrap();
+            let values = logged_values(&doc, &entity);
             for k in 0..steps {
                 assert_eq!(
                     values[k].to_bits(),
@@ -62,8 +69,7 @@ fn assert_recording_matches(path: &Path, scenario: &str, tr: &Trajectory) {
     }
     for j in 0..tr.n_u {
         let entity = names.control_computed(j).key();
-        let values: Vec<f64> = serde_json::from_value(doc["scalars"][&entity]["value"].clone())
-            .unwrap_or_else(|_| panic!("{entity} is missing"));
+        let values = logged_values(&doc, &entity);
         assert!(values.len() >= steps, "{entity}");
         for k in 0..steps {
             assert_eq!(
@@ -76,8 +82,7 @@ fn assert_recording_matches(path: &Path, scenario: &str, tr: &Trajectory) {
     // The error, derived in the recorder, to the bit too; the applied input.
     for i in 0..tr.n_x {
         let entity = names.error(i).key();
-        let values: Vec<f64> = serde_json::from_value(doc["scalars"][&entity]["value"].clone())
-            .unwrap_or_else(|_| panic!("{entity} is missing"));
+        let values = logged_values(&doc, &entity);
         assert_eq!(values.len(), steps, "{entity}");
         for k in 0..steps {
             let e = tr.x[k * tr.n_x + i] - tr.x_d[k * tr.n_x + i];
@@ -86,8 +91,7 @@ fn assert_recording_matches(path: &Path, scenario: &str, tr: &Trajectory) {
     }
     for j in 0..tr.n_u {
         let entity = names.control_applied(j).key();
-        let values: Vec<f64> = serde_json::from_value(doc["scalars"][&entity]["value"].clone())
-            .unwrap_or_else(|_| panic!("{entity} is missing"));
+        let values = logged_values(&doc, &entity);
         assert_eq!(values.len(), steps, "{entity}");
         for k in 0..steps {
             assert_eq!(
