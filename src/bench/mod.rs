@@ -50,6 +50,8 @@ pub enum BenchError {
     /// Boxed: rerun's errors are large.
     #[error("recording: {0}")]
     Record(#[source] Box<crate::record::RecordError>),
+    #[error("the loop run beside the timed one panicked")]
+    NeighbourPanicked,
 }
 
 /// Times the controller of `scenario` on the sensor samples of a real run at
@@ -136,6 +138,14 @@ pub struct RecordingBench {
     pub floor_ratio: f64,
     /// Size of the floor's `.rrd` per 1000 steps.
     pub floor_bytes_per_1000_steps: f64,
+    /// Median wall milliseconds of the plain run while a second thread runs
+    /// the same loop beside it: what a busy second core alone costs the
+    /// loop on this machine (cores that share a physical core or its caches
+    /// slow each other down), whatever that thread does.
+    pub beside_busy_ms: f64,
+    /// `beside_busy_ms / run_ms`: the best ratio any recorder that keeps a
+    /// second core busy for the whole run can reach here.
+    pub beside_busy_ratio: f64,
     /// The machine's 1-minute load average when the figures were taken
     /// (`/proc/loadavg`): the other processes the runs shared the cores with.
     pub load_1min: Option<f64>,
@@ -174,6 +184,7 @@ pub fn bench_recording(scenario: &str, repeats: usize) -> Result<RecordingBench,
     let mut floor = Vec::with_capacity(repeats);
     let mut floor_cpu = Vec::with_capacity(repeats);
     let mut floor_bytes = 0u64;
+    let mut beside_busy = Vec::with_capacity(repeats);
     let mut dense_signals = 0;
     let floor_path = dir.join(format!("{scenario}-floor.rrd"));
     let thread_cpu = cpu::thread_cpu_s;
@@ -184,6 +195,10 @@ pub fn bench_recording(scenario: &str, repeats: usize) -> Result<RecordingBench,
         plain.push(started.elapsed().as_secs_f64() * 1e3);
         plain_cpu.push(cpu_ms(cpu_start));
 
+        // A run writes a new file: replacing one would add the file
+        // system's own work (ext4 writes the new file out before a rename
+        // over an old one returns, about 5 ms here).
+        let _ = std::fs::remove_file(&path);
         let (started, cpu_start) = (Instant::now(), thread_cpu());
         let mut recorder =
             crate::record::SimRecorder::new(&path, &run, "bench").map_err(record_error)?;
@@ -195,15 +210,19 @@ pub fn bench_recording(scenario: &str, repeats: usize) -> Result<RecordingBench,
         recorder_cpu.push(written.recorder_cpu_s.map(|s| s * 1e3));
         bytes = std::fs::metadata(&path).map_or(0, |m| m.len());
 
+        let _ = std::fs::remove_file(&floor_path);
         let (started, cpu_start) = (Instant::now(), thread_cpu());
         crate::record::write_floor(&floor_path, dense_signals, run.steps).map_err(record_error)?;
         floor.push(started.elapsed().as_secs_f64() * 1e3);
         floor_cpu.push(cpu_ms(cpu_start));
         floor_bytes = std::fs::metadata(&floor_path).map_or(0, |m| m.len());
+
+        beside_busy.push(time_beside_busy(&run)?);
     }
     let _ = std::fs::remove_dir_all(&dir);
     let (run_ms, recorded_run_ms) = (median(&mut plain), median(&mut recorded));
     let floor_ms = median(&mut floor);
+    let beside_busy_ms = median(&mut beside_busy);
     let recorder_cpu_ms = median_of_some(&recorder_cpu);
     let run_cpu_ms = median_of_some(&plain_cpu);
     let per_1000 = |b: u64| b as f64 * 1000.0 / run.steps as f64;
@@ -224,7 +243,39 @@ pub fn bench_recording(scenario: &str, repeats: usize) -> Result<RecordingBench,
         floor_cpu_ms: median_of_some(&floor_cpu),
         floor_ratio: (run_ms + floor_ms) / run_ms,
         floor_bytes_per_1000_steps: per_1000(floor_bytes),
+        beside_busy_ms,
+        beside_busy_ratio: beside_busy_ms / run_ms,
         load_1min: load_1min(),
+    })
+}
+
+/// Wall milliseconds of one plain run of `run` while another thread runs
+/// the same loop over and over, from before this one starts to after it
+/// ends.
+fn time_beside_busy(run: &crate::scenario::ResolvedRun) -> Result<f64, BenchError> {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let (busy, stop) = (AtomicBool::new(false), AtomicBool::new(false));
+    std::thread::scope(|scope| {
+        let neighbour = scope.spawn(|| {
+            busy.store(true, Ordering::Release);
+            while !stop.load(Ordering::Acquire) {
+                std::hint::black_box(simulate(run)?);
+            }
+            Ok::<_, BenchError>(())
+        });
+        while !busy.load(Ordering::Acquire) {
+            std::hint::spin_loop();
+        }
+        let started = Instant::now();
+        let timed = simulate(run).map(std::hint::black_box);
+        let elapsed_ms = started.elapsed().as_secs_f64() * 1e3;
+        stop.store(true, Ordering::Release);
+        let neighbour = neighbour
+            .join()
+            .map_err(|_| BenchError::NeighbourPanicked)?;
+        timed?;
+        neighbour?;
+        Ok(elapsed_ms)
     })
 }
 

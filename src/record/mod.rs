@@ -33,6 +33,7 @@ mod writer;
 
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use rerun::{
     LineStrips2D, Mesh3D, Points2D, Scalars, SeriesPoints, TextDocument, TextLog, TimeColumn,
@@ -45,7 +46,7 @@ use crate::run::{LoopStats, Outcome};
 use crate::sim::RunMetrics;
 pub use dashboard::{Dashboard, EntityNames, SeriesId, SweepEntityNames};
 pub use inprocess::{SimRecorder, SimRecording};
-use writer::{at_step, RrdWriter};
+use writer::{at_step, EncodedBlueprint, RrdWriter};
 
 /// Steps buffered before they go out as one chunk per entity. Measured
 /// against 2048 and 4096: about as fast to write, and the smallest file —
@@ -106,6 +107,9 @@ pub enum RecordError {
     /// A panic's payload is no error value: its message is all there is.
     #[error("the recorder thread panicked: {0}")]
     RecorderPanicked(String),
+    /// A blueprint is written as a file's first messages, or not at all.
+    #[error("{path}: the blueprint must come before the recording's data")]
+    BlueprintNotFirst { path: PathBuf },
     /// The recorder's thread was left without being told the run's end.
     #[error("{path}: the recording was dropped before the run ended")]
     NotFinished { path: PathBuf },
@@ -216,29 +220,20 @@ fn open_rrd(
     RrdWriter::create(&part_path, builder)
 }
 
-/// Writes `dashboard`'s blueprint as the recording's default: the store's
-/// messages first, the command that makes it the default last (the viewer
-/// activates a blueprint once it has all of it).
+/// Writes `dashboard`'s blueprint as the recording's default, as the
+/// file's first messages: the store's messages first, the command that
+/// makes it the default last (the viewer activates a blueprint once it has
+/// all of it).
 fn write_blueprint(writer: &mut RrdWriter, dashboard: &Dashboard) -> Result<(), RecordError> {
-    let mut activation = None;
-    for msg in blueprint_messages(dashboard)? {
-        match msg {
-            LogMsg::BlueprintActivationCommand(_) => activation = Some(msg),
-            msg => writer.append(&msg)?,
-        }
-    }
-    match activation {
-        Some(activation) => writer.append(&activation),
-        None => Ok(()),
-    }
+    writer.write_blueprint(&*encoded_blueprint(dashboard)?)
 }
 
-/// A dashboard's blueprint as the messages a recording carries (its store,
-/// then the command that makes it the default), built once per process and
-/// dashboard: building one runs a recording stream of its own, which costs
-/// a recording more than its data.
-fn blueprint_messages(dashboard: &Dashboard) -> Result<Vec<LogMsg>, RecordError> {
-    type Cache = std::sync::Mutex<std::collections::HashMap<String, Vec<LogMsg>>>;
+/// A dashboard's blueprint as a recording carries it, built and encoded
+/// once per process and dashboard: building one runs a recording stream of
+/// its own, and encoding and indexing its chunks cost a recording about as
+/// much as its data.
+fn encoded_blueprint(dashboard: &Dashboard) -> Result<Arc<EncodedBlueprint>, RecordError> {
+    type Cache = std::sync::Mutex<std::collections::HashMap<String, Arc<EncodedBlueprint>>>;
     static CACHE: std::sync::OnceLock<Cache> = std::sync::OnceLock::new();
     let cache = CACHE.get_or_init(Cache::default);
     let lock = || {
@@ -247,12 +242,21 @@ fn blueprint_messages(dashboard: &Dashboard) -> Result<Vec<LogMsg>, RecordError>
             .unwrap_or_else(std::sync::PoisonError::into_inner)
     };
     let key = dashboard.to_json();
-    if let Some(messages) = lock().get(&key) {
-        return Ok(messages.clone());
+    if let Some(encoded) = lock().get(&key) {
+        return Ok(Arc::clone(encoded));
     }
-    let messages = blueprint_store(&dashboard.application_id, &dashboard.blueprint())?;
-    lock().insert(key, messages.clone());
-    Ok(messages)
+    let mut messages = blueprint_store(&dashboard.application_id, &dashboard.blueprint())?;
+    // The activation last, after the store it activates.
+    messages.sort_by_key(|m| matches!(m, LogMsg::BlueprintActivationCommand(_)));
+    let encoded =
+        Arc::new(
+            EncodedBlueprint::encode(&messages).map_err(|source| RecordError::Encode {
+                application_id: dashboard.application_id.clone(),
+                source,
+            })?,
+        );
+    lock().insert(key, Arc::clone(&encoded));
+    Ok(encoded)
 }
 
 /// The messages of a blueprint's store, marked as the application's default.
@@ -1758,6 +1762,87 @@ mod tests {
         assert_eq!(written.path, path);
         assert!(path.exists() && !path.with_extension("rrd.part").exists());
         assert!(std::fs::metadata(&path).unwrap().len() > 10_000);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// The messages of a file in order: each as its store's kind and, for
+    /// chunks, the chunk's id.
+    fn message_order(
+        path: &Path,
+    ) -> Vec<(
+        rerun::external::re_log_types::StoreKind,
+        Option<rerun::log::ChunkId>,
+    )> {
+        use rerun::external::re_log_encoding::DecoderApp;
+        let file = std::io::BufReader::new(std::fs::File::open(path).unwrap());
+        DecoderApp::decode_lazy(file)
+            .map(|msg| {
+                let msg = msg.unwrap();
+                let chunk = match &msg {
+                    LogMsg::ArrowMsg(_, arrow) => {
+                        Some(rerun::log::Chunk::from_arrow_msg(arrow).unwrap().id())
+                    }
+                    _ => None,
+                };
+                (msg.store_id().kind(), chunk)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_blueprint_is_encoded_once_and_goes_first_in_every_recording() {
+        use rerun::external::re_log_types::StoreKind;
+        let dir = std::env::temp_dir().join(format!("aic-rec-bp-{}", std::process::id()));
+        let mut run = crate::scenario::RunSpec::new("mimo", 0.8, 0.7, 3)
+            .resolve()
+            .unwrap();
+        run.steps = 300;
+        let mut orders = Vec::new();
+        for name in ["a", "b"] {
+            let path = dir.join(format!("{name}.rrd"));
+            let mut rec = SimRecorder::new(&path, &run, name).unwrap();
+            let result = crate::sim::simulate_observed(&run, &mut rec).unwrap();
+            rec.finish(&result).unwrap();
+            orders.push(message_order(&path));
+        }
+        for order in &orders {
+            let blueprint = order
+                .iter()
+                .take_while(|(kind, _)| *kind == StoreKind::Blueprint)
+                .count();
+            assert!(blueprint > 50, "{blueprint} blueprint messages first");
+            assert!(
+                order[blueprint..]
+                    .iter()
+                    .all(|(kind, _)| *kind == StoreKind::Recording),
+                "the recording follows the whole blueprint"
+            );
+        }
+        let blueprint_chunks = |order: &[(StoreKind, Option<rerun::log::ChunkId>)]| -> Vec<_> {
+            order
+                .iter()
+                .filter(|(kind, _)| *kind == StoreKind::Blueprint)
+                .map(|(_, chunk)| *chunk)
+                .collect()
+        };
+        assert_eq!(blueprint_chunks(&orders[0]), blueprint_chunks(&orders[1]));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_blueprint_after_the_data_is_refused() {
+        let dir = std::env::temp_dir().join(format!("aic-rec-bp-late-{}", std::process::id()));
+        let path = dir.join("late.rrd");
+        let mut rec = open_rrd(&path, "aic-unit", "late").unwrap();
+        rec.log_static("note", &TextLog::new("first")).unwrap();
+        let dashboard = EntityNames::new("simo", 2, 1).dashboard();
+        let err = write_blueprint(&mut rec, &dashboard).unwrap_err();
+        assert!(
+            matches!(err, RecordError::BlueprintNotFirst { .. }),
+            "{err}"
+        );
+        assert!(err.to_string().contains("late.rrd.part"), "{err}");
+        rec.close(&path).unwrap();
         std::fs::remove_dir_all(&dir).ok();
     }
 

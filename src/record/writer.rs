@@ -11,92 +11,219 @@
 //! ones the SDK would write — its `StoreInfo` and recording properties (from
 //! `RecordingStreamBuilder::into_args`), the blueprint, the chunks — through
 //! the same `re_log_encoding::Encoder` and options as its file sink
-//! (compressed, with the footer's manifest), so readers see the same kind of
-//! file.
+//! (compressed, with the footer's manifest of every chunk), so readers see
+//! the same kind of file.
+//!
+//! The footer is indexed here rather than by the encoder, with the
+//! encoder's own [`RrdManifestBuilder`] fed the spans the encoder reports,
+//! so that a blueprint can be encoded and indexed once per process
+//! ([`EncodedBlueprint`]) and then copied into every recording: it is the
+//! same for every run of a scenario, and encoding and indexing its hundred
+//! one-row chunks anew cost a recording about as much as a run's worth of
+//! signals. For its index to hold, the blueprint goes first, right after the
+//! stream's header (then the recording's store info, then its data).
+//! `rerun rrd verify` (the end-to-end tests, CI) checks every index entry
+//! against the chunk it points at.
 //!
 //! Rows logged with [`RrdWriter::log`] carry the timepoint they are given
 //! and nothing else: no `log_time`/`log_tick` timelines (the SDK adds them
 //! to rows; they held the wall clock, which made two recordings of the same
 //! run differ).
 
+use std::collections::HashMap;
 use std::fs::File;
 use std::io::{BufWriter, Write as _};
 use std::path::{Path, PathBuf};
 
-use rerun::external::re_log_encoding::{Encoder, EncodingOptions};
+use rerun::external::re_build_info::CrateVersion;
+use rerun::external::re_log_encoding::{
+    Compression, Encoder, EncodingOptions, RawRrdManifest, RrdFooter, RrdManifestBuilder,
+    ToTransport as _,
+};
 use rerun::external::re_log_types::{LogMsg, SetStoreInfo, StoreId};
 use rerun::log::{Chunk, ChunkId, RowId};
 use rerun::{AsComponents, EntityPath, SerializedComponentColumn, TimeColumn, TimePoint};
 
 use super::RecordError;
 
-/// Whether to end the file with the footer's manifest of every chunk (what
-/// the SDK's file sink does by default). On: `rerun rrd verify` fails a
-/// file without one ("Missing RRD footer"), although the viewer and the
-/// SDK's `RrdReader` read it. It is the dearest part of writing: measured
-/// without it, the recorder's thread took a third less CPU time and the
-/// file 13 kB less per 1000 steps (it parses every chunk back and indexes
-/// each of its columns, the blueprint's too).
-const WRITE_FOOTER: bool = true;
+/// The SDK file sink's: messages LZ4-compressed.
+const OPTIONS: EncodingOptions = EncodingOptions::PROTOBUF_COMPRESSED;
+const COMPRESSION: Compression = OPTIONS.compression;
+
+/// A message as the encoder writes it (compressed with [`COMPRESSION`]).
+type TransportMsg = <LogMsg as rerun::external::re_log_encoding::ToTransport>::Output;
+
+/// Where each store's chunks sit in the file, for the footer: what the
+/// encoder's built-in footer records, by the same builder, from the same
+/// spans.
+#[derive(Default)]
+struct FooterIndex {
+    building: HashMap<StoreId, RrdManifestBuilder>,
+    /// Manifests indexed before (a blueprint's, at its place in the file).
+    built: Vec<(StoreId, RawRrdManifest)>,
+}
+
+/// Appends `msg` to `encoder` and indexes it (chunks only, as the
+/// encoder's own footer does). `chunk` is the chunk an `ArrowMsg` was made
+/// of, when the caller has it; otherwise it is parsed back from the message.
+fn append_indexed<W: std::io::Write>(
+    encoder: &mut Encoder<W>,
+    index: &mut FooterIndex,
+    msg: &LogMsg,
+    chunk: Option<&Chunk>,
+) -> Result<TransportMsg, rerun::external::re_log_encoding::EncodeError> {
+    let transport = msg.to_transport(COMPRESSION)?;
+    // SAFETY: `transport` is compressed as the encoder was told to
+    // (`COMPRESSION` is `OPTIONS`' own), and the footer this disables is
+    // written by `RrdWriter::close` from `index`.
+    let (span, uncompressed) = unsafe { encoder.append_transport_without_footer(&transport)? };
+    if let LogMsg::ArrowMsg(store_id, arrow) = msg {
+        let batch = match chunk {
+            Some(chunk) => chunk.to_chunk_batch(),
+            None => Chunk::from_arrow_msg(arrow).and_then(|c| c.to_chunk_batch()),
+        }?;
+        index
+            .building
+            .entry(store_id.clone())
+            .or_default()
+            .append(&batch, span, uncompressed)?;
+    }
+    Ok(transport)
+}
+
+/// A blueprint's messages, encoded and indexed once at the place they take
+/// in every recording: right after the stream's header.
+pub(crate) struct EncodedBlueprint {
+    messages: Vec<TransportMsg>,
+    manifests: Vec<(StoreId, RawRrdManifest)>,
+}
+
+impl EncodedBlueprint {
+    /// Encodes `messages` (a blueprint store's, its activation last) as they
+    /// will be written.
+    pub(crate) fn encode(
+        messages: &[LogMsg],
+    ) -> Result<Self, rerun::external::re_log_encoding::EncodeError> {
+        let mut encoder = Encoder::new_eager(CrateVersion::LOCAL, OPTIONS, std::io::sink())?;
+        let mut index = FooterIndex::default();
+        let messages = messages
+            .iter()
+            .map(|msg| append_indexed(&mut encoder, &mut index, msg, None))
+            .collect::<Result<_, _>>()?;
+        Ok(Self {
+            messages,
+            manifests: index.finish()?,
+        })
+    }
+}
+
+impl FooterIndex {
+    fn finish(
+        self,
+    ) -> Result<Vec<(StoreId, RawRrdManifest)>, rerun::external::re_log_encoding::CodecError> {
+        let mut manifests = self.built;
+        for (store_id, builder) in self.building {
+            manifests.push((store_id.clone(), builder.build(store_id)?));
+        }
+        Ok(manifests)
+    }
+}
 
 /// The file a recording is being written into, as `….rrd.part`.
 pub(crate) struct RrdWriter {
     encoder: Encoder<BufWriter<File>>,
+    index: FooterIndex,
     store_id: StoreId,
+    /// The store's info and properties, held back until the blueprint (if
+    /// any) has gone first.
+    store_messages: Vec<LogMsg>,
     part_path: PathBuf,
 }
 
 impl RrdWriter {
-    /// Creates `part_path` and writes the recording store's info and
-    /// properties as `builder` makes them.
+    /// Creates `part_path` with the stream's header; the recording store's
+    /// info and properties (as `builder` makes them) follow the blueprint
+    /// ([`Self::write_blueprint`]) or the first chunk.
     pub(crate) fn create(
         part_path: &Path,
         builder: rerun::RecordingStreamBuilder,
     ) -> Result<Self, RecordError> {
         let file = File::create(part_path).map_err(|e| RecordError::io(part_path, e))?;
-        let mut encoder = Encoder::new_eager(
-            rerun::external::re_build_info::CrateVersion::LOCAL,
-            EncodingOptions::PROTOBUF_COMPRESSED,
+        let encoder = Encoder::new_eager(
+            CrateVersion::LOCAL,
+            OPTIONS,
             BufWriter::with_capacity(1 << 16, file),
         )
         .map_err(RecordError::write(part_path))?;
-        if !WRITE_FOOTER {
-            encoder.do_not_emit_footer();
-        }
         let (_, store_info, properties, ..) = builder.into_args();
-        let mut writer = Self {
-            encoder,
-            store_id: store_info.store_id.clone(),
-            part_path: part_path.to_path_buf(),
-        };
-        writer.append(&LogMsg::SetStoreInfo(SetStoreInfo {
+        let store_id = store_info.store_id.clone();
+        let mut store_messages = vec![LogMsg::SetStoreInfo(SetStoreInfo {
             row_id: *RowId::new(),
             info: store_info,
-        }))?;
+        })];
         if let Some(properties) = properties {
             let entity = EntityPath::properties();
             let chunk = Chunk::builder(entity.clone())
                 .with_archetype(RowId::new(), TimePoint::default(), &properties)
                 .build()
                 .map_err(RecordError::chunk(&entity.to_string()))?;
-            writer.send_chunk(chunk)?;
+            let msg = chunk
+                .to_arrow_msg()
+                .map_err(RecordError::chunk(&entity.to_string()))?;
+            store_messages.push(LogMsg::ArrowMsg(store_id.clone(), msg));
         }
-        Ok(writer)
+        Ok(Self {
+            encoder,
+            index: FooterIndex::default(),
+            store_id,
+            store_messages,
+            part_path: part_path.to_path_buf(),
+        })
     }
 
-    /// Appends a message as it is (the blueprint's, which name their own store).
-    pub(crate) fn append(&mut self, msg: &LogMsg) -> Result<(), RecordError> {
-        self.encoder
-            .append(msg)
-            .map(|_| ())
-            .map_err(RecordError::write(&self.part_path))
+    /// Writes `blueprint` as it was encoded: only as the file's first
+    /// messages, where its index holds.
+    pub(crate) fn write_blueprint(
+        &mut self,
+        blueprint: &EncodedBlueprint,
+    ) -> Result<(), RecordError> {
+        if self.store_messages.is_empty() {
+            return Err(RecordError::BlueprintNotFirst {
+                path: self.part_path.clone(),
+            });
+        }
+        for msg in &blueprint.messages {
+            // SAFETY: encoded with `COMPRESSION` by `EncodedBlueprint::encode`;
+            // indexed there at this very place (right after the header).
+            unsafe { self.encoder.append_transport_without_footer(msg) }
+                .map_err(RecordError::write(&self.part_path))?;
+        }
+        self.index.built.extend(blueprint.manifests.iter().cloned());
+        self.start_store()
+    }
+
+    /// Writes the store's info and properties, once.
+    fn start_store(&mut self) -> Result<(), RecordError> {
+        for msg in std::mem::take(&mut self.store_messages) {
+            append_indexed(&mut self.encoder, &mut self.index, &msg, None)
+                .map_err(RecordError::write(&self.part_path))?;
+        }
+        Ok(())
     }
 
     pub(crate) fn send_chunk(&mut self, chunk: Chunk) -> Result<(), RecordError> {
+        self.start_store()?;
         let msg = chunk
             .to_arrow_msg()
             .map_err(RecordError::chunk(&chunk.entity_path().to_string()))?;
-        self.append(&LogMsg::ArrowMsg(self.store_id.clone(), msg))
+        append_indexed(
+            &mut self.encoder,
+            &mut self.index,
+            &LogMsg::ArrowMsg(self.store_id.clone(), msg),
+            Some(&chunk),
+        )
+        .map(|_| ())
+        .map_err(RecordError::write(&self.part_path))
     }
 
     /// Columns of values at the steps of `times`, as one chunk (what
@@ -142,11 +269,22 @@ impl RrdWriter {
         self.log(entity, &TimePoint::default(), archetype)
     }
 
-    /// Writes the end of the stream (with its footer), closes the file and
-    /// gives it its name: a file at `path` is always complete.
+    /// Writes the end of the stream with its footer (the index of every
+    /// chunk), closes the file and gives it its name: a file at `path` is
+    /// always complete.
     pub(crate) fn close(mut self, path: &Path) -> Result<PathBuf, RecordError> {
-        self.encoder
-            .finish()
+        self.start_store()?;
+        let footer = RrdFooter {
+            manifests: self
+                .index
+                .finish()
+                .map_err(|e| RecordError::write(&self.part_path)(e.into()))?
+                .into_iter()
+                .collect(),
+        };
+        // SAFETY: the footer indexes every chunk of the file, by the
+        // encoder's own builder from the spans the encoder reported.
+        unsafe { self.encoder.finish_with_custom_footer(&footer) }
             .map_err(RecordError::write(&self.part_path))?;
         let mut file = self
             .encoder

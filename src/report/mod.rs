@@ -656,6 +656,8 @@ mod tests {
             floor_cpu_ms: Some(5.0),
             floor_ratio: 1.5,
             floor_bytes_per_1000_steps: 9e4,
+            beside_busy_ms: 12.0,
+            beside_busy_ratio: 1.2,
             load_1min: Some(1.0),
         };
         let report = BenchReport {
@@ -698,6 +700,8 @@ mod tests {
             "floor_cpu_ms",
             "floor_ratio",
             "floor_bytes_per_1000_steps",
+            "beside_busy_ms",
+            "beside_busy_ratio",
             "load_1min",
         ];
         assert_eq!(children(&paths, "recording.mimo"), per_recording.into());

@@ -159,6 +159,11 @@ pub fn bench(out: &mut impl Write, b: &BenchReport) -> io::Result<()> {
             r.floor_ratio,
             r.floor_bytes_per_1000_steps
         )?;
+        writeln!(
+            out,
+            "        the plain run beside a second thread running the same loop: {:.2} ms, {:.2}× (the machine's own bound)",
+            r.beside_busy_ms, r.beside_busy_ratio
+        )?;
         if let Some(load) = r.load_1min {
             writeln!(out, "        load average {load:.2}")?;
         }

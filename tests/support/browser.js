@@ -243,7 +243,10 @@ async function main() {
     // The same viewer with nothing loaded, as the measure of "drew nothing".
     const empty = await browser.newPage({ viewport: { width: 1600, height: 1000 } });
     await empty.goto(base + "/viewer/?persist=0&hide_welcome_screen");
-    await empty.waitForSelector("canvas", { timeout: 60000 });
+    // Attached, not visible: with nothing to show, the viewer may keep its
+    // canvas hidden (Debian's Chromium 156.0.8078.149 does), and a hidden
+    // canvas is as much "nothing drawn" as an empty one.
+    await empty.waitForSelector("canvas", { state: "attached", timeout: 60000 });
     await empty.waitForTimeout(10000);
     report.empty_view = { pixels: pixelStats(await empty.screenshot()) };
     await empty.close();
