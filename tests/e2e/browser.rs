@@ -3,7 +3,8 @@
 //! against `aic up` opens `/`, starts a SIMO run from the form, sees it
 //! reach `finished` on the page, opens the viewer from the run's link and
 //! checks that it loaded the whole recording and drew it, then watches a
-//! real-time run live. The script's report is printed.
+//! real-time run live and stops it from the page. The script's report is
+//! printed.
 //!
 //! It needs node, Chromium and playwright-core (`AIC_NODE_MODULES`, the
 //! `node_modules` folder holding it); `.ci/run` installs them and sets
@@ -71,6 +72,7 @@ fn the_page_starts_a_run_and_the_hosted_viewer_shows_it_finished_and_live() {
     println!("{}", serde_json::to_string_pretty(&report).unwrap());
     // What the script checked, seen from here too.
     assert_eq!(report["live_view"]["state_at_screenshot"], "running");
+    assert_eq!(report["live_view"]["state_after_stop"], "stopped");
     assert_eq!(report["missing"]["status"], 404);
     for shot in ["page.png", "viewer.png", "viewer-live.png"] {
         assert!(

@@ -251,11 +251,14 @@ async function main() {
     report.empty_view = { pixels: pixelStats(await empty.screenshot()) };
     await empty.close();
 
-    // 5. Live: a real-time run, viewed while it runs.
+    // 5. Live: a real-time run, viewed while it runs, then stopped from the
+    // page. It is long enough to outlast a slow viewer start on a busy
+    // machine (the viewer's canvas took over 40 s to show in CI once), and
+    // the stop button ends it rather than the clock.
     const started = await api("/runs", {
       method: "POST",
       headers: { "content-type": "application/json" },
-      body: JSON.stringify({ scenario: "simo", gamma_s: 0.8, gamma_c: 0.7, seed: 5, mode: "realtime", duration: 40 }),
+      body: JSON.stringify({ scenario: "simo", gamma_s: 0.8, gamma_c: 0.7, seed: 5, mode: "realtime", duration: 600 }),
     });
     if (started.status !== 201) fail(`POST /runs: ${started.status} ${JSON.stringify(started.body)}`);
     const liveId = started.body.id;
@@ -273,8 +276,20 @@ async function main() {
       pixels: pixelStats(liveShot),
     };
     if (during.state !== "running") fail(`the live run was ${during.state} at the screenshot`);
-    await until(`run ${liveId} to end`, 120000, async () => (await api(`/runs/${liveId}`)).body.state !== "running");
+    // The page's stop button in the run's row. The live part reloads every
+    // 2 s, so a click that lands as the frame reloads is made again.
+    const liveRow = live.locator(`tr[data-run="${liveId}"]`);
+    await until(`run ${liveId} stopped from the page`, 60000, async () => {
+      const state = (await api(`/runs/${liveId}`)).body.state;
+      if (state !== "running") return state;
+      await liveRow.locator("button", { hasText: "stop" }).click({ timeout: 5000 }).catch(() => null);
+      return null;
+    });
     const liveEndedAt = Date.now();
+    const stopped = (await api(`/runs/${liveId}`)).body;
+    if (stopped.state !== "stopped") fail(`the stop button left the live run ${stopped.state}`);
+    report.live_view.state_after_stop = stopped.state;
+    report.live_view.steps_at_stop = stopped.steps;
     // The viewer decodes as it reads: on a busy machine the tail takes a while.
     const liveBytes = Number((await fetch(base + liveRrd, { method: "HEAD" })).headers.get("content-length"));
     const streamed = await until(`the live stream to end (${liveBytes} bytes written)`, 180000, async () => {
