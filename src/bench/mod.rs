@@ -108,6 +108,12 @@ pub struct RecordingBench {
     pub recorded_run_ms: f64,
     /// `recorded_run_ms / run_ms`.
     pub ratio: f64,
+    /// Median wall milliseconds of the recorded run spent before its loop:
+    /// opening the file and starting the recorder's thread.
+    pub open_ms: f64,
+    /// Median wall milliseconds from the loop's end to the file closed:
+    /// what the recorder still had to do once the run was over.
+    pub tail_ms: f64,
     /// Size of the finished `.rrd` per 1000 steps.
     pub bytes_per_1000_steps: f64,
     pub steps: usize,
@@ -178,6 +184,8 @@ pub fn bench_recording(scenario: &str, repeats: usize) -> Result<RecordingBench,
     let mut plain = Vec::with_capacity(repeats);
     let mut plain_cpu = Vec::with_capacity(repeats);
     let mut recorded = Vec::with_capacity(repeats);
+    let mut open = Vec::with_capacity(repeats);
+    let mut tail = Vec::with_capacity(repeats);
     let mut loop_cpu = Vec::with_capacity(repeats);
     let mut recorder_cpu = Vec::with_capacity(repeats);
     let mut bytes = 0u64;
@@ -202,9 +210,12 @@ pub fn bench_recording(scenario: &str, repeats: usize) -> Result<RecordingBench,
         let (started, cpu_start) = (Instant::now(), thread_cpu());
         let mut recorder =
             crate::record::SimRecorder::new(&path, &run, "bench").map_err(record_error)?;
+        open.push(started.elapsed().as_secs_f64() * 1e3);
         dense_signals = recorder.dense_signals_per_step();
         let result = crate::sim::simulate_observed(&run, &mut recorder)?;
+        let loop_ended = Instant::now();
         let written = recorder.finish(&result).map_err(record_error)?;
+        tail.push(loop_ended.elapsed().as_secs_f64() * 1e3);
         recorded.push(started.elapsed().as_secs_f64() * 1e3);
         loop_cpu.push(cpu_ms(cpu_start));
         recorder_cpu.push(written.recorder_cpu_s.map(|s| s * 1e3));
@@ -230,6 +241,8 @@ pub fn bench_recording(scenario: &str, repeats: usize) -> Result<RecordingBench,
         run_ms,
         recorded_run_ms,
         ratio: recorded_run_ms / run_ms,
+        open_ms: median(&mut open),
+        tail_ms: median(&mut tail),
         bytes_per_1000_steps: per_1000(bytes),
         steps: run.steps,
         dense_signals,

@@ -22,10 +22,13 @@ use super::{EntityNames, RecordError, Recorder, RecordingMeta, RunEnd};
 use crate::aic::Telemetry;
 use crate::sim::TruthView;
 
-/// Steps copied before the block goes to the recorder's thread.
-pub const BLOCK_STEPS: usize = 1024;
-/// Blocks on their way to the recorder before the loop waits for it.
-const BLOCKS_IN_FLIGHT: usize = 16;
+/// Steps copied before the block goes to the recorder's thread. Small
+/// enough that the recorder is never far behind the loop: what it has not
+/// been handed when the loop ends is work left for after the run.
+pub const BLOCK_STEPS: usize = 256;
+/// Blocks on their way to the recorder before the loop waits for it
+/// (16 384 steps).
+const BLOCKS_IN_FLIGHT: usize = 64;
 
 /// What an in-process recording wrote.
 #[derive(Debug, Clone, PartialEq)]

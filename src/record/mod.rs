@@ -225,7 +225,7 @@ fn open_rrd(
 /// makes it the default last (the viewer activates a blueprint once it has
 /// all of it).
 fn write_blueprint(writer: &mut RrdWriter, dashboard: &Dashboard) -> Result<(), RecordError> {
-    writer.write_blueprint(&*encoded_blueprint(dashboard)?)
+    writer.write_blueprint(&encoded_blueprint(dashboard)?)
 }
 
 /// A dashboard's blueprint as a recording carries it, built and encoded
@@ -1149,15 +1149,19 @@ impl Recorder {
                 triangles.push([at(a, b), at(a + 1, b + 1), at(a, b + 1)]);
             }
         }
-        // Gathered into one chunk at the end: the snapshots share their
-        // triangles and most of their vertices, which compress away within
-        // a chunk and not across chunks.
+        // Gathered into one chunk: the snapshots share their triangles and
+        // most of their vertices, which compress away within a chunk and
+        // not across chunks. Written with the run's last snapshot rather
+        // than at its end, so that it is not left for after the loop.
         self.surfaces.push((
             at_step(step as i64, t_s),
             Mesh3D::new(positions)
                 .with_triangle_indices(triangles)
                 .with_vertex_colors(colors),
         ));
+        if step + self.surface_every >= self.meta.total_steps {
+            self.flush_surfaces()?;
+        }
         Ok(())
     }
 
@@ -1826,6 +1830,28 @@ mod tests {
                 .collect()
         };
         assert_eq!(blueprint_chunks(&orders[0]), blueprint_chunks(&orders[1]));
+        // The footer, the blueprint's part encoded once and the recording's
+        // joined to it, indexes every chunk of both stores in file order.
+        for (name, order) in ["a", "b"].iter().zip(&orders) {
+            let file = std::fs::File::open(dir.join(format!("{name}.rrd"))).unwrap();
+            let footer = tokio::runtime::Builder::new_current_thread()
+                .build()
+                .unwrap()
+                .block_on(rerun::external::re_log_encoding::read_rrd_footer(&file))
+                .unwrap()
+                .expect("a footer");
+            assert_eq!(footer.manifests.len(), 2, "{name}: one manifest per store");
+            for (store_id, manifest) in &footer.manifests {
+                let in_file: Vec<_> = order
+                    .iter()
+                    .filter(|(kind, _)| *kind == store_id.kind())
+                    .filter_map(|(_, chunk)| *chunk)
+                    .collect();
+                assert!(!in_file.is_empty(), "{name}: {store_id:?}");
+                let indexed: Vec<_> = manifest.col_chunk_id().unwrap().collect();
+                assert_eq!(indexed, in_file, "{name}: {store_id:?}");
+            }
+        }
         std::fs::remove_dir_all(&dir).ok();
     }
 

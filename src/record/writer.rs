@@ -21,9 +21,12 @@
 //! same for every run of a scenario, and encoding and indexing its hundred
 //! one-row chunks anew cost a recording about as much as a run's worth of
 //! signals. For its index to hold, the blueprint goes first, right after the
-//! stream's header (then the recording's store info, then its data).
-//! `rerun rrd verify` (the end-to-end tests, CI) checks every index entry
-//! against the chunk it points at.
+//! stream's header (then the recording's store info, then its data). The
+//! blueprint's part of the footer is encoded once too (its index of 158
+//! columns took 3.6 ms to encode, on the recording's last stretch after the
+//! loop has ended), and the writer frames the end of the stream itself, as
+//! `Encoder::finish` does. `rerun rrd verify` (the end-to-end tests, CI)
+//! checks the footer and every index entry against the chunk it points at.
 //!
 //! Rows logged with [`RrdWriter::log`] carry the timepoint they are given
 //! and nothing else: no `log_time`/`log_tick` timelines (the SDK adds them
@@ -34,11 +37,12 @@ use std::collections::HashMap;
 use std::fs::File;
 use std::io::{BufWriter, Write as _};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use rerun::external::re_build_info::CrateVersion;
 use rerun::external::re_log_encoding::{
-    Compression, Encoder, EncodingOptions, RawRrdManifest, RrdFooter, RrdManifestBuilder,
-    ToTransport as _,
+    CodecError, Compression, Encodable as _, Encoder, EncodingOptions, MessageHeader, MessageKind,
+    RawRrdManifest, RrdFooter, RrdManifestBuilder, StreamFooter, StreamHeader, ToTransport as _,
 };
 use rerun::external::re_log_types::{LogMsg, SetStoreInfo, StoreId};
 use rerun::log::{Chunk, ChunkId, RowId};
@@ -59,8 +63,9 @@ type TransportMsg = <LogMsg as rerun::external::re_log_encoding::ToTransport>::O
 #[derive(Default)]
 struct FooterIndex {
     building: HashMap<StoreId, RrdManifestBuilder>,
-    /// Manifests indexed before (a blueprint's, at its place in the file).
-    built: Vec<(StoreId, RawRrdManifest)>,
+    /// The end of the last message appended, in bytes from the file's
+    /// start: where the footer's frame will begin.
+    end_offset: u64,
 }
 
 /// Appends `msg` to `encoder` and indexes it (chunks only, as the
@@ -77,6 +82,7 @@ fn append_indexed<W: std::io::Write>(
     // (`COMPRESSION` is `OPTIONS`' own), and the footer this disables is
     // written by `RrdWriter::close` from `index`.
     let (span, uncompressed) = unsafe { encoder.append_transport_without_footer(&transport)? };
+    index.end_offset = span.start + span.len;
     if let LogMsg::ArrowMsg(store_id, arrow) = msg {
         let batch = match chunk {
             Some(chunk) => chunk.to_chunk_batch(),
@@ -95,7 +101,10 @@ fn append_indexed<W: std::io::Write>(
 /// in every recording: right after the stream's header.
 pub(crate) struct EncodedBlueprint {
     messages: Vec<TransportMsg>,
-    manifests: Vec<(StoreId, RawRrdManifest)>,
+    /// The blueprint store's part of the footer, encoded ([`footer_part`]).
+    footer_part: Vec<u8>,
+    /// Where its last message ends in the file.
+    end_offset: u64,
 }
 
 impl EncodedBlueprint {
@@ -105,28 +114,65 @@ impl EncodedBlueprint {
         messages: &[LogMsg],
     ) -> Result<Self, rerun::external::re_log_encoding::EncodeError> {
         let mut encoder = Encoder::new_eager(CrateVersion::LOCAL, OPTIONS, std::io::sink())?;
-        let mut index = FooterIndex::default();
+        let mut index = FooterIndex::new();
         let messages = messages
             .iter()
             .map(|msg| append_indexed(&mut encoder, &mut index, msg, None))
             .collect::<Result<_, _>>()?;
+        let end_offset = index.end_offset;
         Ok(Self {
             messages,
-            manifests: index.finish()?,
+            footer_part: footer_part(index.finish()?)?,
+            end_offset,
         })
     }
 }
 
 impl FooterIndex {
-    fn finish(
-        self,
-    ) -> Result<Vec<(StoreId, RawRrdManifest)>, rerun::external::re_log_encoding::CodecError> {
-        let mut manifests = self.built;
-        for (store_id, builder) in self.building {
-            manifests.push((store_id.clone(), builder.build(store_id)?));
+    /// The index of a file holding just the stream's header.
+    fn new() -> Self {
+        Self {
+            building: HashMap::new(),
+            end_offset: StreamHeader::ENCODED_SIZE_BYTES as u64,
         }
-        Ok(manifests)
     }
+
+    fn finish(self) -> Result<Vec<(StoreId, RawRrdManifest)>, CodecError> {
+        self.building
+            .into_iter()
+            .map(|(store_id, builder)| Ok((store_id.clone(), builder.build(store_id)?)))
+            .collect()
+    }
+}
+
+/// The stores' manifests as an encoded part of the footer (a protobuf
+/// `RrdFooter`). Parts are joined end to end: in protobuf, two encoded
+/// messages one after the other decode as one, a repeated field holding
+/// the elements of both, so the footer of a blueprint's store and a
+/// recording's is the blueprint's part, encoded once, then the recording's.
+fn footer_part(manifests: Vec<(StoreId, RawRrdManifest)>) -> Result<Vec<u8>, CodecError> {
+    let footer = RrdFooter {
+        manifests: manifests.into_iter().collect(),
+    };
+    let mut out = Vec::new();
+    footer.to_transport(())?.to_rrd_bytes(&mut out)?;
+    Ok(out)
+}
+
+/// The end of a stream whose footer is `footer` and whose messages end at
+/// `end_offset`, as `Encoder::finish` frames it: an `End` message holding
+/// the footer, then the stream footer that points back at it.
+fn end_of_stream(end_offset: u64, footer: &[u8]) -> Result<Vec<u8>, CodecError> {
+    let mut out = Vec::with_capacity(footer.len() + 2 * MessageHeader::ENCODED_SIZE_BYTES);
+    MessageHeader {
+        kind: MessageKind::End,
+        len: footer.len() as u64,
+    }
+    .to_rrd_bytes(&mut out)?;
+    let footer_start = end_offset + out.len() as u64;
+    out.extend_from_slice(footer);
+    StreamFooter::from_rrd_footer_bytes(footer_start, footer).to_rrd_bytes(&mut out)?;
+    Ok(out)
 }
 
 /// The file a recording is being written into, as `….rrd.part`.
@@ -137,6 +183,8 @@ pub(crate) struct RrdWriter {
     /// The store's info and properties, held back until the blueprint (if
     /// any) has gone first.
     store_messages: Vec<LogMsg>,
+    /// The blueprint written first, for its part of the footer.
+    blueprint: Option<Arc<EncodedBlueprint>>,
     part_path: PathBuf,
 }
 
@@ -174,9 +222,10 @@ impl RrdWriter {
         }
         Ok(Self {
             encoder,
-            index: FooterIndex::default(),
+            index: FooterIndex::new(),
             store_id,
             store_messages,
+            blueprint: None,
             part_path: part_path.to_path_buf(),
         })
     }
@@ -185,7 +234,7 @@ impl RrdWriter {
     /// messages, where its index holds.
     pub(crate) fn write_blueprint(
         &mut self,
-        blueprint: &EncodedBlueprint,
+        blueprint: &Arc<EncodedBlueprint>,
     ) -> Result<(), RecordError> {
         if self.store_messages.is_empty() {
             return Err(RecordError::BlueprintNotFirst {
@@ -198,7 +247,8 @@ impl RrdWriter {
             unsafe { self.encoder.append_transport_without_footer(msg) }
                 .map_err(RecordError::write(&self.part_path))?;
         }
-        self.index.built.extend(blueprint.manifests.iter().cloned());
+        self.index.end_offset = blueprint.end_offset;
+        self.blueprint = Some(Arc::clone(blueprint));
         self.start_store()
     }
 
@@ -274,23 +324,22 @@ impl RrdWriter {
     /// always complete.
     pub(crate) fn close(mut self, path: &Path) -> Result<PathBuf, RecordError> {
         self.start_store()?;
-        let footer = RrdFooter {
-            manifests: self
-                .index
-                .finish()
-                .map_err(|e| RecordError::write(&self.part_path)(e.into()))?
-                .into_iter()
-                .collect(),
-        };
-        // SAFETY: the footer indexes every chunk of the file, by the
-        // encoder's own builder from the spans the encoder reported.
-        unsafe { self.encoder.finish_with_custom_footer(&footer) }
-            .map_err(RecordError::write(&self.part_path))?;
+        let codec = |e: CodecError| RecordError::write(&self.part_path)(e.into());
+        let end_offset = self.index.end_offset;
+        // The footer indexes every chunk of the file, by the encoder's own
+        // builder from the spans the encoder reported.
+        let mut footer = self
+            .blueprint
+            .as_ref()
+            .map_or_else(Vec::new, |b| b.footer_part.clone());
+        footer.extend(footer_part(self.index.finish().map_err(codec)?).map_err(codec)?);
+        let end = end_of_stream(end_offset, &footer).map_err(codec)?;
         let mut file = self
             .encoder
             .into_inner()
             .map_err(RecordError::write(&self.part_path))?;
-        file.flush()
+        file.write_all(&end)
+            .and_then(|()| file.flush())
             .map_err(|e| RecordError::io(&self.part_path, e))?;
         drop(file);
         std::fs::rename(&self.part_path, path).map_err(|e| RecordError::io(path, e))?;

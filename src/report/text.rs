@@ -140,6 +140,11 @@ pub fn bench(out: &mut impl Write, b: &BenchReport) -> io::Result<()> {
             "  {name}  {:8.2} ms vs {:.2} ms plain: {:.2}×, {:.0} bytes per 1000 steps",
             r.recorded_run_ms, r.run_ms, r.ratio, r.bytes_per_1000_steps
         )?;
+        writeln!(
+            out,
+            "        of which {:.2} ms opening the file before the loop, {:.2} ms closing it after",
+            r.open_ms, r.tail_ms
+        )?;
         let ms = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{v:.2} ms"));
         writeln!(
             out,
