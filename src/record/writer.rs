@@ -44,7 +44,7 @@ use rerun::external::re_log_encoding::{
     CodecError, Compression, Encodable as _, Encoder, EncodingOptions, MessageHeader, MessageKind,
     RawRrdManifest, RrdFooter, RrdManifestBuilder, StreamFooter, StreamHeader, ToTransport as _,
 };
-use rerun::external::re_log_types::{LogMsg, SetStoreInfo, StoreId};
+use rerun::external::re_log_types::{ArrowMsg, LogMsg, SetStoreInfo, StoreId};
 use rerun::log::{Chunk, ChunkId, RowId};
 use rerun::{AsComponents, EntityPath, SerializedComponentColumn, TimeColumn, TimePoint};
 
@@ -68,26 +68,34 @@ struct FooterIndex {
     end_offset: u64,
 }
 
+/// Appends an encoded message (`$transport`) to `$encoder`, keeping
+/// `$index`'s end of the file; gives its span in the file and its
+/// uncompressed size, for the index. A macro, as the span's type is not
+/// one that can be named from here.
+macro_rules! append_transport {
+    ($encoder:expr, $index:expr, $transport:expr) => {{
+        // SAFETY: every message appended is compressed as the encoder was
+        // told to (`COMPRESSION` is `OPTIONS`' own), and the footer this
+        // disables is written by `RrdWriter::close` from the index.
+        let appended = unsafe { $encoder.append_transport_without_footer($transport) };
+        if let Ok((span, _)) = &appended {
+            $index.end_offset = span.start + span.len;
+        }
+        appended
+    }};
+}
+
 /// Appends `msg` to `encoder` and indexes it (chunks only, as the
-/// encoder's own footer does). `chunk` is the chunk an `ArrowMsg` was made
-/// of, when the caller has it; otherwise it is parsed back from the message.
+/// encoder's own footer does), parsing a chunk back from its message.
 fn append_indexed<W: std::io::Write>(
     encoder: &mut Encoder<W>,
     index: &mut FooterIndex,
     msg: &LogMsg,
-    chunk: Option<&Chunk>,
 ) -> Result<TransportMsg, rerun::external::re_log_encoding::EncodeError> {
     let transport = msg.to_transport(COMPRESSION)?;
-    // SAFETY: `transport` is compressed as the encoder was told to
-    // (`COMPRESSION` is `OPTIONS`' own), and the footer this disables is
-    // written by `RrdWriter::close` from `index`.
-    let (span, uncompressed) = unsafe { encoder.append_transport_without_footer(&transport)? };
-    index.end_offset = span.start + span.len;
+    let (span, uncompressed) = append_transport!(encoder, index, &transport)?;
     if let LogMsg::ArrowMsg(store_id, arrow) = msg {
-        let batch = match chunk {
-            Some(chunk) => chunk.to_chunk_batch(),
-            None => Chunk::from_arrow_msg(arrow).and_then(|c| c.to_chunk_batch()),
-        }?;
+        let batch = Chunk::from_arrow_msg(arrow).and_then(|c| c.to_chunk_batch())?;
         index
             .building
             .entry(store_id.clone())
@@ -117,7 +125,7 @@ impl EncodedBlueprint {
         let mut index = FooterIndex::new();
         let messages = messages
             .iter()
-            .map(|msg| append_indexed(&mut encoder, &mut index, msg, None))
+            .map(|msg| append_indexed(&mut encoder, &mut index, msg))
             .collect::<Result<_, _>>()?;
         let end_offset = index.end_offset;
         Ok(Self {
@@ -255,25 +263,38 @@ impl RrdWriter {
     /// Writes the store's info and properties, once.
     fn start_store(&mut self) -> Result<(), RecordError> {
         for msg in std::mem::take(&mut self.store_messages) {
-            append_indexed(&mut self.encoder, &mut self.index, &msg, None)
+            append_indexed(&mut self.encoder, &mut self.index, &msg)
                 .map_err(RecordError::write(&self.part_path))?;
         }
         Ok(())
     }
 
+    /// Encodes `chunk`, appends it and indexes it. Its Arrow batch is built
+    /// once, for the message and for the index (`Chunk::to_arrow_msg` would
+    /// build and check it again).
     pub(crate) fn send_chunk(&mut self, chunk: Chunk) -> Result<(), RecordError> {
         self.start_store()?;
-        let msg = chunk
-            .to_arrow_msg()
+        let batch = chunk
+            .to_chunk_batch()
             .map_err(RecordError::chunk(&chunk.entity_path().to_string()))?;
-        append_indexed(
-            &mut self.encoder,
-            &mut self.index,
-            &LogMsg::ArrowMsg(self.store_id.clone(), msg),
-            Some(&chunk),
-        )
-        .map(|_| ())
-        .map_err(RecordError::write(&self.part_path))
+        let msg = LogMsg::ArrowMsg(
+            self.store_id.clone(),
+            ArrowMsg {
+                chunk_id: chunk.id().as_tuid(),
+                batch: (&batch).into(),
+                on_release: None,
+            },
+        );
+        let write = |e| RecordError::write(&self.part_path)(e);
+        let transport = msg.to_transport(COMPRESSION).map_err(|e| write(e.into()))?;
+        let (span, uncompressed) =
+            append_transport!(self.encoder, self.index, &transport).map_err(write)?;
+        self.index
+            .building
+            .entry(self.store_id.clone())
+            .or_default()
+            .append(&batch, span, uncompressed)
+            .map_err(|e| write(e.into()))
     }
 
     /// Columns of values at the steps of `times`, as one chunk (what
