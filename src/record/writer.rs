@@ -60,7 +60,6 @@ type TransportMsg = <LogMsg as rerun::external::re_log_encoding::ToTransport>::O
 /// Where each store's chunks sit in the file, for the footer: what the
 /// encoder's built-in footer records, by the same builder, from the same
 /// spans.
-#[derive(Default)]
 struct FooterIndex {
     building: HashMap<StoreId, RrdManifestBuilder>,
     /// The end of the last message appended, in bytes from the file's
@@ -76,7 +75,8 @@ macro_rules! append_transport {
     ($encoder:expr, $index:expr, $transport:expr) => {{
         // SAFETY: every message appended is compressed as the encoder was
         // told to (`COMPRESSION` is `OPTIONS`' own), and the footer this
-        // disables is written by `RrdWriter::close` from the index.
+        // disables is written by `RrdWriter::close` from the index (and,
+        // for a blueprint's messages, from the part encoded with them).
         let appended = unsafe { $encoder.append_transport_without_footer($transport) };
         if let Ok((span, _)) = &appended {
             $index.end_offset = span.start + span.len;
@@ -111,8 +111,6 @@ pub(crate) struct EncodedBlueprint {
     messages: Vec<TransportMsg>,
     /// The blueprint store's part of the footer, encoded ([`footer_part`]).
     footer_part: Vec<u8>,
-    /// Where its last message ends in the file.
-    end_offset: u64,
 }
 
 impl EncodedBlueprint {
@@ -127,11 +125,9 @@ impl EncodedBlueprint {
             .iter()
             .map(|msg| append_indexed(&mut encoder, &mut index, msg))
             .collect::<Result<_, _>>()?;
-        let end_offset = index.end_offset;
         Ok(Self {
             messages,
             footer_part: footer_part(index.finish()?)?,
-            end_offset,
         })
     }
 }
@@ -183,14 +179,20 @@ fn end_of_stream(end_offset: u64, footer: &[u8]) -> Result<Vec<u8>, CodecError> 
     Ok(out)
 }
 
+/// A recording store's first messages, not yet written.
+struct PendingStore {
+    info: LogMsg,
+    properties: Option<Chunk>,
+}
+
 /// The file a recording is being written into, as `….rrd.part`.
 pub(crate) struct RrdWriter {
     encoder: Encoder<BufWriter<File>>,
     index: FooterIndex,
     store_id: StoreId,
     /// The store's info and properties, held back until the blueprint (if
-    /// any) has gone first.
-    store_messages: Vec<LogMsg>,
+    /// any) has gone first; `None` once written.
+    pending_store: Option<PendingStore>,
     /// The blueprint written first, for its part of the footer.
     blueprint: Option<Arc<EncodedBlueprint>>,
     part_path: PathBuf,
@@ -213,26 +215,24 @@ impl RrdWriter {
         .map_err(RecordError::write(part_path))?;
         let (_, store_info, properties, ..) = builder.into_args();
         let store_id = store_info.store_id.clone();
-        let mut store_messages = vec![LogMsg::SetStoreInfo(SetStoreInfo {
+        let properties = properties
+            .map(|properties| {
+                let entity = EntityPath::properties();
+                Chunk::builder(entity.clone())
+                    .with_archetype(RowId::new(), TimePoint::default(), &properties)
+                    .build()
+                    .map_err(RecordError::chunk(&entity.to_string()))
+            })
+            .transpose()?;
+        let info = LogMsg::SetStoreInfo(SetStoreInfo {
             row_id: *RowId::new(),
             info: store_info,
-        })];
-        if let Some(properties) = properties {
-            let entity = EntityPath::properties();
-            let chunk = Chunk::builder(entity.clone())
-                .with_archetype(RowId::new(), TimePoint::default(), &properties)
-                .build()
-                .map_err(RecordError::chunk(&entity.to_string()))?;
-            let msg = chunk
-                .to_arrow_msg()
-                .map_err(RecordError::chunk(&entity.to_string()))?;
-            store_messages.push(LogMsg::ArrowMsg(store_id.clone(), msg));
-        }
+        });
         Ok(Self {
             encoder,
             index: FooterIndex::new(),
             store_id,
-            store_messages,
+            pending_store: Some(PendingStore { info, properties }),
             blueprint: None,
             part_path: part_path.to_path_buf(),
         })
@@ -244,36 +244,40 @@ impl RrdWriter {
         &mut self,
         blueprint: &Arc<EncodedBlueprint>,
     ) -> Result<(), RecordError> {
-        if self.store_messages.is_empty() {
+        if self.pending_store.is_none() {
             return Err(RecordError::BlueprintNotFirst {
                 path: self.part_path.clone(),
             });
         }
+        // Indexed by `EncodedBlueprint::encode` at this very place, right
+        // after the stream's header.
         for msg in &blueprint.messages {
-            // SAFETY: encoded with `COMPRESSION` by `EncodedBlueprint::encode`;
-            // indexed there at this very place (right after the header).
-            unsafe { self.encoder.append_transport_without_footer(msg) }
+            append_transport!(self.encoder, self.index, msg)
                 .map_err(RecordError::write(&self.part_path))?;
         }
-        self.index.end_offset = blueprint.end_offset;
         self.blueprint = Some(Arc::clone(blueprint));
         self.start_store()
     }
 
     /// Writes the store's info and properties, once.
     fn start_store(&mut self) -> Result<(), RecordError> {
-        for msg in std::mem::take(&mut self.store_messages) {
-            append_indexed(&mut self.encoder, &mut self.index, &msg)
-                .map_err(RecordError::write(&self.part_path))?;
-        }
-        Ok(())
+        let Some(PendingStore { info, properties }) = self.pending_store.take() else {
+            return Ok(());
+        };
+        append_indexed(&mut self.encoder, &mut self.index, &info)
+            .map_err(RecordError::write(&self.part_path))?;
+        properties.map_or(Ok(()), |chunk| self.append_chunk(chunk))
+    }
+
+    pub(crate) fn send_chunk(&mut self, chunk: Chunk) -> Result<(), RecordError> {
+        self.start_store()?;
+        self.append_chunk(chunk)
     }
 
     /// Encodes `chunk`, appends it and indexes it. Its Arrow batch is built
     /// once, for the message and for the index (`Chunk::to_arrow_msg` would
     /// build and check it again).
-    pub(crate) fn send_chunk(&mut self, chunk: Chunk) -> Result<(), RecordError> {
-        self.start_store()?;
+    fn append_chunk(&mut self, chunk: Chunk) -> Result<(), RecordError> {
         let batch = chunk
             .to_chunk_batch()
             .map_err(RecordError::chunk(&chunk.entity_path().to_string()))?;

@@ -279,14 +279,13 @@ async function main() {
     // The page's stop button in the run's row. The live part reloads every
     // 2 s, so a click that lands as the frame reloads is made again.
     const liveRow = live.locator(`tr[data-run="${liveId}"]`);
-    await until(`run ${liveId} stopped from the page`, 60000, async () => {
-      const state = (await api(`/runs/${liveId}`)).body.state;
-      if (state !== "running") return state;
+    const stopped = await until(`run ${liveId} stopped from the page`, 60000, async () => {
+      const view = (await api(`/runs/${liveId}`)).body;
+      if (view.state !== "running") return view;
       await liveRow.locator("button", { hasText: "stop" }).click({ timeout: 5000 }).catch(() => null);
       return null;
     });
     const liveEndedAt = Date.now();
-    const stopped = (await api(`/runs/${liveId}`)).body;
     if (stopped.state !== "stopped") fail(`the stop button left the live run ${stopped.state}`);
     report.live_view.state_after_stop = stopped.state;
     report.live_view.steps_at_stop = stopped.steps;
