@@ -64,7 +64,7 @@ fn the_page_starts_a_run_and_the_hosted_viewer_shows_it_finished_and_live() {
             .spawn()
             .expect("starting node"),
     );
-    let (status, out, err) = child.wait_output(Duration::from_secs(900), "the browser script");
+    let (status, out, err) = child.wait_output(Duration::from_secs(1200), "the browser script");
     eprintln!("{err}");
     assert!(status.success(), "the browser script failed: {err}\n{out}");
     let report: serde_json::Value =

@@ -117,8 +117,9 @@ function pixelStats(png) {
   };
 }
 
-// Opens the viewer at `viewUrl` in a fresh page and follows what it loads.
-async function openViewer(browser, viewUrl, rrdPath) {
+// Opens the viewer at `viewUrl` in a fresh page and follows what it loads;
+// waits up to `canvasMs` for the viewer to show its canvas.
+async function openViewer(browser, viewUrl, rrdPath, canvasMs) {
   const page = await browser.newPage({ viewport: { width: 1600, height: 1000 } });
   const seen = { console_errors: [], outside_requests: [], rrd: null, page_errors: [] };
   // Answered here, empty, so that an error left is the service's or the viewer's.
@@ -163,7 +164,7 @@ async function openViewer(browser, viewUrl, rrdPath) {
   });
   const response = await page.goto(viewUrl);
   if (!response.url().includes("/viewer/?url=")) fail(`the view link went to ${response.url()}`);
-  await page.waitForSelector("canvas", { timeout: 60000 });
+  await page.waitForSelector("canvas", { timeout: canvasMs });
   return { page, seen };
 }
 
@@ -230,7 +231,7 @@ async function main() {
     // 4. The viewer on the finished run, from the page's own link.
     const href = await row.locator("a", { hasText: "view" }).getAttribute("href");
     const rrdPath = `/runs/${runId}/recording.rrd`;
-    const done = await openViewer(browser, base + href, rrdPath);
+    const done = await openViewer(browser, base + href, rrdPath, 60000);
     const fileBytes = Number((await fetch(base + rrdPath, { method: "HEAD" })).headers.get("content-length"));
     const read = await until("the viewer to download the finished recording", 60000, async () =>
       recordingRead(done.seen, fileBytes));
@@ -263,7 +264,9 @@ async function main() {
     if (started.status !== 201) fail(`POST /runs: ${started.status} ${JSON.stringify(started.body)}`);
     const liveId = started.body.id;
     const liveRrd = `/runs/${liveId}/recording.rrd`;
-    const watching = await openViewer(browser, base + started.body.links.view, liveRrd);
+    // On a loaded machine the live viewer has kept its canvas hidden for
+    // over 60 s (a cold CI build); the run's 600 s leave room for 300.
+    const watching = await openViewer(browser, base + started.body.links.view, liveRrd, 300000);
     await until("the live recording to start streaming", 60000, async () => watching.seen.rrd);
     await watching.page.waitForTimeout(15000);
     const during = (await api(`/runs/${liveId}`)).body;
