@@ -1,7 +1,7 @@
 //! A plant written in Python with the real `eclipse-zenoh` client
-//! (`tests/support/py_plant.py`, a user of the bring-your-own-plant kit
-//! `services/python/aic_plant.py`: the SIMO benchmark as f, g and its model
-//! info) drives the Rust controller service: the contract is complete and
+//! (`tests/support/py_plant.py`, a user of the bring-your-own-plant kit, the
+//! `aic_plant` package of `services/python` installed in the test venv: the
+//! SIMO benchmark as f, g and its model info) drives the Rust controller service: the contract is complete and
 //! language-neutral. Its SIMO runs equal `aic simulate` to the bit, without
 //! dropouts and with them, bursty or delayed (the kit draws its links from
 //! the same seeded ChaCha8 streams as `src/link`, in pure Python). Its load report is
@@ -275,16 +275,13 @@ async fn a_python_plant_with_dropouts_and_delays_repeats_aic_simulate_to_the_bit
 /// (past the 64-word buffer, and for a word-odd position as well).
 #[test]
 fn the_kits_random_streams_are_the_rust_streams() {
-    let kit = Path::new(env!("CARGO_MANIFEST_DIR")).join("services/python");
     let cases = [
         (0u64, Stream::SensorLink),
         (3, Stream::ActuatorLink),
         (u64::MAX, Stream::ControllerWeights),
     ];
-    let mut script = format!(
-        "import sys; sys.path.insert(0, {:?}); import aic_plant as k\n",
-        kit.display().to_string()
-    );
+    // The installed package (support::venv installs the working tree's kit).
+    let mut script = String::from("import aic_plant as k\n");
     for (seed, which) in cases {
         script += &format!(
             "r = k.stream({seed}, {}); print(','.join(str(r.next_u64()) for _ in range(100)))\n",
@@ -293,8 +290,6 @@ fn the_kits_random_streams_are_the_rust_streams() {
     }
     script += "r = k.ChaCha8.seed_from_u64(7); a = r.next_u32(); print(','.join(str(v) for v in [a] + [r.next_u64() for _ in range(40)]))\n";
     let out = Command::new(venv().join("bin/python"))
-        // No __pycache__ next to the kit in the source tree.
-        .env("PYTHONDONTWRITEBYTECODE", "1")
         .args(["-c", &script])
         .output()
         .expect("running the kit");
@@ -320,26 +315,30 @@ fn the_kits_random_streams_are_the_rust_streams() {
     assert_eq!(lines[3], expected.join(","));
 }
 
-/// The kit's own unit tests (`services/python/test_aic_plant.py`: streams,
-/// links, RK4, specs, and a run over the bus against a hand-written controller).
+/// The installed kit speaks this side's bus contract: its `CONTRACT_VERSION`
+/// (the `"v"` of its messages) is `bus::messages::VERSION`, its package
+/// version says so, and it is the installed package, not the source folder.
+/// (Its own unit tests run in CI's pytest stage, against the installed
+/// package: `pytest services/python/tests`.)
 #[test]
-fn the_kits_own_unit_tests_pass() {
+fn the_kits_contract_version_is_the_rusts() {
     let out = Command::new(venv().join("bin/python"))
-        // No __pycache__ next to the kit in the source tree.
-        .env("PYTHONDONTWRITEBYTECODE", "1")
         .args([
-            "-m",
-            "unittest",
-            "discover",
-            "-s",
-            "services/python",
-            "-p",
-            "test_*.py",
+            "-c",
+            "import aic_plant as k; print(k.CONTRACT_VERSION, k.VERSION); print(k.__version__); print(k.__file__)",
         ])
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
         .output()
-        .expect("running the kit's unit tests");
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{err}");
-    assert!(err.contains("OK"), "{err}");
+        .expect("running the kit");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = String::from_utf8(out.stdout).unwrap();
+    let lines: Vec<&str> = out.lines().collect();
+    let v = aic_cosim::bus::messages::VERSION;
+    assert_eq!(lines[0], format!("{v} {v}"));
+    assert!(lines[1].ends_with(&format!("+contract.{v}")), "{out}");
+    let source = Path::new(env!("CARGO_MANIFEST_DIR")).join("services/python");
+    assert!(!Path::new(lines[2]).starts_with(&source), "{out}");
 }

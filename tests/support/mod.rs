@@ -88,9 +88,12 @@ pub fn unique_keys(test: &str) -> aic_cosim::bus::KeySpace {
     aic_cosim::bus::KeySpace::new(&unique_prefix(test)).unwrap()
 }
 
-/// The virtualenv with the [`PY_CLIENTS`]: `$AIC_PY_VENV`, else
+/// The virtualenv with the [`PY_CLIENTS`] and the Python kit (the
+/// `aic_plant` package of `services/python`): `$AIC_PY_VENV`, else
 /// `target/py-venv`, created with pip when missing or broken (`.ci/run`
-/// creates it up front).
+/// creates it up front). The kit is reinstalled from the working tree once
+/// per test process, so the tests use the kit as it is now, not as it was
+/// when the venv was made.
 pub fn venv() -> &'static Path {
     static VENV: OnceLock<PathBuf> = OnceLock::new();
     VENV.get_or_init(|| {
@@ -126,6 +129,19 @@ pub fn venv() -> &'static Path {
                 PY_CLIENTS.join(" ")
             );
         }
+        // Its dependency (eclipse-zenoh) is one of the PY_CLIENTS: only the kit.
+        let kit = Path::new(env!("CARGO_MANIFEST_DIR")).join("services/python");
+        let installed = Command::new(dir.join("bin/pip"))
+            .args(["install", "-q", "--no-deps", "--force-reinstall"])
+            .arg(&kit)
+            .status()
+            .is_ok_and(|s| s.success());
+        assert!(
+            installed,
+            "could not install the Python kit into {0}: these tests need it ({0}/bin/pip install {1})",
+            dir.display(),
+            kit.display()
+        );
         dir
     })
 }

@@ -1,8 +1,9 @@
 """A plant of a system aic-cosim has never seen, in Python, through the
-bring-your-own-plant kit (services/python/aic_plant.py): a damped pendulum
-driven by a torque, ``θ̈ = −(g/l) sin θ − b θ̇ + τ / (m l²)``, state
-``[θ (rad), θ̇ (rad/s)]``. It is in neither the presets nor the
-unseen-plant suite; tests/e2e/own_plant.rs runs it over REST on `aic up`.
+bring-your-own-plant kit (the installed `aic_plant` package of
+services/python): a damped pendulum driven by a torque,
+``θ̈ = −(g/l) sin θ − b θ̇ + τ / (m l²)``, state ``[θ (rad), θ̇ (rad/s)]``.
+It is in neither the presets nor the unseen-plant suite;
+tests/e2e/own_plant.rs runs it over REST on `aic up`.
 
 usage: py_pendulum.py --connect tcp/127.0.0.1:PORT --prefix P --id PLANT
        (and every other flag of aic_plant.argument_parser)
@@ -14,11 +15,8 @@ from __future__ import annotations
 
 import math
 import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "services" / "python"))
-
-import aic_plant  # noqa: E402
+import aic_plant
 
 G_OVER_L, DAMPING, INERTIA = 9.81, 0.2, 0.5
 

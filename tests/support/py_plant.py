@@ -1,8 +1,9 @@
-"""A plant service in Python, a user of the bring-your-own-plant kit
-(services/python/aic_plant.py): the SIMO benchmark (paper IV-A) given as
-f, g and its model info. tests/e2e/python_plant.rs starts it against the
-Rust controller and checks that its runs, with and without dropouts,
-reproduce `aic simulate` to the bit.
+"""A plant service in Python, a user of the bring-your-own-plant kit (the
+installed `aic_plant` package, `pip install ./services/python`): the SIMO
+benchmark (paper IV-A) given as f, g and its model info.
+tests/e2e/python_plant.rs starts it against the Rust controller and checks
+that its runs, with and without dropouts, reproduce `aic simulate` to the
+bit.
 
 usage: py_plant.py --connect tcp/127.0.0.1:PORT --prefix P --id PLANT [--garbage-load]
        (and every other flag of aic_plant.argument_parser)
@@ -14,12 +15,9 @@ from __future__ import annotations
 
 import math
 import sys
-from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "services" / "python"))
-
-import aic_plant  # noqa: E402
+import aic_plant
 
 
 def f(t: float, x: list[float]) -> list[float]:
