@@ -126,12 +126,9 @@ class _Run:
             self.stats["bad_payloads"] += 1
 
     def _run(self) -> None:
-        model, plan = self.model, self.plan
+        plan = self.plan
         assert plan.x0 is not None and plan.state_bound is not None
         x = list(plan.x0)
-        bound = plan.state_bound
-        timeout = self.service.command_timeout_s
-        realtime = plan.realtime
         pending_truth: Optional[bytes] = None
         end = _End("finished", None)
         self.status.put(self._status("running"))
@@ -139,95 +136,16 @@ class _Run:
         try:
             while self.k < plan.steps:
                 if self.service._closing.is_set():
-                    raise _End("stopped" if realtime else "failed", "the plant service is shutting down")
-                k = self.k
-                t = k * plan.dt_s
+                    raise _End("stopped" if plan.realtime else "failed", "the plant service is shutting down")
                 if pending_truth is not None:
                     self.truth.put(pending_truth)
                     pending_truth = None
-                # The sensor link: this step's state in, the freshest fresh sample out.
-                sensor_lost = not self.sensor_link.send(k, x)
-                sample = self.sensor_link.receive(k)
-                frame: dict[str, Any] = {"run": self.id, "step": k, "t": t, "x": None}
-                if sample is not None:
-                    measured, frame["x"] = sample
-                    if measured < k:
-                        frame["measured_step"] = measured
-                self.sensor.put(encode(frame))
-                sent = time.perf_counter()
-                # Lockstep: wait for the command up to the timeout. Real time:
-                # step k's command must be back by (k+1)·Δt after the start.
-                deadline = started + (k + 1) * plan.dt_s if realtime else sent + timeout
-                command = self._wait_command(deadline)
-                if command == "stop":
-                    raise _End("stopped", "stopped by the controller")
-                if isinstance(command, list) and realtime and time.perf_counter() > deadline:
-                    # After the deadline: a miss all the same.
-                    self.latencies_us.append((time.perf_counter() - sent) * 1e6)
-                    self.stats["commands_missing"] += 1
-                    self.stats["deadline_misses"] += 1
-                    command = None
-                elif command is None:
-                    self.stats["commands_missing"] += 1
-                    self.stats["deadline_misses"] += 1 if realtime else 0
-                    self.consecutive_missing += 1
-                    self.stats["max_consecutive_missing"] = max(
-                        self.stats["max_consecutive_missing"], self.consecutive_missing
-                    )
-                else:
-                    self.latencies_us.append((time.perf_counter() - sent) * 1e6)
-                    self.consecutive_missing = 0
-                if not realtime and self.consecutive_missing >= self.service.max_missing:
-                    raise _End(
-                        "failed",
-                        f"no command for {self.consecutive_missing} consecutive steps "
-                        f"({round(timeout * 1000)} ms each): the controller is gone",
-                    )
-                # The actuator link: this step's command in (None when it never
-                # came), the freshest fresh one out; zero when none (the paper's dropout).
-                actuator_lost = not self.actuator_link.send(k, command if isinstance(command, list) else None)
-                delivery = self.actuator_link.receive(k)
-                applied_delay: Optional[int] = None
-                applied = [0.0] * model.n_u
-                if delivery is not None and delivery[1] is not None:
-                    applied_delay, applied = k - delivery[0], delivery[1]
-                try:
-                    x_d = plan.reference_at(t)
-                    g = model.input_matrix(t, x)
-                    x_next = model.advance_by(t, plan.dt_s, x, applied)
-                except Exception as e:  # noqa: BLE001 — the user's model
-                    raise _End("failed", f"the model `{model.name}` raised at step {k}: {e!r}") from e
-                truth = {
-                    "run": self.id,
-                    "step": k,
-                    "t": t,
-                    "x": x,
-                    "x_d": x_d,
-                    "u_applied": applied,
-                    "sensor_dropped": sample is None,
-                    "actuator_dropped": applied_delay is None,
-                    "command_missing": command is None,
-                    "g": g,
-                }
-                # As the Rust truth frame: each only when it says something new.
-                if sensor_lost != (sample is None):
-                    truth["sensor_lost"] = sensor_lost
-                if actuator_lost != (applied_delay is None):
-                    truth["actuator_lost"] = actuator_lost
-                if sample is not None and sample[0] < k:
-                    truth["sensor_delay_steps"] = k - sample[0]
-                if applied_delay:
-                    truth["actuator_delay_steps"] = applied_delay
-                try:
-                    pending_truth = encode(truth)
-                except ValueError as e:
-                    raise _End("failed", f"the truth frame of step {k} is not finite: {e}") from e
-                x = x_next
+                x, pending_truth, deadline = self._step(x, started)
                 self.k += 1
-                reason = _state_problem(x, bound)
+                reason = _state_problem(x, plan.state_bound)
                 if reason:
                     raise _End("diverged", reason)
-                if realtime:
+                if plan.realtime:
                     # A command that came before the deadline still waits for it.
                     _sleep_until(deadline)
         except _End as e:
@@ -252,6 +170,100 @@ class _Run:
                 except Exception:  # noqa: BLE001
                     pass
 
+    def _step(self, x: list[float], started: float) -> tuple[list[float], bytes, float]:
+        """Step ``self.k`` from ``x``: the sensor frame out, the command in,
+        the links, the model's step. Returns the next state, the step's truth
+        frame (published at the start of the next step, or at the end) and
+        the step's real-time deadline."""
+        model, plan = self.model, self.plan
+        k = self.k
+        t = k * plan.dt_s
+        # The sensor link: this step's state in, the freshest fresh sample out.
+        sensor_lost = not self.sensor_link.send(k, x)
+        sample = self.sensor_link.receive(k)
+        frame: dict[str, Any] = {"run": self.id, "step": k, "t": t, "x": None}
+        if sample is not None:
+            measured, frame["x"] = sample
+            if measured < k:
+                frame["measured_step"] = measured
+        self.sensor.put(encode(frame))
+        sent = time.perf_counter()
+        # Lockstep: wait for the command up to the timeout. Real time:
+        # step k's command must be back by (k+1)·Δt after the start.
+        deadline = started + (k + 1) * plan.dt_s if plan.realtime else sent + self.service.command_timeout_s
+        command = self._command_of(sent, deadline)
+        # The actuator link: this step's command in (None when it never
+        # came), the freshest fresh one out; zero when none (the paper's dropout).
+        actuator_lost = not self.actuator_link.send(k, command)
+        delivery = self.actuator_link.receive(k)
+        applied_delay: Optional[int] = None
+        applied = [0.0] * model.n_u
+        if delivery is not None and delivery[1] is not None:
+            applied_delay, applied = k - delivery[0], delivery[1]
+        try:
+            x_d = plan.reference_at(t)
+            g = model.input_matrix(t, x)
+            x_next = model.advance_by(t, plan.dt_s, x, applied)
+        except Exception as e:  # noqa: BLE001 — the user's model
+            raise _End("failed", f"the model `{model.name}` raised at step {k}: {e!r}") from e
+        truth = {
+            "run": self.id,
+            "step": k,
+            "t": t,
+            "x": x,
+            "x_d": x_d,
+            "u_applied": applied,
+            "sensor_dropped": sample is None,
+            "actuator_dropped": applied_delay is None,
+            "command_missing": command is None,
+            "g": g,
+        }
+        # As the Rust truth frame: each only when it says something new.
+        if sensor_lost != (sample is None):
+            truth["sensor_lost"] = sensor_lost
+        if actuator_lost != (applied_delay is None):
+            truth["actuator_lost"] = actuator_lost
+        if sample is not None and sample[0] < k:
+            truth["sensor_delay_steps"] = k - sample[0]
+        if applied_delay:
+            truth["actuator_delay_steps"] = applied_delay
+        try:
+            return x_next, encode(truth), deadline
+        except ValueError as e:
+            raise _End("failed", f"the truth frame of step {k} is not finite: {e}") from e
+
+    def _command_of(self, sent: float, deadline: float) -> Optional[list[float]]:
+        """Step ``self.k``'s command (its sensor frame went out at ``sent``),
+        or ``None`` when none came by ``deadline``, counted in the loop
+        statistics; raises ``_End`` when the controller stops the run, says
+        it diverged, or (lockstep) has been silent ``max_missing`` steps."""
+        realtime = self.plan.realtime
+        command = self._wait_command(deadline)
+        if command == "stop":
+            raise _End("stopped", "stopped by the controller")
+        if isinstance(command, list) and realtime and time.perf_counter() > deadline:
+            # After the deadline: a miss all the same.
+            self.latencies_us.append((time.perf_counter() - sent) * 1e6)
+            self.stats["commands_missing"] += 1
+            self.stats["deadline_misses"] += 1
+            command = None
+        elif command is None:
+            self.stats["commands_missing"] += 1
+            self.stats["deadline_misses"] += 1 if realtime else 0
+            self.consecutive_missing += 1
+            self.stats["max_consecutive_missing"] = max(
+                self.stats["max_consecutive_missing"], self.consecutive_missing
+            )
+        else:
+            self.latencies_us.append((time.perf_counter() - sent) * 1e6)
+            self.consecutive_missing = 0
+        if not realtime and self.consecutive_missing >= self.service.max_missing:
+            raise _End(
+                "failed",
+                f"no command for {self.consecutive_missing} consecutive steps "
+                f"({round(self.service.command_timeout_s * 1000)} ms each): the controller is gone",
+            )
+        return command if isinstance(command, list) else None
 
 def _sleep_until(deadline: float) -> None:
     """Sleeps until ``time.perf_counter()`` reaches ``deadline``: a thread
