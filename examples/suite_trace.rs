@@ -3,7 +3,7 @@
 //! (`RULE='{"riccati_rate": 2}'` varies some of the rule's fields, as in `suite_rule`).
 
 use aic_cosim::aic::defaults::DefaultRule;
-use aic_cosim::plants::suite::suite;
+use aic_cosim::model::suite::suite;
 use aic_cosim::suite::{run_by_rule, scenario_entry};
 
 fn main() {

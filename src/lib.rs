@@ -4,22 +4,33 @@
 //! # Layout
 //! The core — pure: no I/O, no async, time passed in:
 //! - [`aic`]: the controller (actor, identifier, critic, one `step`) and its
-//!   gradients, each checked against finite differences.
-//! - [`plants`]: SIMO, MIMO and VSM plants with RK4 integration.
+//!   gradients, each checked against finite differences;
+//!   [`aic::default_controller`] builds a controller from plain numbers
+//!   (dimensions, step, cost, bound, the reference's scales).
+//! - [`plants`]: SIMO, MIMO and VSM plants with RK4 integration, and the
+//!   unseen-plant suite's six plants.
 //! - [`link`]: seeded models of the sensor and actuator links: loss
 //!   (Bernoulli, Gilbert–Elliott), then delay with jitter.
 //! - [`metrics`]: NRMSE, PCC, settle time, OTE/PCTE, identifier alignment,
 //!   statistics over repetitions.
+//! - [`reference`], [`rng`], [`error`]: reference trajectories, seeded
+//!   streams, the field-level error.
+//!
+//! What a model is and what a run asks for, on the core (pure too):
+//! - [`model`]: what a plant advertises about a model
+//!   ([`model::ModelDescription`]), a catalog's unit ([`model::PlantEntry`]),
+//!   the catalog ([`model::PlantCatalog`]) and the suite's entries
+//!   ([`model::suite`]).
+//! - [`scenario`]: the presets, the run spec and its resolution against a
+//!   preset, a model or a catalog — in one place, [`scenario::resolve`].
+//!
+//! The loop, on those:
 //! - [`run`]: a run's life — [`run::Phase`], [`run::Outcome`], the end-of-step
 //!   rule, the report — one model on the wire, on disk, in recordings, sweeps
-//!   and REST.
-//! - [`model`]: what a plant advertises about a model
-//!   ([`model::ModelDescription`]) and a catalog's unit ([`model::PlantEntry`]);
-//!   [`aic::default_controller`] builds a controller from the description alone.
-//! - [`sim`]: the in-process lockstep loop and the plant side's per-step
-//!   record ([`sim::TruthView`]).
-//! - [`reference`], [`scenario`], [`rng`], [`error`]: reference trajectories,
-//!   the presets and the run spec, seeded streams, the field-level error.
+//!   and REST; and what a run records step by step ([`run::trajectory`]).
+//! - [`sim`]: the in-process lockstep loop (also a catalog's in-process run,
+//!   [`model::PlantCatalog::simulate`]) and the plant side's per-step record
+//!   ([`sim::TruthView`]).
 //!
 //! Around it:
 //! - [`bus`]: the Zenoh key space, the message types and codec, session

@@ -8,21 +8,15 @@
 //! (or a lost command) and integrates. The controller only sees the frame.
 
 use crate::aic::{Controller, Sample, Telemetry};
-use crate::link::{Fate, Link, LinkSpec, LinkStats};
-use crate::metrics::{alignment, TrackingMetrics};
+use crate::link::{Fate, Link, LinkSpec};
+use crate::model::PlantCatalog;
 use crate::plants::{Plant, Rk4};
 use crate::reference::ReferenceSpec;
 use crate::rng::{stream, Stream};
 use crate::run::{EndOfStep, Ending};
-use crate::scenario::{NetworkLinks, ResolvedRun};
-use serde::{Deserialize, Serialize};
+use crate::scenario::{FieldError, NetworkLinks, ResolvedRun, RunSpec};
 
-/// What a run's two links did ([`LinkStats`] each).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
-pub struct LinksStats {
-    pub sensor: LinkStats,
-    pub actuator: LinkStats,
-}
+pub use crate::run::trajectory::{LinksStats, RunMetrics, Trajectory, TruthView};
 
 /// The packets a link has in flight, by the step they were sent: a ring of
 /// `delay_steps + jitter_steps + 1` slots of `width` numbers each, so the
@@ -81,39 +75,6 @@ pub struct PlantRunner<'p> {
     sensor_delivery: Option<u64>,
     sensor_sample: Vec<f64>,
     sensor_lost: bool,
-}
-
-/// What the plant side knows of one step after applying its command: the
-/// one per-step record of the plant side. The in-process loop, the plant
-/// service (as a `truth` frame, [`crate::bus::messages::TruthFrame`]), the
-/// controller service's observers and the recorder all pass this view.
-#[derive(Debug, Clone, Copy)]
-pub struct TruthView<'a> {
-    pub step: u64,
-    pub t_s: f64,
-    /// The state at `t_s`, before the command acted.
-    pub x: &'a [f64],
-    /// The reference at `t_s`.
-    pub x_d: &'a [f64],
-    pub u_applied: &'a [f64],
-    /// No fresh sample reached the controller this step.
-    pub sensor_dropped: bool,
-    /// No fresh command reached the plant this step (it applied zero).
-    pub actuator_dropped: bool,
-    /// The command did not arrive at all (lockstep timeout, real-time deadline).
-    pub command_missing: bool,
-    /// True input matrix `g(t, x)`, row-major `n_x × n_u`, for identifier alignment.
-    pub g: &'a [f64],
-    /// The sensor link's loss stage dropped this step's sample (with delay
-    /// this differs from `sensor_dropped`: a sample may arrive later, and a
-    /// step may get none because none is due).
-    pub sensor_lost: bool,
-    /// The actuator link's loss stage dropped this step's command.
-    pub actuator_lost: bool,
-    /// How many steps the sample delivered this step travelled (0 when none).
-    pub sensor_delay_steps: u64,
-    /// How many steps the command applied this step travelled (0 when none).
-    pub actuator_delay_steps: u64,
 }
 
 impl<'p> PlantRunner<'p> {
@@ -241,93 +202,6 @@ impl StepObserver for NoObserver {
     fn on_step(&mut self, _: &TruthView<'_>, _: Option<&Telemetry<'_>>) {}
 }
 
-/// Every step's signals, row-major per step.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct Trajectory {
-    pub n_x: usize,
-    pub n_u: usize,
-    pub t_s: Vec<f64>,
-    /// The plant state at `t_s[k]`.
-    pub x: Vec<f64>,
-    /// The reference at `t_s[k]`.
-    pub x_d: Vec<f64>,
-    /// The command the controller computed.
-    pub u: Vec<f64>,
-    /// The command the plant applied (zero after an actuator drop).
-    pub u_applied: Vec<f64>,
-    pub sensor_dropped: Vec<bool>,
-    pub actuator_dropped: Vec<bool>,
-    /// The identifier's `ĝ` (row-major `n_x × n_u` per step); empty in open loop.
-    pub g_hat: Vec<f64>,
-    /// The true `g`.
-    pub g: Vec<f64>,
-}
-
-impl Trajectory {
-    pub fn with_capacity(n_x: usize, n_u: usize, steps: usize) -> Self {
-        Self {
-            n_x,
-            n_u,
-            t_s: Vec::with_capacity(steps),
-            x: Vec::with_capacity(steps * n_x),
-            x_d: Vec::with_capacity(steps * n_x),
-            u: Vec::with_capacity(steps * n_u),
-            u_applied: Vec::with_capacity(steps * n_u),
-            sensor_dropped: Vec::with_capacity(steps),
-            actuator_dropped: Vec::with_capacity(steps),
-            g_hat: Vec::with_capacity(steps * n_x * n_u),
-            g: Vec::with_capacity(steps * n_x * n_u),
-        }
-    }
-    pub fn steps(&self) -> usize {
-        self.t_s.len()
-    }
-
-    /// Appends the plant side of a step (its command and `ĝ` come from the
-    /// controller side, which may be another process).
-    pub fn push_truth(&mut self, step: &TruthView<'_>) {
-        self.t_s.push(step.t_s);
-        self.x.extend_from_slice(step.x);
-        self.x_d.extend_from_slice(step.x_d);
-        self.u_applied.extend_from_slice(step.u_applied);
-        self.sensor_dropped.push(step.sensor_dropped);
-        self.actuator_dropped.push(step.actuator_dropped);
-        self.g.extend_from_slice(step.g);
-    }
-
-    /// FNV-1a over the bits of every state and command: two runs with the
-    /// same digest went through the same numbers.
-    pub fn digest(&self) -> String {
-        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-        for v in self.x.iter().chain(&self.u).chain(&self.u_applied) {
-            for b in v.to_bits().to_le_bytes() {
-                h ^= b as u64;
-                h = h.wrapping_mul(0x0000_0100_0000_01b3);
-            }
-        }
-        format!("{h:016x}")
-    }
-}
-
-/// The metrics of one run.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
-pub struct RunMetrics {
-    #[serde(flatten)]
-    pub tracking: TrackingMetrics,
-    /// Mean cosine between `ĝ` and `g` (`null` in open loop).
-    pub alignment: Option<f64>,
-}
-
-impl RunMetrics {
-    pub fn of(tr: &Trajectory) -> Self {
-        let m = tr.n_x * tr.n_u;
-        Self {
-            tracking: TrackingMetrics::of(&tr.t_s, &tr.x, &tr.x_d, tr.n_x),
-            alignment: (!tr.g_hat.is_empty()).then(|| alignment(&tr.g_hat, &tr.g, m)),
-        }
-    }
-}
-
 #[derive(Debug, Clone, PartialEq)]
 pub struct RunResult {
     /// `finished`, or `diverged` with the reason (nothing else ends a run in process).
@@ -342,7 +216,8 @@ pub enum SimError {
     #[error(transparent)]
     Config(#[from] crate::aic::ConfigError),
     /// The run's model is one a plant service advertises: only that service,
-    /// or a catalog holding the plant ([`simulate_plant`]), can simulate it.
+    /// or a catalog holding the plant ([`simulate_plant`],
+    /// [`PlantCatalog::simulate`]), can simulate it.
     #[error("model `{0}` is simulated by the plant service that advertises it, not here")]
     NoSimulator(String),
 }
@@ -449,4 +324,32 @@ pub fn run_loop(
         trajectory: tr,
         metrics,
     }
+}
+
+impl PlantCatalog {
+    /// Runs a spec of any model of the catalog in this process, showing
+    /// every step to `observer` (bit-identical to the same run over the bus).
+    pub fn simulate_observed(
+        &self,
+        spec: &RunSpec,
+        observer: &mut dyn StepObserver,
+    ) -> Result<(ResolvedRun, RunResult), CatalogRunError> {
+        let (run, plant) = self.resolve(spec)?;
+        let result = simulate_plant(&run, plant.as_ref(), observer)?;
+        Ok((run, result))
+    }
+
+    /// [`Self::simulate_observed`] without an observer.
+    pub fn simulate(&self, spec: &RunSpec) -> Result<(ResolvedRun, RunResult), CatalogRunError> {
+        self.simulate_observed(spec, &mut NoObserver)
+    }
+}
+
+/// Why a catalog run could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum CatalogRunError {
+    #[error(transparent)]
+    Spec(#[from] FieldError),
+    #[error(transparent)]
+    Sim(#[from] SimError),
 }

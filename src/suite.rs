@@ -1,5 +1,5 @@
 //! The unseen-plant suite run in process (`aic suite`): every suite plant
-//! ([`crate::plants::suite`]) × dropout pair × seed with the default
+//! ([`crate::model::suite`]) × dropout pair × seed with the default
 //! controller and nothing else, aggregated as the paper's table is (mean and
 //! max of OTE and PCTE NRMSE/PCC, settle time, diverged runs); and SIMO and
 //! MIMO with the default controller beside their presets.
@@ -20,8 +20,8 @@ use crate::aic::defaults::DefaultRule;
 use crate::aic::{AicConfig, Controller};
 use crate::error::FieldError;
 use crate::metrics::Stat;
+use crate::model::suite::suite;
 use crate::model::{ModelDescription, PlantEntry};
-use crate::plants::suite::suite;
 use crate::plants::Plant;
 use crate::rng::{stream, Stream};
 use crate::run::{EndOfStep, Outcome};

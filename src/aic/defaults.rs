@@ -1,7 +1,8 @@
 //! The default controller: one rule that maps what a model advertises
-//! ([`ModelDescription`]: dimensions, `dt_s`, `Q`, `R`, `u_max`, the
-//! reference's scale) to a full [`AicConfig`], with no per-plant tuning.
-//! It never reads the plant's `f` or `g`, nor its name.
+//! ([`ControllerInputs`]: dimensions, `dt_s`, `Q`, `R`, `u_max`, the
+//! reference's scales — plain numbers, which a model description gives) to
+//! a full [`AicConfig`], with no per-plant tuning. It never reads the
+//! plant's `f` or `g`, nor its name.
 //!
 //! What maps to what (the README's "The default controller" has the table):
 //! - units: the identifier models the dynamics around the reference's
@@ -32,8 +33,25 @@
 //!   them `ĝ`, do not drift while the output layer fits the dynamics.
 
 use super::{AicConfig, Preview, UMax};
-use crate::model::ModelDescription;
 use crate::reference::ReferenceSpec;
+
+/// What the rule reads of a model: its dimensions, step, cost, actuator
+/// bound and the reference's scale per state. Plain numbers, so that the
+/// controller core knows nothing of how a model is described.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ControllerInputs {
+    pub n_x: usize,
+    pub n_u: usize,
+    /// The control period, seconds.
+    pub dt_s: f64,
+    /// Diagonal of `Q` (`n_x` entries).
+    pub q: Vec<f64>,
+    /// Diagonal of `R` (`n_u` entries).
+    pub r: Vec<f64>,
+    pub u_max: Option<UMax>,
+    /// One per state ([`reference_scale`] of the reference).
+    pub scales: Vec<SignalScale>,
+}
 
 /// The reference's scale per state: where it is centred, how far it swings,
 /// and how fast.
@@ -164,11 +182,11 @@ impl DefaultRule {
         Ok(self)
     }
 
-    /// The configuration this rule gives `model` (links fully reliable;
-    /// the run sets `gamma_s`, `gamma_c`).
-    pub fn controller(&self, model: &ModelDescription) -> AicConfig {
-        let (n_x, n_u) = (model.n_x, model.n_u);
-        let scales = reference_scale(&model.reference);
+    /// The configuration this rule gives a model of these inputs (links
+    /// fully reliable; the run sets `gamma_s`, `gamma_c`).
+    pub fn controller(&self, inputs: &ControllerInputs) -> AicConfig {
+        let (n_x, n_u) = (inputs.n_x, inputs.n_u);
+        let scales = &inputs.scales;
         let widest = scales.iter().map(|s| s.amplitude).fold(0.0, f64::max);
         let x_scale: Vec<f64> = scales
             .iter()
@@ -195,7 +213,7 @@ impl DefaultRule {
         };
         let u_scale: Vec<f64> = (0..n_u)
             .map(|i| {
-                model
+                inputs
                     .u_max
                     .as_ref()
                     .map_or(1.0, |u| u.of(i) * self.u_scale_fraction)
@@ -209,10 +227,10 @@ impl DefaultRule {
             n_u,
             actor_hidden: self.actor_hidden_per_input * n_u.max(1) + 2 * n_x,
             identifier_hidden: self.identifier_hidden_per_state * n_x + 2 * n_u,
-            dt_s: model.dt_s,
+            dt_s: inputs.dt_s,
             a_c: vec![-a; n_x],
-            q: model.q.clone(),
-            r: model.r.clone(),
+            q: inputs.q.clone(),
+            r: inputs.r.clone(),
             gamma_s: 1.0,
             gamma_c: 1.0,
             eta_actor_w: self.eta_actor_w,
@@ -226,16 +244,16 @@ impl DefaultRule {
             init_identifier_w: self.init_identifier_w,
             init_identifier_v: self.init_identifier_v,
             // V̂(e) = Σ q_j e_j² T: the cost of holding the error over the preview.
-            init_critic_diag: model
+            init_critic_diag: inputs
                 .q
                 .iter()
-                .map(|q| q * preview_s.max(model.dt_s))
+                .map(|q| q * preview_s.max(inputs.dt_s))
                 .collect(),
             actor_normalized: true,
             identifier_origin: scales.iter().map(|s| s.centre).collect(),
             actor_bias: true,
             identifier_bias: true,
-            u_max: model.u_max.clone().map(|u| match u {
+            u_max: inputs.u_max.clone().map(|u| match u {
                 UMax::PerInput(v) if v.len() == 1 => UMax::One(v[0]),
                 u => u,
             }),
@@ -255,10 +273,10 @@ impl DefaultRule {
 }
 
 /// The default controller of a model: [`DefaultRule::STANDARD`] applied to
-/// what it advertises. The model's own `controller` hints are not applied
-/// here ([`ModelDescription::controller`] does).
-pub fn default_controller(model: &ModelDescription) -> AicConfig {
-    DefaultRule::STANDARD.controller(model)
+/// what it advertises. A model's own `controller` hints are not applied
+/// here (`ModelDescription::controller` does).
+pub fn default_controller(inputs: &ControllerInputs) -> AicConfig {
+    DefaultRule::STANDARD.controller(inputs)
 }
 
 #[cfg(test)]
@@ -266,24 +284,18 @@ mod tests {
     use super::*;
     use crate::reference::SignalSpec;
 
-    fn model() -> ModelDescription {
-        ModelDescription {
-            name: "m".into(),
-            description: String::new(),
+    fn model() -> ControllerInputs {
+        ControllerInputs {
             n_x: 2,
             n_u: 1,
             dt_s: 0.002,
-            duration_s: 10.0,
-            reference: ReferenceSpec::new(vec![
-                SignalSpec::constant(10.0).plus_sin(2.0, 0.5, 0.0),
-                SignalSpec::constant(-1.0),
-            ]),
             q: vec![1.0, 0.5],
             r: vec![0.01],
-            x0: None,
             u_max: Some(UMax::One(4.0)),
-            state_bound: None,
-            controller: None,
+            scales: reference_scale(&ReferenceSpec::new(vec![
+                SignalSpec::constant(10.0).plus_sin(2.0, 0.5, 0.0),
+                SignalSpec::constant(-1.0),
+            ])),
         }
     }
 
@@ -302,10 +314,10 @@ mod tests {
         assert!(c.a_c.iter().all(|a| *a < 0.0));
         // Units of the reference change the scales, not the rates.
         let mut scaled = m.clone();
-        scaled.reference = ReferenceSpec::new(vec![
+        scaled.scales = reference_scale(&ReferenceSpec::new(vec![
             SignalSpec::constant(1000.0).plus_sin(200.0, 0.5, 0.0),
             SignalSpec::constant(-100.0),
-        ]);
+        ]));
         let s = default_controller(&scaled);
         assert_eq!(s.eta_actor_w, c.eta_actor_w);
         assert_eq!(s.actor_input_scale, vec![200.0, 20.0]);

@@ -3,7 +3,8 @@
 //! plant's [`LoopStats`], and the one end-of-step rule ([`EndOfStep`]) that
 //! the in-process loop and both bus loops apply. The wire (`status_event`),
 //! the registry (`state.json`), the recordings, the sweeps and REST all speak
-//! these types. Pure: no I/O, no async.
+//! these types. Pure: no I/O, no async. What a run records step by step
+//! (its trajectory and metrics) is [`trajectory`]'s.
 
 use std::borrow::Cow;
 use std::path::PathBuf;
@@ -11,7 +12,9 @@ use std::path::PathBuf;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::sim::{RunMetrics, Trajectory};
+pub mod trajectory;
+
+pub use trajectory::{LinksStats, RunMetrics, Trajectory, TruthView};
 
 /// How a run ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
@@ -216,7 +219,7 @@ pub struct RunReport {
     pub metrics: Option<RunMetrics>,
     pub plant_stats: Option<LoopStats>,
     /// What the links did, as the plant reported it.
-    pub links: Option<crate::sim::LinksStats>,
+    pub links: Option<LinksStats>,
     /// Payloads of this run the controller side could not use.
     pub bad_payloads: u64,
     /// Samples the recorder was told but could not use (vectors of the wrong

@@ -1,28 +1,32 @@
-//! What a plant advertises about a model it simulates ([`ModelDescription`]),
-//! the unit a plant catalog holds ([`PlantEntry`]: the description with the
-//! plant that simulates it), and the catalog ([`PlantCatalog`]: what a plant
-//! service serves, and what runs in process).
+//! What a plant advertises about a model it simulates ([`ModelDescription`])
+//! and the unit a plant catalog holds ([`PlantEntry`]: the description with
+//! the plant that simulates it); [`catalog`] holds the catalog itself and
+//! [`suite`] the unseen-plant suite's entries.
 //!
 //! The description is all the controller side may know of a model: its
 //! dimensions, step, horizon, reference, cost, actuator bound and optional
 //! controller hints. A model without a preset runs with
-//! [`crate::aic::default_controller`], which reads nothing else — never `f`,
-//! `g` or the model's name. Pure: no I/O.
+//! [`crate::aic::default_controller`], which reads only the plain numbers
+//! of [`ModelDescription::controller_inputs`] — never `f`, `g` or the
+//! model's name. Pure: no I/O.
+
+pub mod catalog;
+pub mod suite;
 
 use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
-use crate::aic::defaults::DefaultRule;
+use crate::aic::defaults::{reference_scale, ControllerInputs, DefaultRule};
 use crate::aic::{AicConfig, UMax};
 use crate::error::FieldError;
 use crate::plants::Plant;
 use crate::reference::ReferenceSpec;
-use crate::scenario::{
-    all_scenarios, scenario, unknown_scenario, ControllerOverrides, ResolvedRun, RunSpec, Scenario,
-    MAX_STEPS,
-};
-use crate::sim::{simulate_plant, NoObserver, RunResult, SimError, StepObserver};
+use crate::scenario::overrides::ControllerOverrides;
+use crate::scenario::presets::Scenario;
+use crate::scenario::spec::MAX_STEPS;
+
+pub use catalog::PlantCatalog;
 
 /// One model as a plant advertises it (the `models` reply of the bus).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -161,6 +165,20 @@ impl ModelDescription {
             .unwrap_or_else(|| default_state_bound(&self.reference))
     }
 
+    /// What the default controller reads of this model: dimensions, step,
+    /// cost, bound and the reference's scales.
+    pub fn controller_inputs(&self) -> ControllerInputs {
+        ControllerInputs {
+            n_x: self.n_x,
+            n_u: self.n_u,
+            dt_s: self.dt_s,
+            q: self.q.clone(),
+            r: self.r.clone(),
+            u_max: self.u_max.clone(),
+            scales: reference_scale(&self.reference),
+        }
+    }
+
     /// The controller of a run of this model without a preset: the default
     /// controller with the model's hints on top, for links of reliability
     /// `gamma_s`, `gamma_c`. The error names the field (`controller.…` for
@@ -177,7 +195,7 @@ impl ModelDescription {
         gamma_c: f64,
     ) -> Result<AicConfig, FieldError> {
         self.validate()?;
-        let mut c = rule.controller(self);
+        let mut c = rule.controller(&self.controller_inputs());
         c.gamma_s = gamma_s;
         c.gamma_c = gamma_c;
         if let Some(hints) = &self.controller {
@@ -248,135 +266,6 @@ impl PlantEntry {
     }
 }
 
-/// The models a plant service simulates (and a process can run): the
-/// presets, the unseen-plant suite, and any [`PlantEntry`] of a library user.
-///
-/// A preset's name always means the preset: a run of it is bit-identical to
-/// `aic simulate`. Any other name is resolved from its entry's description
-/// with the default controller ([`RunSpec::resolve_model`]), on both sides
-/// of the bus, so the controller and the plant agree on every value.
-#[derive(Clone, Debug, Default)]
-pub struct PlantCatalog {
-    presets: bool,
-    entries: Vec<PlantEntry>,
-}
-
-impl PlantCatalog {
-    /// SIMO, MIMO and VSM (what `aic plant` serves by default).
-    pub fn presets() -> Self {
-        Self {
-            presets: true,
-            entries: Vec::new(),
-        }
-    }
-
-    /// No model yet: add yours with [`Self::with`].
-    pub fn empty() -> Self {
-        Self::default()
-    }
-
-    /// The catalog with the unseen-plant suite's six models added.
-    pub fn with_suite(self) -> Self {
-        crate::plants::suite::suite()
-            .into_iter()
-            .fold(self, |c, e| {
-                c.with(e).expect("the suite's entries are valid")
-            })
-    }
-
-    /// The catalog with `entry` added; refused (naming the field) when its
-    /// description is invalid, it does not match its plant, or its name is
-    /// taken (by a preset or by another entry).
-    pub fn with(mut self, entry: PlantEntry) -> Result<Self, FieldError> {
-        entry.validate()?;
-        let name = &entry.model.name;
-        if scenario(name).is_some() || self.entries.iter().any(|e| &e.model.name == name) {
-            return Err(FieldError::new(
-                "name",
-                format!("`{name}` is already a model of this catalog (or a preset's name)"),
-            ));
-        }
-        self.entries.push(entry);
-        Ok(self)
-    }
-
-    /// Every model's description, presets first: what the plant advertises.
-    pub fn models(&self) -> Vec<ModelDescription> {
-        let presets = match self.presets {
-            true => all_scenarios(),
-            false => Vec::new(),
-        };
-        presets
-            .iter()
-            .map(ModelDescription::of_scenario)
-            .chain(self.entries.iter().map(|e| e.model.clone()))
-            .collect()
-    }
-
-    /// Whether no model is in the catalog.
-    pub fn is_empty(&self) -> bool {
-        !self.presets && self.entries.is_empty()
-    }
-
-    /// The run a spec asks for, with the plant that simulates it; the
-    /// error names the field (`scenario` with the known names for a model
-    /// this catalog does not hold).
-    pub fn resolve(&self, spec: &RunSpec) -> Result<(ResolvedRun, Arc<dyn Plant>), FieldError> {
-        if self.presets && scenario(&spec.scenario).is_some() {
-            let run = spec.resolve()?;
-            let plant = run
-                .scenario
-                .plant
-                .shared_simulator()
-                .expect("a preset has a built-in plant");
-            return Ok((run, plant));
-        }
-        match self.entries.iter().find(|e| e.model.name == spec.scenario) {
-            Some(entry) => Ok((spec.resolve_model(&entry.model)?, entry.plant.clone())),
-            None => {
-                let names: Vec<&str> = self.entries.iter().map(|e| e.model.name.as_str()).collect();
-                Err(match self.presets {
-                    true => unknown_scenario(&spec.scenario, &names),
-                    false => FieldError::new(
-                        "scenario",
-                        format!(
-                            "unknown scenario `{}` (known here: {})",
-                            spec.scenario,
-                            names.join(", ")
-                        ),
-                    ),
-                })
-            }
-        }
-    }
-
-    /// Runs a spec of any model of the catalog in this process, showing
-    /// every step to `observer` (bit-identical to the same run over the bus).
-    pub fn simulate_observed(
-        &self,
-        spec: &RunSpec,
-        observer: &mut dyn StepObserver,
-    ) -> Result<(ResolvedRun, RunResult), CatalogRunError> {
-        let (run, plant) = self.resolve(spec)?;
-        let result = simulate_plant(&run, plant.as_ref(), observer)?;
-        Ok((run, result))
-    }
-
-    /// [`Self::simulate_observed`] without an observer.
-    pub fn simulate(&self, spec: &RunSpec) -> Result<(ResolvedRun, RunResult), CatalogRunError> {
-        self.simulate_observed(spec, &mut NoObserver)
-    }
-}
-
-/// Why a catalog run could not run.
-#[derive(Debug, thiserror::Error)]
-pub enum CatalogRunError {
-    #[error(transparent)]
-    Spec(#[from] FieldError),
-    #[error(transparent)]
-    Sim(#[from] SimError),
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -445,69 +334,5 @@ mod tests {
         let json = serde_json::to_string(&model()).unwrap();
         let back: ModelDescription = serde_json::from_str(&json).unwrap();
         assert_eq!(back, model());
-    }
-
-    #[test]
-    fn a_catalog_serves_presets_suite_and_its_own_entries() {
-        let catalog = PlantCatalog::presets().with_suite();
-        let names: Vec<String> = catalog.models().into_iter().map(|m| m.name).collect();
-        assert_eq!(&names[..4], ["simo", "mimo", "vsm", "vanderpol"]);
-        assert_eq!(names.len(), 9);
-        // A preset's name is the preset, to the bit.
-        let spec = RunSpec::new("simo", 0.8, 0.7, 5);
-        let (run, _) = catalog.simulate(&spec).unwrap();
-        assert_eq!(run, spec.resolve().unwrap());
-        let alone = crate::sim::simulate(&run).unwrap();
-        assert_eq!(
-            catalog.simulate(&spec).unwrap().1.trajectory.digest(),
-            alone.trajectory.digest()
-        );
-        // A suite model runs with the default controller, as `aic suite` runs it.
-        let spec = RunSpec::new("chain3", 0.8, 0.7, 1);
-        let (run, result) = catalog.simulate(&spec).unwrap();
-        assert_eq!(
-            run.scenario.plant,
-            crate::plants::PlantModel::Advertised { n_x: 3, n_u: 1 }
-        );
-        let entry = crate::plants::suite::suite()
-            .into_iter()
-            .find(|e| e.model.name == "chain3")
-            .unwrap();
-        let suite_run = crate::suite::run_default(&entry, 0.8, 0.7, 1).unwrap();
-        assert_eq!(result.trajectory.digest(), suite_run.trajectory.digest());
-        // The built-in simulator cannot run it on its own.
-        assert!(matches!(
-            crate::sim::simulate(&run),
-            Err(SimError::NoSimulator(name)) if name == "chain3"
-        ));
-    }
-
-    #[test]
-    fn a_catalog_refuses_what_it_cannot_serve() {
-        let entry = crate::plants::suite::suite().remove(0);
-        let catalog = PlantCatalog::empty().with(entry.clone()).unwrap();
-        assert_eq!(
-            catalog.clone().with(entry.clone()).unwrap_err().field,
-            "name"
-        );
-        let mut as_preset = entry.clone();
-        as_preset.model.name = "simo".into();
-        assert_eq!(
-            PlantCatalog::empty().with(as_preset).unwrap_err().field,
-            "name"
-        );
-        let mut wrong_size = entry.clone();
-        wrong_size.model.n_u = 2;
-        wrong_size.model.r = vec![1.0, 1.0];
-        assert_eq!(
-            PlantCatalog::empty().with(wrong_size).unwrap_err().field,
-            "n_x"
-        );
-        let Err(err) = catalog.resolve(&RunSpec::new("simo", 1.0, 1.0, 0)) else {
-            panic!("a catalog without presets resolved `simo`")
-        };
-        assert_eq!(err.field, "scenario");
-        assert!(err.reason.contains("known here: vanderpol"), "{err}");
-        assert!(!catalog.is_empty() && PlantCatalog::empty().is_empty());
     }
 }
