@@ -54,6 +54,7 @@ pub mod aic;
 pub mod api;
 pub mod bench;
 pub mod bus;
+pub mod cpu;
 pub mod demo;
 pub mod error;
 pub mod jobs;

@@ -5,7 +5,7 @@
 //! and [`sweep`] (`aic bench --sweep`), with [`cpu`] for where the time goes.
 
 pub mod bus;
-pub mod cpu;
+pub use crate::cpu;
 pub mod sweep;
 
 use std::time::Instant;

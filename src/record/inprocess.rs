@@ -342,7 +342,7 @@ fn record_blocks(
     rx: mpsc::Receiver<ToRecorder>,
     spare: mpsc::Sender<StepBlock>,
 ) -> Result<SimRecording, RecordError> {
-    let cpu_at_start = crate::bench::cpu::thread_cpu_s();
+    let cpu_at_start = crate::cpu::thread_cpu_s();
     recorder.write_preamble()?;
     while let Ok(msg) = rx.recv() {
         match msg {
@@ -358,7 +358,7 @@ fn record_blocks(
                     recorder.bad_payloads(),
                 );
                 let path = recorder.finish(&end)?;
-                let recorder_cpu_s = crate::bench::cpu::thread_cpu_s()
+                let recorder_cpu_s = crate::cpu::thread_cpu_s()
                     .zip(cpu_at_start)
                     .map(|(now, start)| now - start);
                 return Ok(SimRecording {

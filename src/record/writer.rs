@@ -32,6 +32,10 @@
 //! and nothing else: no `log_time`/`log_tick` timelines (the SDK adds them
 //! to rows; they held the wall clock, which made two recordings of the same
 //! run differ).
+//!
+//! A recording's file is opened here too ([`open_rrd`]: written as
+//! `….rrd.part` until [`RrdWriter::close`] renames it), and the dashboard
+//! files are written through [`write_atomically`].
 
 use std::collections::HashMap;
 use std::fs::File;
@@ -380,4 +384,40 @@ pub(crate) fn at_step(step: i64, t_s: f64) -> TimePoint {
         at.insert_cell("sim_time", rerun::TimeCell::from(duration));
     }
     at
+}
+
+/// Writes a file through a temporary sibling and a rename: readers see the old
+/// file or the new one, never half of one.
+pub(crate) fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), RecordError> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes).map_err(|e| RecordError::io(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| RecordError::io(path, e))
+}
+
+/// `id` as a Rerun application id.
+pub(super) fn app_id(
+    id: &str,
+) -> Result<rerun::external::re_log_types::ApplicationId, RecordError> {
+    rerun::external::re_log_types::ApplicationId::try_new(id).map_err(|source| {
+        RecordError::ApplicationId {
+            id: id.to_string(),
+            source,
+        }
+    })
+}
+
+/// Opens `path.rrd.part` for writing a recording of `application_id`;
+/// [`RrdWriter::close`] moves it to `path` once complete.
+pub(super) fn open_rrd(
+    path: &Path,
+    application_id: &str,
+    recording_id: &str,
+) -> Result<RrdWriter, RecordError> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| RecordError::io(dir, e))?;
+    }
+    let part_path = path.with_extension("rrd.part");
+    let builder =
+        rerun::RecordingStreamBuilder::new(app_id(application_id)?).recording_id(recording_id);
+    RrdWriter::create(&part_path, builder)
 }

@@ -7,6 +7,10 @@
 //!
 //! Elsewhere than Linux there is no `/proc`: a sample is `None` and the bench
 //! reports no CPU figures.
+//!
+//! A module of its own among the services, not of the bench: the in-process
+//! recorder reads its own thread's CPU time too ([`thread_cpu_s`]), and it
+//! reads `/proc`, so it is no part of the pure core.
 
 use std::collections::BTreeMap;
 
