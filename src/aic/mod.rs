@@ -34,6 +34,13 @@
 //! the identifier's prediction over a horizon to the actor's objective, and a
 //! critic that is the LQR value of the identifier's linearisation, kept by a
 //! Riccati recursion ([`Preview::riccati_rate`]).
+//!
+//! The parts, a file each: the configuration and its checks (`config.rs`),
+//! one step (`step.rs`), the actor (`actor.rs`, with the look-ahead), the
+//! identifier (`identifier.rs`), the critic (`critic.rs`), delay
+//! compensation (`delay.rs`), what a step shows (`telemetry.rs`) and the
+//! scratch a step works in (`workspace.rs`); here, the controller's state
+//! and its construction.
 
 mod actor;
 mod config;

@@ -25,6 +25,12 @@
 //! in-process `aic simulate --record` feeds the same recorder through
 //! [`SimRecorder`], a [`crate::sim::StepObserver`] that copies each step for
 //! a recorder thread ([`inprocess`]).
+//!
+//! The parts, a file each: the run recorder (`recorder.rs`), the signals'
+//! layout (`signals.rs`) and the table they are buffered in
+//! (`step_table.rs`), the summary's texts (`summary.rs`), the sweep recorder
+//! (`sweep.rs`), blueprints (`blueprint.rs`), the file writer (`writer.rs`),
+//! the error type (`error.rs`) and the dashboards ([`dashboard`]).
 
 mod blueprint;
 pub mod dashboard;
