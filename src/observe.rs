@@ -52,6 +52,13 @@ impl RunStart<'_> {
 /// the run is not started.
 pub type ObserverError = Box<dyn std::error::Error + Send + Sync>;
 
+/// The error an observer gives when another run has the id (the run
+/// registry, whose folder for the id exists): the start is refused as a
+/// duplicate, not as a failure of the observer.
+#[derive(Debug, thiserror::Error)]
+#[error("run `{0}` exists already")]
+pub struct RunIdTaken(pub String);
+
 /// Follows the runs of a controller service.
 pub trait RunObserver: Send + Sync {
     /// A name for logs and errors (`registry`, `recorder`, …).
@@ -80,8 +87,8 @@ pub trait RunWatcher: Send + Sync {
     fn ended(&self, _report: &mut RunReport) {}
 }
 
-/// Live progress of every run a service has started, for the REST API: an
-/// observer like any other.
+/// Live progress of the runs a service has started that have not ended, for
+/// the REST API: an observer like any other.
 #[derive(Debug, Default)]
 pub struct LiveRuns {
     runs: Arc<Mutex<HashMap<String, Arc<LiveRun>>>>,
@@ -150,7 +157,7 @@ impl RunWatcher for LiveWatcher {
         *lock(&self.live.phase) = Phase::Running;
     }
     fn refused(&self) {
-        lock(&self.runs).remove(&self.run);
+        self.forget();
     }
     fn progress(&self, steps: u64) {
         self.live.steps.store(steps, Ordering::Relaxed);
@@ -158,5 +165,21 @@ impl RunWatcher for LiveWatcher {
     fn ended(&self, report: &mut RunReport) {
         self.live.steps.store(report.steps, Ordering::Relaxed);
         *lock(&self.live.phase) = Phase::Ended(report.outcome);
+        // An ended run is the registry's to show: kept here, a service that
+        // runs for months would keep one entry for every run it ever ran.
+        self.forget();
+    }
+}
+
+impl LiveWatcher {
+    /// Drops this run's entry (and only this one's: the id may be taken again).
+    fn forget(&self) {
+        let mut runs = lock(&self.runs);
+        if runs
+            .get(&self.run)
+            .is_some_and(|live| Arc::ptr_eq(live, &self.live))
+        {
+            runs.remove(&self.run);
+        }
     }
 }

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::observe::{lock, ObserverError, RunObserver, RunStart, RunWatcher};
+use crate::observe::{lock, ObserverError, RunIdTaken, RunObserver, RunStart, RunWatcher};
 use crate::run::{LoopStats, Outcome, Phase, RunReport};
 use crate::scenario::{ResolvedValues, RunSpec};
 use crate::sim::RunMetrics;
@@ -121,6 +121,21 @@ impl RunDir {
     pub fn create(&self) -> Result<(), RegistryError> {
         create_dir(&self.dir)
     }
+    /// Makes the run's folder, which must not exist yet, in one step (the
+    /// runs folder is made if missing): `false` when it exists already.
+    pub fn claim(&self) -> Result<bool, RegistryError> {
+        if let Some(runs_dir) = self.dir.parent() {
+            create_dir(runs_dir)?;
+        }
+        match std::fs::create_dir(&self.dir) {
+            Ok(()) => Ok(true),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Ok(false),
+            Err(source) => Err(RegistryError::Io {
+                path: self.dir.clone(),
+                source,
+            }),
+        }
+    }
     pub fn spec_path(&self) -> PathBuf {
         self.dir.join("spec.json")
     }
@@ -227,6 +242,38 @@ pub fn recover(runs_dir: &Path) -> Vec<String> {
         }
     }
     failed
+}
+
+/// The registry's claim on each run's id, told before every other observer
+/// writes into the run's folder: the folder, made in one step. Of two starts
+/// with one id (two services on one runs folder, or an id an earlier run
+/// has) only one makes it; the other is refused ([`RunIdTaken`]) and leaves
+/// the folder alone. A run that never starts gives its folder back.
+#[derive(Debug, Clone)]
+pub struct RunFolders {
+    pub runs_dir: PathBuf,
+}
+
+impl RunObserver for RunFolders {
+    fn name(&self) -> &'static str {
+        "run registry"
+    }
+    fn starting(&self, start: &RunStart<'_>) -> Result<Option<Arc<dyn RunWatcher>>, ObserverError> {
+        let dir = RunDir::new(&self.runs_dir, start.run);
+        match dir.claim()? {
+            true => Ok(Some(Arc::new(ClaimedFolder(dir)))),
+            false => Err(RunIdTaken(start.run.to_string()).into()),
+        }
+    }
+}
+
+/// A run's folder, this start's own.
+struct ClaimedFolder(RunDir);
+
+impl RunWatcher for ClaimedFolder {
+    fn refused(&self) {
+        self.0.discard();
+    }
 }
 
 /// The registry as an observer of the controller service: each run's files
@@ -387,6 +434,42 @@ mod tests {
             Phase::FINISHED
         );
         assert!(recover(&dir).is_empty());
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_run_folder_is_claimed_once_and_a_refused_claim_leaves_it() {
+        let dir = std::env::temp_dir().join(format!("aic-registry-claim-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let spec = RunSpec::new("simo", 1.0, 1.0, 0);
+        let resolved = spec.resolve().unwrap();
+        let start = RunStart {
+            run: "r1",
+            spec: &spec,
+            resolved: &resolved,
+            record: false,
+        };
+        let folders = RunFolders {
+            runs_dir: dir.clone(),
+        };
+        let files = RunFiles {
+            runs_dir: dir.clone(),
+        };
+        let first = folders.starting(&start).unwrap().unwrap();
+        files.starting(&start).unwrap();
+        let second = folders
+            .starting(&start)
+            .err()
+            .expect("a second claim is refused");
+        assert!(second.downcast_ref::<RunIdTaken>().is_some(), "{second}");
+        assert!(
+            RunDir::new(&dir, "r1").state().is_ok(),
+            "the first run's files stay"
+        );
+        // A run that never started gives its folder back, and the id is free again.
+        first.refused();
+        assert!(!dir.join("r1").exists());
+        assert!(folders.starting(&start).unwrap().is_some());
         std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -17,7 +17,7 @@ use crate::bus::{BusConfig, BusError, KeySpace};
 use crate::model::PlantCatalog;
 use crate::observe::{LiveRuns, RunObserver};
 use crate::record::service::Recording;
-use crate::registry::{self, RunFiles};
+use crate::registry::{self, RunFiles, RunFolders};
 
 /// A controller service with its observers.
 #[derive(Clone)]
@@ -40,7 +40,8 @@ pub async fn start_controller(
     runs_dir: Option<PathBuf>,
 ) -> Result<ControllerStack, BusError> {
     let live = Arc::new(LiveRuns::default());
-    // The recorder first: a run's files say it ended once its recording is complete.
+    // The run's folder is claimed before anyone writes into it; then the
+    // recorder: a run's files say it ended once its recording is complete.
     let mut observers: Vec<Arc<dyn RunObserver>> = Vec::new();
     let mut first_run_number = 1;
     if let Some(dir) = &runs_dir {
@@ -48,6 +49,9 @@ pub async fn start_controller(
             tracing::warn!(run = %run, "marked failed: it was running when its service stopped");
         }
         first_run_number = registry::first_free_run_number(dir, id);
+        observers.push(Arc::new(RunFolders {
+            runs_dir: dir.clone(),
+        }));
         observers.push(Arc::new(Recording {
             runs_dir: dir.clone(),
         }));

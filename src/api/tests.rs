@@ -1128,3 +1128,77 @@ async fn the_viewer_is_served_and_opens_runs_and_sweeps() {
         std::fs::read(h.dir.join("sweeps").join(&sweep_id).join("recording.rrd")).unwrap();
     assert_eq!(rrd, on_disk);
 }
+
+/// Two starts with one run id at the same time: one over REST (its id is
+/// the one the service makes up next, `c1-1`), one naming that id. One goes
+/// on; the other is refused as a duplicate — over REST a 409 in the error
+/// shape — before it touches the run's keys or files, so the run that goes
+/// on keeps its folder. A later start with the id of that run, ended and on
+/// disk, is refused the same way and leaves its files alone.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_starts_with_one_run_id_refuse_one_and_keep_the_others_files() {
+    use crate::bus::controller::StartError;
+    let h = harness("same-id", true).await;
+    let service = h._embedded.as_ref().unwrap().controller.service.clone();
+    let mut spec = crate::scenario::RunSpec::new("simo", 1.0, 1.0, 0);
+    spec.duration = Some(1.0);
+    let post = Request::builder()
+        .method(Method::POST)
+        .uri("/runs")
+        .header("content-type", "application/json")
+        .body(Body::from(r#"{"scenario": "simo", "duration": 1}"#))
+        .unwrap();
+    let (direct, (status, headers, bytes)) = tokio::join!(
+        service.start_run(spec.clone(), Some("c1-1".into())),
+        send(&h.router, post)
+    );
+    let text = String::from_utf8_lossy(&bytes).to_string();
+    match (&direct, status) {
+        (Ok(handle), StatusCode::CONFLICT) => {
+            assert_eq!(handle.run, "c1-1");
+            assert_eq!(
+                headers.get(header::CONTENT_TYPE).unwrap(),
+                "application/json"
+            );
+            let body: ErrorBody = serde_json::from_slice(&bytes).expect(&text);
+            assert_eq!(body.error, "conflict", "{text}");
+            assert!(body.detail.contains("`c1-1` exists already"), "{text}");
+        }
+        (Err(StartError::Duplicate(id)), StatusCode::CREATED) => {
+            assert_eq!(id, "c1-1");
+            let created: Value = serde_json::from_slice(&bytes).unwrap();
+            assert_eq!(created["id"], "c1-1", "{text}");
+        }
+        (direct, status) => panic!(
+            "one of the two starts must be refused as a duplicate: the named one {:?}, \
+             the one over REST {status} {text}",
+            direct.as_ref().map(|h| &h.run)
+        ),
+    }
+    let run = wait_ended(&h.router, "c1-1").await;
+    assert_eq!(run["state"], "finished", "{run}");
+    let folder = h.dir.join("c1-1");
+    for file in ["spec.json", "state.json", "metrics.json", "recording.rrd"] {
+        assert!(folder.join(file).exists(), "{file} is gone from {folder:?}");
+    }
+
+    // Once the service has forgotten the run, its folder still holds the id.
+    tokio::time::timeout(Duration::from_secs(10), async {
+        while service.run("c1-1").is_some() {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    })
+    .await
+    .unwrap();
+    let state = std::fs::read(folder.join("state.json")).unwrap();
+    let again = service.start_run(spec, Some("c1-1".into())).await;
+    assert!(
+        matches!(&again, Err(StartError::Duplicate(id)) if id == "c1-1"),
+        "{:?}",
+        again.map(|h| h.run)
+    );
+    assert_eq!(std::fs::read(folder.join("state.json")).unwrap(), state);
+    assert!(folder.join("recording.rrd").exists());
+    let (_, run) = call_json(&h.router, Method::GET, "/runs/c1-1", None).await;
+    assert_eq!(run["state"], "finished", "{run}");
+}

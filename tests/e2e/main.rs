@@ -17,5 +17,6 @@ mod plant_load;
 mod python_plant;
 mod recording;
 mod router;
+mod soak;
 mod sweep_bench;
 mod sweep_paper;

@@ -1,0 +1,223 @@
+//! A run's steps on the controller side, in zenoh's receive callbacks: the
+//! sensor callback steps the AIC and publishes its command and telemetry;
+//! the truth callback keeps the plant's side of the trajectory. Both tell
+//! the run's watchers each step; neither waits on anything.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+
+use zenoh::pubsub::Publisher;
+use zenoh::Wait;
+
+use super::service::ControllerCounters;
+use crate::aic::Controller;
+use crate::bus::messages::{
+    decode, encode, CommandFrame, SensorFrame, TelemetryFrame, TruthFrame, VERSION,
+};
+use crate::observe::{lock, RunWatcher};
+use crate::run::EndOfStep;
+use crate::scenario::ResolvedRun;
+use crate::sim::Trajectory;
+
+/// The watchers of one run, told in the order their observers were wired.
+#[derive(Clone, Default)]
+pub(super) struct Watchers(pub Arc<[Arc<dyn RunWatcher>]>);
+
+impl Watchers {
+    pub fn each(&self, mut tell: impl FnMut(&dyn RunWatcher)) {
+        for w in self.0.iter() {
+            tell(w.as_ref());
+        }
+    }
+}
+
+/// The controller side of one run's steps, driven from the sensor callback.
+pub(super) struct SensorSide {
+    controller: Controller,
+    end_of_step: EndOfStep,
+    run: String,
+    next_step: u64,
+    pub(super) commands: Vec<f64>,
+    pub(super) g_hats: Vec<f64>,
+    pub(super) bad: u64,
+    pub(super) failure: Option<String>,
+    pub(super) last_frame: std::time::Instant,
+    /// The run is over: late frames are ignored.
+    pub(super) closed: bool,
+    command: Publisher<'static>,
+    telemetry: Publisher<'static>,
+    steps_done: Arc<AtomicU64>,
+    counters: Arc<ControllerCounters>,
+    watchers: Watchers,
+}
+
+impl SensorSide {
+    /// The controller side of run `run` of `resolved`, publishing on
+    /// `command` and `telemetry`, counting its steps in `steps_done`.
+    pub fn new(
+        controller: Controller,
+        resolved: &ResolvedRun,
+        run: &str,
+        (command, telemetry): (Publisher<'static>, Publisher<'static>),
+        steps_done: Arc<AtomicU64>,
+        counters: Arc<ControllerCounters>,
+        watchers: Watchers,
+    ) -> Self {
+        let (n_x, n_u) = (resolved.scenario.x0.len(), resolved.controller.n_u);
+        Self {
+            controller,
+            end_of_step: EndOfStep::new(resolved.scenario.state_bound),
+            run: run.to_string(),
+            next_step: 0,
+            commands: Vec::with_capacity(resolved.steps * n_u),
+            g_hats: Vec::with_capacity(resolved.steps * n_x * n_u),
+            bad: 0,
+            failure: None,
+            last_frame: std::time::Instant::now(),
+            closed: false,
+            command,
+            telemetry,
+            steps_done,
+            counters,
+            watchers,
+        }
+    }
+
+    pub fn on_frame(&mut self, sample: &zenoh::sample::Sample) {
+        if self.failure.is_some() || self.closed {
+            return;
+        }
+        let frame = match decode::<SensorFrame>(&sample.payload().to_bytes()) {
+            Ok(f) if f.run == self.run && f.step == self.next_step => f,
+            _ => {
+                self.bad += 1;
+                self.counters.bad_payloads.fetch_add(1, Ordering::Relaxed);
+                return;
+            }
+        };
+        self.next_step += 1;
+        self.last_frame = std::time::Instant::now();
+        if frame.measured_step.is_some_and(|m| m > frame.step) {
+            // A sample from the future breaks the contract: counted, and the
+            // step goes on as if it was lost.
+            self.bad += 1;
+            self.counters.bad_payloads.fetch_add(1, Ordering::Relaxed);
+        }
+        let n_x = self.controller.config().n_x;
+        let mut sample = frame.sample();
+        if let Some(x) = frame.x.as_deref().filter(|x| x.len() != n_x) {
+            // Counted and taken as lost; the first one of a run is named in the log.
+            self.bad += 1;
+            self.counters.bad_payloads.fetch_add(1, Ordering::Relaxed);
+            if self.bad == 1 {
+                tracing::warn!(
+                    run = %self.run,
+                    step = frame.step,
+                    "sensor frame refused: `x` has {} entries, the model has n_x = {n_x}",
+                    x.len()
+                );
+            }
+            sample = None;
+        }
+        let u = self.controller.step_sample(frame.t, sample);
+        // The end-of-step rule, as in process: a non-finite command ends the
+        // run before it acts; the plant is told so in place of the command.
+        let diverged = self.end_of_step.command(u);
+        let command = CommandFrame {
+            v: VERSION,
+            run: self.run.clone(),
+            step: frame.step,
+            u: if diverged.is_some() {
+                Vec::new()
+            } else {
+                u.to_vec()
+            },
+            diverged,
+        };
+        if let Err(e) = self.command.put(encode(&command)).wait() {
+            self.failure = Some(format!("publishing the command failed: {e}"));
+            return;
+        }
+        if command.diverged.is_some() {
+            // The run ends here: nothing after this step is the controller's.
+            self.closed = true;
+            self.steps_done.store(self.next_step, Ordering::Relaxed);
+            return;
+        }
+        let tel = self.controller.telemetry();
+        self.commands.extend_from_slice(&command.u);
+        self.g_hats.extend_from_slice(tel.g_hat);
+        self.watchers
+            .each(|w| w.telemetry(frame.step, frame.t, &tel));
+        let telemetry = TelemetryFrame::new(&self.run, frame.step, frame.t, &tel);
+        let _ = self.telemetry.put(encode(&telemetry)).wait();
+        self.steps_done.store(self.next_step, Ordering::Relaxed);
+    }
+}
+
+/// The controller side's copy of the plant's truth, filled in the truth
+/// callback (a task woken once a step would cost a thread hop per step).
+pub(super) struct TruthSide {
+    run: String,
+    n_x: usize,
+    n_u: usize,
+    pub(super) trajectory: Mutex<Trajectory>,
+    pub(super) bad: AtomicU64,
+    /// The step count the plant reported at its end (`u64::MAX` before that):
+    /// the frame that completes it wakes the run's task.
+    pub(super) awaited_steps: AtomicU64,
+    pub(super) complete: tokio::sync::Notify,
+    counters: Arc<ControllerCounters>,
+    watchers: Watchers,
+}
+
+impl TruthSide {
+    pub fn new(
+        resolved: &ResolvedRun,
+        run: &str,
+        counters: Arc<ControllerCounters>,
+        watchers: Watchers,
+    ) -> Self {
+        let (n_x, n_u) = (resolved.scenario.x0.len(), resolved.controller.n_u);
+        Self {
+            run: run.to_string(),
+            n_x,
+            n_u,
+            trajectory: Mutex::new(Trajectory::with_capacity(n_x, n_u, resolved.steps)),
+            bad: AtomicU64::new(0),
+            awaited_steps: AtomicU64::new(u64::MAX),
+            complete: tokio::sync::Notify::new(),
+            counters,
+            watchers,
+        }
+    }
+
+    pub fn on_frame(&self, sample: &zenoh::sample::Sample) {
+        let mut trajectory = lock(&self.trajectory);
+        match decode::<TruthFrame>(&sample.payload().to_bytes()) {
+            Ok(f)
+                if f.run == self.run
+                    && f.step == trajectory.steps() as u64
+                    && f.x.len() == self.n_x
+                    && f.x_d.len() == self.n_x
+                    && f.u_applied.len() == self.n_u
+                    && f.g.len() == self.n_x * self.n_u =>
+            {
+                let step = f.view();
+                trajectory.push_truth(&step);
+                self.watchers.each(|w| w.truth(&step));
+                if trajectory.steps() as u64 >= self.awaited_steps.load(Ordering::Acquire) {
+                    self.complete.notify_one();
+                }
+            }
+            _ => {
+                self.bad.fetch_add(1, Ordering::Relaxed);
+                self.counters.bad_payloads.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+
+    pub fn steps(&self) -> usize {
+        lock(&self.trajectory).steps()
+    }
+}
