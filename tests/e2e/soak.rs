@@ -70,10 +70,25 @@ fn run_batch(addr: &str, first: usize, count: usize) {
     }
 }
 
-/// Lets the blocking pools' idle threads go, then looks.
-fn settled(pid: u32) -> (i64, i64) {
-    std::thread::sleep(Duration::from_secs(1));
-    threads_and_rss(pid)
+/// Looks once the threads of the runs just ended have gone: the recorders'
+/// threads end with their runs, and idle threads of tokio's blocking pool
+/// after 10 s. Waits until the count is within the slack of `floor` (at
+/// most 12 s); the fewest threads seen, and the memory then.
+fn settled(pid: u32, floor: Option<i64>) -> (i64, i64) {
+    let until = Instant::now() + Duration::from_secs(12);
+    std::thread::sleep(Duration::from_millis(500));
+    let mut fewest = threads_and_rss(pid);
+    while Instant::now() < until && floor.is_none_or(|f| fewest.0 > f + THREAD_SLACK) {
+        std::thread::sleep(Duration::from_millis(250));
+        let now = threads_and_rss(pid);
+        if now.0 < fewest.0 {
+            fewest = now;
+        }
+        if floor.is_none() && Instant::now() + Duration::from_secs(10) > until {
+            break;
+        }
+    }
+    fewest
 }
 
 #[test]
@@ -85,10 +100,10 @@ fn a_thousand_runs_leave_threads_and_memory_flat() {
     let started = Instant::now();
     let (threads_0, rss_0) = threads_and_rss(pid);
     run_batch(&addr, 0, WARM_UP);
-    let (threads_100, rss_100) = settled(pid);
+    let (threads_100, rss_100) = settled(pid, None);
     let warm = started.elapsed();
     run_batch(&addr, WARM_UP, RUNS - WARM_UP);
-    let (threads_1000, rss_1000) = settled(pid);
+    let (threads_1000, rss_1000) = settled(pid, Some(threads_100));
     let (status, list) = http_json(&addr, "GET", "/runs?limit=1", None);
     assert_eq!((status, list["total"].as_u64()), (200, Some(RUNS as u64)));
     eprintln!(
