@@ -1,0 +1,84 @@
+//! The grid commands — `aic table`, `aic network` (one set of flags) and
+//! `aic suite` — their flags and the worker count they resolve to.
+
+use super::JobError;
+use crate::suite::SuiteOptions;
+use crate::table::{Table, TableError};
+
+// `//`, not `///`: clap makes an argument struct's doc comment its command's help.
+#[derive(Debug, clap::Args)]
+pub struct TableArgs {
+    /// Repetitions (seeds) per dropout pair.
+    #[arg(long, default_value_t = 5)]
+    pub reps: usize,
+    /// The first seed; repetitions use seed, seed + 1, …
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct SuiteArgs {
+    /// Seeds per plant and dropout pair (seeds 0, 1, …).
+    #[arg(long, default_value_t = 5)]
+    pub seeds: usize,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Skip SIMO and MIMO's default-vs-preset rows.
+    #[arg(long)]
+    pub no_presets: bool,
+    #[arg(long)]
+    pub json: bool,
+}
+
+impl SuiteArgs {
+    /// The suite's grid: the seeds, the workers, with or without the presets' rows.
+    pub fn options(&self) -> Result<SuiteOptions, JobError> {
+        let mut options = SuiteOptions::new(self.seeds, threads(self.threads)?);
+        options.presets = !self.no_presets;
+        Ok(options)
+    }
+}
+
+/// `--threads`: all cores when `None`.
+fn threads(requested: Option<usize>) -> Result<usize, JobError> {
+    match requested {
+        Some(0) => Err(JobError::NoThreads),
+        Some(n) => Ok(n),
+        None => Ok(std::thread::available_parallelism().map_or(1, |n| n.get())),
+    }
+}
+
+/// `aic table`: [`run_table`](crate::table::run_table) on `threads` threads,
+/// all cores when `None`.
+pub fn run_table(
+    reps: usize,
+    first_seed: u64,
+    threads: Option<usize>,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Table, JobError> {
+    let threads = self::threads(threads)?;
+    Ok(crate::table::run_table(
+        reps, first_seed, threads, progress,
+    )?)
+}
+
+/// `aic network`: [`run_network`](crate::network::run_network) on `threads`
+/// threads, all cores when `None`.
+pub fn run_network(
+    reps: usize,
+    first_seed: u64,
+    threads: Option<usize>,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<crate::network::NetworkTable, JobError> {
+    if reps == 0 {
+        return Err(JobError::Table(TableError::NoReps));
+    }
+    let threads = self::threads(threads)?;
+    crate::network::run_network(reps, first_seed, threads, progress).map_err(JobError::Grid)
+}

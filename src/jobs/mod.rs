@@ -1,0 +1,115 @@
+//! The jobs behind `aic`'s commands, each beside the clap arguments that
+//! configure it, so that the binary is parse, dispatch and printing only
+//! (DESIGN §8): an in-process run with its CSV and recording ([`simulate`]),
+//! the services, the REST API on an address, a batch of spec files run over
+//! the bus and a bare zenoh router ([`serve`]), the grids' thread counts
+//! ([`grids`]), the demo's and the bench's arguments, and the schema files
+//! ([`schemas`]). Each job returns a typed result or a [`JobError`] that names
+//! what failed, its cause as the error's source.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+
+use crate::bus::controller::StartError;
+use crate::bus::BusError;
+use crate::record::RecordError;
+use crate::scenario::{RunSpec, SpecError};
+use crate::sim::SimError;
+use crate::table::TableError;
+
+pub mod bench;
+pub mod demo;
+pub mod grids;
+pub mod schemas;
+pub mod serve;
+pub mod simulate;
+
+pub use bench::BenchArgs;
+pub use demo::DemoArgs;
+pub use grids::{run_network, run_table, SuiteArgs, TableArgs};
+pub use schemas::write_schemas;
+pub use serve::{
+    run_plant, run_router, run_spec_files, serve_controller, serve_rest, BusArgs, ControllerArgs,
+    ModelSet, PlantArgs, RouterArgs, UpArgs,
+};
+pub use simulate::{run_simulate, SimulateArgs, SimulateJob, SimulateOutcome};
+
+#[derive(Debug, thiserror::Error)]
+pub enum JobError {
+    #[error("reading {}", path.display())]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("parsing the run spec {}", path.display())]
+    ParseSpec {
+        path: PathBuf,
+        source: serde_json::Error,
+    },
+    #[error("parsing --controller")]
+    ParseController(#[source] serde_json::Error),
+    #[error("invalid run spec")]
+    Spec(#[source] SpecError),
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    #[error("{what} the recording {}", path.display())]
+    Record {
+        what: &'static str,
+        path: PathBuf,
+        // Boxed: rerun's errors are large, and every job returns this type.
+        source: Box<RecordError>,
+    },
+    #[error("writing {}", path.display())]
+    Write {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("binding the REST API to {addr}")]
+    Bind {
+        addr: SocketAddr,
+        source: std::io::Error,
+    },
+    #[error("serving the REST API")]
+    Serve(#[source] std::io::Error),
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    #[error(transparent)]
+    Start(#[from] StartError),
+    #[error("no plant service appeared within {0} s")]
+    NoPlant(f64),
+    #[error("--threads must be ≥ 1")]
+    NoThreads,
+    #[error(transparent)]
+    Table(#[from] TableError),
+    #[error("the network table's grid")]
+    Grid(#[source] crate::error::FieldError),
+}
+
+/// Resolves on Ctrl-C, the services' shutdown signal; at once if the signal
+/// cannot be watched, so that a service never outlives its last way to stop.
+pub async fn ctrl_c() {
+    let _ = tokio::signal::ctrl_c().await;
+}
+
+/// Logs to stderr; `RUST_LOG` overrides `default` (zenoh's own logs stay at
+/// warn). A second call keeps the first's.
+pub fn init_logging(default: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(format!("{default},zenoh=warn")));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
+/// A [`RunSpec`] from a JSON file.
+pub fn read_spec(path: &Path) -> Result<RunSpec, JobError> {
+    let text = std::fs::read_to_string(path).map_err(|source| JobError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    serde_json::from_str(&text).map_err(|source| JobError::ParseSpec {
+        path: path.to_path_buf(),
+        source,
+    })
+}
