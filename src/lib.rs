@@ -73,6 +73,7 @@ pub mod scenario;
 pub mod sim;
 pub mod suite;
 pub mod sweep;
+pub mod sweeps;
 pub mod table;
 pub mod wiring;
 

@@ -215,6 +215,13 @@ enum Job {
     Preset(usize),
 }
 
+/// One run of the suite: which controller on which entry, the dropout
+/// pair, the seed.
+type SuiteJob = (Job, (f64, f64), u64);
+
+/// How each run ended: its metrics and whether it finished.
+type JobOutcome = Option<(crate::sim::RunMetrics, bool)>;
+
 /// Runs the suite (and the preset comparison).
 pub fn run_suite(
     options: &SuiteOptions,
@@ -237,11 +244,34 @@ pub fn run_suite(
                 error,
             })?;
     }
+    let jobs = suite_jobs(options, entries.len(), n_suite);
+    let outcomes = run_jobs(options, &entries, &jobs, progress);
+    let cells = SuiteCells {
+        jobs: &jobs,
+        outcomes: &outcomes,
+    };
+    let rows = suite_rows(&cells, &entries[..n_suite]);
+    let presets = preset_comparisons(&cells, &entries, n_suite);
+    Ok(SuiteReport {
+        all_meet_targets: rows.iter().all(|r| r.meets_targets),
+        rows,
+        presets,
+        targets: TARGETS,
+        reps: options.reps,
+        first_seed: options.first_seed,
+        wall_s: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// Every run of the suite: each of `n_entries` entries by the default rule
+/// × pair × seed, and each of the entries from `n_suite` on (the compared
+/// presets) with its preset controller too.
+fn suite_jobs(options: &SuiteOptions, n_entries: usize, n_suite: usize) -> Vec<SuiteJob> {
     let seeds: Vec<u64> = (0..options.reps as u64)
         .map(|k| options.first_seed + k)
         .collect();
     let mut jobs = Vec::new();
-    for i in 0..entries.len() {
+    for i in 0..n_entries {
         for &pair in &SUITE_PAIRS {
             for &seed in &seeds {
                 jobs.push((Job::Default(i), pair, seed));
@@ -251,8 +281,18 @@ pub fn run_suite(
             }
         }
     }
-    let outcomes: Mutex<Vec<Option<(crate::sim::RunMetrics, bool)>>> =
-        Mutex::new(vec![None; jobs.len()]);
+    jobs
+}
+
+/// Runs `jobs` over `options.threads` threads, each entry and controller
+/// checked beforehand; the outcomes in the jobs' order.
+fn run_jobs(
+    options: &SuiteOptions,
+    entries: &[PlantEntry],
+    jobs: &[SuiteJob],
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Vec<JobOutcome> {
+    let outcomes: Mutex<Vec<JobOutcome>> = Mutex::new(vec![None; jobs.len()]);
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
     std::thread::scope(|s| {
@@ -280,44 +320,76 @@ pub fn run_suite(
             });
         }
     });
-    let outcomes = outcomes.into_inner().expect("no run panics");
-    let runs_of = |job: Job, pair: (f64, f64)| -> Vec<(crate::sim::RunMetrics, bool)> {
-        jobs.iter()
-            .zip(&outcomes)
+    outcomes.into_inner().expect("no run panics")
+}
+
+/// The suite's runs and how they ended, read by cell (a controller on an
+/// entry at a pair, over the seeds).
+struct SuiteCells<'a> {
+    jobs: &'a [SuiteJob],
+    outcomes: &'a [JobOutcome],
+}
+
+impl SuiteCells<'_> {
+    fn runs_of(&self, job: Job, pair: (f64, f64)) -> Vec<(crate::sim::RunMetrics, bool)> {
+        self.jobs
+            .iter()
+            .zip(self.outcomes)
             .filter(|((j, p, _), _)| *j == job && *p == pair)
             .filter_map(|(_, o)| *o)
             .collect()
-    };
-    let cell = |job: Job, pair: (f64, f64), duration_s: f64| {
-        aggregate_metrics(pair.0, pair.1, &runs_of(job, pair), duration_s)
-    };
-    let min_of = |job: Job, pair: (f64, f64), f: &dyn Fn(&crate::sim::RunMetrics) -> f64| {
-        runs_of(job, pair)
+    }
+
+    fn cell(&self, job: Job, pair: (f64, f64), duration_s: f64) -> TableRow {
+        aggregate_metrics(pair.0, pair.1, &self.runs_of(job, pair), duration_s)
+    }
+
+    fn min_of(
+        &self,
+        job: Job,
+        pair: (f64, f64),
+        f: &dyn Fn(&crate::sim::RunMetrics) -> f64,
+    ) -> f64 {
+        self.runs_of(job, pair)
             .iter()
             .map(|(m, _)| f(m))
             .fold(f64::INFINITY, f64::min)
-    };
+    }
+}
+
+/// One row per suite entry and pair, with the default controller.
+fn suite_rows(cells: &SuiteCells, suite_entries: &[PlantEntry]) -> Vec<SuiteRow> {
     let mut rows = Vec::new();
-    for (i, e) in entries.iter().take(n_suite).enumerate() {
+    for (i, e) in suite_entries.iter().enumerate() {
         for &pair in &SUITE_PAIRS {
-            let stats = cell(Job::Default(i), pair, e.model.duration_s);
+            let stats = cells.cell(Job::Default(i), pair, e.model.duration_s);
             let meets_targets = meets(&stats);
             rows.push(SuiteRow {
                 model: e.model.name.clone(),
                 n_x: e.model.n_x,
                 n_u: e.model.n_u,
                 stats,
-                pcte_pcc_min: min_of(Job::Default(i), pair, &|m| m.tracking.pcte.pcc),
-                ote_pcc_min: min_of(Job::Default(i), pair, &|m| m.tracking.ote.pcc),
+                pcte_pcc_min: cells.min_of(Job::Default(i), pair, &|m| m.tracking.pcte.pcc),
+                ote_pcc_min: cells.min_of(Job::Default(i), pair, &|m| m.tracking.ote.pcc),
                 meets_targets,
             });
         }
     }
+    rows
+}
+
+/// Each compared preset (the entries from `n_suite` on) at each pair: the
+/// default controller beside its preset's.
+fn preset_comparisons(
+    cells: &SuiteCells,
+    entries: &[PlantEntry],
+    n_suite: usize,
+) -> Vec<PresetComparison> {
     let mut presets = Vec::new();
     for (k, e) in entries.iter().enumerate().skip(n_suite) {
         for &pair in &SUITE_PAIRS {
-            let default = cell(Job::Default(k), pair, e.model.duration_s);
-            let preset = cell(Job::Preset(k - n_suite), pair, e.model.duration_s);
+            let default = cells.cell(Job::Default(k), pair, e.model.duration_s);
+            let preset = cells.cell(Job::Preset(k - n_suite), pair, e.model.duration_s);
             presets.push(PresetComparison {
                 scenario: e.model.name.clone(),
                 gamma_s: pair.0,
@@ -329,15 +401,7 @@ pub fn run_suite(
             });
         }
     }
-    Ok(SuiteReport {
-        all_meet_targets: rows.iter().all(|r| r.meets_targets),
-        rows,
-        presets,
-        targets: TARGETS,
-        reps: options.reps,
-        first_seed: options.first_seed,
-        wall_s: started.elapsed().as_secs_f64(),
-    })
+    presets
 }
 
 /// Whether a row meets [`TARGETS`] (a NaN figure does not).

@@ -14,43 +14,16 @@ use serde::{Deserialize, Serialize};
 use crate::metrics::{settle_time, Stat};
 use crate::run::Outcome;
 use crate::scenario::{RunSpec, SpecError};
-use crate::sim::{RunMetrics, RunResult, Trajectory};
-use crate::sweep::{aggregate, run_grid, InProcess, SweepRun, SweepSpec};
-
-/// The paper's five dropout pairs `(γ̄_s, γ̄_c)`.
-pub const PAPER_PAIRS: [(f64, f64); 5] =
-    [(1.0, 1.0), (1.0, 0.8), (0.8, 1.0), (0.9, 0.9), (0.8, 0.7)];
+use crate::sim::{RunResult, Trajectory};
+use crate::sweep::{aggregate, run_grid, CellRun, InProcess, SweepRun, SweepSpec};
+// The rows are a sweep's: the table's own paths for them stay.
+pub use crate::sweep::{aggregate_metrics, AccuracyStats, TableRow, PAPER_PAIRS};
 
 /// The VSM case's dropout pair.
 pub const VSM_PAIR: (f64, f64) = (0.8, 0.7);
 
 /// ω must return within this band of 50 Hz and stay there.
 pub const VSM_BAND_HZ: f64 = 0.05;
-
-/// One cell of the paper's table: MAX, MEAN, STD of NRMSE and PCC.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
-pub struct AccuracyStats {
-    pub nrmse: Stat,
-    pub pcc: Stat,
-}
-
-/// One column (dropout pair) of the table for one system.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
-pub struct TableRow {
-    /// The network condition of the row, in a sweep of conditions.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub network: Option<String>,
-    pub gamma_s: f64,
-    pub gamma_c: f64,
-    pub ote: AccuracyStats,
-    pub pcte: AccuracyStats,
-    /// Over repetitions; a run that never settled counts with the full run time.
-    pub settle_s: Stat,
-    /// Repetitions that never settled.
-    pub unsettled: usize,
-    /// Repetitions that diverged.
-    pub diverged: usize,
-}
 
 /// The paper's published numbers for one column.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -249,35 +222,6 @@ pub enum TableError {
     NoReps,
 }
 
-/// Aggregates the repetitions of one dropout pair from each run's metrics and
-/// whether it finished.
-pub fn aggregate_metrics(
-    gamma_s: f64,
-    gamma_c: f64,
-    runs: &[(RunMetrics, bool)],
-    duration_s: f64,
-) -> TableRow {
-    let pick = |f: &dyn Fn(&RunMetrics) -> f64| {
-        Stat::of(&runs.iter().map(|(m, _)| f(m)).collect::<Vec<_>>())
-    };
-    TableRow {
-        network: None,
-        gamma_s,
-        gamma_c,
-        ote: AccuracyStats {
-            nrmse: pick(&|m| m.tracking.ote.nrmse),
-            pcc: pick(&|m| m.tracking.ote.pcc),
-        },
-        pcte: AccuracyStats {
-            nrmse: pick(&|m| m.tracking.pcte.nrmse),
-            pcc: pick(&|m| m.tracking.pcte.pcc),
-        },
-        settle_s: pick(&|m| m.tracking.settle_s.unwrap_or(duration_s)),
-        unsettled: runs.iter().filter(|(m, _)| !m.tracking.settled).count(),
-        diverged: runs.iter().filter(|(_, finished)| !finished).count(),
-    }
-}
-
 /// Runs the whole table: SIMO and MIMO over the paper's pairs × `reps` seeds,
 /// and the VSM case.
 pub fn run_table(
@@ -336,7 +280,7 @@ pub fn run_table(
         .zip(&results)
         .map(|(spec, r)| {
             let mut run = SweepRun::queued(spec, None);
-            run.ended(&crate::sweep::CellRun {
+            run.ended(&CellRun {
                 id: None,
                 ending: r.ending.clone(),
                 metrics: Some(r.metrics),

@@ -35,7 +35,7 @@ use crate::observe::LiveRuns;
 use crate::registry::{self, RunDir, RunOutcome};
 use crate::run::Phase;
 use crate::scenario::{ResolvedValues, RunSpec};
-use crate::sweep::Sweeps;
+use crate::sweeps::Sweeps;
 use crate::wiring::ControllerStack;
 pub use error::{ApiError, ErrorBody};
 

@@ -12,8 +12,8 @@ use serde::{Deserialize, Serialize};
 use super::{ApiError, ApiJson, ApiPath, AppState};
 use crate::model::ModelDescription;
 use crate::scenario::scenario;
-use crate::sweep::OverTheBus;
 pub use crate::sweep::{SweepSpec, SweepView, MAX_CONCURRENT, MAX_SWEEP_RUNS};
+use crate::sweeps::{wait_for_plants, OverTheBus};
 
 /// The answer to `POST /sweeps`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -147,7 +147,7 @@ pub fn resume_sweeps(state: &AppState) -> Vec<tokio::task::JoinHandle<()>> {
                 let view = sweep.view();
                 // With nothing left to run it only needs its table and recording.
                 let alive = if sweep.has_pending_runs() {
-                    controller.wait_for_plant(RESUME_WAIT).await
+                    wait_for_plants(&controller, &view.spec.plants, RESUME_WAIT).await
                 } else {
                     Ok(vec![String::new()])
                 };

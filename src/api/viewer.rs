@@ -27,7 +27,7 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
 use super::{check_id, page, run_view, ApiError, ApiPath, AppState};
 use crate::registry::RunDir;
-use crate::sweep::SweepDir;
+use crate::sweeps::SweepDir;
 
 /// How often a live recording is checked for new bytes.
 const TAIL_POLL: Duration = Duration::from_millis(100);

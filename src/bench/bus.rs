@@ -12,6 +12,8 @@ use crate::bus::bench::{concurrent_pingpong_per_s, paced_pingpong, pingpong_per_
 use crate::bus::controller::{ControllerService, StartError};
 use crate::bus::keys::{KeyError, KeySpace};
 use crate::bus::session::{BusConfig, BusError};
+// Where the round was before it became the report's.
+pub use crate::report::BusRound;
 use crate::report::{text, BusBench, BusBenchReport, RealtimeBench};
 use crate::run::{Outcome, RecordingState, RunReport};
 use crate::scenario::{Mode, RunSpec};
@@ -50,8 +52,8 @@ pub enum BusBenchError {
         alive: usize,
         within: Duration,
     },
-    #[error("the bench's zenoh session did not open within {0:?} (a plant or router process did not come up)")]
-    SessionTimeout(Duration),
+    #[error("the bench's zenoh session to {endpoints} did not open within {within:?} (the plant or router process there did not come up)")]
+    SessionTimeout { endpoints: String, within: Duration },
     #[error("the bench's grid: {0}")]
     Grid(#[from] crate::error::FieldError),
     #[error("the plant counts: {0}")]
@@ -111,16 +113,20 @@ pub(crate) fn free_port() -> Result<u16, BusBenchError> {
         .port())
 }
 
-/// What one round of `aic bench --bus` measured; every ratio is taken
-/// within a round.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct BusRound {
-    pub pingpong_per_s: f64,
-    pub concurrent_pingpong_per_s: f64,
-    pub lockstep_steps_per_s: f64,
-    pub recorded_lockstep_steps_per_s: f64,
-    pub recording_bytes_per_1000_steps: f64,
-    pub concurrent_steps_per_s: f64,
+/// How long a bench waits for its processes to come up.
+pub(crate) const STARTUP: Duration = Duration::from_secs(30);
+
+/// Opens `config`'s session, giving up after [`STARTUP`] (a peer waits for
+/// every endpoint it connects to, a client for its router, however long);
+/// the error names the endpoints. Every session a bench opens opens here.
+pub(crate) async fn open_session(config: &BusConfig) -> Result<Session, BusBenchError> {
+    tokio::time::timeout(STARTUP, config.open())
+        .await
+        .map_err(|_| BusBenchError::SessionTimeout {
+            endpoints: config.connect.join(", "),
+            within: STARTUP,
+        })?
+        .map_err(BusBenchError::from)
 }
 
 /// One bench run over the bus: its steps per second and its report. A run
@@ -234,9 +240,7 @@ pub async fn bench_bus(
     let prefix = format!("bench-{}", std::process::id());
     let listen = format!("tcp/127.0.0.1:{port}");
     let _plant = pong_plant(aic_exe, &prefix, &listen)?;
-    let session = BusConfig::loopback(None, Some(format!("tcp/127.0.0.1:{port}")))
-        .open()
-        .await?;
+    let session = open_session(&BusConfig::loopback(None, Some(listen.clone()))).await?;
     let keys = KeySpace::new(&prefix)?;
     let runs_dir = std::env::temp_dir().join(format!("aic-bench-bus-{}", std::process::id()));
     let controller = crate::wiring::start_controller(

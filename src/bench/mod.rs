@@ -13,6 +13,9 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use crate::aic::Controller;
+// The document is the report's; the bench fills it in.
+pub use crate::report::RecordingBench;
+use crate::report::{BenchReport, PerSystem};
 use crate::rng::{stream, Stream};
 use crate::scenario::{RunSpec, SpecError};
 use crate::sim::{simulate, SimError};
@@ -97,64 +100,6 @@ pub fn bench_scenario(scenario: &str, repeats: usize) -> Result<ScenarioBench, B
         run_ms: median(&mut run_ms),
         steps: samples.len(),
     })
-}
-
-/// A whole in-process run with and without recording it.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
-pub struct RecordingBench {
-    /// Median wall milliseconds without a recording.
-    pub run_ms: f64,
-    /// Median wall milliseconds of the same run recorded to a file, closed.
-    pub recorded_run_ms: f64,
-    /// `recorded_run_ms / run_ms`.
-    pub ratio: f64,
-    /// Median wall milliseconds of the recorded run spent before its loop:
-    /// opening the file and starting the recorder's thread.
-    pub open_ms: f64,
-    /// Median wall milliseconds from the loop's end to the file closed:
-    /// what the recorder still had to do once the run was over.
-    pub tail_ms: f64,
-    /// Size of the finished `.rrd` per 1000 steps.
-    pub bytes_per_1000_steps: f64,
-    pub steps: usize,
-    /// The dense scalars the recorder logs a step.
-    pub dense_signals: usize,
-    /// Median CPU milliseconds of the loop's thread, plain.
-    pub run_cpu_ms: Option<f64>,
-    /// Median CPU milliseconds of the loop's thread, recorded: what the
-    /// recording costs the loop itself (copying each step).
-    pub recorded_loop_cpu_ms: Option<f64>,
-    /// Median CPU milliseconds of the recorder's thread, from its start to
-    /// the file's close: replaying the steps, encoding and writing.
-    pub recorder_cpu_ms: Option<f64>,
-    /// `max(run_cpu_ms, recorder_cpu_ms) / run_cpu_ms`: the best ratio the
-    /// recorder allows, on a core of its own beside the loop — the recorded
-    /// run cannot end before the recorder has done its work. From CPU times,
-    /// so that the load of other processes does not move it.
-    pub bound_ratio: Option<f64>,
-    /// Median wall milliseconds of rerun writing just those scalars, as the
-    /// recorder does, with nothing else ([`crate::record::write_floor`]), on
-    /// the bench's thread.
-    pub floor_ms: f64,
-    /// Median CPU milliseconds of that thread for it (the floor runs on no
-    /// other thread).
-    pub floor_cpu_ms: Option<f64>,
-    /// `(run_ms + floor_ms) / run_ms`: the ratio with a recorder that cost
-    /// no more than rerun's own writing, on the run's thread.
-    pub floor_ratio: f64,
-    /// Size of the floor's `.rrd` per 1000 steps.
-    pub floor_bytes_per_1000_steps: f64,
-    /// Median wall milliseconds of the plain run while a second thread runs
-    /// the same loop beside it: what a busy second core alone costs the
-    /// loop on this machine (cores that share a physical core or its caches
-    /// slow each other down), whatever that thread does.
-    pub beside_busy_ms: f64,
-    /// `beside_busy_ms / run_ms`: the best ratio any recorder that keeps a
-    /// second core busy for the whole run can reach here.
-    pub beside_busy_ratio: f64,
-    /// The machine's 1-minute load average when the figures were taken
-    /// (`/proc/loadavg`): the other processes the runs shared the cores with.
-    pub load_1min: Option<f64>,
 }
 
 /// The 1-minute load average, where Linux's `/proc` tells it.
@@ -290,6 +235,35 @@ fn time_beside_busy(run: &crate::scenario::ResolvedRun) -> Result<f64, BenchErro
         neighbour?;
         Ok(elapsed_ms)
     })
+}
+
+// `aic bench`'s document is filled in here, so that the report imports no bench.
+impl BenchReport {
+    /// Measures SIMO and MIMO, `repeats` times each (at least once).
+    pub fn measure(repeats: usize) -> Result<Self, BenchError> {
+        let repeats = repeats.max(1);
+        let simo = bench_scenario("simo", repeats)?;
+        let mimo = bench_scenario("mimo", repeats)?;
+        Ok(Self {
+            step_ns: PerSystem {
+                simo: simo.step_ns,
+                mimo: mimo.step_ns,
+            },
+            run_ms: PerSystem {
+                simo: simo.run_ms,
+                mimo: mimo.run_ms,
+            },
+            steps: PerSystem {
+                simo: simo.steps,
+                mimo: mimo.steps,
+            },
+            recording: PerSystem {
+                simo: bench_recording("simo", repeats)?,
+                mimo: bench_recording("mimo", repeats)?,
+            },
+            repeats,
+        })
+    }
 }
 
 #[cfg(test)]

@@ -4,9 +4,10 @@
 
 use std::io::{self, Write};
 
-use super::{BenchReport, ControllerRunsReport, RealtimeBench, SweepBench, ThreadLoad};
-use crate::bench::bus::BusRound;
-use crate::bench::sweep::{RouterRound, SweepMeasure};
+use super::{
+    BenchReport, BusRound, ControllerRunsReport, CpuSpent, RealtimeBench, RouterRound, SweepBench,
+    SweepMeasure, ThreadLoad,
+};
 use crate::demo::DemoRun;
 use crate::jobs::SimulateOutcome;
 use crate::metrics::Stat;
@@ -220,15 +221,15 @@ pub fn sweep_measure(
         m.wall_s,
         runs as f64 / m.wall_s
     );
-    let side = |name: &str, d: &Option<crate::bench::cpu::CpuDelta>| {
+    let side = |name: &str, d: &Option<CpuSpent>| {
         d.as_ref().map_or(String::new(), |d| {
             let busiest = d.busiest_thread.as_ref().map_or(String::new(), |(t, s)| {
                 format!(", busiest thread `{t}` {:.0} %", 100.0 * s / m.wall_s)
             });
             format!(
                 "; {name} CPU {:.1} s ({:.0} % system{busiest})",
-                d.process.total_s(),
-                100.0 * d.process.sys_s / d.process.total_s().max(1e-9)
+                d.cpu_s,
+                100.0 * d.sys_s / d.cpu_s.max(1e-9)
             )
         })
     };
@@ -237,7 +238,7 @@ pub fn sweep_measure(
     let total: f64 = [&m.plant_cpu, &m.controller_cpu]
         .iter()
         .filter_map(|d| d.as_ref())
-        .map(|d| d.process.total_s())
+        .map(|d| d.cpu_s)
         .sum();
     if total > 0.0 {
         line += &format!(

@@ -138,7 +138,8 @@ async fn runs_go_to_the_least_loaded_plant_and_full_plants_refuse() {
 /// plant had are re-run elsewhere with their attempts kept.
 #[tokio::test(flavor = "multi_thread", worker_threads = 4)]
 async fn a_sweep_loses_nothing_when_a_plant_goes_away() {
-    use aic_cosim::sweep::{Executor, InProcess, OverTheBus, SweepSpec, Sweeps};
+    use aic_cosim::sweep::{Executor, InProcess, SweepSpec};
+    use aic_cosim::sweeps::{OverTheBus, Sweeps};
     let _heavy = support::heavy().await;
     let keys = unique_keys("sweeploss");
     let (controller, stops) = two_plants(&keys, 2).await;
