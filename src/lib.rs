@@ -32,28 +32,37 @@
 //!   [`model::PlantCatalog::simulate`]) and the plant side's per-step record
 //!   ([`sim::TruthView`]).
 //!
-//! Around it:
+//! Grids of runs, on the loop:
+//! - [`sweep`]: a grid of run specs, its runner with bounded concurrency over
+//!   an executor (in process here), and its aggregation.
+//! - [`table`]: the paper's Table "tab:eval1" and the VSM case; [`network`]:
+//!   the same systems under bursty loss, delay and jitter (`aic network`);
+//!   [`suite`]: the unseen-plant suite (`aic suite`) with the default
+//!   controller, and SIMO/MIMO with it beside their presets.
+//!
+//! Services, the adapters around all of it:
 //! - [`bus`]: the Zenoh key space, the message types and codec, session
 //!   config, and the plant and controller services (thin async adapters).
 //! - [`observe`]: what follows a run of the controller service (the observer
 //!   traits, the live progress); [`wiring`] puts the services and their
 //!   observers together, the embedded default among them.
-//! - [`registry`]: the runs on disk; [`sweep`]: grids of runs, one grid
-//!   runner in process or over the bus, kept on disk.
+//! - [`registry`]: the runs on disk; [`sweeps`]: sweeps as a service (over
+//!   the bus, on disk, resumed on their named plants, recorded).
 //! - [`record`]: Rerun recordings and the dashboards (blueprints); the only
-//!   module that calls the Rerun API.
-//! - [`api`]: the REST API (axum).
-//! - [`suite`]: the unseen-plant suite (`aic suite`) with the default
-//!   controller, and SIMO/MIMO with it beside their presets.
-//! - [`table`]: the paper's Table "tab:eval1" and the VSM case; [`network`]:
-//!   the same systems under bursty loss, delay and jitter (`aic network`).
+//!   module that calls the Rerun API. [`cpu`]: CPU time from `/proc`.
+//! - [`api`]: the REST API (axum), the web page, the hosted viewer.
+//!
+//! Jobs and reports, on the services:
+//! - [`jobs`]: what each of `aic`'s commands does, with its arguments.
+//! - [`report`]: the typed `--json` documents of `aic`, their schemas, text
+//!   and CSV printers (a printer reads a report; it imports no bench).
 //! - [`bench`]: the timing harness behind `aic bench` and `cargo bench`.
 //! - [`demo`]: the main job, `aic demo`: every scenario over the embedded
 //!   bus, checked against `sim`.
-//! - [`jobs`]: what `aic`'s commands do beyond one library call (a recorded
-//!   run, the REST API, …).
-//! - [`report`]: the typed `--json` documents of `aic`, their schemas, text
-//!   and CSV printers.
+//!
+//! A module imports only its own layer or those listed before it, and no
+//! two files import each other in a circle: `tests/it/layers.rs` fails
+//! otherwise.
 //!
 //! The controller never reads a plant's `f` or `g`: it is driven only by
 //! (possibly missing) state samples.

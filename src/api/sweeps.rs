@@ -128,13 +128,14 @@ pub async fn get_sweep(
     Ok(Json(sweep.view()))
 }
 
-/// How long a restarted service waits for a plant before it gives up on
-/// resuming the sweeps it had running.
+/// How long a restarted service waits for a sweep's plants (the ones it
+/// names, else any) before it resumes on those that came up, or gives up.
 pub const RESUME_WAIT: std::time::Duration = std::time::Duration::from_secs(60);
 
 /// Resumes, in the background, every sweep that a restart of the service
-/// cut short (once a plant is alive, within [`RESUME_WAIT`]; else the sweep
-/// fails saying so). Needs a tokio runtime; the returned tasks end with the
+/// cut short, once the plants it names are alive (any plant for a sweep that
+/// names none) or on those of them alive after [`RESUME_WAIT`]; with none, the
+/// sweep fails saying so. Needs a tokio runtime; the returned tasks end with the
 /// sweeps.
 pub fn resume_sweeps(state: &AppState) -> Vec<tokio::task::JoinHandle<()>> {
     state
@@ -154,7 +155,7 @@ pub fn resume_sweeps(state: &AppState) -> Vec<tokio::task::JoinHandle<()>> {
                 if !matches!(&alive, Ok(plants) if !plants.is_empty()) {
                     let why = alive.err().map_or(String::new(), |e| format!(": {e}"));
                     sweep.fail(format!(
-                        "not resumed: no plant service came up within {} s of the restart{why}",
+                        "not resumed: none of its plant services came up within {} s of the restart{why}",
                         RESUME_WAIT.as_secs()
                     ));
                     return;
