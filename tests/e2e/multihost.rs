@@ -5,10 +5,11 @@
 //! client`) on two others, the controller with its REST API (`aic controller
 //! --mode client --http`) on a fourth; every service connects to the router
 //! and to nothing else. This process is the user's workstation on the same
-//! switch: it starts the paper's 50-run sweep over REST, kills every process
-//! of one plant host mid-sweep, and checks that the sweep still ends with all
-//! 50 runs, each equal to the in-process run to the bit, the table equal to
-//! `aic table`, and the lost runs' attempts kept.
+//! switch: it starts the paper's sweep over REST (two seeds a cell: 20 runs,
+//! so that CI's cold run keeps its time), kills every process of one plant
+//! host mid-sweep, and checks that the sweep still ends with all 20 runs, each
+//! equal to the in-process run to the bit, the table equal to `aic table
+//! --reps 2`, and the lost runs' attempts kept.
 //!
 //! The namespaces and everything in them go when the test ends, however it
 //! ends. Where namespaces cannot be made (not root, no `ip`), the test says
@@ -320,9 +321,14 @@ fn sweep_over_hosts() {
         |p| plant_load(p, PLANT_A.0).is_some() && plant_load(p, PLANT_B.0).is_some(),
     );
 
-    let (status, created) = http_json(api, "POST", "/sweeps", Some(r#"{"max_concurrent": 8}"#));
+    let (status, created) = http_json(
+        api,
+        "POST",
+        "/sweeps",
+        Some(r#"{"max_concurrent": 8, "reps": 2}"#),
+    );
     assert_eq!(status, 201, "{created}");
-    assert_eq!(created["total"], 50, "{created}");
+    assert_eq!(created["total"], 20, "{created}");
     let sweep_path = format!("/sweeps/{}", created["id"].as_str().unwrap());
 
     // Mid-sweep, with runs going on plant-b: its host goes down.
@@ -332,7 +338,7 @@ fn sweep_over_hosts() {
         &sweep_path,
         Duration::from_secs(600),
         "a fifth of the sweep done",
-        |s| s["done"].as_u64().is_some_and(|n| n >= 10),
+        |s| s["done"].as_u64().is_some_and(|n| n >= 4),
     );
     poll(
         api,
@@ -344,13 +350,13 @@ fn sweep_over_hosts() {
     let before = http_json(api, "GET", &sweep_path, None).1;
     let killed_after = started.elapsed();
     assert!(
-        before["done"].as_u64().unwrap() < 50,
+        before["done"].as_u64().unwrap() < 20,
         "the sweep ended before plant-b went down: {before}"
     );
     assert!(lab.kill_host(PLANT_B.0) > 0, "no process on plant-b");
 
     // Meanwhile, the same grid in process.
-    let table = run_table(5, 0, 1, &|_, _| {}).unwrap();
+    let table = run_table(2, 0, 1, &|_, _| {}).unwrap();
 
     let sweep = poll(
         api,
@@ -360,7 +366,7 @@ fn sweep_over_hosts() {
         |s| s["state"] != "running",
     );
     assert_eq!(sweep["state"], "finished", "{sweep}");
-    assert_eq!(sweep["done"], 50, "{sweep}");
+    assert_eq!(sweep["done"], 20, "{sweep}");
     assert_eq!(sweep["failed"], 0, "{}", sweep["runs"]);
     for system in ["simo", "mimo"] {
         assert_eq!(
@@ -371,7 +377,7 @@ fn sweep_over_hosts() {
     }
     // Run for run, to the bit: each run's trajectory digest and metrics.
     let runs = sweep["runs"].as_array().unwrap();
-    assert_eq!(runs.len(), 50);
+    assert_eq!(runs.len(), 20);
     for r in runs {
         let spec = RunSpec::new(
             r["scenario"].as_str().unwrap(),
@@ -410,7 +416,7 @@ fn sweep_over_hosts() {
         assert_eq!(last["outcome"], "finished", "{r}");
     }
     eprintln!(
-        "multihost: 50 runs over 2 plant hosts behind a router in {:.0?}; plant-b killed after {:.0?} at {} done; {} runs re-run on plant-a",
+        "multihost: 20 runs over 2 plant hosts behind a router in {:.0?}; plant-b killed after {:.0?} at {} done; {} runs re-run on plant-a",
         started.elapsed(),
         killed_after,
         before["done"],

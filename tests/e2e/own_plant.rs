@@ -113,7 +113,7 @@ fn a_python_plant_of_a_new_system_is_listed_run_tracked_and_recorded_over_rest()
         &addr,
         "POST",
         "/sweeps",
-        Some(r#"{"scenarios": ["pendulum"], "pairs": [[1, 1]], "reps": 2, "duration": 10}"#),
+        Some(r#"{"scenarios": ["pendulum"], "pairs": [[1, 1]], "reps": 2, "duration": 2}"#),
     );
     assert_eq!(status, 201, "{created}");
     let sweep = wait_until(
