@@ -38,7 +38,9 @@
 //! - [`table`]: the paper's Table "tab:eval1" and the VSM case; [`network`]:
 //!   the same systems under bursty loss, delay and jitter (`aic network`);
 //!   [`suite`]: the unseen-plant suite (`aic suite`) with the default
-//!   controller, and SIMO/MIMO with it beside their presets.
+//!   controller, and SIMO/MIMO with it beside their presets; [`family`]:
+//!   the default controller on a generated plant family, development and
+//!   test seeds apart (`aic family`).
 //!
 //! Services, the adapters around all of it:
 //! - [`bus`]: the Zenoh key space, the message types and codec, session
@@ -77,6 +79,7 @@ pub mod bus;
 pub mod cpu;
 pub mod demo;
 pub mod error;
+pub mod family;
 pub mod jobs;
 pub mod link;
 pub mod metrics;

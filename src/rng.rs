@@ -14,6 +14,8 @@ pub enum Stream {
     SensorLink = 1,
     ActuatorLink = 2,
     ControllerWeights = 3,
+    /// The parameters of a plant-family member (its seed is the member's).
+    FamilyPlant = 4,
 }
 
 /// SplitMix64 finaliser: spreads nearby seeds over the whole 64-bit space.

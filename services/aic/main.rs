@@ -15,7 +15,7 @@ use aic_cosim::bench::bus::bench_bus;
 use aic_cosim::bench::sweep::{bench_sweep, SweepBenchOptions};
 use aic_cosim::demo::run_demo;
 use aic_cosim::jobs::{self, ctrl_c, run_simulate, serve_rest};
-use aic_cosim::jobs::{BenchArgs, DemoArgs, SimulateArgs, SuiteArgs, TableArgs};
+use aic_cosim::jobs::{BenchArgs, DemoArgs, FamilyArgs, SimulateArgs, SuiteArgs, TableArgs};
 use aic_cosim::jobs::{ControllerArgs, ModelSet, PlantArgs, RouterArgs, UpArgs};
 use aic_cosim::record::dashboard::export_dashboards;
 use aic_cosim::report::{text, BenchReport, DemoReport};
@@ -43,6 +43,11 @@ enum Command {
     /// controller only (per plant and pair: OTE/PCTE NRMSE and PCC, settle time,
     /// diverged runs), and SIMO/MIMO with the default controller beside their presets.
     Suite(SuiteArgs),
+    /// The default controller on a generated plant family it was not tuned on:
+    /// N plants of the development and of the test seed range at (1, 1) and
+    /// (0.8, 0.7), the share tracked per pair and kind, every miss with its
+    /// parameters
+    Family(FamilyArgs),
     /// Every scenario preset with all its parameters, as JSON.
     Scenarios,
     /// The embedded default: zenoh, plant and controller services in one process;
@@ -96,6 +101,7 @@ fn run(command: Command) -> Result<()> {
         Command::Network(a) => cmd_network(a),
         Command::Bench(a) => cmd_bench(a),
         Command::Suite(a) => cmd_suite(a),
+        Command::Family(a) => cmd_family(a),
         Command::Demo(a) => block_on(cmd_demo(a)),
         Command::Up(a) => block_on(cmd_up(a)),
         Command::Plant(a) => block_on(cmd_plant(a)),
@@ -236,6 +242,15 @@ fn cmd_suite(a: SuiteArgs) -> Result<()> {
     let progress = |done, total| drop(text::table_progress(&mut std::io::stderr(), done, total));
     let report = aic_cosim::suite::run_suite(&options, &progress)?;
     emit(a.json, &report, |out| text::suite(out, &report))
+}
+
+fn cmd_family(a: FamilyArgs) -> Result<()> {
+    let options = a.options()?;
+    let progress = |done, total| drop(text::table_progress(&mut std::io::stderr(), done, total));
+    let report = aic_cosim::family::run_family(&options, &progress)?;
+    emit(a.json, &report, |out| {
+        aic_cosim::report::family::family(out, &report)
+    })
 }
 
 fn cmd_bench(a: BenchArgs) -> Result<()> {

@@ -29,6 +29,13 @@ pub struct Preview {
     /// the preview).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub riccati_rate: f64,
+    /// The horizon follows the plant: `T = min(horizon_s, plant_cycles / ρ̂)`
+    /// with `ρ̂` the spectral radius of the identifier's linearisation
+    /// (rad/s), so that the look-ahead spans this fraction of a radian of the
+    /// plant's fastest motion however slow the reference. 0: the fixed
+    /// `horizon_s`.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub plant_cycles: f64,
 }
 
 impl Preview {
@@ -162,6 +169,14 @@ pub struct AicConfig {
     /// entries; empty: 1), for the same reason.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub identifier_input_scale: Vec<f64>,
+    /// The identifier's command scales follow the commands: each becomes
+    /// [`COMMAND_SCALE_PER_RMS`](super::COMMAND_SCALE_PER_RMS) times the RMS of
+    /// its command over this time constant (seconds), with the identifier's
+    /// weights on it rescaled so that its model is unchanged
+    /// (`identifier_input_scale`'s command entries are then the starting
+    /// ones, and a controller's own copy holds the live ones). 0: fixed.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub command_scale_tracking_s: f64,
     /// Compensate network delay: a sample that arrives `a` steps after it was
     /// measured is rolled forward with the identifier through the commands
     /// applied since, to the step the new command will act on (the present
@@ -305,7 +320,14 @@ impl AicConfig {
             "identifier_input_scale",
             &self.identifier_input_scale,
             self.n_x + self.n_u,
-        )
+        )?;
+        if !(self.command_scale_tracking_s.is_finite() && self.command_scale_tracking_s >= 0.0) {
+            return Err(invalid(
+                "command_scale_tracking_s",
+                "must be a finite number ≥ 0 (seconds)",
+            ));
+        }
+        Ok(())
     }
 
     /// Delay compensation's detuning and assumed actuator delay.
@@ -331,6 +353,12 @@ impl Preview {
         }
         if !(1..=16).contains(&self.steps) {
             return Err(invalid("preview.steps", "must be in 1..=16"));
+        }
+        if !(self.plant_cycles.is_finite() && self.plant_cycles >= 0.0) {
+            return Err(invalid(
+                "preview.plant_cycles",
+                "must be a finite number ≥ 0",
+            ));
         }
         if !(self.riccati_rate.is_finite() && self.riccati_rate >= 0.0) {
             return Err(invalid(

@@ -7,14 +7,19 @@
 //! What maps to what (the README's "The default controller" has the table):
 //! - units: the identifier models the dynamics around the reference's
 //!   centre (`identifier_origin`), and both networks see their inputs divided
-//!   by their scale (errors and states by the reference's amplitude, commands
-//!   by a tenth of `u_max`, but at most three times the reference's fastest
-//!   rate `max_j a_j ω_j`: a bound far above what the reference needs must
-//!   not leave the identifier a command too small to learn `ĝ` from), so the
-//!   sigmoids work near their linear range for any units;
-//! - time: `A_c` and the preview horizon come from the reference's fastest
-//!   frequency; learning rates are per second (the controller multiplies
-//!   them by `dt_s` where its updates are time derivatives);
+//!   by their scale (errors and states by the reference's amplitude), so the
+//!   sigmoids work near their linear range for any units. Commands start at
+//!   a third of `u_max` and from then on follow 1.5×
+//!   the RMS of the commands issued, over one second
+//!   ([`super::AicConfig::command_scale_tracking_s`]): what a plant needs is
+//!   `g⁻¹(ẋ_d − f)`, which neither the bound nor the reference tells;
+//! - time: `A_c` comes from the reference's fastest frequency; the preview
+//!   horizon from the reference (`0.1 / ω_ref`, at most 1 s) and from what the
+//!   identifier learns of the plant, at most a hundredth of a radian of its
+//!   linearisation's fastest mode ([`super::Preview::plant_cycles`]): a look-ahead
+//!   longer than the plant's own motion predicts nothing its explicit Euler
+//!   steps can follow; learning rates are per second (the controller
+//!   multiplies them by `dt_s` where its updates are time derivatives);
 //! - cost: `Q`, `R` as advertised; the critic starts at `V̂(e) = Σ q_j e_j² T`
 //!   with `T` the preview horizon (the cost a constant error accrues over it)
 //!   and from then on is the LQR value `eᵀPe` of the identifier's
@@ -97,13 +102,21 @@ pub struct DefaultRule {
     /// Preview horizon `T = preview_cycles / ω_ref`, at most `preview_max_s`.
     pub preview_cycles: f64,
     pub preview_max_s: f64,
-    /// The identifier sees `u / s_u` with
+    /// The identifier's command scale starts at
     /// `s_u = min(u_scale_fraction · u_max, u_scale_per_rate · max_j a_j ω_j)`,
-    /// `a_j ω_j` the fastest rate of state `j`'s reference (0: no such bound).
+    /// `a_j ω_j` the fastest rate of state `j`'s reference (0: no such bound),
+    /// and then follows the commands ([`Self::command_scale_tracking_s`]).
     pub u_scale_fraction: f64,
     pub u_scale_per_rate: f64,
+    /// [`super::AicConfig::command_scale_tracking_s`]: from there on the
+    /// command scale follows the commands' RMS over this time constant (0:
+    /// the starting scale throughout).
+    pub command_scale_tracking_s: f64,
     /// Euler steps of the preview.
     pub preview_steps: usize,
+    /// [`super::Preview::plant_cycles`]: the horizon is at most this many
+    /// radians of the identifier's fastest mode (0: the reference alone).
+    pub preview_plant_cycles: f64,
     /// [`super::Preview::riccati_rate`]: the critic from the identifier's
     /// Riccati recursion (0: the fixed diagonal critic).
     pub riccati_rate: f64,
@@ -134,9 +147,11 @@ impl DefaultRule {
         preview_cycles: 0.1,
         preview_max_s: 1.0,
         preview_steps: 4,
+        preview_plant_cycles: 0.01,
         riccati_rate: 1.0,
-        u_scale_fraction: 0.1,
-        u_scale_per_rate: 3.0,
+        u_scale_fraction: 0.33,
+        u_scale_per_rate: 0.0,
+        command_scale_tracking_s: 1.0,
         eta_actor_w: 50.0,
         eta_actor_v: 1.0,
         eta_identifier_w: 10.0,
@@ -174,7 +189,7 @@ impl DefaultRule {
                 };
             }
             set!(a_c_per_omega, a_c_min, preview_cycles, preview_max_s, u_scale_fraction,
-                u_scale_per_rate, riccati_rate, eta_actor_w, eta_actor_v, eta_identifier_w,
+                u_scale_per_rate, command_scale_tracking_s, riccati_rate, preview_plant_cycles, eta_actor_w, eta_actor_v, eta_identifier_w,
                 eta_identifier_v, eta_critic, rho, init_actor_w, init_actor_v, init_identifier_w,
                 init_identifier_v, flat_scale_fraction, scale_floor, omega_floor;
                 actor_hidden_per_input, identifier_hidden_per_state, preview_steps);
@@ -262,9 +277,11 @@ impl DefaultRule {
                 horizon_s: preview_s,
                 steps: self.preview_steps as u32,
                 riccati_rate: self.riccati_rate,
+                plant_cycles: self.preview_plant_cycles,
             }),
             actor_input_scale: x_scale.clone(),
             identifier_input_scale: x_scale.into_iter().chain(u_scale).collect(),
+            command_scale_tracking_s: self.command_scale_tracking_s,
             delay_compensation: true,
             actuator_delay_steps: 0,
             delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
@@ -308,7 +325,8 @@ mod tests {
         assert_eq!(c.identifier_origin, vec![10.0, -1.0]);
         // The flat state gets a tenth of the widest swing as its scale.
         assert_eq!(c.actor_input_scale, vec![2.0, 0.2]);
-        assert_eq!(c.identifier_input_scale, vec![2.0, 0.2, 0.4]);
+        assert_eq!(c.identifier_input_scale, vec![2.0, 0.2, 4.0 * 0.33]);
+        assert!(c.command_scale_tracking_s > 0.0);
         assert_eq!(c.u_max, Some(UMax::One(4.0)));
         assert_eq!((c.q.clone(), c.r.clone()), (m.q.clone(), m.r.clone()));
         assert!(c.a_c.iter().all(|a| *a < 0.0));
@@ -326,13 +344,20 @@ mod tests {
     }
 
     #[test]
-    fn a_bound_far_above_the_reference_does_not_set_the_command_scale() {
+    fn the_command_scale_starts_at_a_third_of_the_bound_and_then_follows_the_commands() {
         let mut m = model();
         m.u_max = Some(UMax::One(400.0));
-        // The reference's fastest rate is 2 · 0.5 = 1: three times that.
         let c = default_controller(&m);
-        assert_eq!(c.identifier_input_scale, vec![2.0, 0.2, 3.0]);
+        assert_eq!(c.identifier_input_scale, vec![2.0, 0.2, 400.0 * 0.33]);
         assert_eq!(c.u_max, Some(UMax::One(400.0)));
+        assert_eq!(c.command_scale_tracking_s, 1.0);
+        // An experiment may bound it by the reference's rate (2 · 0.5 = 1).
+        let rule = DefaultRule::STANDARD
+            .with_json(r#"{"u_scale_per_rate": 3}"#)
+            .unwrap();
+        assert_eq!(rule.controller(&m).identifier_input_scale[2], 3.0);
+        // The preview's horizon follows the plant too.
+        assert!(c.preview.unwrap().plant_cycles > 0.0);
     }
 
     #[test]

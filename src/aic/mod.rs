@@ -43,6 +43,7 @@
 //! and its construction.
 
 mod actor;
+mod command_scale;
 mod config;
 pub mod critic;
 pub mod defaults;
@@ -51,6 +52,7 @@ mod identifier;
 pub mod mlp;
 mod step;
 mod telemetry;
+mod timescale;
 mod workspace;
 
 use nalgebra::{DMatrix, DVector};
@@ -58,6 +60,7 @@ use rand::RngCore;
 
 use crate::reference::ReferenceSpec;
 use crate::rng::{uniform, StreamRng};
+pub use command_scale::COMMAND_SCALE_PER_RMS;
 use config::invalid;
 pub use config::{AicConfig, ConfigError, Preview, UMax, DEFAULT_DELAY_DETUNE_S};
 pub use critic::QuadraticCritic;
@@ -96,6 +99,12 @@ pub struct Controller {
     /// loop's dead time for [`AicConfig::delay_detune_s`].
     used_age_sum_steps: u64,
     used_samples: u64,
+    /// `Some` when the look-ahead's horizon follows the plant's rate
+    /// ([`Preview::plant_cycles`]).
+    plant_rate: Option<timescale::PlantRate>,
+    /// `Some` when the identifier's command scales follow the commands
+    /// ([`AicConfig::command_scale_tracking_s`]).
+    command_scale: Option<command_scale::CommandScale>,
 }
 
 impl Controller {
@@ -136,6 +145,11 @@ impl Controller {
         let history = config
             .delay_compensation
             .then(|| History::new(nx, nu, config.actuator_delay_steps));
+        let plant_rate = config
+            .preview
+            .is_some_and(|p| p.plant_cycles > 0.0)
+            .then(|| timescale::PlantRate::new(nx));
+        let command_scale = command_scale::CommandScale::new(&config);
         Ok(Self {
             config,
             reference,
@@ -156,6 +170,8 @@ impl Controller {
             sample_age_steps: 0,
             used_age_sum_steps: 0,
             used_samples: 0,
+            plant_rate,
+            command_scale,
         })
     }
 

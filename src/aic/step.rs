@@ -101,6 +101,7 @@ impl Controller {
         self.forward(acting_t_s);
         self.actor_step();
         self.critic_step();
+        self.track_plant_rate();
 
         let g = self.config.gamma_c;
         self.ws.x_hat_next.copy_from(&self.ws.x_hat_u);
@@ -110,6 +111,7 @@ impl Controller {
             h.set_u(k, self.ws.u.as_slice());
             h.set_x(acting_step + 1, self.ws.x_hat_next.as_slice());
         }
+        self.track_command_scale();
         self.steps_taken += 1;
         self.ws.u.as_slice()
     }
@@ -176,7 +178,7 @@ impl Controller {
         self.value = self.critic.value(&ws.e);
         self.actor_objective = stage + g * v_u + (1.0 - g) * v_0;
         self.td_error = self.actor_objective - self.value;
-        if let Some(p) = self.config.preview {
+        if let Some(p) = self.live_preview() {
             self.actor_objective += self.preview(t_s, p);
         }
     }

@@ -37,6 +37,7 @@ fn config(n_x: usize, n_u: usize) -> AicConfig {
         saturation_release: false,
         actor_input_scale: vec![],
         identifier_input_scale: vec![],
+        command_scale_tracking_s: 0.0,
         delay_compensation: true,
         actuator_delay_steps: 0,
         delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
@@ -278,6 +279,7 @@ fn config_errors_name_the_field() {
         horizon_s: 0.2,
         steps: 2,
         riccati_rate: -1.0,
+        plant_cycles: 0.0,
     });
     assert_eq!(cfg.validate().unwrap_err().field, "preview.riccati_rate");
     for tau in [-0.1, f64::NAN, 61.0] {
@@ -441,6 +443,7 @@ fn scaled_controller(n_x: usize, n_u: usize) -> Controller {
         horizon_s: 0.3,
         steps: 3,
         riccati_rate: 0.0,
+        plant_cycles: 0.0,
     });
     let reference = ReferenceSpec::new(
         (0..n_x)
@@ -464,13 +467,15 @@ fn scaled_controller(n_x: usize, n_u: usize) -> Controller {
 /// central differences of the whole objective (one-step part and preview).
 #[test]
 fn actor_gradient_with_preview_and_scales_matches_finite_difference() {
-    for (n_x, n_u, riccati_rate) in [
-        (2, 1, 0.0),
-        (2, 2, 0.0),
-        (3, 2, 0.0),
-        (4, 2, 0.0),
-        (2, 1, 0.5),
-        (3, 2, 0.5),
+    for (n_x, n_u, riccati_rate, plant_cycles) in [
+        (2, 1, 0.0, 0.0),
+        (2, 2, 0.0, 0.0),
+        (3, 2, 0.0, 0.0),
+        (4, 2, 0.0, 0.0),
+        (2, 1, 0.5, 0.0),
+        (3, 2, 0.5, 0.0),
+        (2, 1, 0.5, 0.05),
+        (3, 2, 0.0, 0.05),
     ] {
         let mut c = scaled_controller(n_x, n_u);
         // With the Riccati critic the preview drops its command cost.
@@ -479,6 +484,17 @@ fn actor_gradient_with_preview_and_scales_matches_finite_difference() {
         let t = 0.37;
         set_state(&mut c, &x);
         c.forward(t);
+        if plant_cycles > 0.0 {
+            // The horizon the identifier's rate sets, held for the differences.
+            c.config.preview.as_mut().unwrap().plant_cycles = plant_cycles;
+            c.plant_rate = Some(super::timescale::PlantRate::new(n_x));
+            for _ in 0..50 {
+                c.track_plant_rate();
+            }
+            let live = c.live_preview().unwrap().horizon_s;
+            assert!(live < 0.3, "the plant's rate shortens the horizon: {live}");
+            c.forward(t);
+        }
         assert!(c.ws.prev_d.norm() > 1e-6, "the preview sees the command");
         c.actor_gradient();
         let (gw, gv) = (c.ws.grad_actor_w.clone(), c.ws.grad_actor_v.clone());

@@ -1,5 +1,6 @@
-//! The grid commands — `aic table`, `aic network` (one set of flags) and
-//! `aic suite` — their flags and the worker count they resolve to.
+//! The grid commands — `aic table`, `aic network` (one set of flags),
+//! `aic suite` and `aic family` — their flags and the worker count they
+//! resolve to.
 
 use super::JobError;
 use crate::suite::SuiteOptions;
@@ -42,6 +43,52 @@ impl SuiteArgs {
         let mut options = SuiteOptions::new(self.seeds, threads(self.threads)?);
         options.presets = !self.no_presets;
         Ok(options)
+    }
+}
+
+#[derive(Debug, clap::Args)]
+pub struct FamilyArgs {
+    /// Members of each seed range.
+    #[arg(long, default_value_t = 100)]
+    pub n: usize,
+    /// A seed range to run (repeatable; default: development and test).
+    #[arg(long, value_enum)]
+    pub range: Vec<crate::model::family::FamilyRange>,
+    /// Run seeds per member and dropout pair (seeds 0, 1, …).
+    #[arg(long, default_value_t = 3)]
+    pub seeds: u64,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Changes to the default rule's constants, as JSON (`{"a_c_min": 1}`):
+    /// experiments with the rule as a whole, on the development range.
+    #[arg(long)]
+    pub rule: Option<String>,
+    #[arg(long)]
+    pub json: bool,
+}
+
+impl FamilyArgs {
+    /// The family's grid: ranges, seeds, workers and the rule.
+    pub fn options(&self) -> Result<crate::family::FamilyOptions, JobError> {
+        use crate::model::family::FamilyRange;
+        let rule = match &self.rule {
+            Some(json) => crate::aic::defaults::DefaultRule::STANDARD
+                .with_json(json)
+                .map_err(JobError::Rule)?,
+            None => crate::aic::defaults::DefaultRule::STANDARD,
+        };
+        Ok(crate::family::FamilyOptions {
+            n: self.n,
+            ranges: if self.range.is_empty() {
+                vec![FamilyRange::Development, FamilyRange::Test]
+            } else {
+                self.range.clone()
+            },
+            seeds: self.seeds,
+            threads: threads(self.threads)?,
+            rule,
+        })
     }
 }
 

@@ -11,6 +11,7 @@
 //! model's name. Pure: no I/O.
 
 pub mod catalog;
+pub mod family;
 pub mod suite;
 
 use std::sync::Arc;

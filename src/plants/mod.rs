@@ -5,6 +5,7 @@
 //! reads `f` and `g`; the controller never does. [`suite`] holds the six
 //! unseen plants the default controller is measured on.
 
+pub mod family;
 pub mod mimo;
 pub mod simo;
 pub mod suite;

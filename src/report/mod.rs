@@ -12,6 +12,7 @@
 
 pub mod bench;
 pub mod csv;
+pub mod family;
 pub mod run;
 pub mod sweep_bench;
 pub mod text;
@@ -42,6 +43,9 @@ pub type NetworkReport = crate::network::NetworkTable;
 /// `aic suite --json`.
 pub type SuiteReport = crate::suite::SuiteReport;
 
+/// `aic family --json`.
+pub type FamilyReport = crate::family::FamilyReport;
+
 /// `aic scenarios`: every preset with all its parameters.
 pub type ScenariosReport = Vec<Scenario>;
 
@@ -62,6 +66,7 @@ pub fn schemas() -> Vec<(&'static str, schemars::Schema)> {
         ("network", schemars::schema_for!(NetworkReport)),
         ("scenarios", schemars::schema_for!(ScenariosReport)),
         ("suite", schemars::schema_for!(SuiteReport)),
+        ("family", schemars::schema_for!(FamilyReport)),
     ]
 }
 

@@ -23,7 +23,7 @@ const LAYERS: [(&str, &[&str]); 6] = [
     ),
     ("model and run description", &["model", "scenario"]),
     ("the loop", &["sim", "run"]),
-    ("grids", &["sweep", "table", "network", "suite"]),
+    ("grids", &["sweep", "table", "network", "suite", "family"]),
     (
         "services",
         &[

@@ -1,6 +1,7 @@
 //! The in-process tests: one binary, no bus, no child processes.
 
 mod determinism;
+mod family;
 mod layers;
 mod model_free;
 mod paper_table;

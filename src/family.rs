@@ -1,0 +1,315 @@
+//! The default controller judged on the plant family (`aic family`): the
+//! first `n` members of each seed range ([`crate::model::family`]) at the
+//! suite's dropout pairs, run seeds `0..seeds`, with the default controller
+//! and nothing else. Per range and pair it gives the share of plants tracked
+//! (as the suite judges a row: over the run seeds, PCTE NRMSE mean ≤ 0.05,
+//! PCTE PCC mean ≥ 0.99, no run diverged), the share per kind, and every
+//! miss with its parameters.
+//!
+//! Runs are seeded as every in-process run is ([`crate::suite::run_by_rule`])
+//! and spread over threads; the result does not depend on their number.
+
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use crate::aic::defaults::DefaultRule;
+use crate::error::FieldError;
+use crate::model::family::{members, FamilyMember, FamilyParams, FamilyRange};
+use crate::run::Outcome;
+use crate::suite::{run_by_rule, SUITE_PAIRS, TARGETS};
+
+/// How to run the family.
+#[derive(Debug, Clone)]
+pub struct FamilyOptions {
+    /// Members of each range.
+    pub n: usize,
+    pub ranges: Vec<FamilyRange>,
+    /// Run seeds `0..seeds` per member and pair.
+    pub seeds: u64,
+    pub threads: usize,
+    pub rule: DefaultRule,
+}
+
+/// One member at one pair over the run seeds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct FamilyCell {
+    pub name: String,
+    /// The member's seed (its range tells from it).
+    pub member_seed: u64,
+    pub gamma_s: f64,
+    pub gamma_c: f64,
+    pub pcte_nrmse_mean: f64,
+    pub pcte_pcc_mean: f64,
+    /// Per run seed: PCTE NRMSE.
+    pub pcte_nrmse: Vec<f64>,
+    pub diverged: usize,
+    pub tracked: bool,
+    pub params: FamilyParams,
+}
+
+/// The share of a range tracked at one pair.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct FamilyShare {
+    pub gamma_s: f64,
+    pub gamma_c: f64,
+    pub tracked: usize,
+    pub plants: usize,
+    /// `tracked / plants`.
+    pub share: f64,
+    /// Per kind: `[tracked, plants]`.
+    pub by_kind: BTreeMap<String, [usize; 2]>,
+}
+
+/// One seed range's result.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct FamilyRangeReport {
+    pub range: FamilyRange,
+    /// Seeds of its members: `first_member_seed ..+ n`.
+    pub first_member_seed: u64,
+    pub n: usize,
+    pub shares: Vec<FamilyShare>,
+    /// Every member and pair that was not tracked.
+    pub misses: Vec<FamilyCell>,
+}
+
+/// `aic family --json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct FamilyReport {
+    pub ranges: Vec<FamilyRangeReport>,
+    /// Run seeds `0..seeds` per member and pair.
+    pub seeds: u64,
+    /// The share of test plants the rule is to track at every pair.
+    pub target_share: f64,
+    /// Every range that was run meets it at every pair (the test range is the
+    /// one that counts: the rule may be tuned on development).
+    pub test_meets_target: Option<bool>,
+    pub runs: usize,
+    pub wall_s: f64,
+}
+
+/// The share of test plants to track.
+pub const TARGET_SHARE: f64 = 0.95;
+
+#[derive(Debug, thiserror::Error)]
+pub enum FamilyError {
+    #[error("n and seeds must be ≥ 1")]
+    Empty,
+    #[error("model `{model}`: {error}")]
+    Model { model: String, error: FieldError },
+}
+
+/// One run's outcome: PCTE NRMSE, PCTE PCC, finished.
+type RunOutcome = (f64, f64, bool);
+
+/// Runs the family.
+pub fn run_family(
+    options: &FamilyOptions,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<FamilyReport, FamilyError> {
+    if options.n == 0 || options.seeds == 0 {
+        return Err(FamilyError::Empty);
+    }
+    let started = Instant::now();
+    let plants: Vec<FamilyMember> = options
+        .ranges
+        .iter()
+        .flat_map(|r| members(*r, options.n))
+        .collect();
+    for m in &plants {
+        m.entry
+            .validate()
+            .and_then(|()| {
+                m.entry
+                    .model
+                    .controller_by(&options.rule, 1.0, 1.0)
+                    .map(drop)
+            })
+            .map_err(|error| FamilyError::Model {
+                model: m.entry.model.name.clone(),
+                error,
+            })?;
+    }
+    let jobs: Vec<(usize, (f64, f64), u64)> = (0..plants.len())
+        .flat_map(|i| {
+            SUITE_PAIRS
+                .iter()
+                .flat_map(move |&pair| (0..options.seeds).map(move |s| (i, pair, s)))
+        })
+        .collect();
+    let outcomes = run_jobs(options, &plants, &jobs, progress);
+    let ranges = options
+        .ranges
+        .iter()
+        .enumerate()
+        .map(|(k, range)| {
+            let of_range = k * options.n..(k + 1) * options.n;
+            range_report(*range, options.n, &plants, &jobs, &outcomes, of_range)
+        })
+        .collect::<Vec<_>>();
+    let test_meets_target = ranges
+        .iter()
+        .find(|r| r.range == FamilyRange::Test)
+        .map(|r| r.shares.iter().all(|s| s.share >= TARGET_SHARE));
+    Ok(FamilyReport {
+        ranges,
+        seeds: options.seeds,
+        target_share: TARGET_SHARE,
+        test_meets_target,
+        runs: jobs.len(),
+        wall_s: started.elapsed().as_secs_f64(),
+    })
+}
+
+fn run_jobs(
+    options: &FamilyOptions,
+    plants: &[FamilyMember],
+    jobs: &[(usize, (f64, f64), u64)],
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Vec<RunOutcome> {
+    let outcomes = Mutex::new(vec![(f64::NAN, f64::NAN, false); jobs.len()]);
+    let (next, done) = (AtomicUsize::new(0), AtomicUsize::new(0));
+    std::thread::scope(|s| {
+        for _ in 0..options.threads.max(1) {
+            s.spawn(|| loop {
+                let k = next.fetch_add(1, Ordering::Relaxed);
+                let Some(&(i, (gs, gc), seed)) = jobs.get(k) else {
+                    break;
+                };
+                let outcome = match run_by_rule(&plants[i].entry, &options.rule, gs, gc, seed) {
+                    Ok(run) => (
+                        run.metrics.tracking.pcte.nrmse,
+                        run.metrics.tracking.pcte.pcc,
+                        run.ending.outcome == Outcome::Finished,
+                    ),
+                    // Every member and its controller were checked above.
+                    Err(_) => (f64::NAN, f64::NAN, false),
+                };
+                outcomes.lock().expect("no run panics")[k] = outcome;
+                progress(done.fetch_add(1, Ordering::Relaxed) + 1, jobs.len());
+            });
+        }
+    });
+    outcomes.into_inner().expect("no run panics")
+}
+
+/// A range's shares and misses from the runs of its members (`of_range`).
+fn range_report(
+    range: FamilyRange,
+    n: usize,
+    plants: &[FamilyMember],
+    jobs: &[(usize, (f64, f64), u64)],
+    outcomes: &[RunOutcome],
+    of_range: std::ops::Range<usize>,
+) -> FamilyRangeReport {
+    let mut shares = Vec::new();
+    let mut misses = Vec::new();
+    for &pair in &SUITE_PAIRS {
+        let mut by_kind: BTreeMap<String, [usize; 2]> = BTreeMap::new();
+        let mut tracked = 0;
+        for i in of_range.clone() {
+            let runs: Vec<RunOutcome> = jobs
+                .iter()
+                .zip(outcomes)
+                .filter(|((j, p, _), _)| *j == i && *p == pair)
+                .map(|(_, o)| *o)
+                .collect();
+            let cell = judge(&plants[i], pair, &runs);
+            let count = by_kind.entry(cell.params.kind.clone()).or_default();
+            count[1] += 1;
+            if cell.tracked {
+                tracked += 1;
+                count[0] += 1;
+            } else {
+                misses.push(cell);
+            }
+        }
+        shares.push(FamilyShare {
+            gamma_s: pair.0,
+            gamma_c: pair.1,
+            tracked,
+            plants: n,
+            share: tracked as f64 / n as f64,
+            by_kind,
+        });
+    }
+    FamilyRangeReport {
+        range,
+        first_member_seed: range.seed(0),
+        n,
+        shares,
+        misses,
+    }
+}
+
+/// A member at a pair, judged as the suite judges a row.
+fn judge(member: &FamilyMember, pair: (f64, f64), runs: &[RunOutcome]) -> FamilyCell {
+    let k = runs.len().max(1) as f64;
+    let pcte_nrmse_mean = runs.iter().map(|r| r.0).sum::<f64>() / k;
+    let pcte_pcc_mean = runs.iter().map(|r| r.1).sum::<f64>() / k;
+    let diverged = runs.iter().filter(|r| !r.2).count();
+    FamilyCell {
+        name: member.entry.model.name.clone(),
+        member_seed: member.seed,
+        gamma_s: pair.0,
+        gamma_c: pair.1,
+        pcte_nrmse_mean,
+        pcte_pcc_mean,
+        pcte_nrmse: runs.iter().map(|r| r.0).collect(),
+        diverged,
+        // NaN compares false: a run without figures is not tracked.
+        tracked: diverged == 0
+            && pcte_nrmse_mean <= TARGETS.pcte_nrmse_mean_max
+            && pcte_pcc_mean >= TARGETS.pcte_pcc_mean_min,
+        params: member.params.clone(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::family::member;
+
+    #[test]
+    fn a_cell_is_judged_as_a_suite_row() {
+        let m = member(FamilyRange::Development, 0);
+        let good = judge(&m, (1.0, 1.0), &[(0.01, 0.999, true), (0.03, 0.995, true)]);
+        assert!(good.tracked);
+        assert!((good.pcte_nrmse_mean - 0.02).abs() < 1e-15);
+        // A mean over the bound, a diverged run, a run without figures: missed.
+        assert!(!judge(&m, (1.0, 1.0), &[(0.01, 0.999, true), (0.1, 0.999, true)]).tracked);
+        assert!(!judge(&m, (1.0, 1.0), &[(0.01, 0.999, true), (0.01, 0.999, false)]).tracked);
+        assert!(!judge(&m, (1.0, 1.0), &[(f64::NAN, f64::NAN, false)]).tracked);
+        assert!(!judge(&m, (1.0, 1.0), &[(0.01, 0.98, true)]).tracked);
+    }
+
+    #[test]
+    fn shares_count_every_member_once_per_pair() {
+        let plants = members(FamilyRange::Development, 2);
+        let jobs: Vec<_> = (0..2)
+            .flat_map(|i| SUITE_PAIRS.iter().map(move |&p| (i, p, 0)))
+            .collect();
+        // Member 0 tracked at both pairs, member 1 at neither.
+        let outcomes: Vec<RunOutcome> = jobs
+            .iter()
+            .map(|(i, _, _)| {
+                if *i == 0 {
+                    (0.01, 0.999, true)
+                } else {
+                    (0.5, 0.5, true)
+                }
+            })
+            .collect();
+        let r = range_report(FamilyRange::Development, 2, &plants, &jobs, &outcomes, 0..2);
+        assert_eq!(r.shares.len(), SUITE_PAIRS.len());
+        for s in &r.shares {
+            assert_eq!((s.tracked, s.plants, s.share), (1, 2, 0.5));
+            assert_eq!(s.by_kind.values().map(|c| c[1]).sum::<usize>(), 2);
+        }
+        assert_eq!(r.misses.len(), SUITE_PAIRS.len());
+        assert!(r.misses.iter().all(|m| m.member_seed == 1));
+    }
+}
