@@ -79,6 +79,7 @@ impl Controller {
         }
         self.reference
             .value_into(t_s + p.horizon_s, ws.prev_e.as_mut_slice());
+        super::step::shift_by_integral(c, &ws.integral, ws.prev_e.as_mut_slice());
         for j in 0..nx {
             ws.prev_e[j] = ws.prev_y[j] - ws.prev_e[j];
         }
@@ -88,6 +89,7 @@ impl Controller {
     /// ∂J_a/∂Ŵ_a and ∂J_a/∂V̂_a into the workspace (step 6, eqs. actor_update_1/2
     /// with the descent sign and the critic path weighted by γ̄_c).
     pub(super) fn actor_gradient(&mut self) {
+        let preview = self.preview_in_force();
         let c = &self.config;
         let ws = &mut self.ws;
         self.critic.gradient(&ws.e_next_u, &mut ws.dv_de);
@@ -97,7 +99,7 @@ impl Controller {
         for i in 0..c.n_u {
             ws.dj_du[i] += 2.0 * ws.command_weight[i] * ws.u[i] * c.dt_s;
         }
-        if let Some(p) = &c.preview {
+        if let Some(p) = &preview {
             // + 2RûT + γ̄_c Dᵀ ∇V̂(ê_p).
             self.critic.gradient(&ws.prev_e, &mut ws.prev_dv);
             ws.dj_du.gemv_tr(c.gamma_c, &ws.prev_d, &ws.prev_dv, 1.0);
@@ -135,6 +137,7 @@ impl Controller {
     /// [`AicConfig::actor_normalized`]: each output's component is divided by the
     /// curvature of `J_a` in that output, the whole by `1 + ‖σ(V̂_a ê)‖²`.
     pub(super) fn normalize_actor_step(&mut self) {
+        let preview = self.preview_in_force();
         let c = &self.config;
         let ws = &mut self.ws;
         let norm = 1.0 + ws.actor_pass.hidden.norm_squared();
@@ -144,7 +147,7 @@ impl Controller {
             let quad_form = self.critic.value(&ws.g_col);
             let mut floor = 2.0 * ws.command_weight[i] * c.dt_s;
             let mut curvature = floor + 2.0 * c.gamma_c * c.dt_s * c.dt_s * quad_form;
-            if let Some(p) = &c.preview {
+            if let Some(p) = &preview {
                 // The preview's Gauss-Newton curvature: 2RT + 2γ̄_c² V̂(D_i).
                 ws.g_col.copy_from(&ws.prev_d.column(i));
                 let preview_form = self.critic.value(&ws.g_col);

@@ -29,6 +29,17 @@ pub struct Preview {
     /// the preview).
     #[serde(default, skip_serializing_if = "is_zero")]
     pub riccati_rate: f64,
+    /// With delay compensation, the horizon in force is at least this many
+    /// times the loop's dead time (the assumed actuator delay plus the mean
+    /// age of the samples used). The preview asks for the predicted error to
+    /// be gone `T` ahead, a closed loop of rate about `1/T`; a loop whose
+    /// prediction errors show a dead time `τ` late keeps its phase margin
+    /// only while its rate stays below about `0.6/τ` (a second-order plant
+    /// under delay, docs/controller.md), so `T ≥ τ/0.6`. It replaces the
+    /// command-weight detuning, which the Riccati critic's preview does not
+    /// see. 0: off (the horizon is `horizon_s`).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub per_dead_time: f64,
 }
 
 impl Preview {
@@ -186,6 +197,16 @@ pub struct AicConfig {
     /// changes for a run without delay.
     #[serde(default = "default_delay_detune_s")]
     pub delay_detune_s: f64,
+    /// Integral action: per state, a rate `k_j` (1/s). The controller
+    /// regulates `ê_j + k_j z_j` instead of `ê_j`, `z_j = ∫ ê_j dt` (the
+    /// reference it acts on is `x_d − k z`), so the actor, the critic and
+    /// the preview are unchanged while a steady error that the learned
+    /// feedforward leaves (a command delivered only with probability
+    /// `γ̄_c`, an identifier's bias) integrates into a reference offset that
+    /// cancels it: a constant error cannot persist, as `z` would grow. `z`
+    /// stops while a command is at its bound (no wind-up). Empty or 0: off.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub integral_rate: Vec<f64>,
 }
 
 fn yes() -> bool {
@@ -223,6 +244,12 @@ impl AicConfig {
             p.validate()?;
         }
         self.validate_input_scales()?;
+        if !self.integral_rate.is_empty() {
+            diagonal("integral_rate", &self.integral_rate, self.n_x)?;
+            if self.integral_rate.iter().any(|k| *k < 0.0) {
+                return Err(invalid("integral_rate", "entries must be ≥ 0"));
+            }
+        }
         self.validate_delay()
     }
 
@@ -331,6 +358,9 @@ impl Preview {
         }
         if !(1..=16).contains(&self.steps) {
             return Err(invalid("preview.steps", "must be in 1..=16"));
+        }
+        if !(self.per_dead_time.is_finite() && (0.0..=100.0).contains(&self.per_dead_time)) {
+            return Err(invalid("preview.per_dead_time", "must be in 0..=100"));
         }
         if !(self.riccati_rate.is_finite() && self.riccati_rate >= 0.0) {
             return Err(invalid(

@@ -262,12 +262,14 @@ impl DefaultRule {
                 horizon_s: preview_s,
                 steps: self.preview_steps as u32,
                 riccati_rate: self.riccati_rate,
+                per_dead_time: 0.0,
             }),
             actor_input_scale: x_scale.clone(),
             identifier_input_scale: x_scale.into_iter().chain(u_scale).collect(),
             delay_compensation: true,
             actuator_delay_steps: 0,
             delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
+            integral_rate: vec![],
         }
     }
 }

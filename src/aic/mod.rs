@@ -96,6 +96,10 @@ pub struct Controller {
     /// loop's dead time for [`AicConfig::delay_detune_s`].
     used_age_sum_steps: u64,
     used_samples: u64,
+    /// The loop's dead time, seconds, for [`Preview::per_dead_time`]: the
+    /// assumed actuator delay plus the mean age of the samples used (0
+    /// without delay compensation).
+    dead_time_s: f64,
 }
 
 impl Controller {
@@ -156,6 +160,7 @@ impl Controller {
             sample_age_steps: 0,
             used_age_sum_steps: 0,
             used_samples: 0,
+            dead_time_s: 0.0,
         })
     }
 

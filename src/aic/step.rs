@@ -97,10 +97,19 @@ impl Controller {
             self.used_samples += 1;
         }
         self.detune_for_delay(actuator_delay);
+        self.dead_time_s = match (&self.history, self.used_samples) {
+            (None, _) => 0.0,
+            (Some(_), 0) => actuator_delay as f64 * self.config.dt_s,
+            (Some(_), n) => {
+                let mean_age = self.used_age_sum_steps as f64 / n as f64;
+                (actuator_delay as f64 + mean_age) * self.config.dt_s
+            }
+        };
 
         self.forward(acting_t_s);
         self.actor_step();
         self.critic_step();
+        self.integrate_error();
 
         let g = self.config.gamma_c;
         self.ws.x_hat_next.copy_from(&self.ws.x_hat_u);
@@ -112,6 +121,39 @@ impl Controller {
         }
         self.steps_taken += 1;
         self.ws.u.as_slice()
+    }
+
+    /// `z += Δt ê` for the states with integral action
+    /// ([`AicConfig::integral_rate`](super::AicConfig::integral_rate)), `ê`
+    /// the error from the reference itself; held while a command is at its
+    /// bound, so that `z` does not wind up while the command cannot follow.
+    pub(super) fn integrate_error(&mut self) {
+        let c = &self.config;
+        let ws = &mut self.ws;
+        let saturated = c
+            .u_max
+            .as_ref()
+            .is_some_and(|u_max| (0..c.n_u).any(|i| ws.actor_pass.output[i].abs() >= u_max.of(i)));
+        if saturated {
+            return;
+        }
+        for (j, k) in c.integral_rate.iter().enumerate() {
+            if *k > 0.0 {
+                // ê_j here is against the shifted reference: remove k z.
+                let error = ws.e[j] - k * ws.integral[j];
+                ws.integral[j] += c.dt_s * error;
+            }
+        }
+    }
+
+    /// The look-ahead of this step: the configured one, its horizon
+    /// stretched to [`Preview::per_dead_time`](super::Preview::per_dead_time)
+    /// times the loop's dead time.
+    pub(super) fn preview_in_force(&self) -> Option<super::Preview> {
+        self.config.preview.map(|mut p| {
+            p.horizon_s = p.horizon_s.max(p.per_dead_time * self.dead_time_s);
+            p
+        })
     }
 
     /// No usable sample: act on the prediction made last step, or, before any,
@@ -135,6 +177,8 @@ impl Controller {
         self.reference.value_into(t_s, ws.x_d.as_mut_slice());
         self.reference
             .value_into(t_s + c.dt_s, ws.x_d_next.as_mut_slice());
+        shift_by_integral(c, &ws.integral, ws.x_d.as_mut_slice());
+        shift_by_integral(c, &ws.integral, ws.x_d_next.as_mut_slice());
         ws.e.copy_from(&ws.x_s);
         ws.e -= &ws.x_d;
         for j in 0..nx {
@@ -176,8 +220,16 @@ impl Controller {
         self.value = self.critic.value(&ws.e);
         self.actor_objective = stage + g * v_u + (1.0 - g) * v_0;
         self.td_error = self.actor_objective - self.value;
-        if let Some(p) = self.config.preview {
+        if let Some(p) = self.preview_in_force() {
             self.actor_objective += self.preview(t_s, p);
         }
+    }
+}
+
+/// The reference the controller regulates to under integral action:
+/// `x_d − k z` ([`AicConfig::integral_rate`](super::AicConfig::integral_rate)).
+pub(super) fn shift_by_integral(c: &super::AicConfig, z: &nalgebra::DVector<f64>, x_d: &mut [f64]) {
+    for (j, k) in c.integral_rate.iter().enumerate() {
+        x_d[j] -= k * z[j];
     }
 }

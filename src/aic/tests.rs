@@ -40,6 +40,7 @@ fn config(n_x: usize, n_u: usize) -> AicConfig {
         delay_compensation: true,
         actuator_delay_steps: 0,
         delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
+        integral_rate: vec![],
     }
 }
 
@@ -278,6 +279,7 @@ fn config_errors_name_the_field() {
         horizon_s: 0.2,
         steps: 2,
         riccati_rate: -1.0,
+        per_dead_time: 0.0,
     });
     assert_eq!(cfg.validate().unwrap_err().field, "preview.riccati_rate");
     for tau in [-0.1, f64::NAN, 61.0] {
@@ -441,6 +443,7 @@ fn scaled_controller(n_x: usize, n_u: usize) -> Controller {
         horizon_s: 0.3,
         steps: 3,
         riccati_rate: 0.0,
+        per_dead_time: 0.0,
     });
     let reference = ReferenceSpec::new(
         (0..n_x)
@@ -773,4 +776,140 @@ fn the_command_weight_grows_with_the_loops_dead_time() {
         }
         assert_eq!(unchanged.command_weight(), &r[..]);
     }
+}
+
+/// With integral action (`z ≠ 0`, the reference shifted by `−k z`) and the
+/// preview's horizon stretched by the loop's dead time, the actor's gradient
+/// still matches central differences of the objective in force.
+#[test]
+fn actor_gradient_with_integral_action_and_dead_time_matches_finite_difference() {
+    for (n_x, n_u) in [(2, 1), (3, 2)] {
+        let mut c = scaled_controller(n_x, n_u);
+        c.config.preview.as_mut().unwrap().riccati_rate = 0.5;
+        c.config.preview.as_mut().unwrap().per_dead_time = 1.7;
+        c.dead_time_s = 0.4;
+        assert_eq!(c.preview_in_force().unwrap().horizon_s, 1.7 * 0.4);
+        c.config.integral_rate = (0..n_x).map(|j| 0.5 + j as f64).collect();
+        for j in 0..n_x {
+            c.ws.integral[j] = 0.3 - 0.2 * j as f64;
+        }
+        let x: Vec<f64> = (0..n_x).map(|j| 0.4 - 0.3 * j as f64).collect();
+        let t = 0.37;
+        set_state(&mut c, &x);
+        c.forward(t);
+        let shifted = c.reference.value(t)[0] - 0.5 * 0.3;
+        assert!((c.ws.x_d[0] - shifted).abs() < 1e-12, "x_d − k z");
+        c.actor_gradient();
+        let (gw, gv) = (c.ws.grad_actor_w.clone(), c.ws.grad_actor_v.clone());
+        let objective = |c: &Controller| {
+            let mut c = c.clone();
+            c.forward(t);
+            c.actor_objective
+        };
+        for (idx, an) in gw.iter().enumerate() {
+            let (mut p, mut m) = (c.clone(), c.clone());
+            p.actor.w[idx] += H;
+            m.actor.w[idx] -= H;
+            let fd = (objective(&p) - objective(&m)) / (2.0 * H);
+            assert_close(fd, *an, "integral ∂J/∂W_a");
+        }
+        for (idx, an) in gv.iter().enumerate() {
+            let (mut p, mut m) = (c.clone(), c.clone());
+            p.actor.v[idx] += H;
+            m.actor.v[idx] -= H;
+            let fd = (objective(&p) - objective(&m)) / (2.0 * H);
+            assert_close(fd, *an, "integral ∂J/∂V_a");
+        }
+    }
+}
+
+/// `z` integrates the error from the reference itself (not the shifted
+/// one), by `Δt ê` a step, only for the states with a rate, and holds while
+/// the command is at its bound.
+#[test]
+fn the_integral_integrates_the_true_error_and_holds_at_the_bound() {
+    let mut config = config(2, 1);
+    config.integral_rate = vec![2.0, 0.0];
+    config.dt_s = 0.01;
+    let reference = ReferenceSpec::new(vec![SignalSpec::constant(0.5), SignalSpec::constant(0.0)]);
+    let mut c =
+        Controller::new(config, reference, &mut stream(3, Stream::ControllerWeights)).unwrap();
+    let x = [0.8, 0.1];
+    let mut z = 0.0;
+    for k in 0..5 {
+        c.step(k as f64 * 0.01, Some(&x));
+        z += 0.01 * (0.8 - 0.5);
+        assert!(
+            (c.ws.integral[0] - z).abs() < 1e-12,
+            "step {k}: {}",
+            c.ws.integral[0]
+        );
+        assert_eq!(c.ws.integral[1], 0.0);
+        // The error the controller acted on is against x_d − k z (z before the step).
+        let before = z - 0.01 * 0.3;
+        assert!((c.telemetry().e[0] - (0.3 + 2.0 * before)).abs() < 1e-12);
+    }
+    c.config.u_max = Some(UMax::One(1e-9));
+    c.step(0.05, Some(&x));
+    assert!((c.ws.integral[0] - z).abs() < 1e-12, "held at the bound");
+}
+
+#[test]
+fn integral_and_dead_time_settings_are_checked() {
+    let mut cfg = config(2, 1);
+    cfg.integral_rate = vec![1.0];
+    assert_eq!(cfg.validate().unwrap_err().field, "integral_rate");
+    cfg.integral_rate = vec![1.0, -0.1];
+    assert_eq!(cfg.validate().unwrap_err().field, "integral_rate");
+    cfg.integral_rate = vec![1.0, 0.0];
+    cfg.preview = Some(Preview {
+        horizon_s: 0.1,
+        steps: 2,
+        riccati_rate: 1.0,
+        per_dead_time: -1.0,
+    });
+    assert_eq!(cfg.validate().unwrap_err().field, "preview.per_dead_time");
+    cfg.preview.as_mut().unwrap().per_dead_time = 1.7;
+    assert!(cfg.validate().is_ok());
+    // An old configuration without the fields still parses, with both off.
+    let mut json = serde_json::to_value(config(2, 1)).unwrap();
+    json.as_object_mut().unwrap().remove("integral_rate");
+    let back: AicConfig = serde_json::from_value(json).unwrap();
+    assert!(back.integral_rate.is_empty());
+}
+
+/// The horizon in force follows the dead time the controller measured: the
+/// assumed actuator delay plus the mean age of the samples used.
+#[test]
+fn the_preview_horizon_follows_the_loops_dead_time() {
+    let mut config = config(2, 1);
+    config.actuator_delay_steps = 3;
+    config.preview = Some(Preview {
+        horizon_s: 0.1,
+        steps: 2,
+        riccati_rate: 1.0,
+        per_dead_time: 2.0,
+    });
+    let reference = ReferenceSpec::new(vec![SignalSpec::sin(1.0, 1.0, 0.3); 2]);
+    let mut c =
+        Controller::new(config, reference, &mut stream(5, Stream::ControllerWeights)).unwrap();
+    let dt = c.config.dt_s;
+    c.step(0.0, None);
+    assert_eq!(c.preview_in_force().unwrap().horizon_s, 2.0 * 3.0 * dt);
+    for k in 1..=6u64 {
+        let x = [0.1, 0.2];
+        if k == 6 {
+            c.step_sample(
+                k as f64 * dt,
+                Some(Sample {
+                    x: &x,
+                    age_steps: 5,
+                }),
+            );
+        } else {
+            c.step(k as f64 * dt, None);
+        }
+    }
+    let want = 2.0 * (3.0 + 5.0) * dt;
+    assert!((c.preview_in_force().unwrap().horizon_s - want).abs() < 1e-12);
 }

@@ -67,6 +67,8 @@ pub(super) struct Workspace {
     pub(super) ric_m: DMatrix<f64>,
     pub(super) ric_gi: DVector<f64>,
     pub(super) ric_pg: DVector<f64>,
+    /// The integral of the tracking error, `z` of [`AicConfig::integral_rate`].
+    pub(super) integral: DVector<f64>,
 }
 
 impl Workspace {
@@ -122,6 +124,7 @@ impl Workspace {
             ric_m: DMatrix::zeros(nx, nx),
             ric_gi: DVector::zeros(nx),
             ric_pg: DVector::zeros(nx),
+            integral: DVector::zeros(nx),
         }
     }
 }

@@ -9,7 +9,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::aic::{AicConfig, UMax};
+use crate::aic::{AicConfig, Preview, UMax};
 use crate::plants::{PlantModel, VsmParams};
 use crate::reference::{ReferenceSpec, SignalSpec};
 
@@ -95,6 +95,7 @@ fn simo() -> Scenario {
             delay_compensation: true,
             actuator_delay_steps: 0,
             delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
+            integral_rate: vec![],
         },
     }
 }
@@ -148,6 +149,7 @@ fn mimo() -> Scenario {
             delay_compensation: true,
             actuator_delay_steps: 0,
             delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
+            integral_rate: vec![],
         },
     }
 }
@@ -156,6 +158,33 @@ fn mimo() -> Scenario {
 pub fn vsm_params() -> VsmParams {
     VsmParams::default()
 }
+
+/// The VSM's look-ahead `T` (s): the closed loop it asks for has a rate of
+/// about `1/T` = 40 /s, well above the machine's swing (ω_n 4.7 rad/s) and
+/// the loss noise it must reject, below the step rate. Chosen on seeds 0–4
+/// of the paper pairs over 30 s (0.1 s leaves 0.1 Hz of loss noise at
+/// (0.8, 0.7); 0.025 s, 0.038 Hz).
+pub const VSM_PREVIEW_S: f64 = 0.025;
+
+/// The VSM's horizon under delay, in dead times: `T ≥ τ/0.6`, the rate of a
+/// second-order plant's loop that keeps its margin under a dead time `τ`
+/// (docs/controller.md, "VSM").
+pub const VSM_PER_DEAD_TIME: f64 = 1.7;
+
+/// The VSM's integral action on the angle (1/s): three times slower than
+/// the slow pole of the angle loop (about 6.4 /s, the LQR of the machine's
+/// linearisation with the preset `Q`, `R`), so the loop stays a PI loop with
+/// two real poles; a steady angle offset then decays as `e^{−2t}`, gone
+/// long before the last quarter of a 10 s run.
+pub const VSM_INTEGRAL_RATE: f64 = 2.0;
+
+/// The scale the VSM's identifier sees the command in (p.u.): the largest
+/// steady command the machine needs on the links of `aic network` (the
+/// −1.2 p.u. that holds δ_d after the step, over the 23.5 % of fresh
+/// commands of a 50 + 25 jittered link: about 5), so that the sigmoids
+/// meet commands of order 1. Unscaled, a transient's ±17 p.u. saturates
+/// them and `ĝ` collapses to 0 (seen at delay 50).
+pub const VSM_COMMAND_SCALE: f64 = 5.0;
 
 fn vsm() -> Scenario {
     vsm_with(vsm_params())
@@ -193,7 +222,7 @@ pub(crate) fn vsm_with(params: VsmParams) -> Scenario {
             eta_actor_w: 77.5,
             eta_actor_v: 2.76,
             eta_identifier_w: 16.5,
-            eta_identifier_v: 5.48,
+            eta_identifier_v: 0.3,
             eta_critic: 0.0,
             rho: 5.76e-4,
             init_actor_w: 0.0391,
@@ -206,13 +235,21 @@ pub(crate) fn vsm_with(params: VsmParams) -> Scenario {
             actor_bias: true,
             identifier_bias: true,
             u_max: Some(UMax::One(17.4)),
-            preview: None,
-            saturation_release: false,
+            preview: Some(Preview {
+                horizon_s: VSM_PREVIEW_S,
+                steps: 4,
+                riccati_rate: 1.0,
+                per_dead_time: VSM_PER_DEAD_TIME,
+            }),
+            saturation_release: true,
             actor_input_scale: vec![],
-            identifier_input_scale: vec![],
+            // The command in units of the largest steady command a link of
+            // `aic network` asks for (|u_ss|/γ = 1.2/0.235 ≈ 5, jitter 25).
+            identifier_input_scale: vec![1.0, 1.0, VSM_COMMAND_SCALE],
             delay_compensation: true,
             actuator_delay_steps: 0,
             delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
+            integral_rate: vec![VSM_INTEGRAL_RATE, 0.0],
         },
     }
 }
