@@ -32,6 +32,10 @@ struct Hold {
     /// Last-quarter max |δ − δ_d|, rad.
     angle_rad: f64,
     slipped: bool,
+    /// The largest |δ| of the run, rad.
+    peak_angle_rad: f64,
+    /// The largest |ω − 50| of the run, Hz.
+    peak_freq_hz: f64,
 }
 
 impl Hold {
@@ -44,6 +48,8 @@ impl Hold {
         };
         for k in 0..n {
             let (d, w) = (x[2 * k], x[2 * k + 1]);
+            h.peak_angle_rad = h.peak_angle_rad.max(d.abs());
+            h.peak_freq_hz = h.peak_freq_hz.max((w - x_d[2 * k + 1]).abs());
             if !(d.abs() < std::f64::consts::PI) || !w.is_finite() {
                 h.slipped = true;
             }
@@ -209,6 +215,9 @@ fn main() {
                     } else {
                         baseline_run(c.links, seed, duration, c.pid)
                     };
+                    if std::env::var_os("VSM_VERBOSE").is_some() {
+                        eprintln!("{} seed {seed} aic {aic}: {h:?}", c.name);
+                    }
                     results.lock().unwrap().push((seed, aic, h));
                 });
             }

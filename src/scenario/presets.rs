@@ -229,7 +229,12 @@ pub(crate) fn vsm_with(params: VsmParams) -> Scenario {
             init_actor_v: 0.0584,
             init_identifier_w: 0.146,
             init_identifier_v: 1.32,
-            init_critic_diag: vec![3.31, 4.53],
+            // The frequency's weight only: the angle's value and its cross
+            // term with the frequency come from the Riccati recursion as
+            // the identifier learns the coupling (a prior angle weight on a
+            // model not yet learnt swings the first second: 1.46 Hz against
+            // 0.38 Hz, seeds 0–4 at (0.8, 0.7)).
+            init_critic_diag: vec![0.0, 4.53],
             actor_normalized: true,
             identifier_origin: vec![0.0, op[1]],
             actor_bias: true,
