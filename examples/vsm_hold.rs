@@ -50,7 +50,7 @@ impl Hold {
             let (d, w) = (x[2 * k], x[2 * k + 1]);
             h.peak_angle_rad = h.peak_angle_rad.max(d.abs());
             h.peak_freq_hz = h.peak_freq_hz.max((w - x_d[2 * k + 1]).abs());
-            if !(d.abs() < std::f64::consts::PI) || !w.is_finite() {
+            if d.is_nan() || d.abs() >= std::f64::consts::PI || !w.is_finite() {
                 h.slipped = true;
             }
             if k >= from {
