@@ -79,6 +79,7 @@ impl Controller {
         }
         self.reference
             .value_into(t_s + p.horizon_s, ws.prev_e.as_mut_slice());
+        super::step::shift_by_integral(c, &ws.integral, ws.prev_e.as_mut_slice());
         for j in 0..nx {
             ws.prev_e[j] = ws.prev_y[j] - ws.prev_e[j];
         }
@@ -88,7 +89,7 @@ impl Controller {
     /// ∂J_a/∂Ŵ_a and ∂J_a/∂V̂_a into the workspace (step 6, eqs. actor_update_1/2
     /// with the descent sign and the critic path weighted by γ̄_c).
     pub(super) fn actor_gradient(&mut self) {
-        let preview = self.live_preview();
+        let preview = self.preview_in_force();
         let c = &self.config;
         let ws = &mut self.ws;
         self.critic.gradient(&ws.e_next_u, &mut ws.dv_de);
@@ -136,7 +137,7 @@ impl Controller {
     /// [`AicConfig::actor_normalized`]: each output's component is divided by the
     /// curvature of `J_a` in that output, the whole by `1 + ‖σ(V̂_a ê)‖²`.
     pub(super) fn normalize_actor_step(&mut self) {
-        let preview = self.live_preview();
+        let preview = self.preview_in_force();
         let c = &self.config;
         let ws = &mut self.ws;
         let norm = 1.0 + ws.actor_pass.hidden.norm_squared();

@@ -105,6 +105,10 @@ pub struct Controller {
     /// `Some` when the identifier's command scales follow the commands
     /// ([`AicConfig::command_scale_tracking_s`]).
     command_scale: Option<command_scale::CommandScale>,
+    /// The loop's dead time, seconds, for [`Preview::per_dead_time`]: the
+    /// assumed actuator delay plus the mean age of the samples used (0
+    /// without delay compensation).
+    dead_time_s: f64,
 }
 
 impl Controller {
@@ -172,6 +176,7 @@ impl Controller {
             used_samples: 0,
             plant_rate,
             command_scale,
+            dead_time_s: 0.0,
         })
     }
 

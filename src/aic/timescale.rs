@@ -2,7 +2,8 @@
 //! spectral radius `ρ̂` of the identifier's linearisation
 //! `A = A_c + ∂F̂/∂x`, estimated by power iteration (one matrix-vector
 //! product a step, no allocation), and the look-ahead horizon it sets
-//! ([`super::Preview::plant_cycles`]): `T = min(horizon_s, plant_cycles / ρ̂)`.
+//! ([`super::Preview::plant_cycles`]): `T = min(horizon_s, plant_cycles / ρ̂)`
+//! (before the dead-time floor of [`super::Preview::per_dead_time`]).
 //!
 //! Why: a horizon taken from the reference alone (`0.1 / ω_ref`) is far too
 //! long for a plant much faster than its reference (a lightly damped
@@ -100,7 +101,7 @@ impl Controller {
 
     /// The look-ahead as this step uses it: the configured one with the
     /// horizon the plant's rate allows ([`super::Preview::plant_cycles`]).
-    pub(super) fn live_preview(&self) -> Option<super::Preview> {
+    pub(super) fn plant_capped_preview(&self) -> Option<super::Preview> {
         let mut p = self.config.preview?;
         if p.plant_cycles > 0.0 {
             if let Some(rho) = self.plant_rate.as_ref().and_then(PlantRate::rate) {
