@@ -186,6 +186,15 @@ pub struct AicConfig {
     /// changes for a run without delay.
     #[serde(default = "default_delay_detune_s")]
     pub delay_detune_s: f64,
+    /// With a jittered actuator link, divide `delay_detune_s` by the share of
+    /// steps with a fresh command that the loss (`γ̄_c`) does not explain:
+    /// the identifier learns the loop gain that share smaller, and the
+    /// command weight is lowered to keep the slowed loop as fast against its
+    /// dead time as without jitter (docs/networks.md, "Jitter"). Applied
+    /// when the run is resolved, from the link's spec; a preset opts in
+    /// where it was measured to help (SIMO, MIMO).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub detune_with_fresh_share: bool,
 }
 
 fn yes() -> bool {

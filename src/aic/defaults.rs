@@ -268,6 +268,7 @@ impl DefaultRule {
             delay_compensation: true,
             actuator_delay_steps: 0,
             delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
+            detune_with_fresh_share: false,
         }
     }
 }

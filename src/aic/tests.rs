@@ -40,6 +40,7 @@ fn config(n_x: usize, n_u: usize) -> AicConfig {
         delay_compensation: true,
         actuator_delay_steps: 0,
         delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
+        detune_with_fresh_share: false,
     }
 }
 

@@ -12,7 +12,7 @@ mod delay_line;
 mod spec;
 
 pub use delay_line::{DelayCounts, DelayLine, Delivery};
-pub use spec::{LinkSpec, MAX_DELAY_STEPS, MAX_JITTER_STEPS};
+pub use spec::{FreshDelivery, LinkSpec, MAX_DELAY_STEPS, MAX_JITTER_STEPS};
 
 use rand::RngCore;
 use schemars::JsonSchema;
@@ -560,6 +560,64 @@ mod tests {
             assert_eq!(pattern(3, true), pattern(3, true), "{spec:?}");
             assert_ne!(pattern(3, true), pattern(4, true), "{spec:?}");
             assert_ne!(pattern(3, true), pattern(3, false), "{spec:?}");
+        }
+    }
+
+    /// The fresh share and mean jitter of `LinkSpec::fresh_delivery`, by
+    /// hand for one case and against the link itself for others.
+    #[test]
+    fn the_fresh_share_is_what_a_freshest_packet_receiver_gets() {
+        // J = 2, no loss: P(0) = 1/3, P(1) = 1/3·2/3, P(2) = 1/3·2/3·1/3.
+        let by_hand = LinkSpec::Delay {
+            delay_steps: 5,
+            jitter_steps: 2,
+        }
+        .fresh_delivery();
+        assert!((by_hand.share - 17.0 / 27.0).abs() < 1e-12, "{by_hand:?}");
+        assert!((by_hand.mean_jitter_steps - 10.0 / 17.0).abs() < 1e-12);
+        let plain = LinkSpec::Bernoulli {
+            gamma: 0.7,
+            delay_steps: 20,
+            jitter_steps: 0,
+        }
+        .fresh_delivery();
+        assert_eq!((plain.share, plain.mean_jitter_steps), (0.7, 0.0));
+        let cases = [
+            LinkSpec::Delay {
+                delay_steps: 20,
+                jitter_steps: 10,
+            },
+            LinkSpec::Delay {
+                delay_steps: 50,
+                jitter_steps: 25,
+            },
+            LinkSpec::Bernoulli {
+                gamma: 0.7,
+                delay_steps: 5,
+                jitter_steps: 6,
+            },
+        ];
+        for spec in cases {
+            let mut link: Link<()> = Link::actuator(spec, 3);
+            let (mut fresh, mut jitter) = (0u64, 0u64);
+            for k in 0..STEPS {
+                link.send(k, ());
+                if let Some(d) = link.receive(k) {
+                    fresh += 1;
+                    jitter += d.delay_steps() - u64::from(spec.delay_steps());
+                }
+            }
+            let want = spec.fresh_delivery();
+            let share = fresh as f64 / STEPS as f64;
+            let mean = jitter as f64 / fresh as f64;
+            assert!(
+                (share - want.share).abs() < 0.01,
+                "{spec:?}: {share} vs {want:?}"
+            );
+            assert!(
+                (mean - want.mean_jitter_steps).abs() < 0.05 * (1.0 + want.mean_jitter_steps),
+                "{spec:?}: {mean} vs {want:?}"
+            );
         }
     }
 }

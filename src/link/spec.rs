@@ -84,6 +84,15 @@ pub enum LinkSpec {
     },
 }
 
+/// What reaches a freshest-packet receiver per step ([`LinkSpec::fresh_delivery`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FreshDelivery {
+    /// The long-run share of steps in which a fresh packet arrives.
+    pub share: f64,
+    /// The mean jitter, in steps, of the packets that arrive fresh.
+    pub mean_jitter_steps: f64,
+}
+
 impl LinkSpec {
     /// Today's link: independent losses, no delay (what `gamma_s`/`gamma_c`
     /// stand for).
@@ -136,6 +145,35 @@ impl LinkSpec {
                 1.0 - ((1.0 - pi_bad) * loss_good + pi_bad * loss_bad)
             }
             LinkSpec::Delay { .. } => 1.0,
+        }
+    }
+
+    /// What a receiver that takes only the freshest packet ([`super::DelayLine`])
+    /// gets from this link per step, in the long run: the share of steps in
+    /// which a fresh packet arrives, and that packet's mean jitter.
+    ///
+    /// At step `n`, with `m = n − delay_steps`, the packet taken is the one
+    /// sent at `m − j` with jitter `j`, if every packet sent after it (at
+    /// `m − i`, `i < j`) is lost or still in flight (its jitter above `i`).
+    /// With a loss independent of the jitter, jitter uniform in `0..=J` and
+    /// `γ` the delivery probability,
+    /// `P(j) = γ/(J+1) · ∏_{i<j} (1 − γ(i+1)/(J+1))`; the share is `Σ P(j)`
+    /// and the mean jitter `Σ j P(j) / Σ P(j)`. Without jitter it is `γ` and
+    /// 0. For Gilbert–Elliott the loss is taken as independent at its
+    /// stationary rate (its bursts change which steps, not how many).
+    pub fn fresh_delivery(&self) -> FreshDelivery {
+        let gamma = self.delivery_probability();
+        let slots = f64::from(self.jitter_steps()) + 1.0;
+        let (mut share, mut jitter_sum, mut none_newer) = (0.0, 0.0, 1.0);
+        for j in 0..=self.jitter_steps() {
+            let p = gamma / slots * none_newer;
+            share += p;
+            jitter_sum += f64::from(j) * p;
+            none_newer *= 1.0 - gamma * (f64::from(j) + 1.0) / slots;
+        }
+        FreshDelivery {
+            share,
+            mean_jitter_steps: if share > 0.0 { jitter_sum / share } else { 0.0 },
         }
     }
 

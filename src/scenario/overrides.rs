@@ -41,7 +41,8 @@ pub struct ControllerOverrides {
     pub identifier_input_scale: Option<Vec<f64>>,
     pub delay_compensation: Option<bool>,
     /// The actuator delay the controller assumes; the actuator link's
-    /// `delay_steps + jitter_steps / 2` when absent.
+    /// `delay_steps` plus the mean jitter of the commands that arrive fresh
+    /// when absent (`LinkSpec::fresh_delivery`).
     pub actuator_delay_steps: Option<u32>,
     /// The dead time at which the command weight doubles under delay (see
     /// `AicConfig::delay_detune_s`); 0: off.

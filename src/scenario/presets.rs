@@ -95,6 +95,7 @@ fn simo() -> Scenario {
             delay_compensation: true,
             actuator_delay_steps: 0,
             delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
+            detune_with_fresh_share: true,
         },
     }
 }
@@ -148,6 +149,7 @@ fn mimo() -> Scenario {
             delay_compensation: true,
             actuator_delay_steps: 0,
             delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
+            detune_with_fresh_share: true,
         },
     }
 }
@@ -213,6 +215,7 @@ pub(crate) fn vsm_with(params: VsmParams) -> Scenario {
             delay_compensation: true,
             actuator_delay_steps: 0,
             delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
+            detune_with_fresh_share: false,
         },
     }
 }

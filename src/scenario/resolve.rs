@@ -199,8 +199,10 @@ impl RunSpec {
         controller.dt_s = sc.dt_s;
         controller.gamma_s = links.sensor.delivery_probability();
         controller.gamma_c = links.actuator.delivery_probability();
-        controller.actuator_delay_steps =
-            links.actuator.delay_steps() + links.actuator.jitter_steps() / 2;
+        controller.actuator_delay_steps = assumed_actuator_delay_steps(&links.actuator);
+        if controller.detune_with_fresh_share {
+            controller.delay_detune_s /= unmodelled_fresh_share(&links.actuator);
+        }
         if let Some(o) = &self.controller {
             o.apply(&mut controller);
         }
@@ -234,6 +236,37 @@ impl RunSpec {
                 &models.iter().map(|m| m.name.as_str()).collect::<Vec<_>>(),
             )),
         }
+    }
+}
+
+/// The actuator delay delay compensation assumes (docs/networks.md,
+/// "Jitter"): the plant applies a command only in a step where a fresh one
+/// arrives, and the commands that arrive fresh are mostly those that drew
+/// little jitter, so the delay the controller rolls its commands through is
+/// the link's fixed delay plus the mean jitter of the fresh commands
+/// ([`LinkSpec::fresh_delivery`]), not of all of them (`J/2`). Without
+/// jitter it is the fixed delay, as before.
+fn assumed_actuator_delay_steps(actuator: &LinkSpec) -> u32 {
+    let jitter = match actuator.jitter_steps() {
+        0 => 0,
+        _ => actuator.fresh_delivery().mean_jitter_steps.round() as u32,
+    };
+    actuator.delay_steps() + jitter
+}
+
+/// The share of steps in which a fresh command reaches the plant, over the
+/// share the controller's `γ̄_c` already models (the loss): 1 without
+/// jitter. With jitter the plant applies nothing in the other steps, the
+/// identifier learns a loop gain this much smaller, and the controller's
+/// bandwidth drops with it; dividing `delay_detune_s` by it gives back the
+/// bandwidth the dead-time detune allows (docs/networks.md, "Jitter").
+fn unmodelled_fresh_share(actuator: &LinkSpec) -> f64 {
+    let gamma = actuator.delivery_probability();
+    let share = actuator.fresh_delivery().share;
+    match actuator.jitter_steps() {
+        0 => 1.0,
+        _ if gamma > 0.0 && share > 0.0 => share / gamma,
+        _ => 1.0,
     }
 }
 
@@ -332,7 +365,7 @@ mod tests {
         let run = spec.resolve().unwrap();
         assert!((run.controller.gamma_s - 0.8).abs() < 1e-12);
         assert_eq!(run.controller.gamma_c, 0.8);
-        assert_eq!(run.controller.actuator_delay_steps, 22);
+        assert_eq!(run.controller.actuator_delay_steps, 21);
         assert!(run.controller.delay_compensation);
         // The shorthand is the Bernoulli link without delay.
         let plain = RunSpec::new("simo", 0.8, 0.7, 0).resolve().unwrap();
@@ -373,6 +406,72 @@ mod tests {
             serde_json::from_str::<RunSpec>(r#"{"scenario":"simo","links":[null,null]}"#).is_err()
         );
         assert!(serde_json::from_str::<RunSpec>(r#"{"scenario":"simo","links":null}"#).is_ok());
+    }
+
+    #[test]
+    fn the_assumed_actuator_delay_is_the_fixed_delay_plus_the_fresh_commands_jitter() {
+        let delay = |delay_steps, jitter_steps| LinkSpec::Delay {
+            delay_steps,
+            jitter_steps,
+        };
+        // Without jitter, the fixed delay; with it, d + the mean jitter of the
+        // fresh commands (0.59, 1.86, 3.28 steps), not d + J/2.
+        for (link, want) in [
+            (delay(20, 0), 20),
+            (delay(5, 2), 6),
+            (delay(20, 10), 22),
+            (delay(50, 25), 53),
+        ] {
+            assert_eq!(assumed_actuator_delay_steps(&link), want, "{link:?}");
+            let spec = RunSpec::new("simo", 1.0, 1.0, 0).with_links(NetworkLinks {
+                sensor: LinkSpec::bernoulli(1.0),
+                actuator: link,
+            });
+            assert_eq!(
+                spec.resolve().unwrap().controller.actuator_delay_steps,
+                want
+            );
+        }
+    }
+
+    #[test]
+    fn a_preset_that_opts_in_detunes_less_by_the_share_of_fresh_commands() {
+        let run = |scenario: &str, actuator: LinkSpec| {
+            RunSpec::new(scenario, 1.0, 1.0, 0)
+                .with_links(NetworkLinks {
+                    sensor: LinkSpec::bernoulli(1.0),
+                    actuator,
+                })
+                .resolve()
+                .unwrap()
+                .controller
+        };
+        let jittered = LinkSpec::Delay {
+            delay_steps: 50,
+            jitter_steps: 25,
+        };
+        let tau = crate::aic::DEFAULT_DELAY_DETUNE_S;
+        let share = jittered.fresh_delivery().share;
+        assert!((share - 0.2337).abs() < 1e-4, "{share}");
+        for scenario in ["simo", "mimo"] {
+            assert!((run(scenario, jittered).delay_detune_s - tau / share).abs() < 1e-15);
+            // Without jitter, or with a loss the controller is told of, as before.
+            let plain = LinkSpec::Bernoulli {
+                gamma: 0.7,
+                delay_steps: 20,
+                jitter_steps: 0,
+            };
+            assert_eq!(run(scenario, plain).delay_detune_s, tau);
+        }
+        assert_eq!(run("vsm", jittered).delay_detune_s, tau);
+        // A lossy jittered link: only the share the loss does not explain.
+        let lossy = LinkSpec::Bernoulli {
+            gamma: 0.8,
+            delay_steps: 20,
+            jitter_steps: 10,
+        };
+        let unexplained = lossy.fresh_delivery().share / 0.8;
+        assert!((run("mimo", lossy).delay_detune_s - tau / unexplained).abs() < 1e-15);
     }
 
     #[test]
