@@ -222,6 +222,15 @@ pub struct AicConfig {
     /// stops while a command is at its bound (no wind-up). Empty or 0: off.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub integral_rate: Vec<f64>,
+    /// With a jittered actuator link, divide `delay_detune_s` by the share of
+    /// steps with a fresh command that the loss (`γ̄_c`) does not explain:
+    /// the identifier learns the loop gain that share smaller, and the
+    /// command weight is lowered to keep the slowed loop as fast against its
+    /// dead time as without jitter (docs/networks.md, "Jitter"). Applied
+    /// when the run is resolved, from the link's spec; a preset opts in
+    /// where it was measured to help (SIMO, MIMO).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub detune_with_fresh_share: bool,
 }
 
 fn yes() -> bool {

@@ -287,6 +287,7 @@ impl DefaultRule {
             actuator_delay_steps: 0,
             delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
             integral_rate: vec![],
+            detune_with_fresh_share: false,
         }
     }
 }

@@ -42,6 +42,7 @@ fn config(n_x: usize, n_u: usize) -> AicConfig {
         actuator_delay_steps: 0,
         delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
         integral_rate: vec![],
+        detune_with_fresh_share: false,
     }
 }
 

@@ -97,6 +97,7 @@ fn simo() -> Scenario {
             actuator_delay_steps: 0,
             delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
             integral_rate: vec![],
+            detune_with_fresh_share: true,
         },
     }
 }
@@ -152,6 +153,7 @@ fn mimo() -> Scenario {
             actuator_delay_steps: 0,
             delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
             integral_rate: vec![],
+            detune_with_fresh_share: true,
         },
     }
 }
@@ -259,6 +261,7 @@ pub(crate) fn vsm_with(params: VsmParams) -> Scenario {
             actuator_delay_steps: 0,
             delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
             integral_rate: vec![VSM_INTEGRAL_RATE, 0.0],
+            detune_with_fresh_share: false,
         },
     }
 }
