@@ -884,6 +884,7 @@ fn integral_and_dead_time_settings_are_checked() {
         steps: 2,
         riccati_rate: 1.0,
         per_dead_time: -1.0,
+        plant_cycles: 0.0,
     });
     assert_eq!(cfg.validate().unwrap_err().field, "preview.per_dead_time");
     cfg.preview.as_mut().unwrap().per_dead_time = 1.7;
@@ -906,6 +907,7 @@ fn the_preview_horizon_follows_the_loops_dead_time() {
         steps: 2,
         riccati_rate: 1.0,
         per_dead_time: 2.0,
+        plant_cycles: 0.0,
     });
     let reference = ReferenceSpec::new(vec![SignalSpec::sin(1.0, 1.0, 0.3); 2]);
     let mut c =
