@@ -35,11 +35,11 @@ fn main() {
         let mut err = vec![0.0; n];
         let mut u = vec![0.0; nu];
         for k in range.clone() {
-            for j in 0..n {
-                err[j] += (tr.x[k * n + j] - tr.x_d[k * n + j]).powi(2);
+            for (j, e) in err.iter_mut().enumerate() {
+                *e += (tr.x[k * n + j] - tr.x_d[k * n + j]).powi(2);
             }
-            for i in 0..nu {
-                u[i] += tr.u[k * nu + i].powi(2);
+            for (i, u) in u.iter_mut().enumerate() {
+                *u += tr.u[k * nu + i].powi(2);
             }
         }
         let rms = |v: &[f64]| -> Vec<String> {
