@@ -9,7 +9,6 @@ use std::time::Instant;
 use crate::bus::controller::StartError;
 use crate::bus::{BusConfig, BusError, KeySpace};
 use crate::report::{BusRunReport, DemoReport, DemoRunReport};
-use crate::run::Outcome;
 use crate::scenario::{RunSpec, SpecError, SCENARIO_NAMES};
 use crate::sim::{simulate, SimError};
 use crate::table::VsmCase;
@@ -32,7 +31,7 @@ pub struct DemoRun {
     pub report: DemoRunReport,
     /// Wall seconds from the start request to the final status.
     pub wall_s: f64,
-    /// The VSM's frequency behaviour; `None` for the tracking scenarios.
+    /// The VSM's own terms (its run's metrics'); `None` for the tracking scenarios.
     pub vsm: Option<VsmCase>,
 }
 
@@ -51,9 +50,6 @@ pub enum DemoError {
     #[error("recordings failed: {}", .0.join("; "))]
     RecordingsFailed(Vec<String>),
 }
-
-/// The VSM's nominal frequency, which its deviations are read against.
-const VSM_NOMINAL_HZ: f64 = 50.0;
 
 /// Runs every scenario in turn, calling `on_run` as each one ends (so that
 /// a person watching sees them come), and stops the services.
@@ -83,10 +79,7 @@ pub async fn run_demo(
         let wall_s = started.elapsed().as_secs_f64();
         let reference = simulate(&spec.resolve()?)?;
         let matches_simulate = reference.trajectory.digest() == report.trajectory.digest();
-        let vsm = (scenario == "vsm").then(|| {
-            let finished = report.outcome == Outcome::Finished;
-            VsmCase::of_trajectory(&report.trajectory, finished, VSM_NOMINAL_HZ)
-        });
+        let vsm = report.metrics.and_then(|m| m.vsm);
         let run = DemoRun {
             report: DemoRunReport {
                 run: BusRunReport::new(&spec, &report),
@@ -148,6 +141,7 @@ impl DemoReport {
 mod tests {
     use super::*;
     use crate::report::Recording;
+    use crate::run::Outcome;
 
     fn run(scenario: &str, matches_simulate: bool, recording: Option<Recording>) -> DemoRunReport {
         DemoRunReport {

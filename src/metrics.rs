@@ -1,6 +1,9 @@
 //! The paper's evaluation (section IV-C): NRMSE, Pearson correlation, settle
 //! time, overall (OTE) and post-convergence (PCTE) tracking error, identifier
-//! alignment, and max/mean/std over repetitions.
+//! alignment, and max/mean/std over repetitions; and a synchronous machine's
+//! own terms ([`VsmCase`]: frequency error, RoCoF, time in band, angle error,
+//! loss of synchronism), since NRMSE and PCC of a constant reference say
+//! nothing ([`MetricsKind`] says which terms a run is judged in).
 //!
 //! Trajectories are row-major: sample `i`, state `j` at `[i * n + j]`.
 
@@ -142,6 +145,184 @@ impl TrackingMetrics {
             settle_s,
             settled: settle_s.is_some(),
         }
+    }
+}
+
+/// Which terms a run is judged in. A model that tracks a signal is judged by
+/// the paper's NRMSE and PCC; a synchronous machine (state `[δ, ω]`: power
+/// angle in rad, frequency in Hz) holds a constant frequency and angle, where
+/// NRMSE is normalised by the state's own excursion and PCC is undefined, so
+/// it is judged by [`VsmCase`].
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum MetricsKind {
+    #[default]
+    Tracking,
+    /// A synchronous machine whose frequency should hold `nominal_hz`.
+    Synchronous { nominal_hz: f64 },
+}
+
+/// ω must return within this band of its nominal value and stay there (the
+/// time in band counts the samples inside it).
+pub const VSM_BAND_HZ: f64 = 0.05;
+
+/// The RoCoF is the frequency's change over this window, divided by it: one
+/// step's jump (a lost command, 1 ms) does not set it, as in the rolling
+/// windows of 100–500 ms that grid codes measure RoCoF over.
+pub const ROCOF_WINDOW_S: f64 = 0.1;
+
+/// `max |v − about|` (0 for no samples; NaN samples are skipped).
+pub fn max_abs_dev(values: &[f64], about: f64) -> f64 {
+    values.iter().map(|v| (v - about).abs()).fold(0.0, f64::max)
+}
+
+/// The index where the last quarter of `len` samples starts.
+pub fn last_quarter_start(len: usize) -> usize {
+    len - len / 4
+}
+
+/// The largest rate of change of `omega` over any window of `window_s`:
+/// `max_i |ω(t_j) − ω(t_i)| / (t_j − t_i)`, `t_j` the first sample at least
+/// `window_s` after `t_i`. A run shorter than the window gives the rate over
+/// its whole span; fewer than two samples give 0.
+pub fn rocof_max(t: &[f64], omega: &[f64], window_s: f64) -> f64 {
+    let n = t.len().min(omega.len());
+    if n < 2 {
+        return 0.0;
+    }
+    let rate = |i: usize, j: usize| (omega[j] - omega[i]).abs() / (t[j] - t[i]);
+    if t[n - 1] - t[0] < window_s {
+        return rate(0, n - 1);
+    }
+    let mut best = 0.0f64;
+    let mut j = 0;
+    for i in 0..n {
+        while j < n && t[j] - t[i] < window_s {
+            j += 1;
+        }
+        if j == n {
+            break;
+        }
+        best = best.max(rate(i, j));
+    }
+    best
+}
+
+/// The share of samples with `|v − about| ≤ band` (0 for no samples).
+pub fn share_in_band(values: &[f64], about: f64, band: f64) -> f64 {
+    if values.is_empty() {
+        return 0.0;
+    }
+    let inside = values.iter().filter(|v| (*v - about).abs() <= band).count();
+    inside as f64 / values.len() as f64
+}
+
+/// A synchronous machine's run in its own terms. Frequency error is
+/// `|ω − nominal|`; angle error `|δ − δ_d|`, `δ_d` the reference's angle;
+/// "last quarter" is the last quarter of the run's samples.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct VsmCase {
+    /// max |ω − nominal| over the run, Hz.
+    pub max_dev_hz: f64,
+    /// max |ω − nominal| over the last quarter of the run, Hz.
+    pub final_dev_hz: f64,
+    /// Earliest time after which |ω − nominal| stays within [`VSM_BAND_HZ`];
+    /// `null` if never (or the run ended early).
+    pub settle_s: Option<f64>,
+    /// max |dω/dt| in Hz/s, the change over [`ROCOF_WINDOW_S`] windows.
+    pub rocof_max_hz_s: f64,
+    /// Share of the run's samples with |ω − nominal| ≤ [`VSM_BAND_HZ`] (0–1).
+    pub in_band_share: f64,
+    /// max |δ − δ_d| over the run, rad.
+    pub angle_err_max_rad: f64,
+    /// max |δ − δ_d| over the last quarter, rad.
+    pub angle_err_final_rad: f64,
+    /// The machine slipped a pole (|δ − δ_d| > π at some sample) or the run
+    /// did not finish (it diverged or was stopped).
+    pub lost_sync: bool,
+}
+
+impl VsmCase {
+    /// From the samples of a run of a machine with state `[δ, ω]` (row-major,
+    /// `n_x` states per sample, the reference's `δ_d` in `x_d`); a run that
+    /// did not finish never settled and lost synchronism.
+    pub fn of_signals(
+        t: &[f64],
+        x: &[f64],
+        x_d: &[f64],
+        n_x: usize,
+        finished: bool,
+        nominal_hz: f64,
+    ) -> Self {
+        let state =
+            |s: &[f64], j: usize| s.iter().skip(j).step_by(n_x).copied().collect::<Vec<f64>>();
+        let omega = state(x, 1);
+        let angle_err: Vec<f64> = state(x, 0)
+            .iter()
+            .zip(state(x_d, 0))
+            .map(|(d, d_ref)| (d - d_ref).abs())
+            .collect();
+        let nominal = vec![nominal_hz; omega.len()];
+        let q = last_quarter_start(omega.len());
+        let slipped = angle_err.iter().any(|e| *e > std::f64::consts::PI);
+        Self {
+            max_dev_hz: max_abs_dev(&omega, nominal_hz),
+            final_dev_hz: max_abs_dev(&omega[q..], nominal_hz),
+            settle_s: settle_time(t, &omega, &nominal, 1, 0.0, VSM_BAND_HZ).filter(|_| finished),
+            rocof_max_hz_s: rocof_max(t, &omega, ROCOF_WINDOW_S),
+            in_band_share: share_in_band(&omega, nominal_hz, VSM_BAND_HZ),
+            angle_err_max_rad: max_abs_dev(&angle_err, 0.0),
+            angle_err_final_rad: max_abs_dev(&angle_err[q.min(angle_err.len())..], 0.0),
+            lost_sync: slipped || !finished,
+        }
+    }
+
+    /// The worst of several runs: the largest errors and RoCoF, the smallest
+    /// time in band, the latest settle (never, if one never settles), lost
+    /// if one lost synchronism.
+    pub fn worst(cases: &[VsmCase]) -> Self {
+        let max = |f: fn(&VsmCase) -> f64| cases.iter().map(f).fold(0.0, f64::max);
+        VsmCase {
+            max_dev_hz: max(|c| c.max_dev_hz),
+            final_dev_hz: max(|c| c.final_dev_hz),
+            settle_s: cases
+                .iter()
+                .map(|c| c.settle_s)
+                .try_fold(0.0f64, |acc, s| s.map(|s| acc.max(s))),
+            rocof_max_hz_s: max(|c| c.rocof_max_hz_s),
+            in_band_share: cases.iter().map(|c| c.in_band_share).fold(1.0, f64::min),
+            angle_err_max_rad: max(|c| c.angle_err_max_rad),
+            angle_err_final_rad: max(|c| c.angle_err_final_rad),
+            lost_sync: cases.iter().any(|c| c.lost_sync),
+        }
+    }
+
+    /// In band and in step: the last quarter within [`VSM_BAND_HZ`] and no
+    /// loss of synchronism.
+    pub fn holds(&self) -> bool {
+        self.final_dev_hz <= VSM_BAND_HZ && !self.lost_sync
+    }
+}
+
+/// One line for people: the frequency error, RoCoF, time in band, angle
+/// error and whether the machine kept synchronism.
+impl std::fmt::Display for VsmCase {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "frequency error max {:.3} Hz, last quarter {:.4} Hz; RoCoF {:.2} Hz/s; \
+             in band {:.1} %; angle error max {:.3} rad, last quarter {:.3} rad; {}",
+            self.max_dev_hz,
+            self.final_dev_hz,
+            self.rocof_max_hz_s,
+            100.0 * self.in_band_share,
+            self.angle_err_max_rad,
+            self.angle_err_final_rad,
+            if self.lost_sync {
+                "LOST SYNCHRONISM"
+            } else {
+                "in synchronism"
+            }
+        )
     }
 }
 
@@ -292,5 +473,74 @@ mod tests {
         assert_eq!(s.mean, 3.0);
         // population variance: (4 + 1 + 0 + 9) / 4 = 3.5
         assert!((s.std - 3.5f64.sqrt()).abs() < 1e-15);
+    }
+
+    #[test]
+    fn frequency_figures_by_hand() {
+        assert!((max_abs_dev(&[50.0, 50.3, 49.6, 50.1], 50.0) - 0.4).abs() < 1e-12);
+        assert_eq!(max_abs_dev(&[], 50.0), 0.0);
+        // 8 samples: the last quarter is samples 6 and 7.
+        assert_eq!(last_quarter_start(8), 6);
+        assert_eq!(last_quarter_start(3), 3);
+        // |v − 50| ≤ 0.05 at 50.0, 50.05 (on the edge), 49.97: 3 of 5.
+        let share = share_in_band(&[50.0, 50.05, 49.97, 50.2, 48.0], 50.0, 0.05);
+        assert!((share - 0.6).abs() < 1e-15, "{share}");
+        assert_eq!(share_in_band(&[], 50.0, 0.05), 0.0);
+    }
+
+    #[test]
+    fn rocof_is_the_largest_change_over_a_window() {
+        // Samples every 0.05 s; window 0.1 s pairs sample i with i + 2.
+        let t = [0.0, 0.05, 0.1, 0.15, 0.2, 0.25];
+        // A one-sample spike of 1 Hz at 0.1 s: over 0.1 s it moves 1 Hz → 10 Hz/s,
+        // where one sample's difference would read 20 Hz/s.
+        let omega = [50.0, 50.0, 51.0, 50.0, 50.0, 50.0];
+        assert!((rocof_max(&t, &omega, 0.1) - 10.0).abs() < 1e-9);
+        // A ramp of 2 Hz/s reads 2 Hz/s.
+        let ramp: Vec<f64> = t.iter().map(|t| 50.0 - 2.0 * t).collect();
+        assert!((rocof_max(&t, &ramp, 0.1) - 2.0).abs() < 1e-9);
+        // Shorter than the window: the whole span, 0.5 Hz over 0.05 s.
+        assert!((rocof_max(&t[..2], &[50.0, 50.5], 0.1) - 10.0).abs() < 1e-9);
+        assert_eq!(rocof_max(&[0.0], &[50.0], 0.1), 0.0);
+    }
+
+    #[test]
+    fn vsm_case_by_hand() {
+        // 8 samples of [δ, ω], δ_d = 0.5, dt 0.1 s.
+        let t: Vec<f64> = (0..8).map(|k| k as f64 * 0.1).collect();
+        let delta = [0.5, 0.9, 1.0, 0.7, 0.6, 0.55, 0.52, 0.48];
+        let omega = [50.0, 50.4, 50.2, 50.1, 50.04, 50.03, 50.01, 49.98];
+        let x: Vec<f64> = delta
+            .iter()
+            .zip(&omega)
+            .flat_map(|(d, w)| [*d, *w])
+            .collect();
+        let x_d: Vec<f64> = (0..8).flat_map(|_| [0.5, 50.0]).collect();
+        let c = VsmCase::of_signals(&t, &x, &x_d, 2, true, 50.0);
+        assert!((c.max_dev_hz - 0.4).abs() < 1e-12, "{c:?}");
+        // Last quarter: samples 6, 7 → max(0.01, 0.02).
+        assert!((c.final_dev_hz - 0.02).abs() < 1e-12, "{c:?}");
+        // Inside 0.05 from sample 4 (t = 0.4) on; before it, 50.1 at 0.3 s.
+        assert_eq!(c.settle_s, Some(t[4]));
+        // 5 of 8 samples in band: 50.0, 50.04, 50.03, 50.01, 49.98.
+        assert!((c.in_band_share - 5.0 / 8.0).abs() < 1e-15);
+        // Window 0.1 s = one sample here: the largest step is 0.4 Hz in 0.1 s.
+        assert!((c.rocof_max_hz_s - 4.0).abs() < 1e-9, "{c:?}");
+        assert!((c.angle_err_max_rad - 0.5).abs() < 1e-12);
+        assert!((c.angle_err_final_rad - 0.02).abs() < 1e-12);
+        assert!(!c.lost_sync && c.holds());
+
+        // A pole slip (δ 4 rad past δ_d) loses synchronism; so does an early end.
+        let mut slipping = x.clone();
+        slipping[2 * 3] = 4.6;
+        assert!(VsmCase::of_signals(&t, &slipping, &x_d, 2, true, 50.0).lost_sync);
+        let ended = VsmCase::of_signals(&t, &x, &x_d, 2, false, 50.0);
+        assert!(ended.lost_sync && ended.settle_s.is_none() && !ended.holds());
+
+        let w = VsmCase::worst(&[c, ended]);
+        assert_eq!(w.settle_s, None);
+        assert!(w.lost_sync);
+        assert_eq!(w.in_band_share, c.in_band_share);
+        assert_eq!(w.max_dev_hz, c.max_dev_hz);
     }
 }

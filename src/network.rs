@@ -15,8 +15,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::link::LinkSpec;
 use crate::run::Phase;
-use crate::sweep::{aggregate, run_grid, InProcess, NetworkCondition, SweepSpec};
-use crate::table::{TableRow, VsmCase, PAPER_PAIRS};
+use crate::sweep::{aggregate, run_grid, CellRun, InProcess, NetworkCondition, SweepSpec};
+use crate::table::{
+    held_out_seeds, presets_fitted, FittedOn, SeedRange, TableRow, VsmCase, PAPER_PAIRS,
+};
 
 /// The systems of the table.
 pub const NETWORK_SCENARIOS: [&str; 3] = ["simo", "mimo", "vsm"];
@@ -129,19 +131,22 @@ pub struct NetworkComparison {
 }
 
 /// The VSM under one condition, in its own terms (its reference is constant,
-/// so NRMSE and PCC say little): the worst frequency deviation over the seeds.
+/// so NRMSE and PCC say nothing): the worst of the seeds' frequency error,
+/// RoCoF, time in band, angle error and loss of synchronism.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct VsmNetworkRow {
     pub network: String,
     #[serde(flatten)]
     pub worst: VsmCase,
     pub diverged: usize,
+    /// Every seed in band over the last quarter and in synchronism ([`VsmCase::holds`]).
+    pub holds: bool,
 }
 
 /// `aic network --json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct NetworkTable {
-    /// Per system, one row per condition (`network` names it).
+    /// Per tracking system (SIMO, MIMO), one row per condition (`network` names it).
     pub systems: BTreeMap<String, Vec<TableRow>>,
     /// The VSM's frequency per condition.
     pub vsm: Vec<VsmNetworkRow>,
@@ -151,13 +156,65 @@ pub struct NetworkTable {
     pub reps: usize,
     /// Seeds `first_seed .. first_seed + reps`.
     pub first_seed: u64,
-    /// Runs in the grid.
+    /// The presets and the delay constant behind the rows, and the seeds
+    /// they were fitted on.
+    pub fitted: Vec<FittedOn>,
+    /// The same grid on as many seeds that nothing was fitted on, when the
+    /// asked seeds include fitted ones (its own `held_out` is `null`).
+    pub held_out: Option<Box<NetworkTable>>,
+    /// Runs in the grid (without the held-out grid's).
     pub runs: usize,
     pub wall_s: f64,
 }
 
-/// Runs the table's grid in process on `threads` threads.
+/// The seeds delay compensation's dead-time command weight
+/// (`delay_detune_s`, [`crate::aic::delay`]) was chosen on: this grid's
+/// seeds 0–4 (docs/networks.md).
+pub const DELAY_DETUNE_FITTED: SeedRange = SeedRange::new(0, 5);
+
+/// What the network table's figures rest on: the presets and the delay constant.
+pub fn network_fitted() -> Vec<FittedOn> {
+    let mut fitted = presets_fitted();
+    fitted.push(FittedOn {
+        what: "delay compensation's command weight delay_detune_s (src/aic/delay.rs), \
+               chosen on this grid"
+            .into(),
+        seeds: vec![DELAY_DETUNE_FITTED],
+    });
+    fitted
+}
+
+/// A VSM run's own terms: from its metrics, or from its trajectory when it
+/// has none (a run that did no step: nothing held).
+fn vsm_case(cell: &CellRun, finished: bool) -> VsmCase {
+    let nominal_hz = crate::scenario::vsm_params().omega_nom_hz;
+    cell.metrics.and_then(|m| m.vsm).unwrap_or_else(|| {
+        let tr = &cell.trajectory;
+        VsmCase::of_signals(&tr.t_s, &tr.x, &tr.x_d, tr.n_x.max(2), finished, nominal_hz)
+    })
+}
+
+/// Runs the table's grid in process on `threads` threads, and when the
+/// seeds include ones a constant was fitted on, the same grid on as many
+/// held-out seeds ([`NetworkTable::held_out`]).
 pub fn run_network(
+    reps: usize,
+    first_seed: u64,
+    threads: usize,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<NetworkTable, crate::error::FieldError> {
+    let mut table = run_network_grid(reps, first_seed, threads, progress)?;
+    let asked = SeedRange::new(first_seed, reps as u64);
+    if table.fitted.iter().any(|f| f.overlaps(&asked)) {
+        let held = held_out_seeds(&asked, &table.fitted, reps as u64);
+        let held_out = run_network_grid(reps, held.first, threads, progress)?;
+        table.held_out = Some(Box::new(held_out));
+    }
+    Ok(table)
+}
+
+/// The table's grid on seeds `first_seed .. first_seed + reps` alone.
+fn run_network_grid(
     reps: usize,
     first_seed: u64,
     threads: usize,
@@ -174,8 +231,9 @@ pub fn run_network(
     for (run, cell) in runs.iter_mut().zip(&cells) {
         run.ended(cell);
     }
-    let systems = aggregate(&spec, &[], &runs);
-    let omega_nom_hz = crate::scenario::vsm_params().omega_nom_hz;
+    let mut systems = aggregate(&spec, &[], &runs);
+    // The VSM's reference is constant: its rows are in its own terms, below.
+    systems.remove("vsm");
     let vsm = spec
         .links
         .iter()
@@ -186,13 +244,13 @@ pub fn run_network(
                 })
             };
             let cases: Vec<VsmCase> = in_cell()
-                .map(|(r, c)| {
-                    VsmCase::of_trajectory(&c.trajectory, r.state == Phase::FINISHED, omega_nom_hz)
-                })
+                .map(|(r, c)| vsm_case(c, r.state == Phase::FINISHED))
                 .collect();
+            let worst = VsmCase::worst(&cases);
             VsmNetworkRow {
                 network: condition.name.clone(),
-                worst: VsmCase::worst(&cases),
+                holds: worst.holds(),
+                worst,
                 diverged: in_cell()
                     .filter(|(r, _)| r.state != Phase::FINISHED)
                     .count(),
@@ -205,6 +263,8 @@ pub fn run_network(
         vsm,
         reps,
         first_seed,
+        fitted: network_fitted(),
+        held_out: None,
         runs: specs.len(),
         wall_s: started.elapsed().as_secs_f64(),
     })

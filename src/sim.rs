@@ -13,10 +13,10 @@ use crate::model::PlantCatalog;
 use crate::plants::{Plant, Rk4};
 use crate::reference::ReferenceSpec;
 use crate::rng::{stream, Stream};
-use crate::run::{EndOfStep, Ending};
+use crate::run::{EndOfStep, Ending, Outcome};
 use crate::scenario::{FieldError, NetworkLinks, ResolvedRun, RunSpec};
 
-pub use crate::run::trajectory::{LinksStats, RunMetrics, Trajectory, TruthView};
+pub use crate::run::trajectory::{metrics_kind, LinksStats, RunMetrics, Trajectory, TruthView};
 
 /// The packets a link has in flight, by the step they were sent: a ring of
 /// `delay_steps + jitter_steps + 1` slots of `width` numbers each, so the
@@ -258,7 +258,7 @@ pub fn simulate_plant(
             &mut weights,
         )?)
     };
-    Ok(run_loop(
+    let mut result = run_loop(
         plant,
         &sc.x0,
         sc.dt_s,
@@ -269,7 +269,13 @@ pub fn simulate_plant(
         &sc.reference,
         controller.as_mut(),
         observer,
-    ))
+    );
+    let finished = result.ending.outcome == Outcome::Finished;
+    result.metrics =
+        result
+            .metrics
+            .judged_as(metrics_kind(&sc.plant), &result.trajectory, finished);
+    Ok(result)
 }
 
 /// The lockstep loop over any plant; `controller: None` runs open loop.

@@ -27,7 +27,9 @@ use crate::rng::{stream, Stream};
 use crate::run::{EndOfStep, Outcome};
 use crate::scenario::{scenario, NetworkLinks, RunSpec};
 use crate::sim::{run_loop, NoObserver, RunResult};
-use crate::table::{aggregate_metrics, TableRow};
+use crate::table::{
+    aggregate_metrics, held_out_seeds, presets_fitted, FittedOn, SeedRange, TableRow,
+};
 
 /// The dropout pairs `(γ̄_s, γ̄_c)` of the suite.
 pub const SUITE_PAIRS: [(f64, f64); 2] = [(1.0, 1.0), (0.8, 0.7)];
@@ -100,7 +102,31 @@ pub struct SuiteReport {
     pub reps: usize,
     /// Seeds `first_seed .. first_seed + reps`.
     pub first_seed: u64,
+    /// The default rule (and the presets compared with it) and the seeds
+    /// they were fitted on.
+    pub fitted: Vec<FittedOn>,
+    /// The same suite on seeds nothing was fitted on, when the asked seeds
+    /// include fitted ones and held-out seeds were asked for (its own
+    /// `held_out` is `null`).
+    pub held_out: Option<Box<SuiteReport>>,
     pub wall_s: f64,
+}
+
+/// The seeds the default rule ([`DefaultRule::STANDARD`]) was iterated on:
+/// `aic suite`'s seeds 0–4, the ones CI checks (docs/results.md).
+pub const DEFAULT_RULE_FITTED: SeedRange = SeedRange::new(0, 5);
+
+/// What the suite's figures rest on: the default rule, and the presets its
+/// comparison rows set it against.
+pub fn suite_fitted() -> Vec<FittedOn> {
+    let mut fitted = vec![FittedOn {
+        what: "the default controller's rule DefaultRule::STANDARD (src/aic/defaults.rs), \
+               iterated on this suite"
+            .into(),
+        seeds: vec![DEFAULT_RULE_FITTED],
+    }];
+    fitted.extend(presets_fitted());
+    fitted
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -123,6 +149,9 @@ pub struct SuiteOptions {
     /// The rule behind the default controller ([`DefaultRule::STANDARD`]
     /// but in experiments with the rule).
     pub rule: DefaultRule,
+    /// When the seeds include ones the rule was fitted on, also run this
+    /// many held-out seeds ([`SuiteReport::held_out`]); 0: none.
+    pub held_out_seeds: u64,
 }
 
 impl SuiteOptions {
@@ -134,6 +163,7 @@ impl SuiteOptions {
             threads,
             presets: true,
             rule: DefaultRule::STANDARD,
+            held_out_seeds: 0,
         }
     }
 }
@@ -222,8 +252,30 @@ type SuiteJob = (Job, (f64, f64), u64);
 /// How each run ended: its metrics and whether it finished.
 type JobOutcome = Option<(crate::sim::RunMetrics, bool)>;
 
-/// Runs the suite (and the preset comparison).
+/// Runs the suite (and the preset comparison), and the held-out suite when
+/// asked for and the seeds include fitted ones.
 pub fn run_suite(
+    options: &SuiteOptions,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<SuiteReport, SuiteError> {
+    let mut report = run_suite_seeds(options, progress)?;
+    let asked = SeedRange::new(options.first_seed, options.reps as u64);
+    let fitted_on_asked = report.fitted.iter().any(|f| f.overlaps(&asked));
+    if options.held_out_seeds > 0 && fitted_on_asked {
+        let held = held_out_seeds(&asked, &report.fitted, options.held_out_seeds);
+        let held_options = SuiteOptions {
+            reps: held.count as usize,
+            first_seed: held.first,
+            held_out_seeds: 0,
+            ..options.clone()
+        };
+        report.held_out = Some(Box::new(run_suite_seeds(&held_options, progress)?));
+    }
+    Ok(report)
+}
+
+/// The suite on `options`' seeds alone.
+fn run_suite_seeds(
     options: &SuiteOptions,
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<SuiteReport, SuiteError> {
@@ -259,6 +311,8 @@ pub fn run_suite(
         targets: TARGETS,
         reps: options.reps,
         first_seed: options.first_seed,
+        fitted: suite_fitted(),
+        held_out: None,
         wall_s: started.elapsed().as_secs_f64(),
     })
 }

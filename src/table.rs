@@ -11,8 +11,7 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
-use crate::metrics::{settle_time, Stat};
-use crate::run::Outcome;
+use crate::metrics::Stat;
 use crate::scenario::{RunSpec, SpecError};
 use crate::sim::{RunResult, Trajectory};
 use crate::sweep::{aggregate, run_grid, CellRun, InProcess, SweepRun, SweepSpec};
@@ -22,8 +21,8 @@ pub use crate::sweep::{aggregate_metrics, AccuracyStats, TableRow, PAPER_PAIRS};
 /// The VSM case's dropout pair.
 pub const VSM_PAIR: (f64, f64) = (0.8, 0.7);
 
-/// ω must return within this band of 50 Hz and stay there.
-pub const VSM_BAND_HZ: f64 = 0.05;
+// The VSM's own terms are the core's.
+pub use crate::metrics::{VsmCase, VSM_BAND_HZ};
 
 /// The paper's published numbers for one column.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -130,58 +129,89 @@ pub fn paper_rows(system: &str) -> Option<&'static [PaperRow; 5]> {
     }
 }
 
-/// Frequency behaviour of one VSM run.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
-pub struct VsmCase {
-    /// max |ω − 50 Hz| over the run.
-    pub max_dev_hz: f64,
-    /// max |ω − 50 Hz| over the last quarter of the run.
-    pub final_dev_hz: f64,
-    /// Earliest time after which |ω − 50 Hz| stays within 0.05 Hz; `null` if never.
-    pub settle_s: Option<f64>,
+/// Seeds `first .. first + count`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct SeedRange {
+    pub first: u64,
+    pub count: u64,
 }
 
-impl VsmCase {
-    /// Reads the frequency (state 1) of a VSM run.
-    pub fn of(run: &RunResult, omega_nom_hz: f64) -> Self {
-        Self::of_trajectory(
-            &run.trajectory,
-            run.ending.outcome == Outcome::Finished,
-            omega_nom_hz,
-        )
+impl SeedRange {
+    pub const fn new(first: u64, count: u64) -> Self {
+        Self { first, count }
     }
+    /// One past the last seed.
+    pub fn end(&self) -> u64 {
+        self.first + self.count
+    }
+    pub fn overlaps(&self, other: &SeedRange) -> bool {
+        self.first < other.end() && other.first < self.end()
+    }
+}
 
-    /// The same from a trajectory; a run that ended early never settled,
-    /// whatever its last samples say.
-    /// The worst of several runs: the largest deviations, the latest settle
-    /// (never, if one never settles).
-    pub fn worst(cases: &[VsmCase]) -> Self {
-        VsmCase {
-            max_dev_hz: cases.iter().map(|c| c.max_dev_hz).fold(0.0, f64::max),
-            final_dev_hz: cases.iter().map(|c| c.final_dev_hz).fold(0.0, f64::max),
-            settle_s: cases
-                .iter()
-                .map(|c| c.settle_s)
-                .try_fold(0.0f64, |acc, s| s.map(|s| acc.max(s))),
+/// `0–4`, `7`, or `none`.
+impl std::fmt::Display for SeedRange {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.count {
+            0 => write!(f, "none"),
+            1 => write!(f, "{}", self.first),
+            _ => write!(f, "{}–{}", self.first, self.end() - 1),
         }
     }
+}
 
-    pub fn of_trajectory(tr: &Trajectory, finished: bool, omega_nom_hz: f64) -> Self {
-        let omega: Vec<f64> = tr.x.iter().skip(1).step_by(tr.n_x).copied().collect();
-        let nominal = vec![omega_nom_hz; omega.len()];
-        let dev = |w: &[f64]| {
-            w.iter()
-                .map(|v| (v - omega_nom_hz).abs())
-                .fold(0.0, f64::max)
-        };
-        let last_quarter = omega.len() - omega.len() / 4;
-        Self {
-            max_dev_hz: dev(&omega),
-            final_dev_hz: dev(&omega[last_quarter..]),
-            settle_s: settle_time(&tr.t_s, &omega, &nominal, 1, 0.0, VSM_BAND_HZ)
-                .filter(|_| finished),
-        }
+/// A rule or constant a table's figures rest on, and the seeds it was fitted
+/// on: the table's figures on those seeds are development figures, on any
+/// other seeds held-out ones.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct FittedOn {
+    /// What was fitted, and where it is.
+    pub what: String,
+    /// The seeds it was fitted on.
+    pub seeds: Vec<SeedRange>,
+}
+
+impl FittedOn {
+    /// Whether any of `seeds` is one this was fitted on.
+    pub fn overlaps(&self, seeds: &SeedRange) -> bool {
+        self.seeds.iter().any(|s| s.overlaps(seeds))
     }
+}
+
+/// The presets behind `aic table`'s rows and where they were fitted: the
+/// random then local search of `examples/tune.rs`, scored on seeds 100–101
+/// (its `SEEDBASE`, `SEEDS`), MIMO's best re-scored on 200–204 (its `EVAL`).
+pub fn presets_fitted() -> Vec<FittedOn> {
+    vec![
+        FittedOn {
+            what:
+                "the simo and vsm presets (src/scenario/presets.rs, searched by examples/tune.rs)"
+                    .into(),
+            seeds: vec![SeedRange::new(100, 2)],
+        },
+        FittedOn {
+            what:
+                "the mimo preset (src/scenario/presets.rs, searched by examples/tune.rs, re-scored)"
+                    .into(),
+            seeds: vec![SeedRange::new(100, 2), SeedRange::new(200, 5)],
+        },
+    ]
+}
+
+/// `count` held-out seeds for a table asked on `asked`: the first range
+/// after `asked` that meets no range in `fitted`.
+pub fn held_out_seeds(asked: &SeedRange, fitted: &[FittedOn], count: u64) -> SeedRange {
+    let mut candidate = SeedRange::new(asked.end(), count);
+    while let Some(end) = fitted
+        .iter()
+        .flat_map(|f| f.seeds.iter())
+        .filter(|s| s.overlaps(&candidate))
+        .map(SeedRange::end)
+        .max()
+    {
+        candidate.first = end;
+    }
+    candidate
 }
 
 /// The VSM case: the machine without control and with AIC.
@@ -202,6 +232,11 @@ pub struct Table {
     pub reps: usize,
     /// Seeds `first_seed .. first_seed + reps`.
     pub first_seed: u64,
+    /// The presets behind the rows and the seeds they were fitted on.
+    pub fitted: Vec<FittedOn>,
+    /// None of the table's seeds is one a preset was fitted on: every
+    /// figure is a held-out one.
+    pub held_out: bool,
     pub wall_s: f64,
 }
 
@@ -248,10 +283,9 @@ pub fn run_table(
             first_seed + rep,
         ));
     }
-    let resolved = specs
-        .iter()
-        .map(RunSpec::resolve)
-        .collect::<Result<Vec<_>, _>>()?;
+    for spec in &specs {
+        spec.resolve()?;
+    }
     let done = AtomicUsize::new(0);
     let cells = run_grid(&specs, threads, &InProcess, &|_, _| {}, &|_, _| {
         progress(done.fetch_add(1, Ordering::Relaxed) + 1, specs.len())
@@ -292,16 +326,15 @@ pub fn run_table(
         })
         .collect();
     let table_systems = aggregate(&paper, &[], &paper_runs);
-    let omega_nom = match &resolved[at].scenario.plant {
-        crate::plants::PlantModel::Vsm(p) => p.omega_nom_hz,
-        _ => 50.0,
-    };
-    let no_control = VsmCase::of(&results[at], omega_nom);
-    let aic_cases: Vec<VsmCase> = results[at + 1..]
+    let vsm_of = |r: &RunResult| r.metrics.vsm.ok_or_else(|| not_judged_as_vsm(&specs[at]));
+    let no_control = vsm_of(&results[at])?;
+    let aic_cases = results[at + 1..]
         .iter()
-        .map(|r| VsmCase::of(r, omega_nom))
-        .collect();
+        .map(vsm_of)
+        .collect::<Result<Vec<VsmCase>, _>>()?;
     let worst = VsmCase::worst(&aic_cases);
+    let fitted = presets_fitted();
+    let seeds = SeedRange::new(first_seed, reps as u64);
     Ok(Table {
         systems: table_systems,
         vsm: VsmTable {
@@ -312,13 +345,45 @@ pub fn run_table(
         },
         reps,
         first_seed,
+        held_out: !fitted.iter().any(|f| f.overlaps(&seeds)),
+        fitted,
         wall_s: started.elapsed().as_secs_f64(),
     })
+}
+
+/// A VSM run whose metrics lack the machine's terms: its plant was not
+/// judged as a synchronous machine.
+fn not_judged_as_vsm(spec: &RunSpec) -> TableError {
+    TableError::Run {
+        scenario: spec.scenario.clone(),
+        gamma_s: spec.gamma_s,
+        gamma_c: spec.gamma_c,
+        seed: spec.seed,
+        reason: "the run has no frequency metrics".into(),
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn held_out_seeds_start_past_the_fitted_ones() {
+        let fitted = |seeds: Vec<SeedRange>| FittedOn {
+            what: "rule".into(),
+            seeds,
+        };
+        let dev = [fitted(vec![SeedRange::new(0, 5)])];
+        let asked = SeedRange::new(0, 5);
+        assert_eq!(held_out_seeds(&asked, &dev, 10), SeedRange::new(5, 10));
+        assert!(dev[0].overlaps(&SeedRange::new(4, 2)));
+        assert!(!dev[0].overlaps(&SeedRange::new(5, 10)));
+        // Asked on seeds 0–4 with a rule fitted on 100–101: 5 on is held out.
+        let far = [fitted(vec![SeedRange::new(100, 2)])];
+        assert_eq!(held_out_seeds(&asked, &far, 5), SeedRange::new(5, 5));
+        assert_eq!(SeedRange::new(5, 10).to_string(), "5–14");
+        assert_eq!(SeedRange::new(7, 1).to_string(), "7");
+    }
 
     #[test]
     fn paper_rows_follow_the_pairs() {

@@ -213,6 +213,24 @@ async fn plants_section(state: &AppState) -> String {
     s + "</table>"
 }
 
+/// A synchronous machine's run in its own terms: frequency error over the
+/// run and its last quarter, RoCoF, time in band, angle error, synchronism.
+fn vsm_cell(v: &crate::metrics::VsmCase) -> String {
+    format!(
+        "|Δf| max {} · last ¼ {} Hz · RoCoF {} Hz/s · in band {} % · |δ−δ<sub>d</sub>| last ¼ {} rad · {}",
+        num(v.max_dev_hz, 3),
+        num(v.final_dev_hz, 4),
+        num(v.rocof_max_hz_s, 2),
+        num(100.0 * v.in_band_share, 1),
+        num(v.angle_err_final_rad, 3),
+        if v.lost_sync {
+            "<span class=\"error\">lost synchronism</span>"
+        } else {
+            "in sync"
+        }
+    )
+}
+
 fn run_row(r: &RunView) -> String {
     let spec = r.spec.as_ref();
     let pair = spec.map_or("—".into(), |s| format!("({}, {})", s.gamma_s, s.gamma_c));
@@ -230,12 +248,13 @@ fn run_row(r: &RunView) -> String {
         .outcome
         .as_ref()
         .and_then(|o| o.metrics)
-        .map_or("—".into(), |m| {
-            format!(
+        .map_or("—".into(), |m| match &m.vsm {
+            Some(v) => vsm_cell(v),
+            None => format!(
                 "PCTE NRMSE {} · PCC {}",
                 num(m.tracking.pcte.nrmse, 4),
                 num(m.tracking.pcte.pcc, 4)
-            )
+            ),
         });
     let (id, path) = (esc(&r.id), esc(&seg(&r.id)));
     // The viewer gets a tab of its own: the live part is framed and reloads.

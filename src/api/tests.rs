@@ -289,7 +289,30 @@ async fn a_run_goes_from_post_to_recording() {
     assert_eq!(body["error"], "conflict");
     // Listing and paging, newest first.
     let (id2, _) = create_run(&h.router, r#"{"scenario": "vsm", "duration": 0.5}"#).await;
-    wait_ended(&h.router, &id2).await;
+    let vsm = wait_ended(&h.router, &id2).await;
+    // The VSM in its own terms, over REST and on the page: no NRMSE or PCC.
+    let metrics = &vsm["outcome"]["metrics"];
+    for key in [
+        "max_dev_hz",
+        "final_dev_hz",
+        "rocof_max_hz_s",
+        "in_band_share",
+    ] {
+        assert!(metrics["vsm"][key].is_number(), "{key}: {metrics}");
+    }
+    assert!(metrics["vsm"]["lost_sync"].is_boolean(), "{metrics}");
+    assert!(
+        metrics.get("pcte").is_none() && metrics.get("ote").is_none(),
+        "{metrics}"
+    );
+    let live = get_html(&h.router, "/ui/live").await;
+    let row = live
+        .split("<tr data-run=")
+        .find(|r| r.starts_with(&format!("\"{id2}\"")))
+        .unwrap_or_else(|| panic!("{id2} not on the page: {live}"));
+    let rocof = metrics["vsm"]["rocof_max_hz_s"].as_f64().unwrap();
+    assert!(row.contains(&format!("RoCoF {rocof:.2} Hz/s")), "{row}");
+    assert!(!row.contains("NRMSE") && !row.contains("PCC"), "{row}");
     let (_, page) = call_json(&h.router, Method::GET, "/runs?limit=1", None).await;
     assert_eq!(page["total"], 2);
     assert_eq!(page["runs"][0]["id"], id2.as_str());

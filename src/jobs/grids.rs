@@ -32,6 +32,10 @@ pub struct SuiteArgs {
     /// Skip SIMO and MIMO's default-vs-preset rows.
     #[arg(long)]
     pub no_presets: bool,
+    /// Held-out seeds run beside the asked ones when those include seeds the
+    /// default rule was fitted on (0–4); 0: none.
+    #[arg(long, default_value_t = 10)]
+    pub held_out_seeds: u64,
     #[arg(long)]
     pub json: bool,
 }
@@ -41,6 +45,7 @@ impl SuiteArgs {
     pub fn options(&self) -> Result<SuiteOptions, JobError> {
         let mut options = SuiteOptions::new(self.seeds, threads(self.threads)?);
         options.presets = !self.no_presets;
+        options.held_out_seeds = self.held_out_seeds;
         Ok(options)
     }
 }

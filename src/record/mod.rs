@@ -131,5 +131,41 @@ fn metric_scalars(m: &RunMetrics) -> impl Iterator<Item = (&'static str, f64)> {
         .filter_map(|(name, v)| v.map(|v| (name, v)))
 }
 
+/// The final metrics a synchronous machine's recording shows instead of
+/// [`METRIC_NAMES`] (its reference is constant: NRMSE and PCC say nothing).
+pub const VSM_METRIC_NAMES: [&str; 8] = [
+    "freq_err_max_hz",
+    "freq_err_last_quarter_hz",
+    "rocof_max_hz_s",
+    "in_band_share",
+    "angle_err_max_rad",
+    "angle_err_last_quarter_rad",
+    "lost_sync",
+    "settle_s",
+];
+
+/// The final metrics of one run's recording: a synchronous machine's own
+/// terms ([`VSM_METRIC_NAMES`]), else the tracking ones.
+fn run_metric_scalars(m: &RunMetrics) -> Vec<(&'static str, f64)> {
+    let Some(v) = &m.vsm else {
+        return metric_scalars(m).collect();
+    };
+    let values = [
+        Some(v.max_dev_hz),
+        Some(v.final_dev_hz),
+        Some(v.rocof_max_hz_s),
+        Some(v.in_band_share),
+        Some(v.angle_err_max_rad),
+        Some(v.angle_err_final_rad),
+        Some(if v.lost_sync { 1.0 } else { 0.0 }),
+        v.settle_s,
+    ];
+    VSM_METRIC_NAMES
+        .into_iter()
+        .zip(values)
+        .filter_map(|(name, v)| v.map(|v| (name, v)))
+        .collect()
+}
+
 #[cfg(test)]
 mod tests;

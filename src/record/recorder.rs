@@ -15,8 +15,8 @@ use crate::sim::RunMetrics;
 use super::signals::Signals;
 use super::writer::{at_step, RrdWriter};
 use super::{
-    metric_scalars, open_rrd, summary, write_blueprint, EntityNames, RecordError, RecordingMeta,
-    RunEnd, TruthSample, CHUNK_STEPS, PALETTE, PATH_STEPS, VALUE_SURFACE_SNAPSHOTS,
+    open_rrd, run_metric_scalars, summary, write_blueprint, EntityNames, RecordError,
+    RecordingMeta, RunEnd, TruthSample, CHUNK_STEPS, PALETTE, PATH_STEPS, VALUE_SURFACE_SNAPSHOTS,
 };
 
 /// Grid points per side of the value surface.
@@ -446,7 +446,7 @@ impl Recorder {
         m: &RunMetrics,
     ) -> Result<(), RecordError> {
         let alignment = m.alignment.map(|a| ("alignment", a));
-        for (name, v) in metric_scalars(m).chain(alignment) {
+        for (name, v) in run_metric_scalars(m).into_iter().chain(alignment) {
             let entity = self.names.metric(name);
             self.rec.log(&entity, at, &Scalars::single(v))?;
             self.points(&entity, name, PALETTE[0])?;

@@ -1,6 +1,7 @@
 //! The texts a run's recording shows in its summary panel and event log, as
 //! Markdown: the run's spec at its start, and at its end the outcome, the
-//! final metrics, the loop's statistics and what the links did.
+//! final metrics (a synchronous machine's in its own terms), the loop's
+//! statistics and what the links did.
 
 use crate::run::LoopStats;
 use crate::sim::{LinksStats, RunMetrics};
@@ -61,8 +62,12 @@ pub(super) fn end_text(meta: &RecordingMeta, end: &RunEnd, recorded: Recorded) -
     text
 }
 
-/// The tracking errors' table, the settle time and the identifier's alignment.
+/// The tracking errors' table, the settle time and the identifier's
+/// alignment; a synchronous machine's own terms instead of the tracking errors.
 fn metrics_text(m: &RunMetrics) -> String {
+    if let Some(v) = &m.vsm {
+        return vsm_text(v, m.alignment);
+    }
     let t = &m.tracking;
     let mut text = String::from("| metric | NRMSE | PCC |\n|---|---|---|\n");
     text += &format!("| OTE | {:.5} | {:.5} |\n", t.ote.nrmse, t.ote.pcc);
@@ -71,6 +76,35 @@ fn metrics_text(m: &RunMetrics) -> String {
         "Settle time: {}. Identifier alignment: {}.\n\n",
         t.settle_s.map_or("never".into(), |s| format!("{s:.3} s")),
         m.alignment.map_or("n/a".into(), |a| format!("{a:.4}"))
+    );
+    text
+}
+
+/// A synchronous machine's frequency and angle (the last quarter is the
+/// run's last quarter of samples; RoCoF the change over 100 ms windows).
+fn vsm_text(v: &crate::metrics::VsmCase, alignment: Option<f64>) -> String {
+    let mut text = String::from("| machine | over the run | last quarter |\n|---|---|---|\n");
+    text += &format!(
+        "| frequency error \\|ω − ω₀\\| (Hz) | {:.4} | {:.4} |\n",
+        v.max_dev_hz, v.final_dev_hz
+    );
+    text += &format!(
+        "| angle error \\|δ − δ_d\\| (rad) | {:.4} | {:.4} |\n\n",
+        v.angle_err_max_rad, v.angle_err_final_rad
+    );
+    text += &format!(
+        "RoCoF max {:.3} Hz/s (over {} ms windows). In band ±{} Hz: {:.1} % of the run, for good from {}. {}. Identifier alignment: {}.\n\n",
+        v.rocof_max_hz_s,
+        crate::metrics::ROCOF_WINDOW_S * 1000.0,
+        crate::metrics::VSM_BAND_HZ,
+        100.0 * v.in_band_share,
+        v.settle_s.map_or("never".into(), |s| format!("{s:.3} s")),
+        if v.lost_sync {
+            "**Lost synchronism** (a pole slip, |δ − δ_d| > π, or the run ended early)"
+        } else {
+            "In synchronism"
+        },
+        alignment.map_or("n/a".into(), |a| format!("{a:.4}"))
     );
     text
 }

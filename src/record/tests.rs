@@ -520,3 +520,69 @@ fn alignment_pairs_steps_whatever_the_order() {
     .unwrap();
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// A synchronous machine's summary and final scalars are in its own terms:
+/// frequency error, RoCoF, time in band, angle error, synchronism; no NRMSE
+/// or PCC of its constant reference.
+#[test]
+fn a_vsm_run_is_summarised_in_its_own_terms() {
+    let mut spec = crate::scenario::RunSpec::new("vsm", 0.8, 0.7, 2);
+    spec.duration = Some(1.0);
+    let run = crate::sim::simulate(&spec.resolve().unwrap()).unwrap();
+    let v = run.metrics.vsm.expect("a vsm run has the machine's terms");
+    let meta = RecordingMeta {
+        run: "v".into(),
+        scenario: "vsm".into(),
+        n_x: 2,
+        n_u: 1,
+        dt_s: 0.001,
+        total_steps: 1000,
+        spec_json: "{}".into(),
+        resolved_json: String::new(),
+    };
+    let end = RunEnd {
+        outcome: Outcome::Finished,
+        reason: None,
+        steps: 1000,
+        metrics: Some(run.metrics),
+        stats: None,
+        links: None,
+    };
+    let recorded = summary::Recorded {
+        truth_steps: 1000,
+        controller_steps: 1000,
+        bad_payloads: 0,
+    };
+    let text = summary::end_text(&meta, &end, recorded);
+    for needle in [
+        format!("| {:.4} | {:.4} |", v.max_dev_hz, v.final_dev_hz),
+        format!("RoCoF max {:.3} Hz/s", v.rocof_max_hz_s),
+        format!("{:.1} % of the run", 100.0 * v.in_band_share),
+        format!(
+            "| {:.4} | {:.4} |",
+            v.angle_err_max_rad, v.angle_err_final_rad
+        ),
+    ] {
+        assert!(text.contains(&needle), "{needle} not in {text}");
+    }
+    assert!(text.contains("synchronism"), "{text}");
+    assert!(!text.contains("NRMSE") && !text.contains("PCC"), "{text}");
+    let names: Vec<&str> = run_metric_scalars(&run.metrics)
+        .iter()
+        .map(|(n, _)| *n)
+        .collect();
+    assert!(names.contains(&"rocof_max_hz_s") && names.contains(&"lost_sync"));
+    assert!(!names
+        .iter()
+        .any(|n| n.contains("nrmse") || n.contains("pcc")));
+    // A tracking run keeps the paper's figures.
+    let mut spec = crate::scenario::RunSpec::new("simo", 1.0, 1.0, 0);
+    spec.duration = Some(0.5);
+    let simo = crate::sim::simulate(&spec.resolve().unwrap()).unwrap();
+    assert!(simo.metrics.vsm.is_none());
+    let end = RunEnd {
+        metrics: Some(simo.metrics),
+        ..end
+    };
+    assert!(summary::end_text(&meta, &end, recorded).contains("| PCTE |"));
+}

@@ -14,6 +14,7 @@ pub mod bench;
 pub mod csv;
 pub mod run;
 pub mod sweep_bench;
+pub mod tables;
 pub mod text;
 
 #[cfg(test)]

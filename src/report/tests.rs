@@ -82,6 +82,7 @@ fn metrics() -> RunMetrics {
             settled: true,
         },
         alignment: Some(0.9),
+        vsm: None,
     }
 }
 
@@ -481,6 +482,11 @@ fn table_keeps_its_keys() {
         max_dev_hz: 1.0,
         final_dev_hz: 0.01,
         settle_s: None,
+        rocof_max_hz_s: 3.0,
+        in_band_share: 0.9,
+        angle_err_max_rad: 0.2,
+        angle_err_final_rad: 0.01,
+        lost_sync: false,
     };
     let table: TableReport = Table {
         systems: [("simo".to_string(), vec![row])].into(),
@@ -492,10 +498,20 @@ fn table_keeps_its_keys() {
         },
         reps: 5,
         first_seed: 0,
+        fitted: crate::table::presets_fitted(),
+        held_out: true,
         wall_s: 12.0,
     };
     let paths = paths_of(&table);
-    let top = ["systems", "vsm", "reps", "first_seed", "wall_s"];
+    let top = [
+        "systems",
+        "vsm",
+        "reps",
+        "first_seed",
+        "fitted",
+        "held_out",
+        "wall_s",
+    ];
     assert_eq!(children(&paths, ""), top.into());
     assert_keys(
         &paths,
@@ -509,7 +525,14 @@ fn table_keeps_its_keys() {
             "vsm.no_control.max_dev_hz",
             "vsm.aic.final_dev_hz",
             "vsm.aic.settle_s",
+            "vsm.aic.rocof_max_hz_s",
+            "vsm.aic.in_band_share",
+            "vsm.aic.angle_err_final_rad",
+            "vsm.aic.lost_sync",
             "vsm.gamma_s",
+            "fitted[].what",
+            "fitted[].seeds[].first",
+            "fitted[].seeds[].count",
         ],
     );
 }

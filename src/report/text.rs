@@ -10,8 +10,9 @@ use super::{
 };
 use crate::demo::DemoRun;
 use crate::jobs::SimulateOutcome;
-use crate::metrics::Stat;
-use crate::table::{paper_rows, Table, TableRow};
+
+// The grids' tables are laid out in their own file.
+pub use super::tables::{network, suite, table};
 
 /// The line after `aic demo`'s runs when it recorded them.
 pub const OPEN_RECORDINGS_HINT: &str =
@@ -29,20 +30,14 @@ pub fn simulate(out: &mut impl Write, done: &SimulateOutcome) -> io::Result<()> 
         "{} γ̄_s={} γ̄_c={} seed={}: {} after {} of {} steps",
         r.scenario, r.gamma_s, r.gamma_c, r.seed, r.outcome, r.steps_done, r.steps
     )?;
-    let m = &r.metrics.tracking;
-    writeln!(
-        out,
-        "  OTE   NRMSE {:.4}  PCC {:.4}",
-        m.ote.nrmse, m.ote.pcc
-    )?;
-    writeln!(
-        out,
-        "  PCTE  NRMSE {:.4}  PCC {:.4}",
-        m.pcte.nrmse, m.pcte.pcc
-    )?;
-    match m.settle_s {
-        Some(s) => writeln!(out, "  settle time {s:.3} s")?,
-        None => writeln!(out, "  never settled (PCTE over the last half)")?,
+    if let Some(v) = &r.metrics.vsm {
+        writeln!(out, "  {v}")?;
+        match v.settle_s {
+            Some(s) => writeln!(out, "  frequency in band for good from {s:.3} s")?,
+            None => writeln!(out, "  frequency never in band for good")?,
+        }
+    } else {
+        tracking_lines(out, &r.metrics.tracking)?;
     }
     if let Some(al) = r.metrics.alignment {
         writeln!(out, "  identifier alignment cos(ĝ, g) {al:.3}")?;
@@ -63,6 +58,24 @@ pub fn simulate(out: &mut impl Write, done: &SimulateOutcome) -> io::Result<()> 
     Ok(())
 }
 
+/// OTE and PCTE, and the settle time.
+fn tracking_lines(out: &mut impl Write, m: &crate::metrics::TrackingMetrics) -> io::Result<()> {
+    writeln!(
+        out,
+        "  OTE   NRMSE {:.4}  PCC {:.4}",
+        m.ote.nrmse, m.ote.pcc
+    )?;
+    writeln!(
+        out,
+        "  PCTE  NRMSE {:.4}  PCC {:.4}",
+        m.pcte.nrmse, m.pcte.pcc
+    )?;
+    match m.settle_s {
+        Some(s) => writeln!(out, "  settle time {s:.3} s"),
+        None => writeln!(out, "  never settled (PCTE over the last half)"),
+    }
+}
+
 /// `aic controller --run …` without `--json`: one run per line, each a
 /// [`BusRunReport`](super::BusRunReport) document.
 pub fn runs_as_lines(out: &mut impl Write, report: &ControllerRunsReport) -> io::Result<()> {
@@ -78,9 +91,7 @@ pub fn demo_run(out: &mut impl Write, demo: &DemoRun) -> io::Result<()> {
     let r = &demo.report.run;
     let summary = match &demo.vsm {
         Some(v) => format!(
-            "max |ω−50| {:.3} Hz, last quarter {:.4} Hz, inside 50 ± 0.05 Hz from {}",
-            v.max_dev_hz,
-            v.final_dev_hz,
+            "{v}, inside 50 ± 0.05 Hz from {}",
             seconds_or_never(v.settle_s)
         ),
         None => {
@@ -377,248 +388,4 @@ pub fn table_progress(out: &mut impl Write, done: usize, total: usize) -> io::Re
         writeln!(out)?;
     }
     Ok(())
-}
-
-/// `aic network`: per system, one row per network condition, then the
-/// comparisons the table is for.
-pub fn network(out: &mut impl Write, t: &crate::network::NetworkTable) -> io::Result<()> {
-    for (sys, rows) in &t.systems {
-        writeln!(
-            out,
-            "\n{} — {} seeds per condition (mean / max)",
-            sys.to_uppercase(),
-            t.reps
-        )?;
-        writeln!(
-            out,
-            "{:<38} {:>11} {:>17} {:>17} {:>17} {:>17} {:>9} {:>5}",
-            "network",
-            "γ̄_s/γ̄_c",
-            "OTE NRMSE",
-            "OTE PCC",
-            "PCTE NRMSE",
-            "PCTE PCC",
-            "settle s",
-            "div"
-        )?;
-        for r in rows {
-            let pair = |s: &Stat| format!("{:.4} / {:.4}", s.mean, s.max);
-            writeln!(
-                out,
-                "{:<38} {:>11} {:>17} {:>17} {:>17} {:>17} {:>9.3} {:>5}",
-                r.network.as_deref().unwrap_or(""),
-                format!("{:.3}/{:.3}", r.gamma_s, r.gamma_c),
-                pair(&r.ote.nrmse),
-                pair(&r.ote.pcc),
-                pair(&r.pcte.nrmse),
-                pair(&r.pcte.pcc),
-                r.settle_s.mean,
-                r.diverged
-            )?;
-        }
-    }
-    writeln!(
-        out,
-        "\nVSM frequency, worst of {} seeds (band 50 ± 0.05 Hz)",
-        t.reps
-    )?;
-    for r in &t.vsm {
-        writeln!(
-            out,
-            "{:<38} max |ω−50| {:>7.3} Hz, last quarter {:>7.4} Hz, settles {}, diverged {}",
-            r.network,
-            r.worst.max_dev_hz,
-            r.worst.final_dev_hz,
-            r.worst
-                .settle_s
-                .map_or("never".to_string(), |s| format!("{s:.3} s")),
-            r.diverged
-        )?;
-    }
-    writeln!(
-        out,
-        "\nPCTE NRMSE means set against each other (diverged runs: first, second)"
-    )?;
-    for c in &t.comparisons {
-        writeln!(
-            out,
-            "{:<5} {:<52} {:.4} / {:.4} = {:>7.3}  ({}, {})",
-            c.system, c.what, c.value, c.baseline, c.ratio, c.diverged[0], c.diverged[1]
-        )?;
-    }
-    writeln!(out, "\n{} runs in {:.1} s", t.runs, t.wall_s)
-}
-
-/// One of a [`Stat`]'s figures.
-type StatPick = fn(&Stat) -> f64;
-
-/// `aic table`: ours beside the paper's, per system and dropout pair, then the VSM case.
-pub fn table(out: &mut impl Write, t: &Table) -> io::Result<()> {
-    for (sys, rows) in &t.systems {
-        let paper = paper_rows(sys);
-        writeln!(
-            out,
-            "\n{} — {} seeds per pair (ours | paper)",
-            sys.to_uppercase(),
-            t.reps
-        )?;
-        writeln!(
-            out,
-            "{:<12} {:>4} {:>22} {:>22} {:>22} {:>22} {:>16}",
-            "γ̄_s/γ̄_c", "", "OTE NRMSE", "OTE PCC", "PCTE NRMSE", "PCTE PCC", "settle s (mean)"
-        )?;
-        for (i, row) in rows.iter().enumerate() {
-            let p = paper.map(|p| p[i]);
-            let label = format!("{}/{}", row.gamma_s, row.gamma_c);
-            let stats: [(&str, StatPick); 3] =
-                [("MAX", |s| s.max), ("MEAN", |s| s.mean), ("STD", |s| s.std)];
-            for (name, pick) in stats {
-                let cell = |ours: f64, theirs: Option<f64>| match theirs {
-                    Some(v) => format!("{ours:.4} | {v:.4}"),
-                    None => format!("{ours:.4}"),
-                };
-                // The paper gives the settle time's mean only.
-                let settle = if name == "MEAN" {
-                    cell(row.settle_s.mean, p.map(|p| p.settle_s))
-                } else {
-                    String::new()
-                };
-                writeln!(
-                    out,
-                    "{:<12} {:>4} {:>22} {:>22} {:>22} {:>22} {:>16}",
-                    if name == "MAX" { label.as_str() } else { "" },
-                    name,
-                    cell(pick(&row.ote.nrmse), p.map(|p| pick(&p.ote.nrmse))),
-                    cell(pick(&row.ote.pcc), p.map(|p| pick(&p.ote.pcc))),
-                    cell(pick(&row.pcte.nrmse), p.map(|p| pick(&p.pcte.nrmse))),
-                    cell(pick(&row.pcte.pcc), p.map(|p| pick(&p.pcte.pcc))),
-                    settle
-                )?;
-            }
-            warn_row(out, row)?;
-        }
-    }
-    let v = &t.vsm;
-    writeln!(
-        out,
-        "\nVSM — power step beyond P_max at t = 0; band 50 ± 0.05 Hz"
-    )?;
-    writeln!(
-        out,
-        "  no control:        max |ω−50| {:.3} Hz, last quarter {:.3} Hz, settles {}",
-        v.no_control.max_dev_hz,
-        v.no_control.final_dev_hz,
-        seconds_or_never(v.no_control.settle_s)
-    )?;
-    writeln!(out,
-        "  AIC γ̄_s {} γ̄_c {}: max |ω−50| {:.3} Hz, last quarter {:.4} Hz, settles {} (worst of {} seeds)",
-        v.gamma_s,
-        v.gamma_c,
-        v.aic.max_dev_hz,
-        v.aic.final_dev_hz,
-        seconds_or_never(v.aic.settle_s),
-        t.reps
-    )?;
-    writeln!(out, "\n{:.2} s wall", t.wall_s)?;
-    Ok(())
-}
-
-/// Under a row whose runs diverged or never settled: how many, since the
-/// statistics above count them too.
-fn warn_row(out: &mut impl Write, row: &TableRow) -> io::Result<()> {
-    if row.diverged > 0 || row.unsettled > 0 {
-        writeln!(
-            out,
-            "{:<12} {} diverged, {} never settled (counted with the full run time)",
-            "", row.diverged, row.unsettled
-        )?;
-    }
-    Ok(())
-}
-
-/// `aic suite`: per suite plant and dropout pair, then the presets' systems
-/// with the default controller beside their presets, then the wall time.
-pub fn suite(out: &mut impl Write, r: &crate::suite::SuiteReport) -> io::Result<()> {
-    let t = &r.targets;
-    writeln!(
-        out,
-        "Unseen-plant suite, default controller only — {} seeds from {} (targets: PCTE NRMSE mean ≤ {}, PCTE PCC mean ≥ {}, no divergence)",
-        r.reps, r.first_seed, t.pcte_nrmse_mean_max, t.pcte_pcc_mean_min
-    )?;
-    writeln!(
-        out,
-        "{:18} {:>3} {:>3} {:>8}  {:>15}  {:>15}  {:>15}  {:>15}  {:>8} {:>4} {:>4}",
-        "model",
-        "n_x",
-        "n_u",
-        "γ̄_s/γ̄_c",
-        "PCTE NRMSE",
-        "PCTE PCC",
-        "OTE NRMSE",
-        "OTE PCC",
-        "settle s",
-        "div",
-        ""
-    )?;
-    writeln!(
-        out,
-        "{:18} {:>3} {:>3} {:>8}  {:>15}  {:>15}  {:>15}  {:>15}  {:>8}",
-        "", "", "", "", "mean     max", "mean     min", "mean     max", "mean     min", "mean"
-    )?;
-    for row in &r.rows {
-        let s = &row.stats;
-        writeln!(
-            out,
-            "{:18} {:>3} {:>3} {:>8}  {:>7.4} {:>7.4}  {:>7.4} {:>7.4}  {:>7.4} {:>7.4}  {:>7.4} {:>7.4}  {:>8.2} {:>4} {:>4}",
-            row.model,
-            row.n_x,
-            row.n_u,
-            format!("{}/{}", s.gamma_s, s.gamma_c),
-            s.pcte.nrmse.mean,
-            s.pcte.nrmse.max,
-            s.pcte.pcc.mean,
-            row.pcte_pcc_min,
-            s.ote.nrmse.mean,
-            s.ote.nrmse.max,
-            s.ote.pcc.mean,
-            row.ote_pcc_min,
-            s.settle_s.mean,
-            s.diverged,
-            if row.meets_targets { "ok" } else { "MISS" }
-        )?;
-    }
-    if !r.presets.is_empty() {
-        writeln!(
-            out,
-            "\nPresets' systems with the default controller (PCTE / OTE NRMSE mean; goal: within {}× of the preset)",
-            t.preset_ratio_goal
-        )?;
-        writeln!(
-            out,
-            "{:8} {:>8}  {:>17}  {:>17}  {:>13}  {:>4}",
-            "system", "γ̄_s/γ̄_c", "default PCTE/OTE", "preset PCTE/OTE", "ratio PCTE/OTE", "div"
-        )?;
-        for p in &r.presets {
-            writeln!(
-                out,
-                "{:8} {:>8}  {:>8.4} {:>8.4}  {:>8.4} {:>8.4}  {:>6.2} {:>6.2}  {:>4}",
-                p.scenario,
-                format!("{}/{}", p.gamma_s, p.gamma_c),
-                p.default.pcte.nrmse.mean,
-                p.default.ote.nrmse.mean,
-                p.preset.pcte.nrmse.mean,
-                p.preset.ote.nrmse.mean,
-                p.pcte_nrmse_ratio,
-                p.ote_nrmse_ratio,
-                p.default.diverged
-            )?;
-        }
-    }
-    let met = r.rows.iter().filter(|row| row.meets_targets).count();
-    writeln!(
-        out,
-        "\n{met}/{} rows meet the targets; {:.2} s wall",
-        r.rows.len(),
-        r.wall_s
-    )
 }

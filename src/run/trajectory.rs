@@ -7,7 +7,8 @@
 use serde::{Deserialize, Serialize};
 
 use crate::link::LinkStats;
-use crate::metrics::{alignment, TrackingMetrics};
+use crate::metrics::{alignment, MetricsKind, TrackingMetrics, VsmCase};
+use crate::plants::PlantModel;
 
 /// What a run's two links did ([`LinkStats`] each).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -117,21 +118,96 @@ impl Trajectory {
     }
 }
 
-/// The metrics of one run.
+/// Which terms a run of `plant` is judged in: a synchronous machine (the
+/// `vsm` preset's plant, state `[δ, ω]`) in its own ([`VsmCase`]), every
+/// other plant in tracking. It reads what the plant is, never its `f` or `g`.
+pub fn metrics_kind(plant: &PlantModel) -> MetricsKind {
+    match plant {
+        PlantModel::Vsm(p) => MetricsKind::Synchronous {
+            nominal_hz: p.omega_nom_hz,
+        },
+        _ => MetricsKind::Tracking,
+    }
+}
+
+/// The metrics of one run. A synchronous machine's run carries `vsm` and
+/// its JSON has no tracking figures (no NRMSE or PCC of a constant
+/// reference); read back, they are NaN.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(from = "RunMetricsJson", into = "RunMetricsJson")]
 pub struct RunMetrics {
-    #[serde(flatten)]
     pub tracking: TrackingMetrics,
     /// Mean cosine between `ĝ` and `g` (`null` in open loop).
     pub alignment: Option<f64>,
+    /// A synchronous machine's frequency and angle ([`MetricsKind::Synchronous`]).
+    pub vsm: Option<VsmCase>,
+}
+
+/// [`RunMetrics`] as JSON: the tracking figures flattened in, unless the
+/// run is judged as a synchronous machine.
+#[derive(Serialize, Deserialize, schemars::JsonSchema)]
+#[schemars(rename = "RunMetrics")]
+struct RunMetricsJson {
+    /// The paper's tracking figures; absent for a synchronous machine.
+    #[serde(flatten)]
+    tracking: Option<TrackingMetrics>,
+    /// Mean cosine between `ĝ` and `g` (`null` in open loop).
+    alignment: Option<f64>,
+    /// A synchronous machine's frequency error, RoCoF, time in band, angle
+    /// error and loss of synchronism; absent for a tracking run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    vsm: Option<VsmCase>,
+}
+
+impl From<RunMetrics> for RunMetricsJson {
+    fn from(m: RunMetrics) -> Self {
+        Self {
+            tracking: m.vsm.is_none().then_some(m.tracking),
+            alignment: m.alignment,
+            vsm: m.vsm,
+        }
+    }
+}
+
+impl From<RunMetricsJson> for RunMetrics {
+    fn from(m: RunMetricsJson) -> Self {
+        let undefined = crate::metrics::Accuracy {
+            nrmse: f64::NAN,
+            pcc: f64::NAN,
+        };
+        Self {
+            tracking: m.tracking.unwrap_or(TrackingMetrics {
+                ote: undefined,
+                pcte: undefined,
+                settle_s: None,
+                settled: false,
+            }),
+            alignment: m.alignment,
+            vsm: m.vsm,
+        }
+    }
 }
 
 impl RunMetrics {
+    /// The tracking metrics of a run (and its identifier's alignment).
     pub fn of(tr: &Trajectory) -> Self {
         let m = tr.n_x * tr.n_u;
         Self {
             tracking: TrackingMetrics::of(&tr.t_s, &tr.x, &tr.x_d, tr.n_x),
             alignment: (!tr.g_hat.is_empty()).then(|| alignment(&tr.g_hat, &tr.g, m)),
+            vsm: None,
         }
+    }
+
+    /// These metrics with the terms of `kind` added from the run's
+    /// trajectory (`finished`: it ran to its end).
+    pub fn judged_as(self, kind: MetricsKind, tr: &Trajectory, finished: bool) -> Self {
+        let vsm = match kind {
+            MetricsKind::Tracking => None,
+            MetricsKind::Synchronous { nominal_hz } => Some(VsmCase::of_signals(
+                &tr.t_s, &tr.x, &tr.x_d, tr.n_x, finished, nominal_hz,
+            )),
+        };
+        Self { vsm, ..self }
     }
 }

@@ -338,6 +338,7 @@ impl ControllerService {
             n_x: resolved.scenario.x0.len(),
             n_u: resolved.controller.n_u,
             total_steps: resolved.steps,
+            metrics_kind: crate::sim::metrics_kind(&resolved.scenario.plant),
             report_tx,
             counters: self.counters.clone(),
             watchers,

@@ -74,6 +74,8 @@ pub(super) struct RunTask {
     pub n_x: usize,
     pub n_u: usize,
     pub total_steps: usize,
+    /// Which terms the run's metrics are in.
+    pub metrics_kind: crate::metrics::MetricsKind,
     pub report_tx: watch::Sender<Option<Box<RunReport>>>,
     pub counters: Arc<ControllerCounters>,
     pub watchers: Watchers,
@@ -224,7 +226,6 @@ fn report_of(
     trajectory.u.resize(steps * n_u, f64::NAN);
     trajectory.g_hat = g_hats;
     trajectory.g_hat.resize(steps * n_x * n_u, f64::NAN);
-    let metrics = (steps > 0).then(|| RunMetrics::of(&trajectory));
     let plant_final = watched.plant_final;
     let ending = match (watched.failure, &plant_final) {
         (Some(f), _) => Ending::failed(f),
@@ -236,6 +237,9 @@ fn report_of(
         },
         (None, None) => Ending::failed("the bus closed"),
     };
+    let finished = ending.outcome == Outcome::Finished;
+    let metrics = (steps > 0)
+        .then(|| RunMetrics::of(&trajectory).judged_as(task.metrics_kind, &trajectory, finished));
     RunReport {
         run: task.run.clone(),
         plant: task.plant.clone(),
