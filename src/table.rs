@@ -214,6 +214,16 @@ pub fn held_out_seeds(asked: &SeedRange, fitted: &[FittedOn], count: u64) -> See
     candidate
 }
 
+impl VsmCase {
+    /// A VSM run's own terms read from its trajectory against `omega_nom_hz`
+    /// (a run that ended early never settled and lost synchronism).
+    pub fn of(run: &RunResult, omega_nom_hz: f64) -> Self {
+        let tr = &run.trajectory;
+        let finished = run.ending.outcome == crate::run::Outcome::Finished;
+        VsmCase::of_signals(&tr.t_s, &tr.x, &tr.x_d, tr.n_x, finished, omega_nom_hz)
+    }
+}
+
 /// The VSM case: the machine without control and with AIC.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct VsmTable {

@@ -165,15 +165,20 @@ impl Recorder {
         )
     }
 
-    /// The run's spec and the error plane's origin, once, as static data
+    /// The run's spec (at step 0) and the error plane's origin (static), once
     /// (the signals get their names and colours from the dashboard's
     /// visualizers).
     fn log_styles(&mut self) -> Result<(), RecordError> {
         let n = self.names.clone();
         let spec = summary::spec_text(&self.meta);
         let summary = n.summary();
-        self.rec
-            .log_static(&summary, &TextDocument::from_markdown(spec))?;
+        // At step 0, not static: static data on an entity hides every later
+        // value of it, and the end's text (outcome, metrics) must show.
+        self.rec.log(
+            &summary,
+            &at_step(0, 0.0),
+            &TextDocument::from_markdown(spec),
+        )?;
         self.rec.log_static(
             &n.error_plane_reference(),
             &Points2D::new([[0.0f32, 0.0]])

@@ -32,7 +32,8 @@ pub(super) fn spec_text(meta: &RecordingMeta) -> String {
     spec
 }
 
-/// How the run ended, then its metrics, loop statistics and links when known.
+/// How the run ended, then its metrics, loop statistics and links when
+/// known, then the spec's text.
 pub(super) fn end_text(meta: &RecordingMeta, end: &RunEnd, recorded: Recorded) -> String {
     let mut text = format!(
         "# Run `{}`: {} — {}\n\n",
@@ -59,7 +60,8 @@ pub(super) fn end_text(meta: &RecordingMeta, end: &RunEnd, recorded: Recorded) -
     if let Some(links) = &end.links {
         text += &links_text(links);
     }
-    text
+    // The spec stays readable at the end, which replaces the start's text.
+    text + "\n---\n\n" + &spec_text(meta)
 }
 
 /// The tracking errors' table, the settle time and the identifier's

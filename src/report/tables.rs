@@ -122,23 +122,26 @@ pub fn network(out: &mut impl Write, t: &NetworkTable) -> io::Result<()> {
 /// One VSM line: its worst case over the seeds, in its own terms, and how
 /// many runs diverged when that is counted.
 fn vsm_line(v: &VsmCase, diverged: Option<usize>) -> String {
-    format!(
-        "|Δf| {:>7.3} / {:>7.4} Hz  RoCoF {:>7.2} Hz/s  in band {:>5.1} %  |δ−δ_d| {:>6.3} / {:>6.3} rad  {:<4}{}",
+    let status = if v.holds() {
+        "ok"
+    } else if v.lost_sync {
+        "LOST"
+    } else {
+        "OUT"
+    };
+    let figures = format!(
+        "|Δf| {:>7.3} / {:>7.4} Hz  RoCoF {:>7.2} Hz/s  in band {:>5.1} %  |δ−δ_d| {:>6.3} / {:>6.3} rad",
         v.max_dev_hz,
         v.final_dev_hz,
         v.rocof_max_hz_s,
         100.0 * v.in_band_share,
         v.angle_err_max_rad,
         v.angle_err_final_rad,
-        if v.holds() {
-            "ok"
-        } else if v.lost_sync {
-            "LOST"
-        } else {
-            "OUT"
-        },
-        diverged.map_or(String::new(), |d| format!(" div {d}"))
-    )
+    );
+    match diverged {
+        Some(d) => format!("{figures}  {status:<4} div {d}"),
+        None => format!("{figures}  {status}"),
+    }
 }
 
 /// The VSM rows of `aic network`: the asked seeds, then the held-out ones.
