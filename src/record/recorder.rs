@@ -15,8 +15,8 @@ use crate::sim::RunMetrics;
 use super::signals::Signals;
 use super::writer::{at_step, RrdWriter};
 use super::{
-    metric_scalars, open_rrd, summary, write_blueprint, EntityNames, RecordError, RecordingMeta,
-    RunEnd, TruthSample, CHUNK_STEPS, PALETTE, PATH_STEPS, VALUE_SURFACE_SNAPSHOTS,
+    open_rrd, run_metric_scalars, summary, write_blueprint, EntityNames, RecordError,
+    RecordingMeta, RunEnd, TruthSample, CHUNK_STEPS, PALETTE, PATH_STEPS, VALUE_SURFACE_SNAPSHOTS,
 };
 
 /// Grid points per side of the value surface.
@@ -165,15 +165,20 @@ impl Recorder {
         )
     }
 
-    /// The run's spec and the error plane's origin, once, as static data
+    /// The run's spec (at step 0) and the error plane's origin (static), once
     /// (the signals get their names and colours from the dashboard's
     /// visualizers).
     fn log_styles(&mut self) -> Result<(), RecordError> {
         let n = self.names.clone();
         let spec = summary::spec_text(&self.meta);
         let summary = n.summary();
-        self.rec
-            .log_static(&summary, &TextDocument::from_markdown(spec))?;
+        // At step 0, not static: static data on an entity hides every later
+        // value of it, and the end's text (outcome, metrics) must show.
+        self.rec.log(
+            &summary,
+            &at_step(0, 0.0),
+            &TextDocument::from_markdown(spec),
+        )?;
         self.rec.log_static(
             &n.error_plane_reference(),
             &Points2D::new([[0.0f32, 0.0]])
@@ -446,7 +451,7 @@ impl Recorder {
         m: &RunMetrics,
     ) -> Result<(), RecordError> {
         let alignment = m.alignment.map(|a| ("alignment", a));
-        for (name, v) in metric_scalars(m).chain(alignment) {
+        for (name, v) in run_metric_scalars(m).into_iter().chain(alignment) {
             let entity = self.names.metric(name);
             self.rec.log(&entity, at, &Scalars::single(v))?;
             self.points(&entity, name, PALETTE[0])?;

@@ -15,6 +15,7 @@ pub mod csv;
 pub mod family;
 pub mod run;
 pub mod sweep_bench;
+pub mod tables;
 pub mod text;
 
 #[cfg(test)]
