@@ -535,27 +535,8 @@ mod tests {
     #[test]
     fn references_are_consistent_where_no_input_acts() {
         for m in members(FamilyRange::Test, 100) {
-            let (e, n_x, n_u) = (&m.entry, m.entry.model.n_x, m.entry.model.n_u);
-            let (mut f, mut g, mut rate) = (vec![0.0; n_x], vec![0.0; n_x * n_u], vec![0.0; n_x]);
-            for k in 0..40 {
-                let t = 0.53 * k as f64;
-                let x_d = e.model.reference.value(t);
-                e.plant.f(t, &x_d, &mut f);
-                e.plant.g(t, &x_d, &mut g);
-                e.model.reference.rate_into(t, &mut rate);
-                for j in 0..n_x {
-                    if g[j * n_u..(j + 1) * n_u].iter().all(|v| *v == 0.0) {
-                        let tol = 1e-9 * (1.0 + rate[j].abs());
-                        assert!(
-                            (rate[j] - f[j]).abs() < tol,
-                            "{} state {j} at {t}: ẋ_d {} vs f {}",
-                            e.model.name,
-                            rate[j],
-                            f[j]
-                        );
-                    }
-                }
-            }
+            let times = (0..40).map(|k| 0.53 * k as f64);
+            crate::model::assert_reference_consistent(&m.entry, times, 1e-9, 1e-9);
         }
     }
 

@@ -267,6 +267,38 @@ impl PlantEntry {
     }
 }
 
+/// Asserts that `entry`'s reference is a trajectory of its plant in the
+/// states no input drives (`ẋ_d = f(x_d)` there, within
+/// `abs_tol + rel_tol · |ẋ_d|`) at `times`: an error there would be no
+/// controller's. The suite's and the family's tests share it.
+#[cfg(test)]
+pub(crate) fn assert_reference_consistent(
+    entry: &PlantEntry,
+    times: impl Iterator<Item = f64>,
+    abs_tol: f64,
+    rel_tol: f64,
+) {
+    let (n_x, n_u) = (entry.model.n_x, entry.model.n_u);
+    let (mut f, mut g, mut rate) = (vec![0.0; n_x], vec![0.0; n_x * n_u], vec![0.0; n_x]);
+    for t in times {
+        let x_d = entry.model.reference.value(t);
+        entry.plant.f(t, &x_d, &mut f);
+        entry.plant.g(t, &x_d, &mut g);
+        entry.model.reference.rate_into(t, &mut rate);
+        for j in 0..n_x {
+            if g[j * n_u..(j + 1) * n_u].iter().all(|v| *v == 0.0) {
+                assert!(
+                    (rate[j] - f[j]).abs() < abs_tol + rel_tol * rate[j].abs(),
+                    "{} state {j} at t = {t}: ẋ_d {} vs f {}",
+                    entry.model.name,
+                    rate[j],
+                    f[j]
+                );
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

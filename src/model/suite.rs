@@ -249,26 +249,8 @@ mod tests {
     #[test]
     fn references_are_consistent_where_no_input_acts() {
         for e in suite() {
-            let (n_x, n_u) = (e.model.n_x, e.model.n_u);
-            let (mut f, mut g, mut rate) = (vec![0.0; n_x], vec![0.0; n_x * n_u], vec![0.0; n_x]);
-            for k in 0..50 {
-                let t = 0.37 * k as f64;
-                let x_d = e.model.reference.value(t);
-                e.plant.f(t, &x_d, &mut f);
-                e.plant.g(t, &x_d, &mut g);
-                e.model.reference.rate_into(t, &mut rate);
-                for j in 0..n_x {
-                    if g[j * n_u..(j + 1) * n_u].iter().all(|v| *v == 0.0) {
-                        assert!(
-                            (rate[j] - f[j]).abs() < 1e-12,
-                            "{} state {j} at t = {t}: ẋ_d {} vs f {}",
-                            e.model.name,
-                            rate[j],
-                            f[j]
-                        );
-                    }
-                }
-            }
+            let times = (0..50).map(|k| 0.37 * k as f64);
+            crate::model::assert_reference_consistent(&e, times, 1e-12, 0.0);
         }
     }
 }
