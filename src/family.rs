@@ -10,8 +10,6 @@
 //! and spread over threads; the result does not depend on their number.
 
 use std::collections::BTreeMap;
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
@@ -21,6 +19,7 @@ use crate::error::FieldError;
 use crate::model::family::{members, FamilyMember, FamilyParams, FamilyRange};
 use crate::run::Outcome;
 use crate::suite::{run_by_rule, SUITE_PAIRS, TARGETS};
+use crate::sweep::parallel_map;
 
 /// How to run the family.
 #[derive(Debug, Clone)]
@@ -164,36 +163,25 @@ pub fn run_family(
     })
 }
 
+/// Every job's outcome, in the jobs' order.
 fn run_jobs(
     options: &FamilyOptions,
     plants: &[FamilyMember],
     jobs: &[(usize, (f64, f64), u64)],
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Vec<RunOutcome> {
-    let outcomes = Mutex::new(vec![(f64::NAN, f64::NAN, false); jobs.len()]);
-    let (next, done) = (AtomicUsize::new(0), AtomicUsize::new(0));
-    std::thread::scope(|s| {
-        for _ in 0..options.threads.max(1) {
-            s.spawn(|| loop {
-                let k = next.fetch_add(1, Ordering::Relaxed);
-                let Some(&(i, (gs, gc), seed)) = jobs.get(k) else {
-                    break;
-                };
-                let outcome = match run_by_rule(&plants[i].entry, &options.rule, gs, gc, seed) {
-                    Ok(run) => (
-                        run.metrics.tracking.pcte.nrmse,
-                        run.metrics.tracking.pcte.pcc,
-                        run.ending.outcome == Outcome::Finished,
-                    ),
-                    // Every member and its controller were checked above.
-                    Err(_) => (f64::NAN, f64::NAN, false),
-                };
-                outcomes.lock().expect("no run panics")[k] = outcome;
-                progress(done.fetch_add(1, Ordering::Relaxed) + 1, jobs.len());
-            });
+    let run = |&(i, (gs, gc), seed): &(usize, (f64, f64), u64)| {
+        match run_by_rule(&plants[i].entry, &options.rule, gs, gc, seed) {
+            Ok(run) => (
+                run.metrics.tracking.pcte.nrmse,
+                run.metrics.tracking.pcte.pcc,
+                run.ending.outcome == Outcome::Finished,
+            ),
+            // Every member and its controller were checked above.
+            Err(_) => (f64::NAN, f64::NAN, false),
         }
-    });
-    outcomes.into_inner().expect("no run panics")
+    };
+    parallel_map(jobs, options.threads, run, progress)
 }
 
 /// A range's shares and misses from the runs of its members (`of_range`).
