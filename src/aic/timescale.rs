@@ -51,9 +51,10 @@ impl PlantRate {
         self.log_rate.map(f64::exp)
     }
 
-    /// One power-iteration step on `a` (already in scaled coordinates).
-    fn iterate(&mut self, a: &DMatrix<f64>) {
-        self.next.gemv(1.0, a, &self.probe, 0.0);
+    /// One power-iteration step on `self.jacobian` (already in scaled
+    /// coordinates).
+    fn iterate(&mut self) {
+        self.next.gemv(1.0, &self.jacobian, &self.probe, 0.0);
         let growth = self.next.norm();
         if !(growth.is_finite() && growth > 0.0) {
             // A null or broken product: start again from the first probe.
@@ -94,9 +95,7 @@ impl Controller {
             }
             rate.jacobian[(j, j)] += c.a_c[j];
         }
-        let jacobian = std::mem::replace(&mut rate.jacobian, DMatrix::zeros(0, 0));
-        rate.iterate(&jacobian);
-        rate.jacobian = jacobian;
+        rate.iterate();
     }
 
     /// The look-ahead as this step uses it: the configured one with the
@@ -133,8 +132,9 @@ mod tests {
         let pair = DMatrix::from_row_slice(2, 2, &[0.0, 0.5, -w * w / 0.5, -2.0 * 0.05 * w]);
         for (a, rho) in [(real, 3.0), (pair, 4.0)] {
             let mut r = PlantRate::new(2);
+            r.jacobian = a;
             for _ in 0..5000 {
-                r.iterate(&a);
+                r.iterate();
             }
             let got = r.rate().unwrap();
             assert!((got - rho).abs() / rho < 0.03, "ρ̂ {got} vs {rho}");
@@ -144,9 +144,10 @@ mod tests {
     #[test]
     fn a_null_product_restarts_the_probe() {
         let mut r = PlantRate::new(3);
-        r.iterate(&DMatrix::zeros(3, 3));
+        r.iterate();
         assert!(r.rate().is_none());
-        r.iterate(&DMatrix::identity(3, 3));
+        r.jacobian = DMatrix::identity(3, 3);
+        r.iterate();
         assert!((r.rate().unwrap() - 1.0).abs() < 1e-12);
     }
 }
