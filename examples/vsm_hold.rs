@@ -10,8 +10,8 @@
 //! the runs that lost synchronism (|δ| past π, or a diverged run).
 //!
 //! `cargo run --locked --example vsm_hold -- [pairs|network|all] [--threads N]
-//! [--duration S] [--seeds N] [--no-baseline]`: `pairs` is the paper's five
-//! Bernoulli pairs over 120 s, `network` the conditions of `aic network`
+//! [--duration S] [--seeds N] [--no-baseline] [--only NAME] [--first-seed N]`: `pairs` is the paper's five
+//! Bernoulli pairs over 120 s, `swing` the same pairs over the paper's 10 s, `network` the conditions of `aic network`
 //! (`network_conditions()`, comp on) over the preset's 10 s. A JSON object in
 //! `VSM_PATCH` is merged into the controller's configuration (an experiment
 //! knob: `VSM_PATCH='{"integral_rate":[0,0]}'`).
@@ -19,6 +19,7 @@
 use std::sync::Mutex;
 
 use aic_cosim::aic::AicConfig;
+use aic_cosim::metrics::{rocof_max, ROCOF_WINDOW_S};
 use aic_cosim::network::network_conditions;
 use aic_cosim::scenario::{NetworkLinks, ResolvedRun, RunSpec};
 use aic_cosim::sim::{simulate, PlantRunner};
@@ -36,20 +37,30 @@ struct Hold {
     peak_angle_rad: f64,
     /// The largest |ω − 50| of the run, Hz.
     peak_freq_hz: f64,
+    /// The run's RoCoF (Hz/s), as `aic table` computes it.
+    rocof_hz_s: f64,
+    /// When the run's largest |ω − 50| happens, s.
+    peak_freq_at_s: f64,
 }
 
 impl Hold {
-    fn of(x: &[f64], x_d: &[f64], finished: bool) -> Self {
+    fn of(x: &[f64], x_d: &[f64], finished: bool, dt_s: f64) -> Self {
         let n = x.len() / 2;
+        let t: Vec<f64> = (0..n).map(|k| k as f64 * dt_s).collect();
+        let omega: Vec<f64> = (0..n).map(|k| x[2 * k + 1]).collect();
         let from = n - n / 4;
         let mut h = Hold {
             slipped: !finished,
+            rocof_hz_s: rocof_max(&t, &omega, ROCOF_WINDOW_S),
             ..Hold::default()
         };
         for k in 0..n {
             let (d, w) = (x[2 * k], x[2 * k + 1]);
             h.peak_angle_rad = h.peak_angle_rad.max(d.abs());
-            h.peak_freq_hz = h.peak_freq_hz.max((w - x_d[2 * k + 1]).abs());
+            if (w - x_d[2 * k + 1]).abs() > h.peak_freq_hz {
+                h.peak_freq_hz = (w - x_d[2 * k + 1]).abs();
+                h.peak_freq_at_s = t[k];
+            }
             if d.is_nan() || d.abs() >= std::f64::consts::PI || !w.is_finite() {
                 h.slipped = true;
             }
@@ -64,6 +75,14 @@ impl Hold {
     fn worst(runs: &[Hold]) -> (f64, f64, usize) {
         runs.iter().fold((0.0, 0.0, 0), |(f, a, s), h| {
             (f.max(h.freq_hz), a.max(h.angle_rad), s + h.slipped as usize)
+        })
+    }
+
+    /// The worst whole-run max |ω − 50| (Hz) and RoCoF (Hz/s): the first
+    /// swing, which the last quarter does not see.
+    fn worst_swing(runs: &[Hold]) -> (f64, f64) {
+        runs.iter().fold((0.0, 0.0), |(f, r), h| {
+            (f.max(h.peak_freq_hz), r.max(h.rocof_hz_s))
         })
     }
 }
@@ -90,10 +109,29 @@ fn aic_run(links: NetworkLinks, seed: u64, duration: Option<f64>) -> Hold {
     let run = resolve(links, seed, duration);
     let result = simulate(&run).expect("an in-process run");
     let tr = &result.trajectory;
+    if let Ok(path) = std::env::var("VSM_TRACE") {
+        // t, δ, ω, û, applied, ĝ_δ, ĝ_ω every 5 ms: an experiment's view.
+        let mut out = String::new();
+        for k in (0..tr.t_s.len()).step_by(5) {
+            let g = tr.g_hat.get(2 * k..2 * k + 2).unwrap_or(&[0.0, 0.0]);
+            out += &format!(
+                "{:.3} {:.4} {:.4} {:.3} {:.3} {:.4} {:.4}\n",
+                tr.t_s[k],
+                tr.x[2 * k],
+                tr.x[2 * k + 1],
+                tr.u[k],
+                tr.u_applied[k],
+                g[0],
+                g[1]
+            );
+        }
+        std::fs::write(format!("{path}.{seed}"), out).expect("a trace file");
+    }
     Hold::of(
         &tr.x,
         &tr.x_d,
         result.ending.outcome == aic_cosim::run::Outcome::Finished,
+        run.scenario.dt_s,
     )
 }
 
@@ -126,10 +164,10 @@ fn baseline_run(links: NetworkLinks, seed: u64, duration: Option<f64>, pid: Pid)
         x.extend_from_slice(truth.x);
         x_d.extend_from_slice(truth.x_d);
         if !runner.x().iter().all(|v| v.is_finite() && v.abs() < 1e4) {
-            return Hold::of(&x, &x_d, false);
+            return Hold::of(&x, &x_d, false, sc.dt_s);
         }
     }
-    Hold::of(&x, &x_d, true)
+    Hold::of(&x, &x_d, true, sc.dt_s)
 }
 
 struct Condition {
@@ -144,7 +182,7 @@ fn conditions(which: &str) -> Vec<Condition> {
     let fast = Pid(60.0, 20.0, 200.0);
     let slow = Pid(1.7, 4.5, 4.5);
     let mut out = Vec::new();
-    if which == "pairs" || which == "all" {
+    if which == "pairs" || which == "swing" || which == "all" {
         for (gs, gc) in PAPER_PAIRS {
             out.push(Condition {
                 name: format!("bernoulli ({gs}, {gc})"),
@@ -186,14 +224,21 @@ fn main() {
         .unwrap_or_else(|| "all".into());
     let threads: usize = arg(&args, "--threads").unwrap_or(2);
     let seeds: u64 = arg(&args, "--seeds").unwrap_or(10);
+    // Other development seeds (the old tuning seeds 100–101 and on): the
+    // columns then split at `first_seed + 5`.
+    let first_seed: u64 = arg(&args, "--first-seed").unwrap_or(0);
     let baseline = !args.iter().any(|a| a == "--no-baseline");
     let started = std::time::Instant::now();
     println!("| condition | controller | seeds 0–4: max\\|ω−50\\| Hz, max\\|δ−δ_d\\| rad, slips | seeds 5–9: the same |");
     println!("|---|---|---|---|");
-    for c in conditions(&which) {
+    let only: Option<String> = arg(&args, "--only");
+    for c in conditions(&which)
+        .into_iter()
+        .filter(|c| only.as_ref().is_none_or(|o| c.name.contains(o.as_str())))
+    {
         let duration = arg::<f64>(&args, "--duration")
-            .or_else(|| c.name.starts_with("bernoulli").then_some(120.0));
-        let jobs: Vec<(u64, bool)> = (0..seeds)
+            .or_else(|| (which != "swing" && c.name.starts_with("bernoulli")).then_some(120.0));
+        let jobs: Vec<(u64, bool)> = (first_seed..first_seed + seeds)
             .flat_map(|s| [(s, true), (s, false)])
             .filter(|(_, aic)| *aic || baseline)
             .collect();
@@ -227,13 +272,17 @@ fn main() {
             let pick = |dev: bool| -> Vec<Hold> {
                 results
                     .iter()
-                    .filter(|(s, a, _)| *a == aic && (*s < 5) == dev)
+                    .filter(|(s, a, _)| *a == aic && (*s < first_seed + 5) == dev)
                     .map(|(_, _, h)| *h)
                     .collect()
             };
             let show = |runs: Vec<Hold>| {
                 let (f, a, s) = Hold::worst(&runs);
-                format!("{f:.4}, {a:.4}, {s}/{}", runs.len())
+                let (peak, rocof) = Hold::worst_swing(&runs);
+                format!(
+                    "{f:.4}, {a:.4}, {s}/{} (run: {peak:.3} Hz, {rocof:.2} Hz/s)",
+                    runs.len()
+                )
             };
             let who = if aic {
                 "AIC".to_string()
