@@ -1,6 +1,8 @@
 //! The unseen-plant suite with a variant of the default rule, for
 //! experiments with the rule as a whole (never per plant):
-//! `cargo run --example rule_suite -- '{"preview_plant_cycles": 0.03}' [seeds]`.
+//! `cargo run --example rule_suite -- '{"preview_plant_cycles": 0.03}' [seeds] [first seed]`
+//! (seeds 5 from 0 by default; the rule was iterated on 0–4, so 5 onwards are
+//! held out).
 
 use aic_cosim::aic::defaults::DefaultRule;
 use aic_cosim::suite::{run_suite, SuiteOptions};
@@ -12,6 +14,7 @@ fn main() {
         .expect("a rule's changes as a JSON object");
     let seeds = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(5);
     let mut options = SuiteOptions::new(seeds, 2);
+    options.first_seed = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(0);
     options.presets = false;
     options.rule = rule;
     let report = run_suite(&options, &|_, _| {}).expect("the suite runs");

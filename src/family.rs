@@ -6,6 +6,13 @@
 //! PCTE PCC mean ≥ 0.99, no run diverged), the share per kind, and every
 //! miss with its parameters.
 //!
+//! Beside that judgement it counts the plants tracked by the same bounds
+//! over each run's last quarter. A run whose error leaves the settle band
+//! once near its end gets a PCTE over its last few samples, divided by
+//! their tiny range, and misses however closely it tracked before: the
+//! second count tells those misses from runs that never tracked. It is a
+//! diagnostic; the target is on the first.
+//!
 //! Runs are seeded as every in-process run is ([`crate::suite::run_by_rule`])
 //! and spread over threads; the result does not depend on their number.
 
@@ -16,6 +23,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::aic::defaults::DefaultRule;
 use crate::error::FieldError;
+use crate::metrics::{last_quarter_start, Accuracy};
 use crate::model::family::{members, FamilyMember, FamilyParams, FamilyRange};
 use crate::run::Outcome;
 use crate::suite::{run_by_rule, SUITE_PAIRS, TARGETS};
@@ -45,8 +53,12 @@ pub struct FamilyCell {
     pub pcte_pcc_mean: f64,
     /// Per run seed: PCTE NRMSE.
     pub pcte_nrmse: Vec<f64>,
+    /// Per run seed: NRMSE over the run's last quarter.
+    pub last_quarter_nrmse: Vec<f64>,
     pub diverged: usize,
     pub tracked: bool,
+    /// Tracked by the same bounds on the last quarter's NRMSE and PCC means.
+    pub tracked_last_quarter: bool,
     pub params: FamilyParams,
 }
 
@@ -59,6 +71,9 @@ pub struct FamilyShare {
     pub plants: usize,
     /// `tracked / plants`.
     pub share: f64,
+    /// Plants tracked by the last quarter's figures (a diagnostic: the
+    /// target is on `tracked`).
+    pub tracked_last_quarter: usize,
     /// Per kind: `[tracked, plants]`.
     pub by_kind: BTreeMap<String, [usize; 2]>,
 }
@@ -101,8 +116,14 @@ pub enum FamilyError {
     Model { model: String, error: FieldError },
 }
 
-/// One run's outcome: PCTE NRMSE, PCTE PCC, finished.
-type RunOutcome = (f64, f64, bool);
+/// What a run gives its judge.
+#[derive(Debug, Clone, Copy)]
+struct RunOutcome {
+    pcte: Accuracy,
+    /// NRMSE and PCC over the run's last quarter.
+    last_quarter: Accuracy,
+    finished: bool,
+}
 
 /// Runs the family.
 pub fn run_family(
@@ -172,13 +193,27 @@ fn run_jobs(
 ) -> Vec<RunOutcome> {
     let run = |&(i, (gs, gc), seed): &(usize, (f64, f64), u64)| {
         match run_by_rule(&plants[i].entry, &options.rule, gs, gc, seed) {
-            Ok(run) => (
-                run.metrics.tracking.pcte.nrmse,
-                run.metrics.tracking.pcte.pcc,
-                run.ending.outcome == Outcome::Finished,
-            ),
+            Ok(run) => {
+                let tr = &run.trajectory;
+                let from = last_quarter_start(tr.t_s.len()) * tr.n_x;
+                RunOutcome {
+                    pcte: run.metrics.tracking.pcte,
+                    last_quarter: Accuracy::of(&tr.x[from..], &tr.x_d[from..], tr.n_x),
+                    finished: run.ending.outcome == Outcome::Finished,
+                }
+            }
             // Every member and its controller were checked above.
-            Err(_) => (f64::NAN, f64::NAN, false),
+            Err(_) => {
+                let none = Accuracy {
+                    nrmse: f64::NAN,
+                    pcc: f64::NAN,
+                };
+                RunOutcome {
+                    pcte: none,
+                    last_quarter: none,
+                    finished: false,
+                }
+            }
         }
     };
     parallel_map(jobs, options.threads, run, progress)
@@ -198,6 +233,7 @@ fn range_report(
     for &pair in &SUITE_PAIRS {
         let mut by_kind: BTreeMap<String, [usize; 2]> = BTreeMap::new();
         let mut tracked = 0;
+        let mut tracked_last_quarter = 0;
         for i in of_range.clone() {
             let runs: Vec<RunOutcome> = jobs
                 .iter()
@@ -206,6 +242,7 @@ fn range_report(
                 .map(|(_, o)| *o)
                 .collect();
             let cell = judge(&plants[i], pair, &runs);
+            tracked_last_quarter += cell.tracked_last_quarter as usize;
             let count = by_kind.entry(cell.params.kind.clone()).or_default();
             count[1] += 1;
             if cell.tracked {
@@ -221,6 +258,7 @@ fn range_report(
             tracked,
             plants: n,
             share: tracked as f64 / n as f64,
+            tracked_last_quarter,
             by_kind,
         });
     }
@@ -236,9 +274,14 @@ fn range_report(
 /// A member at a pair, judged as the suite judges a row.
 fn judge(member: &FamilyMember, pair: (f64, f64), runs: &[RunOutcome]) -> FamilyCell {
     let k = runs.len().max(1) as f64;
-    let pcte_nrmse_mean = runs.iter().map(|r| r.0).sum::<f64>() / k;
-    let pcte_pcc_mean = runs.iter().map(|r| r.1).sum::<f64>() / k;
-    let diverged = runs.iter().filter(|r| !r.2).count();
+    let mean = |of: fn(&RunOutcome) -> f64| runs.iter().map(of).sum::<f64>() / k;
+    let pcte_nrmse_mean = mean(|r| r.pcte.nrmse);
+    let pcte_pcc_mean = mean(|r| r.pcte.pcc);
+    let diverged = runs.iter().filter(|r| !r.finished).count();
+    // NaN compares false: a run without figures is not tracked.
+    let within = |nrmse: f64, pcc: f64| {
+        diverged == 0 && nrmse <= TARGETS.pcte_nrmse_mean_max && pcc >= TARGETS.pcte_pcc_mean_min
+    };
     FamilyCell {
         name: member.entry.model.name.clone(),
         member_seed: member.seed,
@@ -246,12 +289,11 @@ fn judge(member: &FamilyMember, pair: (f64, f64), runs: &[RunOutcome]) -> Family
         gamma_c: pair.1,
         pcte_nrmse_mean,
         pcte_pcc_mean,
-        pcte_nrmse: runs.iter().map(|r| r.0).collect(),
+        pcte_nrmse: runs.iter().map(|r| r.pcte.nrmse).collect(),
+        last_quarter_nrmse: runs.iter().map(|r| r.last_quarter.nrmse).collect(),
         diverged,
-        // NaN compares false: a run without figures is not tracked.
-        tracked: diverged == 0
-            && pcte_nrmse_mean <= TARGETS.pcte_nrmse_mean_max
-            && pcte_pcc_mean >= TARGETS.pcte_pcc_mean_min,
+        tracked: within(pcte_nrmse_mean, pcte_pcc_mean),
+        tracked_last_quarter: within(mean(|r| r.last_quarter.nrmse), mean(|r| r.last_quarter.pcc)),
         params: member.params.clone(),
     }
 }
@@ -261,17 +303,61 @@ mod tests {
     use super::*;
     use crate::model::family::member;
 
+    /// A run whose PCTE and last quarter have the same figures.
+    fn run(nrmse: f64, pcc: f64, finished: bool) -> RunOutcome {
+        let figures = Accuracy { nrmse, pcc };
+        RunOutcome {
+            pcte: figures,
+            last_quarter: figures,
+            finished,
+        }
+    }
+
     #[test]
     fn a_cell_is_judged_as_a_suite_row() {
         let m = member(FamilyRange::Development, 0);
-        let good = judge(&m, (1.0, 1.0), &[(0.01, 0.999, true), (0.03, 0.995, true)]);
-        assert!(good.tracked);
+        let good = judge(
+            &m,
+            (1.0, 1.0),
+            &[run(0.01, 0.999, true), run(0.03, 0.995, true)],
+        );
+        assert!(good.tracked && good.tracked_last_quarter);
         assert!((good.pcte_nrmse_mean - 0.02).abs() < 1e-15);
         // A mean over the bound, a diverged run, a run without figures: missed.
-        assert!(!judge(&m, (1.0, 1.0), &[(0.01, 0.999, true), (0.1, 0.999, true)]).tracked);
-        assert!(!judge(&m, (1.0, 1.0), &[(0.01, 0.999, true), (0.01, 0.999, false)]).tracked);
-        assert!(!judge(&m, (1.0, 1.0), &[(f64::NAN, f64::NAN, false)]).tracked);
-        assert!(!judge(&m, (1.0, 1.0), &[(0.01, 0.98, true)]).tracked);
+        let missed = |runs: &[RunOutcome]| !judge(&m, (1.0, 1.0), runs).tracked;
+        assert!(missed(&[run(0.01, 0.999, true), run(0.1, 0.999, true)]));
+        assert!(missed(&[run(0.01, 0.999, true), run(0.01, 0.999, false)]));
+        assert!(missed(&[run(f64::NAN, f64::NAN, false)]));
+        assert!(missed(&[run(0.01, 0.98, true)]));
+    }
+
+    /// A run that settles in its last samples: its PCTE (0.39 over a few
+    /// samples) misses, its last quarter (0.006) is tracked; one that never
+    /// tracked misses both; a diverged one is never tracked.
+    #[test]
+    fn the_last_quarter_tells_a_late_settle_from_a_miss() {
+        let m = member(FamilyRange::Development, 0);
+        let late = RunOutcome {
+            pcte: Accuracy {
+                nrmse: 0.39,
+                pcc: 0.87,
+            },
+            last_quarter: Accuracy {
+                nrmse: 0.006,
+                pcc: 0.9998,
+            },
+            finished: true,
+        };
+        let cell = judge(&m, (0.8, 0.7), &[late, run(0.007, 0.9999, true)]);
+        assert!(!cell.tracked && cell.tracked_last_quarter);
+        assert_eq!(cell.last_quarter_nrmse, vec![0.006, 0.007]);
+        let cell = judge(&m, (0.8, 0.7), &[run(0.2, 0.9, true)]);
+        assert!(!cell.tracked && !cell.tracked_last_quarter);
+        let diverged = RunOutcome {
+            finished: false,
+            ..late
+        };
+        assert!(!judge(&m, (0.8, 0.7), &[diverged]).tracked_last_quarter);
     }
 
     #[test]
@@ -285,9 +371,9 @@ mod tests {
             .iter()
             .map(|(i, _, _)| {
                 if *i == 0 {
-                    (0.01, 0.999, true)
+                    run(0.01, 0.999, true)
                 } else {
-                    (0.5, 0.5, true)
+                    run(0.5, 0.5, true)
                 }
             })
             .collect();
@@ -295,6 +381,7 @@ mod tests {
         assert_eq!(r.shares.len(), SUITE_PAIRS.len());
         for s in &r.shares {
             assert_eq!((s.tracked, s.plants, s.share), (1, 2, 0.5));
+            assert_eq!(s.tracked_last_quarter, 1);
             assert_eq!(s.by_kind.values().map(|c| c[1]).sum::<usize>(), 2);
         }
         assert_eq!(r.misses.len(), SUITE_PAIRS.len());

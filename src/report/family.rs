@@ -35,13 +35,15 @@ pub fn family(out: &mut impl Write, r: &FamilyReport) -> io::Result<()> {
                 .collect();
             writeln!(
                 out,
-                "  γ̄ {}/{}: {}/{} tracked ({:.1} %) — {}",
+                "  γ̄ {}/{}: {}/{} tracked ({:.1} %) — {}; by the last quarter's error {}/{}",
                 s.gamma_s,
                 s.gamma_c,
                 s.tracked,
                 s.plants,
                 100.0 * s.share,
-                kinds.join(", ")
+                kinds.join(", "),
+                s.tracked_last_quarter,
+                s.plants
             )?;
         }
         if !range.misses.is_empty() {
@@ -64,15 +66,22 @@ pub fn family(out: &mut impl Write, r: &FamilyReport) -> io::Result<()> {
 fn miss(out: &mut impl Write, m: &FamilyCell) -> io::Result<()> {
     let p = &m.params;
     let per_seed: Vec<String> = m.pcte_nrmse.iter().map(|v| format!("{v:.3}")).collect();
+    let last_quarter: Vec<String> = m
+        .last_quarter_nrmse
+        .iter()
+        .map(|v| format!("{v:.3}"))
+        .collect();
     let extra: Vec<String> = p.extra.iter().map(|(k, v)| format!("{k} {v:.3}")).collect();
     writeln!(
         out,
-        "    {:24} γ̄ {}/{}  PCTE NRMSE {:>8.4} (per seed {})  PCC {:>7.4}  div {}  | ω_n {:.2} ζ {:.3} b {:.2} κ {:.2} ratio {:.2} a {:.2} {}",
+        "    {:24} γ̄ {}/{}  PCTE NRMSE {:>8.4} (per seed {}; last quarter {}{})  PCC {:>7.4}  div {}  | ω_n {:.2} ζ {:.3} b {:.2} κ {:.2} ratio {:.2} a {:.2} {}",
         m.name,
         m.gamma_s,
         m.gamma_c,
         m.pcte_nrmse_mean,
         per_seed.join(" "),
+        last_quarter.join(" "),
+        if m.tracked_last_quarter { ", tracked there" } else { "" },
         m.pcte_pcc_mean,
         m.diverged,
         p.omega_n_rad_s,
