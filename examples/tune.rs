@@ -33,8 +33,7 @@ fn score(scenario: &str, o: &ControllerOverrides, seeds: std::ops::Range<u64>) -
                 || !m.pcte.pcc.is_finite()
             {
                 10.0
-            } else if scenario == "vsm" {
-                let v = aic_cosim::table::VsmCase::of(&r, 50.0);
+            } else if let Some(v) = r.metrics.vsm {
                 v.final_dev_hz * 10.0 + v.max_dev_hz / 5.0 + v.settle_s.unwrap_or(20.0) / 5.0
             } else {
                 m.ote.nrmse

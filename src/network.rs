@@ -17,7 +17,8 @@ use crate::link::LinkSpec;
 use crate::run::Phase;
 use crate::sweep::{aggregate, run_grid, CellRun, InProcess, NetworkCondition, SweepSpec};
 use crate::table::{
-    held_out_seeds, presets_fitted, FittedOn, SeedRange, TableRow, VsmCase, PAPER_PAIRS,
+    fitted_on_any, held_out_seeds, presets_fitted, FittedOn, SeedRange, TableRow, VsmCase,
+    PAPER_PAIRS,
 };
 
 /// The systems of the table.
@@ -205,7 +206,7 @@ pub fn run_network(
 ) -> Result<NetworkTable, crate::error::FieldError> {
     let mut table = run_network_grid(reps, first_seed, threads, progress)?;
     let asked = SeedRange::new(first_seed, reps as u64);
-    if table.fitted.iter().any(|f| f.overlaps(&asked)) {
+    if fitted_on_any(&table.fitted, &asked) {
         let held = held_out_seeds(&asked, &table.fitted, reps as u64);
         let held_out = run_network_grid(reps, held.first, threads, progress)?;
         table.held_out = Some(Box::new(held_out));

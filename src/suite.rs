@@ -28,7 +28,7 @@ use crate::run::{EndOfStep, Outcome};
 use crate::scenario::{scenario, NetworkLinks, RunSpec};
 use crate::sim::{run_loop, NoObserver, RunResult};
 use crate::table::{
-    aggregate_metrics, held_out_seeds, presets_fitted, FittedOn, SeedRange, TableRow,
+    aggregate_metrics, fitted_on_any, held_out_seeds, presets_fitted, FittedOn, SeedRange, TableRow,
 };
 
 /// The dropout pairs `(γ̄_s, γ̄_c)` of the suite.
@@ -260,8 +260,7 @@ pub fn run_suite(
 ) -> Result<SuiteReport, SuiteError> {
     let mut report = run_suite_seeds(options, progress)?;
     let asked = SeedRange::new(options.first_seed, options.reps as u64);
-    let fitted_on_asked = report.fitted.iter().any(|f| f.overlaps(&asked));
-    if options.held_out_seeds > 0 && fitted_on_asked {
+    if options.held_out_seeds > 0 && fitted_on_any(&report.fitted, &asked) {
         let held = held_out_seeds(&asked, &report.fitted, options.held_out_seeds);
         let held_options = SuiteOptions {
             reps: held.count as usize,

@@ -178,6 +178,11 @@ impl FittedOn {
     }
 }
 
+/// Whether anything in `fitted` was fitted on one of `seeds`.
+pub fn fitted_on_any(fitted: &[FittedOn], seeds: &SeedRange) -> bool {
+    fitted.iter().any(|f| f.overlaps(seeds))
+}
+
 /// The presets behind `aic table`'s rows and where they were fitted: the
 /// random then local search of `examples/tune.rs`, scored on seeds 100–101
 /// (its `SEEDBASE`, `SEEDS`), MIMO's best re-scored on 200–204 (its `EVAL`).
@@ -212,16 +217,6 @@ pub fn held_out_seeds(asked: &SeedRange, fitted: &[FittedOn], count: u64) -> See
         candidate.first = end;
     }
     candidate
-}
-
-impl VsmCase {
-    /// A VSM run's own terms read from its trajectory against `omega_nom_hz`
-    /// (a run that ended early never settled and lost synchronism).
-    pub fn of(run: &RunResult, omega_nom_hz: f64) -> Self {
-        let tr = &run.trajectory;
-        let finished = run.ending.outcome == crate::run::Outcome::Finished;
-        VsmCase::of_signals(&tr.t_s, &tr.x, &tr.x_d, tr.n_x, finished, omega_nom_hz)
-    }
 }
 
 /// The VSM case: the machine without control and with AIC.
@@ -355,7 +350,7 @@ pub fn run_table(
         },
         reps,
         first_seed,
-        held_out: !fitted.iter().any(|f| f.overlaps(&seeds)),
+        held_out: !fitted_on_any(&fitted, &seeds),
         fitted,
         wall_s: started.elapsed().as_secs_f64(),
     })
