@@ -13,6 +13,10 @@
 //!   (Bernoulli, Gilbert–Elliott), then delay with jitter.
 //! - [`metrics`]: NRMSE, PCC, settle time, OTE/PCTE, identifier alignment,
 //!   statistics over repetitions.
+//! - [`control`]: the interface every controller implements
+//!   ([`control::ControlLaw`]) and the baselines AIC is compared with (PID,
+//!   LQR with a Kalman filter, feedback linearisation with the true model,
+//!   the VSM's droop law).
 //! - [`reference`], [`rng`], [`error`]: reference trajectories, seeded
 //!   streams, the field-level error.
 //!
@@ -40,7 +44,8 @@
 //!   [`suite`]: the unseen-plant suite (`aic suite`) with the default
 //!   controller, and SIMO/MIMO with it beside their presets; [`family`]:
 //!   the default controller on a generated plant family, development and
-//!   test seeds apart (`aic family`).
+//!   test seeds apart (`aic family`); [`compare`]: AIC against the
+//!   baselines on the same links, paired by seed (`aic compare`).
 //!
 //! Services, the adapters around all of it:
 //! - [`bus`]: the Zenoh key space, the message types and codec, session
@@ -76,6 +81,8 @@ pub mod aic;
 pub mod api;
 pub mod bench;
 pub mod bus;
+pub mod compare;
+pub mod control;
 pub mod cpu;
 pub mod demo;
 pub mod error;

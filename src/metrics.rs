@@ -91,7 +91,7 @@ pub fn settle_time(
 /// A figure that JSON writes as `null` when it is not finite (a window of
 /// zero range has no NRMSE, one sample no PCC), read back as NaN, so that a
 /// file holding one still reads.
-mod nullable {
+pub(crate) mod nullable {
     use serde::{Deserialize, Deserializer};
 
     pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
@@ -334,6 +334,12 @@ pub fn cosine(a: &[f64], b: &[f64]) -> Option<f64> {
     (na > 0.0 && nb > 0.0).then(|| dot / (na * nb))
 }
 
+/// Control effort `∫‖u‖² dt` of commands held over steps of `dt_s`
+/// (row-major, `n_u` per step): `Σ_k ‖u_k‖² Δt`.
+pub fn control_effort(u: &[f64], dt_s: f64) -> f64 {
+    u.iter().map(|v| v * v).sum::<f64>() * dt_s
+}
+
 /// Mean cosine between the identifier's `ĝ` and the true `g` along a run
 /// (each sample flattened to `m` numbers); samples where either is zero are skipped.
 pub fn alignment(g_hat: &[f64], g: &[f64], m: usize) -> f64 {
@@ -542,5 +548,13 @@ mod tests {
         assert!(w.lost_sync);
         assert_eq!(w.in_band_share, c.in_band_share);
         assert_eq!(w.max_dev_hz, c.max_dev_hz);
+    }
+
+    #[test]
+    fn control_effort_by_hand() {
+        // Two inputs over three steps of 0.1 s: (1+4) + (0+9) + (1+1) = 16.
+        let u = [1.0, 2.0, 0.0, -3.0, 1.0, -1.0];
+        assert!((control_effort(&u, 0.1) - 1.6).abs() < 1e-12);
+        assert_eq!(control_effort(&[], 0.1), 0.0);
     }
 }

@@ -40,6 +40,7 @@ pub fn bursty(gamma: f64, delay_steps: u32) -> LinkSpec {
     // π_bad = p_gb / (p_gb + p_bg) = 1 − γ.
     let p_gb = (1.0 - gamma) * p_bg / gamma;
     LinkSpec::GilbertElliott {
+        on_loss: Default::default(),
         p_gb,
         p_bg,
         loss_good: 0.0,
@@ -51,6 +52,7 @@ pub fn bursty(gamma: f64, delay_steps: u32) -> LinkSpec {
 
 fn delay(delay_steps: u32, jitter_steps: u32) -> LinkSpec {
     LinkSpec::Delay {
+        on_loss: Default::default(),
         delay_steps,
         jitter_steps,
     }

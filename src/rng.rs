@@ -16,6 +16,8 @@ pub enum Stream {
     ControllerWeights = 3,
     /// The parameters of a plant-family member (its seed is the member's).
     FamilyPlant = 4,
+    /// A comparison's bootstrap resampling (its seed is the comparison's).
+    Comparison = 5,
 }
 
 /// SplitMix64 finaliser: spreads nearby seeds over the whole 64-bit space.

@@ -7,8 +7,11 @@
 //! sensor frame (`None` when the sensor link dropped it), takes the command
 //! (or a lost command) and integrates. The controller only sees the frame.
 
-use crate::aic::{Controller, Sample, Telemetry};
-use crate::link::{Fate, Link, LinkSpec};
+use std::sync::Arc;
+
+use crate::aic::{Sample, Telemetry};
+use crate::control::{ControlLaw, LawContext};
+use crate::link::{Fate, Link, LinkSpec, OnLoss};
 use crate::model::PlantCatalog;
 use crate::plants::{Plant, Rk4};
 use crate::reference::ReferenceSpec;
@@ -75,6 +78,8 @@ pub struct PlantRunner<'p> {
     sensor_delivery: Option<u64>,
     sensor_sample: Vec<f64>,
     sensor_lost: bool,
+    /// What the actuator applies on a step without a fresh command.
+    actuator_on_loss: OnLoss,
 }
 
 impl<'p> PlantRunner<'p> {
@@ -104,6 +109,7 @@ impl<'p> PlantRunner<'p> {
             sensor_delivery: None,
             sensor_sample: x0.to_vec(),
             sensor_lost: false,
+            actuator_on_loss: links.actuator.on_loss(),
         }
     }
 
@@ -137,8 +143,9 @@ impl<'p> PlantRunner<'p> {
     }
 
     /// Sends the command of the current step (`None`: it never came) into
-    /// the actuator link, applies what the link delivers (zero when nothing
-    /// fresh arrives, as after a dropout in the paper), integrates to the
+    /// the actuator link, applies what the link delivers (when nothing fresh
+    /// arrives: zero, as after a dropout in the paper, or the last command
+    /// applied with the link's `on_loss: hold`), integrates to the
     /// next step and reports the step.
     pub fn actuate(&mut self, command: Option<&[f64]>) -> TruthView<'_> {
         let k = self.step as u64;
@@ -154,7 +161,10 @@ impl<'p> PlantRunner<'p> {
                 k - sent
             }
             None => {
-                self.u_applied.fill(0.0);
+                // `hold` keeps `u_applied` as the last step left it.
+                if self.actuator_on_loss == OnLoss::Zero {
+                    self.u_applied.fill(0.0);
+                }
                 0
             }
         };
@@ -235,31 +245,64 @@ pub fn simulate_observed(
     let sc = &run.scenario;
     let plant = sc
         .plant
-        .simulator()
+        .shared_simulator()
         .ok_or_else(|| SimError::NoSimulator(sc.name.clone()))?;
-    simulate_plant(run, plant, observer)
+    simulate_plant(run, &plant, observer)
+}
+
+/// The controller a resolved run asks for, its weights (AIC's) drawn from
+/// the run's seed; `None` for an open-loop run. `model` is the plant as the
+/// controller side knows it, for the model-based baselines.
+pub fn build_controller(
+    run: &ResolvedRun,
+    model: Option<Arc<dyn Plant>>,
+) -> Result<Option<Box<dyn ControlLaw>>, SimError> {
+    if run.spec.open_loop {
+        return Ok(None);
+    }
+    build_law(run, model).map(Some)
+}
+
+/// The controller a resolved run asks for (open loop or not: the bus's
+/// controller service always runs one), its weights drawn from the run's seed.
+pub fn build_law(
+    run: &ResolvedRun,
+    model: Option<Arc<dyn Plant>>,
+) -> Result<Box<dyn ControlLaw>, SimError> {
+    let sc = &run.scenario;
+    let c = &run.controller;
+    let default_u_max = crate::aic::UMax::One(f64::INFINITY);
+    let ctx = LawContext {
+        n_x: c.n_x,
+        n_u: c.n_u,
+        dt_s: sc.dt_s,
+        reference: &sc.reference,
+        x0: &sc.x0,
+        q: &c.q,
+        r: &c.r,
+        u_max: c.u_max.as_ref().unwrap_or(&default_u_max),
+        gamma_c: c.gamma_c,
+        model,
+        vsm: match &sc.plant {
+            crate::plants::PlantModel::Vsm(p) => Some(p.clone()),
+            _ => None,
+        },
+    };
+    let mut weights = stream(run.spec.seed, Stream::ControllerWeights);
+    Ok(crate::control::build(run.kind, c, &ctx, &mut weights)?)
 }
 
 /// Runs a resolved spec in process on `plant` (which must have the run's
 /// dimensions: a catalog's entry for an advertised model).
 pub fn simulate_plant(
     run: &ResolvedRun,
-    plant: &dyn Plant,
+    plant: &Arc<dyn Plant>,
     observer: &mut dyn StepObserver,
 ) -> Result<RunResult, SimError> {
     let sc = &run.scenario;
-    let mut controller = if run.spec.open_loop {
-        None
-    } else {
-        let mut weights = stream(run.spec.seed, Stream::ControllerWeights);
-        Some(Controller::new(
-            run.controller.clone(),
-            sc.reference.clone(),
-            &mut weights,
-        )?)
-    };
+    let mut controller = build_controller(run, Some(plant.clone()))?;
     let mut result = run_loop(
-        plant,
+        plant.as_ref(),
         &sc.x0,
         sc.dt_s,
         run.steps,
@@ -267,7 +310,7 @@ pub fn simulate_plant(
         run.spec.seed,
         EndOfStep::new(sc.state_bound),
         &sc.reference,
-        controller.as_mut(),
+        controller.as_deref_mut().map(|c| c as &mut dyn ControlLaw),
         observer,
     );
     let finished = result.ending.outcome == Outcome::Finished;
@@ -289,7 +332,7 @@ pub fn run_loop(
     seed: u64,
     end_of_step: EndOfStep,
     reference: &ReferenceSpec,
-    mut controller: Option<&mut Controller>,
+    mut controller: Option<&mut dyn ControlLaw>,
     observer: &mut dyn StepObserver,
 ) -> RunResult {
     let (n_x, n_u) = (plant.n_x(), plant.n_u());
@@ -301,7 +344,14 @@ pub fn run_loop(
         let t_s = runner.t_s();
         let sample = runner.sense();
         if let Some(c) = controller.as_deref_mut() {
-            command.copy_from_slice(c.step_sample(t_s, sample));
+            let u = c.step_sample(t_s, sample);
+            // A law's command of the wrong length is a bug in the law; the
+            // loop sends zeros rather than panic.
+            if u.len() == n_u {
+                command.copy_from_slice(u);
+            } else {
+                command.fill(0.0);
+            }
         }
         if let Some(reason) = end_of_step.command(&command) {
             ending = Ending::diverged(reason);
@@ -313,7 +363,10 @@ pub fn run_loop(
         match controller.as_deref_mut() {
             Some(c) => {
                 let tel = c.telemetry();
-                tr.g_hat.extend_from_slice(tel.g_hat);
+                // Only a law with an estimate of `g` (AIC's `ĝ`) has one to keep.
+                if tel.g_hat.len() == n_x * n_u {
+                    tr.g_hat.extend_from_slice(tel.g_hat);
+                }
                 observer.on_step(&truth, Some(&tel));
             }
             None => observer.on_step(&truth, None),
@@ -341,7 +394,7 @@ impl PlantCatalog {
         observer: &mut dyn StepObserver,
     ) -> Result<(ResolvedRun, RunResult), CatalogRunError> {
         let (run, plant) = self.resolve(spec)?;
-        let result = simulate_plant(&run, plant.as_ref(), observer)?;
+        let result = simulate_plant(&run, &plant, observer)?;
         Ok((run, result))
     }
 

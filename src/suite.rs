@@ -178,11 +178,12 @@ pub fn run_model(
     seed: u64,
 ) -> Result<RunResult, FieldError> {
     let mut weights = stream(seed, Stream::ControllerWeights);
-    let mut controller =
+    let mut controller = crate::control::AicLaw::new(
         Controller::new(config, model.reference.clone(), &mut weights).map_err(|e| {
             let field = format!("controller.{}", e.field);
             e.at(field)
-        })?;
+        })?,
+    );
     Ok(run_loop(
         plant,
         &model.initial_state(),

@@ -15,8 +15,9 @@ use aic_cosim::bench::bus::bench_bus;
 use aic_cosim::bench::sweep::{bench_sweep, SweepBenchOptions};
 use aic_cosim::demo::run_demo;
 use aic_cosim::jobs::{self, ctrl_c, run_simulate, serve_rest};
-use aic_cosim::jobs::{BenchArgs, DemoArgs, FamilyArgs, SimulateArgs, SuiteArgs, TableArgs};
+use aic_cosim::jobs::{BenchArgs, CompareArgs, DemoArgs, FamilyArgs, SimulateArgs};
 use aic_cosim::jobs::{ControllerArgs, ModelSet, PlantArgs, RouterArgs, UpArgs};
+use aic_cosim::jobs::{SuiteArgs, TableArgs};
 use aic_cosim::record::dashboard::export_dashboards;
 use aic_cosim::report::{text, BenchReport, DemoReport};
 use aic_cosim::wiring::{start_controller, start_embedded_with};
@@ -48,6 +49,12 @@ enum Command {
     /// (0.8, 0.7), the share tracked per pair and kind, every miss with its
     /// parameters
     Family(FamilyArgs),
+    /// AIC against the baselines (PID, LQR + Kalman filter, feedback
+    /// linearisation with the true model, AIC holding the last sample, the
+    /// VSM's droop law) on the same lossy links, paired by seed: per cell
+    /// the tracking figures with 95 % intervals, effort and divergences, and
+    /// each controller's paired difference from AIC and win rate
+    Compare(CompareArgs),
     /// Every scenario preset with all its parameters, as JSON.
     Scenarios,
     /// The embedded default: zenoh, plant and controller services in one process;
@@ -102,6 +109,7 @@ fn run(command: Command) -> Result<()> {
         Command::Bench(a) => cmd_bench(a),
         Command::Suite(a) => cmd_suite(a),
         Command::Family(a) => cmd_family(a),
+        Command::Compare(a) => cmd_compare(a),
         Command::Demo(a) => block_on(cmd_demo(a)),
         Command::Up(a) => block_on(cmd_up(a)),
         Command::Plant(a) => block_on(cmd_plant(a)),
@@ -250,6 +258,15 @@ fn cmd_family(a: FamilyArgs) -> Result<()> {
     let report = aic_cosim::family::run_family(&options, &progress)?;
     emit(a.json, &report, |out| {
         aic_cosim::report::family::family(out, &report)
+    })
+}
+
+fn cmd_compare(a: CompareArgs) -> Result<()> {
+    let options = a.options()?;
+    let progress = |done, total| drop(text::table_progress(&mut std::io::stderr(), done, total));
+    let report = aic_cosim::compare::run_compare(&options, &progress)?;
+    emit(a.json, &report, |out| {
+        aic_cosim::report::compare::compare(out, &report)
     })
 }
 

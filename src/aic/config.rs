@@ -231,6 +231,12 @@ pub struct AicConfig {
     /// where it was measured to help (SIMO, MIMO).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub detune_with_fresh_share: bool,
+    /// On a lost sample, act on the last sample that arrived instead of the
+    /// identifier's prediction (the `aic_hold` controller: the ablation of
+    /// the paper's dropout handling). The identifier then learns only from
+    /// predictions made from a sample, never from a held one.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub hold_on_loss: bool,
 }
 
 fn yes() -> bool {

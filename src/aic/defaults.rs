@@ -288,6 +288,7 @@ impl DefaultRule {
             delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
             integral_rate: vec![],
             detune_with_fresh_share: false,
+            hold_on_loss: false,
         }
     }
 }

@@ -115,7 +115,8 @@ impl Controller {
         let g = self.config.gamma_c;
         self.ws.x_hat_next.copy_from(&self.ws.x_hat_u);
         self.ws.x_hat_next.axpy(1.0 - g, &self.ws.x_hat_0, g);
-        self.has_prediction = true;
+        // A prediction from a held sample is of the wrong step: nothing to learn from.
+        self.has_prediction = !(self.config.hold_on_loss && self.estimated);
         if let Some(h) = &mut self.history {
             h.set_u(k, self.ws.u.as_slice());
             h.set_x(acting_step + 1, self.ws.x_hat_next.as_slice());
@@ -163,7 +164,11 @@ impl Controller {
     /// as if on the reference (which commands zero).
     pub(super) fn predict_or_assume(&mut self, acting_t_s: f64) {
         self.estimated = true;
-        if self.has_prediction {
+        if self.config.hold_on_loss && self.freshest_measured.is_some() {
+            // `x_s` still holds the last sample: act on it again.
+            return;
+        }
+        if self.has_prediction && !self.config.hold_on_loss {
             self.ws.x_s.copy_from(&self.ws.x_hat_next);
         } else {
             self.reference

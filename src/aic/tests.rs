@@ -43,6 +43,7 @@ fn config(n_x: usize, n_u: usize) -> AicConfig {
         delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
         integral_rate: vec![],
         detune_with_fresh_share: false,
+        hold_on_loss: false,
     }
 }
 

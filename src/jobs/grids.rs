@@ -97,6 +97,43 @@ impl FamilyArgs {
     }
 }
 
+#[derive(Debug, clap::Args)]
+pub struct CompareArgs {
+    /// Seeds per cell (seeds first, first + 1, …).
+    #[arg(long, default_value_t = 20)]
+    pub seeds: u64,
+    /// The first seed.
+    #[arg(long, default_value_t = 0)]
+    pub first_seed: u64,
+    /// Also the unseen-plant suite and a sample of the plant family's test range.
+    #[arg(long)]
+    pub all: bool,
+    /// Controllers to run (repeatable; default: every one that applies).
+    #[arg(long, value_enum)]
+    pub controller: Vec<crate::control::ControllerKind>,
+    /// What a lost command does (repeatable; default: zero and hold).
+    #[arg(long, value_enum)]
+    pub on_loss: Vec<crate::link::OnLoss>,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    #[arg(long)]
+    pub json: bool,
+}
+
+impl CompareArgs {
+    pub fn options(&self) -> Result<crate::compare::CompareOptions, JobError> {
+        let mut options = crate::compare::CompareOptions::new(self.seeds, threads(self.threads)?);
+        options.first_seed = self.first_seed;
+        options.all = self.all;
+        options.controllers = self.controller.clone();
+        if !self.on_loss.is_empty() {
+            options.on_loss = self.on_loss.clone();
+        }
+        Ok(options)
+    }
+}
+
 /// `--threads`: all cores when `None`.
 fn threads(requested: Option<usize>) -> Result<usize, JobError> {
     match requested {

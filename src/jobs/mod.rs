@@ -26,7 +26,7 @@ pub mod simulate;
 
 pub use bench::BenchArgs;
 pub use demo::DemoArgs;
-pub use grids::{run_network, run_table, FamilyArgs, SuiteArgs, TableArgs};
+pub use grids::{run_network, run_table, CompareArgs, FamilyArgs, SuiteArgs, TableArgs};
 pub use schemas::write_schemas;
 pub use serve::{
     run_plant, run_router, run_spec_files, serve_controller, serve_rest, BusArgs, ControllerArgs,

@@ -94,8 +94,8 @@ pub fn run_simulate(job: &SimulateJob) -> Result<SimulateOutcome, JobError> {
     let catalog = PlantCatalog::presets().with_suite();
     let (run, plant) = catalog.resolve(&job.spec).map_err(JobError::Spec)?;
     let result = match &job.record {
-        Some(path) => simulate_recorded(&run, plant.as_ref(), path)?,
-        None => simulate_plant(&run, plant.as_ref(), &mut NoObserver)?,
+        Some(path) => simulate_recorded(&run, &plant, path)?,
+        None => simulate_plant(&run, &plant, &mut NoObserver)?,
     };
     if let Some(path) = &job.csv {
         write_csv(path, &result).map_err(|source| JobError::Write {
@@ -110,7 +110,7 @@ pub fn run_simulate(job: &SimulateJob) -> Result<SimulateOutcome, JobError> {
 
 fn simulate_recorded(
     run: &ResolvedRun,
-    plant: &dyn Plant,
+    plant: &std::sync::Arc<dyn Plant>,
     path: &Path,
 ) -> Result<RunResult, JobError> {
     let record_error = |what| {

@@ -12,7 +12,7 @@ mod delay_line;
 mod spec;
 
 pub use delay_line::{DelayCounts, DelayLine, Delivery};
-pub use spec::{FreshDelivery, LinkSpec, MAX_DELAY_STEPS, MAX_JITTER_STEPS};
+pub use spec::{FreshDelivery, LinkSpec, OnLoss, MAX_DELAY_STEPS, MAX_JITTER_STEPS};
 
 use rand::RngCore;
 use schemars::JsonSchema;
@@ -233,6 +233,7 @@ mod tests {
 
     fn ge(p_gb: f64, p_bg: f64, loss_good: f64, loss_bad: f64) -> LinkSpec {
         LinkSpec::GilbertElliott {
+            on_loss: Default::default(),
             p_gb,
             p_bg,
             loss_good,
@@ -287,6 +288,7 @@ mod tests {
     fn each_model_takes_its_fixed_number_of_draws_per_step() {
         let with_jitter = |spec: LinkSpec| match spec {
             LinkSpec::Bernoulli { gamma, .. } => LinkSpec::Bernoulli {
+                on_loss: Default::default(),
                 gamma,
                 delay_steps: 3,
                 jitter_steps: 4,
@@ -298,6 +300,7 @@ mod tests {
                 loss_bad,
                 ..
             } => LinkSpec::GilbertElliott {
+                on_loss: Default::default(),
                 p_gb,
                 p_bg,
                 loss_good,
@@ -306,6 +309,7 @@ mod tests {
                 jitter_steps: 4,
             },
             LinkSpec::Delay { .. } => LinkSpec::Delay {
+                on_loss: Default::default(),
                 delay_steps: 3,
                 jitter_steps: 4,
             },
@@ -314,6 +318,7 @@ mod tests {
             LinkSpec::bernoulli(0.5),
             ge(0.3, 0.4, 0.2, 0.9),
             LinkSpec::Delay {
+                on_loss: Default::default(),
                 delay_steps: 2,
                 jitter_steps: 0,
             },
@@ -438,6 +443,7 @@ mod tests {
         // and loss probabilities 0 and 1 never depend on the draws.
         let mut link: Link<u64> = Link::sensor(
             LinkSpec::GilbertElliott {
+                on_loss: Default::default(),
                 p_gb: 1.0,
                 p_bg: 1.0,
                 loss_good: 0.0,
@@ -490,11 +496,13 @@ mod tests {
         let (d, j) = (20u32, 5u32);
         for spec in [
             LinkSpec::Delay {
+                on_loss: Default::default(),
                 delay_steps: d,
                 jitter_steps: j,
             },
             // The actuator: the loss stage must not bend the delays.
             LinkSpec::Bernoulli {
+                on_loss: Default::default(),
                 gamma: 0.8,
                 delay_steps: d,
                 jitter_steps: j,
@@ -545,6 +553,7 @@ mod tests {
             LinkSpec::bernoulli(0.5),
             ge(0.2, 0.3, 0.1, 0.9),
             LinkSpec::Delay {
+                on_loss: Default::default(),
                 delay_steps: 1,
                 jitter_steps: 3,
             },
@@ -569,6 +578,7 @@ mod tests {
     fn the_fresh_share_is_what_a_freshest_packet_receiver_gets() {
         // J = 2, no loss: P(0) = 1/3, P(1) = 1/3·2/3, P(2) = 1/3·2/3·1/3.
         let by_hand = LinkSpec::Delay {
+            on_loss: Default::default(),
             delay_steps: 5,
             jitter_steps: 2,
         }
@@ -576,6 +586,7 @@ mod tests {
         assert!((by_hand.share - 17.0 / 27.0).abs() < 1e-12, "{by_hand:?}");
         assert!((by_hand.mean_jitter_steps - 10.0 / 17.0).abs() < 1e-12);
         let plain = LinkSpec::Bernoulli {
+            on_loss: Default::default(),
             gamma: 0.7,
             delay_steps: 20,
             jitter_steps: 0,
@@ -584,14 +595,17 @@ mod tests {
         assert_eq!((plain.share, plain.mean_jitter_steps), (0.7, 0.0));
         let cases = [
             LinkSpec::Delay {
+                on_loss: Default::default(),
                 delay_steps: 20,
                 jitter_steps: 10,
             },
             LinkSpec::Delay {
+                on_loss: Default::default(),
                 delay_steps: 50,
                 jitter_steps: 25,
             },
             LinkSpec::Bernoulli {
+                on_loss: Default::default(),
                 gamma: 0.7,
                 delay_steps: 5,
                 jitter_steps: 6,

@@ -39,6 +39,11 @@ pub enum LinkSpec {
         #[serde(default)]
         #[schemars(range(max = MAX_JITTER_STEPS))]
         jitter_steps: u32,
+        /// What the actuator applies when no fresh command arrives this step:
+        /// `zero` (the paper's) or `hold` (the last command applied, as
+        /// most real actuators do). Only an actuator link has it.
+        #[serde(default, skip_serializing_if = "OnLoss::is_zero")]
+        on_loss: OnLoss,
     },
     /// Bursty loss: a two-state Markov chain (good, bad) with a loss
     /// probability in each state. The link starts in the good state; each
@@ -68,6 +73,11 @@ pub enum LinkSpec {
         #[serde(default)]
         #[schemars(range(max = MAX_JITTER_STEPS))]
         jitter_steps: u32,
+        /// What the actuator applies when no fresh command arrives this step:
+        /// `zero` (the paper's) or `hold` (the last command applied, as
+        /// most real actuators do). Only an actuator link has it.
+        #[serde(default, skip_serializing_if = "OnLoss::is_zero")]
+        on_loss: OnLoss,
     },
     /// No loss, only delay.
     Delay {
@@ -81,7 +91,37 @@ pub enum LinkSpec {
         #[serde(default)]
         #[schemars(range(max = MAX_JITTER_STEPS))]
         jitter_steps: u32,
+        /// What the actuator applies when no fresh command arrives this step:
+        /// `zero` (the paper's) or `hold` (the last command applied, as
+        /// most real actuators do). Only an actuator link has it.
+        #[serde(default, skip_serializing_if = "OnLoss::is_zero")]
+        on_loss: OnLoss,
     },
+}
+
+/// What an actuator applies on a step without a fresh command.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema, clap::ValueEnum,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum OnLoss {
+    /// Zero (the paper's actuator).
+    #[default]
+    Zero,
+    /// The last command applied (zero before any arrived).
+    Hold,
+}
+
+impl OnLoss {
+    pub fn is_zero(&self) -> bool {
+        *self == OnLoss::Zero
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            OnLoss::Zero => "zero",
+            OnLoss::Hold => "hold",
+        }
+    }
 }
 
 /// What reaches a freshest-packet receiver per step ([`LinkSpec::fresh_delivery`]).
@@ -98,6 +138,7 @@ impl LinkSpec {
     /// stand for).
     pub fn bernoulli(gamma: f64) -> Self {
         LinkSpec::Bernoulli {
+            on_loss: Default::default(),
             gamma,
             delay_steps: 0,
             jitter_steps: 0,
@@ -119,6 +160,16 @@ impl LinkSpec {
             LinkSpec::Bernoulli { jitter_steps, .. }
             | LinkSpec::GilbertElliott { jitter_steps, .. }
             | LinkSpec::Delay { jitter_steps, .. } => jitter_steps,
+        }
+    }
+
+    /// What the link's receiver applies on a step without a fresh packet
+    /// (only an actuator's is anything but `zero`).
+    pub fn on_loss(&self) -> OnLoss {
+        match *self {
+            LinkSpec::Bernoulli { on_loss, .. }
+            | LinkSpec::GilbertElliott { on_loss, .. }
+            | LinkSpec::Delay { on_loss, .. } => on_loss,
         }
     }
 
@@ -254,6 +305,7 @@ mod tests {
         assert_eq!(
             links["sensor"],
             LinkSpec::GilbertElliott {
+                on_loss: Default::default(),
                 p_gb: 0.05,
                 p_bg: 0.25,
                 loss_good: 0.0,
@@ -265,6 +317,7 @@ mod tests {
         assert_eq!(
             links["actuator"],
             LinkSpec::Bernoulli {
+                on_loss: Default::default(),
                 gamma: 0.8,
                 delay_steps: 20,
                 jitter_steps: 5,
@@ -281,6 +334,7 @@ mod tests {
         assert_eq!(
             delay,
             LinkSpec::Delay {
+                on_loss: Default::default(),
                 delay_steps: 3,
                 jitter_steps: 0
             }
@@ -310,6 +364,7 @@ mod tests {
     #[test]
     fn validation_names_the_offending_field() {
         let ge = |p_gb, p_bg, loss_good, loss_bad| LinkSpec::GilbertElliott {
+            on_loss: Default::default(),
             p_gb,
             p_bg,
             loss_good,
@@ -327,6 +382,7 @@ mod tests {
             (ge(0.1, 0.2, 0.0, f64::NAN), "loss_bad"),
             (
                 LinkSpec::Delay {
+                    on_loss: Default::default(),
                     delay_steps: MAX_DELAY_STEPS + 1,
                     jitter_steps: 0,
                 },
@@ -334,6 +390,7 @@ mod tests {
             ),
             (
                 LinkSpec::Bernoulli {
+                    on_loss: Default::default(),
                     gamma: 0.5,
                     delay_steps: 0,
                     jitter_steps: MAX_JITTER_STEPS + 1,
@@ -350,6 +407,7 @@ mod tests {
             LinkSpec::bernoulli(1.0),
             ge(0.0, 1.0, 0.0, 1.0),
             LinkSpec::Delay {
+                on_loss: Default::default(),
                 delay_steps: MAX_DELAY_STEPS,
                 jitter_steps: MAX_JITTER_STEPS,
             },
@@ -390,6 +448,7 @@ mod tests {
     #[test]
     fn the_stationary_delivery_probability_and_draw_counts() {
         let ge = LinkSpec::GilbertElliott {
+            on_loss: Default::default(),
             p_gb: 0.05,
             p_bg: 0.25,
             loss_good: 0.1,
@@ -403,6 +462,7 @@ mod tests {
         assert_eq!(LinkSpec::bernoulli(0.3).delivery_probability(), 0.3);
         assert_eq!(LinkSpec::bernoulli(0.3).draws_per_step(), 1);
         let frozen = LinkSpec::GilbertElliott {
+            on_loss: Default::default(),
             p_gb: 0.0,
             p_bg: 0.0,
             loss_good: 0.25,
@@ -412,6 +472,7 @@ mod tests {
         };
         assert_eq!(frozen.delivery_probability(), 0.75);
         let delay = LinkSpec::Delay {
+            on_loss: Default::default(),
             delay_steps: 4,
             jitter_steps: 0,
         };

@@ -231,9 +231,14 @@ impl Recorder {
         }
         self.last_controller_step = Some(step);
         self.controller_steps += 1;
-        self.g_hat_pending.push(step, s.g_hat);
+        if !s.g_hat.is_empty() {
+            self.g_hat_pending.push(step, s.g_hat);
+        }
         self.match_alignment();
-        if step.is_multiple_of(self.surface_every) && self.meta.n_x >= 2 {
+        if step.is_multiple_of(self.surface_every)
+            && self.meta.n_x >= 2
+            && !s.critic_weights.is_empty()
+        {
             self.value_surface(step, t_s, s.critic_weights)?;
         }
         self.flush(false)

@@ -253,29 +253,38 @@ impl Signals {
     ) -> Result<(), RecordError> {
         let Layout { n_x, n_u, n_w } = self.layout;
         check_len(step, "x_s", s.x_s, n_x)?;
-        check_len(step, "identifier_error", s.identifier_error, n_x)?;
         check_len(step, "u", s.u, n_u)?;
-        check_len(step, "critic_weights", s.critic_weights, n_w)?;
+        // A baseline has no identifier and no critic: those cells stay empty.
+        if !s.identifier_error.is_empty() {
+            check_len(step, "identifier_error", s.identifier_error, n_x)?;
+        }
+        if !s.critic_weights.is_empty() {
+            check_len(step, "critic_weights", s.critic_weights, n_w)?;
+        }
         if !s.x_present.is_empty() {
             check_len(step, "x_present", s.x_present, n_x)?;
         }
         let layout = self.layout;
         let (table, row) = self.row(step, t_s);
         let mut column = layout.controller();
-        let mut put = |v: f64| {
-            table.set(row, column, v);
+        let aic = !s.critic_weights.is_empty();
+        // `None` leaves the cell empty.
+        let mut put = |v: Option<f64>| {
+            if let Some(v) = v {
+                table.set(row, column, v);
+            }
             column += 1;
         };
-        for (x_s, x_tilde) in s.x_s.iter().zip(s.identifier_error) {
-            put(*x_s);
-            put(*x_tilde);
+        for (j, x_s) in s.x_s.iter().enumerate() {
+            put(Some(*x_s));
+            put(s.identifier_error.get(j).copied());
         }
-        s.u.iter().for_each(|u| put(*u));
-        put(s.td_error);
-        put(s.value);
-        put(s.actor_objective);
-        put(s.actor_gradient_mean);
-        s.critic_weights.iter().for_each(|w| put(*w));
+        s.u.iter().for_each(|u| put(Some(*u)));
+        put(aic.then_some(s.td_error));
+        put(aic.then_some(s.value));
+        put(Some(s.actor_objective));
+        put(aic.then_some(s.actor_gradient_mean));
+        s.critic_weights.iter().for_each(|w| put(Some(*w)));
         for (i, x) in s.x_present.iter().enumerate() {
             table.set(row, layout.present() + i, *x);
         }

@@ -166,6 +166,7 @@ fn a_delayed_bursty_run_records_its_delays_bursts_and_present_estimates() {
     let links = crate::scenario::NetworkLinks {
         sensor: crate::network::bursty(0.8, 5),
         actuator: crate::link::LinkSpec::Delay {
+            on_loss: Default::default(),
             delay_steps: 3,
             jitter_steps: 2,
         },

@@ -11,6 +11,7 @@
 //! schemas fail the drift test when a type changes.
 
 pub mod bench;
+pub mod compare;
 pub mod csv;
 pub mod family;
 pub mod run;
@@ -44,6 +45,8 @@ pub type NetworkReport = crate::network::NetworkTable;
 /// `aic suite --json`.
 pub type SuiteReport = crate::suite::SuiteReport;
 
+/// `aic compare --json`.
+pub type CompareReport = crate::compare::CompareReport;
 /// `aic family --json`.
 pub type FamilyReport = crate::family::FamilyReport;
 
@@ -68,6 +71,7 @@ pub fn schemas() -> Vec<(&'static str, schemars::Schema)> {
         ("scenarios", schemars::schema_for!(ScenariosReport)),
         ("suite", schemars::schema_for!(SuiteReport)),
         ("family", schemars::schema_for!(FamilyReport)),
+        ("compare", schemars::schema_for!(CompareReport)),
     ]
 }
 

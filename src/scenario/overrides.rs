@@ -6,11 +6,17 @@
 use serde::{Deserialize, Serialize};
 
 use crate::aic::{AicConfig, Preview, UMax};
+use crate::control::ControllerKind;
 
 /// Controller parameters a run may change; everything else comes from the preset.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ControllerOverrides {
+    /// Which controller runs: `aic` when absent. The baselines take only
+    /// `q`, `r` and `u_max` of the fields below (their gains follow from
+    /// them by the rule each documents); the rest are AIC's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kind: Option<ControllerKind>,
     pub actor_hidden: Option<usize>,
     pub identifier_hidden: Option<usize>,
     pub a_c: Option<Vec<f64>>,
@@ -88,6 +94,19 @@ impl ControllerOverrides {
         }
         if let Some(u) = &self.u_max {
             c.u_max = Some(u.clone());
+        }
+    }
+
+    /// The first field set here that only AIC has (anything but `kind`,
+    /// `q`, `r` and `u_max`), for refusing it on a baseline.
+    pub fn first_aic_only_field(&self) -> Option<String> {
+        let shared = ["kind", "q", "r", "u_max"];
+        match serde_json::to_value(self) {
+            Ok(serde_json::Value::Object(fields)) => fields
+                .into_iter()
+                .find(|(name, value)| !value.is_null() && !shared.contains(&name.as_str()))
+                .map(|(name, _)| name),
+            _ => None,
         }
     }
 }

@@ -98,6 +98,7 @@ fn simo() -> Scenario {
             delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
             integral_rate: vec![],
             detune_with_fresh_share: true,
+            hold_on_loss: false,
         },
     }
 }
@@ -154,6 +155,7 @@ fn mimo() -> Scenario {
             delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
             integral_rate: vec![],
             detune_with_fresh_share: true,
+            hold_on_loss: false,
         },
     }
 }
@@ -262,6 +264,7 @@ pub(crate) fn vsm_with(params: VsmParams) -> Scenario {
             delay_detune_s: crate::aic::DEFAULT_DELAY_DETUNE_S,
             integral_rate: vec![VSM_INTEGRAL_RATE, 0.0],
             detune_with_fresh_share: false,
+            hold_on_loss: false,
         },
     }
 }

@@ -11,6 +11,7 @@ use super::presets::{scenario, vsm_with, Scenario, SCENARIO_NAMES};
 use super::resolved::{ResolvedRun, SpecError};
 use super::spec::{NetworkLinks, RunSpec, MAX_STEPS};
 use crate::aic::AicConfig;
+use crate::control::ControllerKind;
 use crate::error::FieldError;
 use crate::link::LinkSpec;
 use crate::model::catalog::PlantCatalog;
@@ -44,8 +45,16 @@ impl RunSpec {
                 e.at(field)
             }),
         };
+        let sensor = one("sensor", ("gamma_s", self.gamma_s), given.sensor)?;
+        if !sensor.on_loss().is_zero() {
+            return Err(FieldError::new(
+                "links.sensor.on_loss",
+                "only the actuator link has `on_loss` (what the controller does \
+                 with a lost sample is the controller's choice: `controller.kind`)",
+            ));
+        }
         Ok(NetworkLinks {
-            sensor: one("sensor", ("gamma_s", self.gamma_s), given.sensor)?,
+            sensor,
             actuator: one("actuator", ("gamma_c", self.gamma_c), given.actuator)?,
         })
     }
@@ -203,9 +212,30 @@ impl RunSpec {
         if controller.detune_with_fresh_share {
             controller.delay_detune_s /= unmodelled_fresh_share(&links.actuator);
         }
+        let kind = self
+            .controller
+            .as_ref()
+            .and_then(|o| o.kind)
+            .unwrap_or_default();
         if let Some(o) = &self.controller {
+            if let (false, Some(field)) = (kind.is_aic(), o.first_aic_only_field()) {
+                return Err(FieldError::new(
+                    format!("controller.{field}"),
+                    format!(
+                        "is a parameter of AIC; `{kind}` takes only `q`, `r` and `u_max` \
+                         (its gains follow from them)"
+                    ),
+                ));
+            }
             o.apply(&mut controller);
         }
+        if kind == ControllerKind::VsmDroop && !matches!(sc.plant, PlantModel::Vsm(_)) {
+            return Err(FieldError::new(
+                "controller.kind",
+                format!("`vsm_droop` is the VSM's law; `{}` is not a vsm", sc.name),
+            ));
+        }
+        controller.hold_on_loss = kind == ControllerKind::AicHold;
         controller
             .validate()
             .map_err(|e| FieldError::new(format!("controller.{}", e.field), e.reason))?;
@@ -219,6 +249,7 @@ impl RunSpec {
             spec: self.clone(),
             links,
             steps: steps as usize,
+            kind,
             controller,
             scenario: sc,
         })
@@ -411,6 +442,7 @@ mod tests {
     #[test]
     fn the_assumed_actuator_delay_is_the_fixed_delay_plus_the_fresh_commands_jitter() {
         let delay = |delay_steps, jitter_steps| LinkSpec::Delay {
+            on_loss: Default::default(),
             delay_steps,
             jitter_steps,
         };
@@ -447,6 +479,7 @@ mod tests {
                 .controller
         };
         let jittered = LinkSpec::Delay {
+            on_loss: Default::default(),
             delay_steps: 50,
             jitter_steps: 25,
         };
@@ -457,6 +490,7 @@ mod tests {
             assert!((run(scenario, jittered).delay_detune_s - tau / share).abs() < 1e-15);
             // Without jitter, or with a loss the controller is told of, as before.
             let plain = LinkSpec::Bernoulli {
+                on_loss: Default::default(),
                 gamma: 0.7,
                 delay_steps: 20,
                 jitter_steps: 0,
@@ -466,6 +500,7 @@ mod tests {
         assert_eq!(run("vsm", jittered).delay_detune_s, tau);
         // A lossy jittered link: only the share the loss does not explain.
         let lossy = LinkSpec::Bernoulli {
+            on_loss: Default::default(),
             gamma: 0.8,
             delay_steps: 20,
             jitter_steps: 10,

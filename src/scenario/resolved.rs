@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 use super::presets::Scenario;
 use super::spec::{NetworkLinks, RunSpec};
 use crate::aic::AicConfig;
+use crate::control::ControllerKind;
 use crate::error::FieldError;
 use crate::plants::{PlantModel, VsmParams};
 use crate::reference::ReferenceSpec;
@@ -51,7 +52,14 @@ impl RunParameters {
 pub struct ResolvedValues {
     #[serde(flatten)]
     pub parameters: RunParameters,
+    /// Which controller ran; `aic` when absent.
+    #[serde(default, skip_serializing_if = "is_aic")]
+    pub controller_kind: ControllerKind,
     pub controller: AicConfig,
+}
+
+fn is_aic(kind: &ControllerKind) -> bool {
+    *kind == ControllerKind::Aic
 }
 
 /// A checked run: the spec, its scenario with the run's step and horizon, and
@@ -61,6 +69,9 @@ pub struct ResolvedRun {
     pub spec: RunSpec,
     pub links: NetworkLinks,
     pub scenario: Scenario,
+    /// Which controller runs (`controller` is AIC's configuration, kept
+    /// for every kind: the baselines read its `q`, `r` and `u_max`).
+    pub kind: ControllerKind,
     pub controller: AicConfig,
     pub steps: usize,
 }
@@ -86,6 +97,7 @@ impl ResolvedRun {
     pub fn values(&self) -> ResolvedValues {
         ResolvedValues {
             parameters: self.parameters(),
+            controller_kind: self.kind,
             controller: self.controller.clone(),
         }
     }

@@ -129,6 +129,42 @@ fn assert_equals_in_process(spec: &RunSpec, run: &Value) -> aic_cosim::sim::RunR
     reference
 }
 
+/// Every controller kind over the bus, with the actuator holding its last
+/// command on a loss: the same steps as in process, to the bit.
+#[test]
+fn every_controller_kind_over_the_bus_equals_its_in_process_run() {
+    use aic_cosim::compare::compare_spec;
+    use aic_cosim::control::ControllerKind;
+    use aic_cosim::link::OnLoss;
+    use aic_cosim::scenario::NetworkLinks;
+    let (port, prefix) = (free_port(), unique_prefix("kinds"));
+    let _plant = start_plant(port, &prefix, &[]);
+    let links = NetworkLinks::bernoulli(0.8, 0.7);
+    let specs: Vec<RunSpec> = [
+        ("simo", ControllerKind::Pid),
+        ("mimo", ControllerKind::LqrKf),
+        ("simo", ControllerKind::OracleFl),
+        ("vsm", ControllerKind::VsmDroop),
+        ("mimo", ControllerKind::AicHold),
+    ]
+    .into_iter()
+    .enumerate()
+    .map(|(i, (system, kind))| {
+        let mut s = compare_spec(system, links, OnLoss::Hold, kind, 11 + i as u64);
+        s.duration = Some(3.0);
+        s
+    })
+    .collect();
+    let paths = write_specs(&tmp_dir("kinds"), &specs);
+    let out = run_controller(port, &prefix, &paths, Duration::from_secs(240));
+    let runs = out["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), specs.len());
+    for (spec, run) in specs.iter().zip(runs) {
+        assert_equals_in_process(spec, run);
+        assert_eq!(run["outcome"], "finished", "{run}");
+    }
+}
+
 /// Sixteen runs at once, each identical to its own serial in-process run.
 #[test]
 fn sixteen_concurrent_runs_each_equal_their_serial_run() {
@@ -167,6 +203,7 @@ fn delayed_bursty_runs_over_the_bus_equal_the_in_process_runs() {
     let (port, prefix) = (free_port(), unique_prefix("delayed"));
     let _plant = start_plant(port, &prefix, &[]);
     let bursty = LinkSpec::GilbertElliott {
+        on_loss: Default::default(),
         p_gb: 0.05,
         p_bg: 0.25,
         loss_good: 0.0,
@@ -175,11 +212,13 @@ fn delayed_bursty_runs_over_the_bus_equal_the_in_process_runs() {
         jitter_steps: 0,
     };
     let jittered = LinkSpec::Bernoulli {
+        on_loss: Default::default(),
         gamma: 0.8,
         delay_steps: 20,
         jitter_steps: 5,
     };
     let delayed = LinkSpec::Delay {
+        on_loss: Default::default(),
         delay_steps: 10,
         jitter_steps: 4,
     };

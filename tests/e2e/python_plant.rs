@@ -226,6 +226,7 @@ async fn a_python_plant_with_dropouts_and_delays_repeats_aic_simulate_to_the_bit
     // Bursty loss on the sensor link, delay and jitter on both (the example, and more).
     let mut network = spec.clone().with_links(NetworkLinks {
         sensor: LinkSpec::GilbertElliott {
+            on_loss: Default::default(),
             p_gb: 0.05,
             p_bg: 0.25,
             loss_good: 0.0,
@@ -234,13 +235,25 @@ async fn a_python_plant_with_dropouts_and_delays_repeats_aic_simulate_to_the_bit
             jitter_steps: 2,
         },
         actuator: LinkSpec::Bernoulli {
+            on_loss: Default::default(),
             gamma: 0.8,
             delay_steps: 20,
             jitter_steps: 5,
         },
     });
     network.seed = 5;
-    for spec in [spec, as_links, network] {
+    // An actuator that holds its last command on a loss.
+    let mut held = spec.clone().with_links(NetworkLinks {
+        sensor: LinkSpec::bernoulli(0.8),
+        actuator: LinkSpec::Bernoulli {
+            on_loss: aic_cosim::link::OnLoss::Hold,
+            gamma: 0.7,
+            delay_steps: 0,
+            jitter_steps: 0,
+        },
+    });
+    held.seed = 6;
+    for spec in [spec, as_links, network, held] {
         let handle = start(&controller, spec.clone()).await;
         let report = timeout(WAIT, handle.wait()).await.unwrap();
         assert_eq!(report.outcome, Outcome::Finished, "{:?}", report.reason);

@@ -13,6 +13,7 @@ const LAYERS: [(&str, &[&str]); 6] = [
         "core",
         &[
             "aic",
+            "control",
             "plants",
             "link",
             "metrics",
@@ -23,7 +24,10 @@ const LAYERS: [(&str, &[&str]); 6] = [
     ),
     ("model and run description", &["model", "scenario"]),
     ("the loop", &["sim", "run"]),
-    ("grids", &["sweep", "table", "network", "suite", "family"]),
+    (
+        "grids",
+        &["sweep", "table", "network", "suite", "family", "compare"],
+    ),
     (
         "services",
         &[
@@ -79,7 +83,14 @@ fn without_tests(text: &str) -> String {
     while let Some(at) = rest.find("#[cfg(test)]") {
         let after = &rest[at + "#[cfg(test)]".len()..];
         let trimmed = after.trim_start();
-        let is_mod = trimmed.starts_with("mod ") || trimmed.starts_with("pub mod ");
+        // `mod`, `pub mod` or a restricted `pub(crate) mod`, `pub(super) mod`, …
+        let unrestricted = match trimmed.strip_prefix("pub(") {
+            Some(restricted) => restricted
+                .split_once(')')
+                .map_or(trimmed, |(_, after)| after.trim_start()),
+            None => trimmed.strip_prefix("pub ").unwrap_or(trimmed),
+        };
+        let is_mod = unrestricted.starts_with("mod ");
         let open = trimmed.find(['{', ';']);
         match (is_mod, open) {
             (true, Some(open)) if trimmed.as_bytes()[open] == b'{' => {
@@ -278,7 +289,8 @@ fn the_reader_finds_uses_and_paths_but_not_tests_or_comments() {
     let text = "use crate::a::{b, c::{d, e}};\n\
                 // use crate::commented::out;\n\
                 fn f() { crate::x::y(); }\n\
-                #[cfg(test)]\nmod tests { use crate::only_in_tests; }\n";
+                #[cfg(test)]\nmod tests { use crate::only_in_tests; }\n\
+                #[cfg(test)]\npub(crate) mod helpers { use crate::restricted_tests; }\n";
     let paths = crate_paths(&without_tests(text));
     assert_eq!(paths, ["a::b", "a::c::d", "a::c::e", "x::y"]);
     assert_eq!(module_path("record/mod.rs"), ["record"]);

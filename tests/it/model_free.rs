@@ -42,12 +42,14 @@ fn the_same_controller_tracks_a_plant_it_was_never_told_about() {
     let mut config = preset.controller.clone();
     config.gamma_s = 0.9;
     config.gamma_c = 0.9;
-    let mut controller = Controller::new(
-        config,
-        reference.clone(),
-        &mut stream(1, Stream::ControllerWeights),
-    )
-    .unwrap();
+    let mut controller = aic_cosim::control::AicLaw::new(
+        Controller::new(
+            config,
+            reference.clone(),
+            &mut stream(1, Stream::ControllerWeights),
+        )
+        .unwrap(),
+    );
     let steps = (20.0 / preset.dt_s) as usize;
     let result = run_loop(
         &Pendulum,

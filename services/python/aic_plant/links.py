@@ -38,6 +38,9 @@ class LinkSpec:
     loss_bad: float = 0.0
     delay_steps: int = 0
     jitter_steps: int = 0
+    #: What the actuator applies on a step without a fresh command: ``zero``
+    #: (the paper's) or ``hold`` (the last command applied).
+    on_loss: str = "zero"
 
     @classmethod
     def bernoulli(cls, gamma: float) -> "LinkSpec":
@@ -57,7 +60,7 @@ class LinkSpec:
             raise FieldError(f"{at}.model", f"unknown link model `{model}` (known: bernoulli, gilbert_elliott, delay)")
         probabilities = _LINK_FIELDS[model]
         for key in value:
-            if key != "model" and key not in probabilities and key not in ("delay_steps", "jitter_steps"):
+            if key != "model" and key not in probabilities and key not in ("delay_steps", "jitter_steps", "on_loss"):
                 raise FieldError(f"{at}.{key}", f"unknown field of a `{model}` link")
         given: dict[str, Any] = {}
         for key in probabilities:
@@ -75,6 +78,10 @@ class LinkSpec:
             if steps > most:
                 raise FieldError(f"{at}.{key}", f"must be at most {most} steps, got {steps}")
             given[key] = steps
+        on_loss = value.get("on_loss", "zero")
+        if on_loss not in ("zero", "hold"):
+            raise FieldError(f"{at}.on_loss", f"unknown `{on_loss}` (known: zero, hold)")
+        given["on_loss"] = on_loss
         return cls(model, **given)
 
     def draws_per_step(self) -> int:
@@ -89,6 +96,8 @@ class LinkSpec:
             out[key] = getattr(self, key)
         out["delay_steps"] = self.delay_steps
         out["jitter_steps"] = self.jitter_steps
+        if self.on_loss != "zero":
+            out["on_loss"] = self.on_loss
         return out
 
 

@@ -60,6 +60,7 @@ class _Run:
         self.status = s.declare_publisher(key("status"), congestion_control=block)
         self.sensor_link = Link.sensor(plan.sensor, plan.seed)
         self.actuator_link = Link.actuator(plan.actuator, plan.seed)
+        self.last_applied: list[float] = [0.0] * plan.model.n_u
         self.stats: dict[str, Any] = {
             "commands_missing": 0,
             "max_consecutive_missing": 0,
@@ -193,13 +194,16 @@ class _Run:
         deadline = started + (k + 1) * plan.dt_s if plan.realtime else sent + self.service.command_timeout_s
         command = self._command_of(sent, deadline)
         # The actuator link: this step's command in (None when it never
-        # came), the freshest fresh one out; zero when none (the paper's dropout).
+        # came), the freshest fresh one out; when none, zero (the paper's dropout)
+        # or, with `on_loss: hold`, the last one applied.
         actuator_lost = not self.actuator_link.send(k, command)
         delivery = self.actuator_link.receive(k)
         applied_delay: Optional[int] = None
-        applied = [0.0] * model.n_u
+        # `hold` keeps the last command applied (zero before any arrived).
+        applied = list(self.last_applied) if plan.actuator.on_loss == "hold" else [0.0] * model.n_u
         if delivery is not None and delivery[1] is not None:
             applied_delay, applied = k - delivery[0], delivery[1]
+        self.last_applied = applied
         try:
             x_d = plan.reference_at(t)
             g = model.input_matrix(t, x)

@@ -164,6 +164,8 @@ def resolve(spec: Any, models: Mapping[str, Model]) -> RunPlan:
             raise FieldError(f"links.{key}", "unknown link (known: sensor, actuator)")
     sensor = _link(spec, "sensor", "gamma_s", links)
     actuator = _link(spec, "actuator", "gamma_c", links)
+    if sensor.on_loss != "zero":
+        raise FieldError("links.sensor.on_loss", "only the actuator link has `on_loss`")
     seed = spec.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed <= _M64:
         raise FieldError("seed", f"must be a whole number in 0..2^64, got {seed}")

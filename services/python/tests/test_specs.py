@@ -33,6 +33,19 @@ class Specs(unittest.TestCase):
         self.assertEqual(plan.actuator.to_json(), links["actuator"])
         self.assertEqual(plan.steps, 20000)
 
+    def test_the_actuator_may_hold_its_last_command(self) -> None:
+        actuator = {"model": "bernoulli", "gamma": 0.7, "on_loss": "hold"}
+        plan = k.resolve({"scenario": "simo", "links": {"actuator": actuator}}, self.models)
+        self.assertEqual(plan.actuator.on_loss, "hold")
+        self.assertEqual(plan.actuator.to_json()["on_loss"], "hold")
+        self.assertEqual(k.LinkSpec.bernoulli(0.7).on_loss, "zero")
+        self.assertNotIn("on_loss", k.LinkSpec.bernoulli(0.7).to_json())
+        for links, field in [
+            ({"actuator": {"model": "bernoulli", "gamma": 0.7, "on_loss": "keep"}}, "links.actuator.on_loss"),
+            ({"sensor": {"model": "bernoulli", "gamma": 0.7, "on_loss": "hold"}}, "links.sensor.on_loss"),
+        ]:
+            self.assertEqual(self.field_of({"scenario": "simo", "links": links}), field)
+
     def test_bad_specs_name_the_field(self) -> None:
         for spec, field in [
             ({"scenario": "mimo"}, "scenario"),

@@ -16,13 +16,15 @@ use super::handle::RunHandle;
 use super::service::{ControllerService, IdClaim};
 use super::steps::{SensorSide, TruthSide, Watchers};
 use super::watch::{drive_run, FifoSub, RunChannels, RunKeys, RunTask};
-use crate::aic::Controller;
 use crate::bus::messages::{encode, ModelInfo, RunReply, RunRequest, VERSION};
 use crate::bus::session::BusError;
+use crate::control::ControlLaw;
 use crate::error::FieldError;
+use crate::model::PlantCatalog;
 use crate::observe::{lock, RunIdTaken, RunStart, RunWatcher};
-use crate::rng::{stream, Stream};
+use crate::plants::Plant;
 use crate::scenario::{scenario, ResolvedRun, RunSpec};
+use crate::sim::{build_law, SimError};
 
 /// The plants that may take a run, in the order to ask them, and the run as
 /// resolved against their model.
@@ -73,12 +75,14 @@ impl ControllerService {
         let claim = self.claim_id(run_id)?;
         let run = claim.run.clone();
         let choice = self.choose_plant(&spec, preset, among).await?;
-        let controller = Controller::new(
-            choice.resolved.controller.clone(),
-            choice.resolved.scenario.reference.clone(),
-            &mut stream(spec.seed, Stream::ControllerWeights),
-        )
-        .map_err(|e| FieldError::new(format!("controller.{}", e.field), e.reason))?;
+        let controller =
+            build_law(&choice.resolved, known_model(&choice.resolved)).map_err(|e| match e {
+                SimError::Config(e) if !e.field.starts_with("controller") => {
+                    FieldError::new(format!("controller.{}", e.field), e.reason)
+                }
+                SimError::Config(e) => e,
+                other => FieldError::new("controller", other.to_string()),
+            })?;
         // Every observer hears of the run before the plant does: no step goes unseen.
         let watchers = self.tell_starting(&run, &spec, &choice.resolved, record)?;
         let requested = async {
@@ -200,7 +204,7 @@ impl ControllerService {
     async fn declare_run_keys(
         &self,
         run: &str,
-        controller: Controller,
+        controller: Box<dyn ControlLaw>,
         resolved: &ResolvedRun,
         watchers: &Watchers,
     ) -> Result<RunKeys, BusError> {
@@ -349,4 +353,16 @@ impl ControllerService {
         tokio::spawn(drive_run(channels, task));
         handle
     }
+}
+
+/// The plant's model as the controller side knows it, for the model-based
+/// baselines: a preset's own, or a model of the unseen-plant suite by name;
+/// `None` for a model only a plant service has.
+fn known_model(run: &ResolvedRun) -> Option<Arc<dyn Plant>> {
+    run.scenario.plant.shared_simulator().or_else(|| {
+        PlantCatalog::presets()
+            .with_suite()
+            .entry(&run.scenario.name)
+            .map(|e| e.plant.clone())
+    })
 }

@@ -10,10 +10,10 @@ use zenoh::pubsub::Publisher;
 use zenoh::Wait;
 
 use super::service::ControllerCounters;
-use crate::aic::Controller;
 use crate::bus::messages::{
     decode, encode, CommandFrame, SensorFrame, TelemetryFrame, TruthFrame, VERSION,
 };
+use crate::control::ControlLaw;
 use crate::observe::{lock, RunWatcher};
 use crate::run::EndOfStep;
 use crate::scenario::ResolvedRun;
@@ -33,7 +33,8 @@ impl Watchers {
 
 /// The controller side of one run's steps, driven from the sensor callback.
 pub(super) struct SensorSide {
-    controller: Controller,
+    controller: Box<dyn ControlLaw>,
+    n_x: usize,
     end_of_step: EndOfStep,
     run: String,
     next_step: u64,
@@ -55,7 +56,7 @@ impl SensorSide {
     /// The controller side of run `run` of `resolved`, publishing on
     /// `command` and `telemetry`, counting its steps in `steps_done`.
     pub fn new(
-        controller: Controller,
+        controller: Box<dyn ControlLaw>,
         resolved: &ResolvedRun,
         run: &str,
         (command, telemetry): (Publisher<'static>, Publisher<'static>),
@@ -66,6 +67,7 @@ impl SensorSide {
         let (n_x, n_u) = (resolved.scenario.x0.len(), resolved.controller.n_u);
         Self {
             controller,
+            n_x,
             end_of_step: EndOfStep::new(resolved.scenario.state_bound),
             run: run.to_string(),
             next_step: 0,
@@ -103,7 +105,7 @@ impl SensorSide {
             self.bad += 1;
             self.counters.bad_payloads.fetch_add(1, Ordering::Relaxed);
         }
-        let n_x = self.controller.config().n_x;
+        let n_x = self.n_x;
         let mut sample = frame.sample();
         if let Some(x) = frame.x.as_deref().filter(|x| x.len() != n_x) {
             // Counted and taken as lost; the first one of a run is named in the log.
@@ -146,7 +148,10 @@ impl SensorSide {
         }
         let tel = self.controller.telemetry();
         self.commands.extend_from_slice(&command.u);
-        self.g_hats.extend_from_slice(tel.g_hat);
+        // Only a law with an estimate of `g` (AIC's `ĝ`) has one to keep.
+        if tel.g_hat.len() == self.n_x * command.u.len() {
+            self.g_hats.extend_from_slice(tel.g_hat);
+        }
         self.watchers
             .each(|w| w.telemetry(frame.step, frame.t, &tel));
         let telemetry = TelemetryFrame::new(&self.run, frame.step, frame.t, &tel);

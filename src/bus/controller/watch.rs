@@ -225,7 +225,9 @@ fn report_of(
     trajectory.u = commands;
     trajectory.u.resize(steps * n_u, f64::NAN);
     trajectory.g_hat = g_hats;
-    trajectory.g_hat.resize(steps * n_x * n_u, f64::NAN);
+    if !trajectory.g_hat.is_empty() {
+        trajectory.g_hat.resize(steps * n_x * n_u, f64::NAN);
+    }
     let plant_final = watched.plant_final;
     let ending = match (watched.failure, &plant_final) {
         (Some(f), _) => Ending::failed(f),
