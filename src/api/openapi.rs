@@ -6,8 +6,8 @@
 //! with schemathesis (`.ci/run`), so every status an operation can answer is
 //! listed, and the request schemas carry the bounds the server checks: a
 //! request inside them is refused only for what JSON Schema cannot say (a
-//! grid too large, controller overrides that do not fit the plant, a
-//! duration of more steps than a run may have).
+//! grid too large, controller overrides (or a sweep's controller) that do
+//! not fit the plant, a duration of more steps than a run may have).
 
 use schemars::generate::SchemaSettings;
 use schemars::{JsonSchema, SchemaGenerator};
@@ -270,6 +270,14 @@ fn bound_request_schemas(schemas: &mut Map<String, Value>) {
         "SweepSpec",
         "max_concurrent",
         json!({ "minimum": 1, "maximum": MAX_CONCURRENT }),
+    );
+    // A controller named twice is refused; `vsm_droop` on a plant that is
+    // not a vsm is what the schema cannot say.
+    bound(
+        schemas,
+        "SweepSpec",
+        "controllers",
+        json!({ "uniqueItems": true, "maxItems": crate::control::ControllerKind::ALL.len() }),
     );
 }
 

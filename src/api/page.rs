@@ -18,6 +18,7 @@ use axum::response::{Html, IntoResponse, Redirect, Response};
 use serde_json::{Map, Value};
 
 use super::{ApiError, ApiJson, ApiPath, ApiQuery, AppState, Paging, RunView};
+use crate::control::ControllerKind;
 use crate::sweep::{SweepState, SweepView};
 use crate::table::{TableRow, PAPER_PAIRS};
 
@@ -152,8 +153,10 @@ async fn forms(state: &AppState) -> String {
          <label>first seed <input type=\"number\" name=\"first_seed\" value=\"0\" min=\"0\" step=\"1\" required></label>\
          <label>runs at once <input type=\"number\" name=\"max_concurrent\" value=\"4\" min=\"1\" max=\"{}\" step=\"1\" required></label>\
          <label>duration (s, empty: the scenario's) <input type=\"number\" name=\"duration\" min=\"0\" step=\"any\"></label>\
+         <label>controllers (comma list of {}; empty: aic) <input type=\"text\" name=\"controllers\" placeholder=\"aic, pid, lqr_kf\"></label>\
          <button type=\"submit\">Start sweep</button></fieldset></form>",
-        crate::sweep::MAX_CONCURRENT
+        crate::sweep::MAX_CONCURRENT,
+        ControllerKind::ALL.map(ControllerKind::name).join(", ")
     )
 }
 
@@ -320,15 +323,21 @@ async fn runs_section(state: &AppState) -> String {
     s + "</table>"
 }
 
-fn table_rows(system: &str, rows: &[TableRow]) -> String {
+/// The rows of one system's table; with `controller`, a column naming each
+/// row's controller.
+fn table_rows(system: &str, rows: &[TableRow], controller: bool) -> String {
     rows.iter()
         .map(|r| {
             let cell = r
                 .network
                 .as_ref()
                 .map_or(format!("({}, {})", r.gamma_s, r.gamma_c), |n| esc(n));
+            let controller = match controller {
+                true => format!("<td>{}</td>", r.controller),
+                false => String::new(),
+            };
             format!(
-                "<tr><td>{}</td><td>{cell}</td><td class=\"num\">{}</td><td class=\"num\">{}</td>\
+                "<tr><td>{}</td><td>{cell}</td>{controller}<td class=\"num\">{}</td><td class=\"num\">{}</td>\
                  <td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td><td class=\"num\">{}</td></tr>",
                 esc(system),
                 num(r.ote.nrmse.mean, 4),
@@ -359,10 +368,16 @@ fn sweep_block(v: &SweepView) -> String {
         v.done, v.total, v.done, v.total, v.failed
     );
     if !v.table.values().all(Vec::is_empty) {
-        s += "<table><tr><th>system</th><th>cell</th><th>OTE NRMSE</th><th>OTE PCC</th>\
+        // A sweep of AIC alone keeps the table it always had.
+        let controller = v.spec.compares_controllers();
+        s += "<table><tr><th>system</th><th>cell</th>";
+        if controller {
+            s += "<th>controller</th>";
+        }
+        s += "<th>OTE NRMSE</th><th>OTE PCC</th>\
               <th>PCTE NRMSE</th><th>PCTE PCC</th><th>settle s</th><th>diverged</th></tr>";
         for (system, rows) in &v.table {
-            s += &table_rows(system, rows);
+            s += &table_rows(system, rows, controller);
         }
         s += "</table>";
     }
@@ -483,7 +498,8 @@ pub async fn start_run(State(state): State<AppState>, headers: HeaderMap, body: 
 }
 
 /// `POST /ui/sweeps`: the sweep form, through `POST /sweeps`'s handler.
-/// Each `pairs` value is `γ̄_s,γ̄_c`.
+/// Each `pairs` value is `γ̄_s,γ̄_c`; `controllers` is one comma list
+/// (left out when empty: AIC alone).
 pub async fn start_sweep(
     State(state): State<AppState>,
     headers: HeaderMap,
@@ -508,6 +524,17 @@ pub async fn start_sweep(
                     }
                 }
             }
+        }
+        // One text field, so that a name the API does not know is named
+        // by its place in the list, as in the JSON.
+        if let Some(list) = object.get_mut("controllers") {
+            let text = list.as_str().unwrap_or_default().to_string();
+            *list = text
+                .split(',')
+                .map(str::trim)
+                .filter(|k| !k.is_empty())
+                .map(Value::from)
+                .collect();
         }
         super::sweeps::create_sweep(State(state.clone()), ApiJson(super::parse_value(object)?))
             .await

@@ -803,6 +803,13 @@ async fn a_sweep_of_network_conditions_aggregates_like_in_process() {
     let sweep = finished_sweep(&h.router, id).await;
     assert_eq!(sweep["done"], 4, "{sweep}");
     assert_eq!(sweep["runs"][0]["network"], "burst");
+    assert_eq!(sweep["table"], in_process_table(&sweep));
+    assert_eq!(sweep["table"]["simo"][1]["network"], "delay off");
+}
+
+/// The table of a finished sweep's own spec, every run in process and
+/// aggregated by the same code.
+fn in_process_table(sweep: &Value) -> Value {
     let spec: crate::sweep::SweepSpec = serde_json::from_value(sweep["spec"].clone()).unwrap();
     let specs = spec.run_specs().unwrap();
     let mut runs = spec.queued_runs(&specs);
@@ -813,9 +820,106 @@ async fn a_sweep_of_network_conditions_aggregates_like_in_process() {
             &|_| {},
         ));
     }
-    let expected = crate::sweep::aggregate(&spec, &[], &runs);
-    assert_eq!(sweep["table"], serde_json::to_value(&expected).unwrap());
-    assert_eq!(sweep["table"]["simo"][1]["network"], "delay off");
+    serde_json::to_value(crate::sweep::aggregate(&spec, &[], &runs)).unwrap()
+}
+
+/// A sweep of controllers (`controllers`) over the bus: each cell runs
+/// each controller on the same seeds, the table has a row per controller,
+/// exactly as the same grid in process, and the page shows the controller
+/// column; bad lists are named.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_sweep_of_controllers_has_a_row_per_controller() {
+    let h = harness("ctlsweep", true).await;
+    for (body, field) in [
+        (
+            r#"{"controllers": ["aic", "pid", "aic"]}"#,
+            "controllers[2]",
+        ),
+        (r#"{"controllers": ["pid", "nope"]}"#, "controllers[1]"),
+        // The VSM's law on a plant that is not a vsm: the run spec's
+        // refusal, named by its place in the sweep.
+        (
+            r#"{"scenarios": ["vsm", "simo"], "controllers": ["aic", "vsm_droop"]}"#,
+            "controllers[1]",
+        ),
+    ] {
+        let (status, err) = call_json(&h.router, Method::POST, "/sweeps", Some(body)).await;
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{body}: {err}");
+        assert_eq!(err["field"], field, "{body}: {err}");
+    }
+    let grid = r#"{"scenarios": ["simo"], "pairs": [[0.8, 0.7]], "reps": 2, "first_seed": 1,
+        "duration": 1.0, "controllers": ["aic", "pid", "lqr_kf"]}"#;
+    let (status, created) = call_json(&h.router, Method::POST, "/sweeps", Some(grid)).await;
+    assert_eq!(status, StatusCode::CREATED, "{created}");
+    assert_eq!(created["total"], 6);
+    let id = created["id"].as_str().unwrap().to_string();
+    let sweep = finished_sweep(&h.router, &id).await;
+    assert_eq!(
+        (&sweep["done"], &sweep["failed"]),
+        (&json!(6), &json!(0)),
+        "{sweep}"
+    );
+    let kinds: Vec<&Value> = sweep["runs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| &r["controller"])
+        .collect();
+    let (aic, pid, lqr) = (&Value::Null, &json!("pid"), &json!("lqr_kf"));
+    assert_eq!(kinds, [aic, aic, pid, pid, lqr, lqr]);
+    let rows = sweep["table"]["simo"].as_array().unwrap();
+    let controllers: Vec<&Value> = rows.iter().map(|r| &r["controller"]).collect();
+    assert_eq!(controllers, [aic, pid, lqr]);
+    for row in rows {
+        assert_eq!(
+            (row["gamma_s"].as_f64(), row["gamma_c"].as_f64()),
+            (Some(0.8), Some(0.7))
+        );
+        assert_eq!(row["diverged"], 0, "{row}");
+    }
+    // The same grid in process, aggregated by the same code.
+    assert_eq!(sweep["table"], in_process_table(&sweep));
+    assert_ne!(rows[0]["pcte"], rows[1]["pcte"], "AIC and PID differ");
+
+    let live = get_html(&h.router, "/ui/live").await;
+    let block = live
+        .split("<div data-sweep=")
+        .find(|b| b.starts_with(&format!("\"{id}\"")))
+        .unwrap_or_else(|| panic!("{id} not on the page: {live}"));
+    assert!(block.contains("<th>controller</th>"), "{block}");
+    for kind in ["aic", "pid", "lqr_kf"] {
+        assert!(
+            block.contains(&format!("<td>(0.8, 0.7)</td><td>{kind}</td>")),
+            "{kind} not in {block}"
+        );
+    }
+    let rrd = std::fs::read(h.dir.join("sweeps").join(&id).join("recording.rrd")).unwrap();
+    assert!(rrd.len() > 1000);
+
+    // The form takes a comma list; a name it does not know is named in it.
+    let (status, _, body) = post_form(
+        &h.router,
+        "/ui/sweeps",
+        "scenarios=simo&pairs=1%2C1&reps=1&duration=0.5&controllers=aic%2C+pid",
+    )
+    .await;
+    assert_eq!(status, StatusCode::SEE_OTHER, "{body}");
+    let (_, sweeps) = call_json(&h.router, Method::GET, "/sweeps", None).await;
+    assert_eq!(
+        sweeps["sweeps"][0]["spec"]["controllers"],
+        json!(["aic", "pid"])
+    );
+    assert_eq!(sweeps["sweeps"][0]["total"], 2);
+    let (status, _, body) = post_form(
+        &h.router,
+        "/ui/sweeps",
+        "scenarios=simo&pairs=1%2C1&reps=1&controllers=pid%2Cpd",
+    )
+    .await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{body}");
+    assert!(body.contains("field `controllers[1]`"), "{body}");
+    let second = sweeps["sweeps"][0]["id"].as_str().unwrap().to_string();
+    finished_sweep(&h.router, &second).await;
 }
 
 /// A form post as a browser sends it.

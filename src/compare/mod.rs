@@ -67,6 +67,41 @@ pub struct CompareOptions {
     pub on_loss: Vec<OnLoss>,
     /// The controllers (every one that applies to a system when empty).
     pub controllers: Vec<ControllerKind>,
+    /// The systems ([`DEFAULT_SYSTEMS`], and with `all` the suite's and
+    /// the family's sample, when empty).
+    pub systems: Vec<String>,
+    pub networks: CompareGrid,
+}
+
+/// Which networks a comparison runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum CompareGrid {
+    /// The paper's pairs, a burst and a 20-step delay ([`compare_networks`]).
+    #[default]
+    Paper,
+    /// The conditions of `aic network` ([`crate::network::network_conditions`]),
+    /// delay compensation on (AIC's default): bursts, delays of 5, 20 and
+    /// 50 steps with and without jitter, delay with bursts.
+    Network,
+}
+
+impl CompareGrid {
+    pub fn networks(self) -> Vec<CompareNetwork> {
+        match self {
+            CompareGrid::Paper => compare_networks(),
+            CompareGrid::Network => crate::network::network_conditions()
+                .into_iter()
+                .filter(|c| c.delay_compensation)
+                .map(|c| CompareNetwork {
+                    name: c.name.trim_end_matches(" / comp on").to_string(),
+                    links: NetworkLinks {
+                        sensor: c.sensor,
+                        actuator: c.actuator,
+                    },
+                })
+                .collect(),
+        }
+    }
 }
 
 impl CompareOptions {
@@ -78,6 +113,8 @@ impl CompareOptions {
             all: false,
             on_loss: vec![OnLoss::Zero, OnLoss::Hold],
             controllers: Vec::new(),
+            systems: Vec::new(),
+            networks: CompareGrid::Paper,
         }
     }
 }
@@ -201,6 +238,8 @@ pub struct CompareCell {
     /// The system's score (see `CompareSystem::score`), per seed.
     pub score: Vec<f64>,
     pub score_mean: MeanCi,
+    /// The worst seed's score.
+    pub score_max: f64,
     pub ote_nrmse: MeanCi,
     pub ote_pcc: MeanCi,
     pub pcte_nrmse: MeanCi,
@@ -300,7 +339,7 @@ pub fn run_compare(
     let started = Instant::now();
     let mut catalog = PlantCatalog::presets();
     let mut systems: Vec<String> = DEFAULT_SYSTEMS.iter().map(|s| s.to_string()).collect();
-    if options.all {
+    if options.all || !options.systems.is_empty() {
         catalog = catalog.with_suite();
         systems.extend(
             crate::model::suite::suite()
@@ -312,7 +351,16 @@ pub fn run_compare(
             catalog = catalog.with(m.entry)?;
         }
     }
-    let networks = compare_networks();
+    if !options.systems.is_empty() {
+        if let Some(unknown) = options.systems.iter().find(|s| !systems.contains(s)) {
+            return Err(CompareError::Catalog(FieldError::new(
+                "system",
+                format!("unknown system `{unknown}` (known: {})", systems.join(", ")),
+            )));
+        }
+        systems = options.systems.clone();
+    }
+    let networks = options.networks.networks();
     let mut jobs = Vec::new();
     for (s, system) in systems.iter().enumerate() {
         for (n, network) in networks.iter().enumerate() {
@@ -488,6 +536,7 @@ fn cell(
         runs: runs.len(),
         diverged: runs.iter().filter(|r| !r.finished).count(),
         score_mean: mean_ci95(&score),
+        score_max: score.iter().copied().fold(f64::NAN, f64::max),
         score,
         ote_nrmse: of(&|r| r.ote_nrmse),
         ote_pcc: of(&|r| r.ote_pcc),

@@ -179,3 +179,30 @@ fn a_small_comparison_pairs_every_controller_with_aic() {
         serde_json::to_value(&report.systems).unwrap()
     );
 }
+
+#[test]
+fn the_network_grid_is_aic_networks_conditions_with_compensation_on() {
+    let networks = CompareGrid::Network.networks();
+    let names: Vec<&str> = networks.iter().map(|n| n.name.as_str()).collect();
+    for name in ["burst (0.8, 0.7)", "delay 50", "delay 20 + jitter 10"] {
+        assert!(names.contains(&name), "{name} in {names:?}");
+    }
+    assert!(names.iter().all(|n| !n.contains("comp")), "{names:?}");
+    let mut unique = names.clone();
+    unique.dedup();
+    assert_eq!(unique.len(), names.len());
+    // One system, one controller, one seed: the grid's cells and nothing more.
+    let mut options = CompareOptions::new(1, 2);
+    options.systems = vec!["vsm".into()];
+    options.controllers = vec![ControllerKind::VsmDroop];
+    options.on_loss = vec![OnLoss::Zero];
+    options.networks = CompareGrid::Network;
+    let report = run_compare(&options, &|_, _| {}).unwrap();
+    assert_eq!(report.runs, networks.len());
+    assert_eq!(report.systems[0].cells.len(), networks.len());
+    let cell = &report.systems[0].cells[0];
+    assert_eq!(cell.score_max, cell.score[0]);
+    options.systems = vec!["pendulum_on_mars".into()];
+    let e = run_compare(&options, &|_, _| {}).unwrap_err().to_string();
+    assert!(e.contains("pendulum_on_mars"), "{e}");
+}

@@ -20,8 +20,14 @@
 //! approximates the integral the continuous weights mean), from the
 //! discrete algebraic Riccati equation (DARE)
 //!
-//! `P = QΔt + AᵀPA − AᵀPB (RΔt + BᵀPB)⁻¹ BᵀPA`,
+//! `P = QΔt + AᵀPA − γ̄_c AᵀPB (RΔt + BᵀPB)⁻¹ BᵀPA`,
 //! `K = (RΔt + BᵀPB)⁻¹ BᵀPA`,
+//!
+//! `γ̄_c` the actuator link's delivery probability: the optimal gain when
+//! each command reaches the plant with probability `γ̄_c` and zero acts
+//! otherwise (Schenato et al., "Foundations of control and estimation over
+//! lossy networks", Proc. IEEE 95(1), 2007, TCP-like case); `γ̄_c = 1` is
+//! the plain DARE.
 //!
 //! and the command is `u = clip(u_ff − K (x̂ − x_d), ±u_max)`, `x̂` the
 //! filter's estimate.
@@ -167,7 +173,7 @@ impl LqrKf {
             r: ctx.r.to_vec(),
             u_max: ctx.u_max.clone(),
             x0: ctx.x0.to_vec(),
-            riccati: Riccati::new(&q_step, &r_step),
+            riccati: Riccati::new(&q_step, &r_step, ctx.gamma_c.clamp(0.0, 1.0)),
             constructed_p: DMatrix::zeros(n_x, n_x),
             constructed_k: DMatrix::zeros(n_u, n_x),
             kalman: Kalman::new(n_x, process_variance, MEASUREMENT_VARIANCE),
@@ -584,6 +590,11 @@ struct Riccati {
     q: Vec<f64>,
     /// Diagonal of `RΔt`.
     r: Vec<f64>,
+    /// The probability a command is applied (the actuator link's `γ̄_c`):
+    /// the Riccati recursion of control over a lossy actuator with
+    /// acknowledgement (Schenato et al. 2007, TCP-like), which is the
+    /// standard one at `γ̄_c = 1`.
+    delivery: f64,
     p: DMatrix<f64>,
     k: DMatrix<f64>,
     pa: DMatrix<f64>,
@@ -597,11 +608,12 @@ struct Riccati {
 
 impl Riccati {
     /// Starts from `P = QΔt` (the one-step cost-to-go).
-    fn new(q_step: &[f64], r_step: &[f64]) -> Self {
+    fn new(q_step: &[f64], r_step: &[f64], delivery: f64) -> Self {
         let (n, m) = (q_step.len(), r_step.len());
         Self {
             q: q_step.to_vec(),
             r: r_step.to_vec(),
+            delivery,
             p: DMatrix::from_diagonal(&DVector::from_column_slice(q_step)),
             k: DMatrix::zeros(m, n),
             pa: DMatrix::zeros(n, n),
@@ -614,7 +626,7 @@ impl Riccati {
         }
     }
 
-    /// One iteration `P ← QΔt + AᵀPA − AᵀPB K`, `K = (RΔt + BᵀPB)⁻¹BᵀPA`
+    /// One iteration `P ← QΔt + AᵀPA − γ̄_c AᵀPB K`, `K = (RΔt + BᵀPB)⁻¹BᵀPA`
     /// from the current `P`. Returns the largest change of an entry of `P`
     /// relative to its largest entry, `None` when it failed (`P`, `K` are
     /// then unspecified).
@@ -631,7 +643,7 @@ impl Riccati {
         if !cholesky_solve(&mut self.s, self.k.as_mut_slice()) {
             return None;
         }
-        self.next.gemm_tr(-1.0, &self.btpa, &self.k, 1.0);
+        self.next.gemm_tr(-self.delivery, &self.btpa, &self.k, 1.0);
         for (i, q) in self.q.iter().enumerate() {
             self.next[(i, i)] += q;
         }
@@ -975,7 +987,7 @@ pub(super) mod tests {
         let c = r - q * b * b - a * a * r;
         let p = (-c + (c * c + 4.0 * b * b * q * r).sqrt()) / (2.0 * b * b);
         let k = a * b * p / (r + b * b * p);
-        let mut riccati = Riccati::new(&[q], &[r]);
+        let mut riccati = Riccati::new(&[q], &[r], 1.0);
         let am = DMatrix::from_element(1, 1, a);
         let bm = DMatrix::from_element(1, 1, b);
         let iterations = riccati.converge(&am, &bm, 1e-14, 10_000);
@@ -988,6 +1000,31 @@ pub(super) mod tests {
         assert!((riccati.k[(0, 0)] - k).abs() < 1e-10 * k);
         // The closed loop a − bK is stable although a is not.
         assert!((a - b * k).abs() < 1.0);
+    }
+
+    #[test]
+    fn with_a_lossy_actuator_the_scalar_riccati_is_schenatos() {
+        // P = q + a²P − γ a²b²P²/(r + b²P), i.e.
+        // b²(1 − a²(1 − γ))P² + (r − qb² − a²r)P − qr = 0 once multiplied out:
+        // (P − q − a²P)(r + b²P) + γa²b²P² = 0.
+        let (a, b, q, r, gamma): (f64, f64, f64, f64, f64) = (1.2, 0.5, 1.0, 2.0, 0.7);
+        let quad = b * b * (1.0 - a * a * (1.0 - gamma));
+        let lin = r - q * b * b - a * a * r;
+        let p = (-lin + (lin * lin + 4.0 * quad * q * r).sqrt()) / (2.0 * quad);
+        let mut riccati = Riccati::new(&[q], &[r], gamma);
+        let am = DMatrix::from_element(1, 1, a);
+        let bm = DMatrix::from_element(1, 1, b);
+        assert!(riccati.converge(&am, &bm, 1e-14, 10_000) < 10_000);
+        assert!(
+            (riccati.p[(0, 0)] - p).abs() < 1e-10 * p,
+            "{} vs {p}",
+            riccati.p
+        );
+        // Losing commands raises the cost to go and with it the gain.
+        let mut reliable = Riccati::new(&[q], &[r], 1.0);
+        reliable.converge(&am, &bm, 1e-14, 10_000);
+        assert!(riccati.p[(0, 0)] > reliable.p[(0, 0)]);
+        assert!(riccati.k[(0, 0)] > reliable.k[(0, 0)]);
     }
 
     #[test]

@@ -114,6 +114,14 @@ pub struct CompareArgs {
     /// What a lost command does (repeatable; default: zero and hold).
     #[arg(long, value_enum)]
     pub on_loss: Vec<crate::link::OnLoss>,
+    /// Systems to run (repeatable: simo, mimo, vsm, a suite model or a
+    /// family member's name; default: simo, mimo, vsm, and with --all more).
+    #[arg(long)]
+    pub system: Vec<String>,
+    /// The networks: the paper's pairs with a burst and a delay, or the
+    /// conditions of `aic network`.
+    #[arg(long, value_enum, default_value_t)]
+    pub networks: crate::compare::CompareGrid,
     /// Worker threads (default: all cores).
     #[arg(long)]
     pub threads: Option<usize>,
@@ -127,6 +135,8 @@ impl CompareArgs {
         options.first_seed = self.first_seed;
         options.all = self.all;
         options.controllers = self.controller.clone();
+        options.systems = self.system.clone();
+        options.networks = self.networks;
         if !self.on_loss.is_empty() {
             options.on_loss = self.on_loss.clone();
         }

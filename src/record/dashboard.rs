@@ -405,6 +405,13 @@ impl SweepEntityNames {
     pub fn metric(&self, system: &str, metric: &str) -> String {
         format!("sweep/{system}/{metric}")
     }
+    /// A final metric of the runs of one system with one controller, in a
+    /// sweep of controllers: under [`Self::metric`], so that the system's
+    /// panel (all of its origin's subtree) draws a line per controller,
+    /// named by it.
+    pub fn controller_metric(&self, system: &str, controller: &str, metric: &str) -> String {
+        format!("{}/{controller}", self.metric(system, metric))
+    }
     /// The sweep's spec while it runs, then the aggregated table.
     pub fn table(&self) -> String {
         "table".into()
@@ -415,8 +422,9 @@ impl SweepEntityNames {
     }
 }
 
-/// The sweep dashboard: per system, each metric against the cell index, and
-/// the aggregated table as text.
+/// The sweep dashboard: per system, each metric against the cell index (a
+/// line per controller in a sweep of controllers, each under the panel's
+/// origin), and the aggregated table as text.
 pub fn sweep_dashboard() -> Dashboard {
     let names = SweepEntityNames;
     let mut tabs = Vec::new();

@@ -1,5 +1,6 @@
 //! The sweep recorder ([`SweepRecorder`]): one recording per sweep, each
-//! run's final metrics against its index in the grid and the aggregated
+//! run's final metrics against its index in the grid (a line per system, or
+//! per system and controller in a sweep of controllers) and the aggregated
 //! table at the end.
 
 use std::path::{Path, PathBuf};
@@ -54,11 +55,27 @@ impl SweepRecorder {
         label: &str,
         metrics: Option<&RunMetrics>,
     ) -> Result<(), RecordError> {
+        self.run_of(index, scenario, None, label, metrics)
+    }
+
+    /// Logs one ended run of the grid, in a sweep of controllers under its
+    /// `controller`'s name: one line per controller in each system's panel.
+    pub fn run_of(
+        &mut self,
+        index: usize,
+        scenario: &str,
+        controller: Option<&str>,
+        label: &str,
+        metrics: Option<&RunMetrics>,
+    ) -> Result<(), RecordError> {
         self.last_index = self.last_index.max(index as i64);
         let at = at_run(index as i64);
         if let Some(m) = metrics {
             for (name, v) in metric_scalars(m) {
-                let entity = SweepEntityNames.metric(scenario, name);
+                let entity = match controller {
+                    Some(c) => SweepEntityNames.controller_metric(scenario, c, name),
+                    None => SweepEntityNames.metric(scenario, name),
+                };
                 self.rec.log(&entity, &at, &Scalars::single(v))?;
             }
         }

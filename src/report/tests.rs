@@ -470,6 +470,7 @@ fn table_keeps_its_keys() {
     };
     let row = TableRow {
         network: None,
+        controller: crate::control::ControllerKind::Aic,
         gamma_s: 0.8,
         gamma_c: 0.7,
         ote: accuracy,

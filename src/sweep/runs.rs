@@ -9,6 +9,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use super::{SweepSpec, TableRow};
+use crate::control::ControllerKind;
 use crate::model::ModelDescription;
 use crate::run::{Ending, Outcome, Phase};
 use crate::scenario::RunSpec;
@@ -52,6 +53,10 @@ pub struct SweepRun {
     /// of conditions.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub network: Option<String>,
+    /// The run's controller (`aic` when absent, as in a sweep stored before
+    /// sweeps had `controllers`).
+    #[serde(default, skip_serializing_if = "is_aic")]
+    pub controller: ControllerKind,
     pub seed: u64,
     /// The run's id once it has started (bus runs only).
     pub id: Option<String>,
@@ -82,6 +87,11 @@ impl SweepRun {
             gamma_s,
             gamma_c,
             network: network.map(str::to_string),
+            controller: spec
+                .controller
+                .as_ref()
+                .and_then(|c| c.kind)
+                .unwrap_or_default(),
             seed: spec.seed,
             id: None,
             state: Phase::Queued,
@@ -96,8 +106,12 @@ impl SweepRun {
             .network
             .as_ref()
             .map_or(String::new(), |n| format!(" [{n}]"));
+        let controller = match self.controller {
+            ControllerKind::Aic => String::new(),
+            other => format!(" {other}"),
+        };
         format!(
-            "{}{network} γ̄_s={} γ̄_c={} seed={} → {} ({})",
+            "{}{network}{controller} γ̄_s={} γ̄_c={} seed={} → {} ({})",
             self.scenario,
             self.gamma_s,
             self.gamma_c,
@@ -146,8 +160,9 @@ pub struct SweepView {
     /// Runs that ended other than `finished`.
     pub failed: usize,
     pub runs: Vec<SweepRun>,
-    /// Per scenario, one row per dropout pair (as `aic table --json`), over
-    /// the cells whose runs have all ended.
+    /// Per scenario, one row per cell (dropout pair or network condition)
+    /// and controller (as `aic table --json`), over the cells whose runs
+    /// have all ended.
     pub table: BTreeMap<String, Vec<TableRow>>,
     /// The sweep's Rerun recording (each run's metrics, the table), once finished.
     pub recording: Option<String>,
@@ -167,6 +182,12 @@ pub struct SweepView {
 
 fn is_zero(n: &u32) -> bool {
     *n == 0
+}
+
+/// AIC is left out of a run's and a row's JSON: what they were before
+/// sweeps had `controllers`.
+pub(super) fn is_aic(kind: &ControllerKind) -> bool {
+    *kind == ControllerKind::Aic
 }
 
 /// What an executor gives back for one run of a grid.

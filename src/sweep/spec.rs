@@ -1,12 +1,13 @@
 //! What a sweep is: its spec ([`SweepSpec`], every field defaulting to the
 //! paper's table), the cells of its grid (dropout pairs or named network
-//! conditions) and the run specs it expands to, each bad value named by its
-//! place in the spec.
+//! conditions), the controllers each cell runs, and the run specs it expands
+//! to, each bad value named by its place in the spec.
 
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use super::SweepRun;
+use crate::control::ControllerKind;
 use crate::error::FieldError;
 use crate::link::LinkSpec;
 use crate::model::ModelDescription;
@@ -67,6 +68,11 @@ pub struct SweepSpec {
     /// The plant services to spread the runs over; every alive one when empty.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub plants: Vec<String>,
+    /// The controllers each cell runs, each with the same seeds (paired
+    /// runs, as `aic compare`); AIC alone when empty. The table has a row
+    /// per cell and controller.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub controllers: Vec<ControllerKind>,
 }
 
 /// One network condition of a sweep: a cell of its grid.
@@ -96,21 +102,35 @@ pub(super) enum Cell<'a> {
 }
 
 impl Cell<'_> {
-    pub(super) fn spec(&self, scenario: &str, seed: u64, duration: Option<f64>) -> RunSpec {
+    /// The cell's run of `scenario` with `controller` on `seed`. AIC's
+    /// controller kind stays absent, so that a sweep without `controllers`
+    /// makes the run specs it made before the field existed.
+    pub(super) fn spec(
+        &self,
+        scenario: &str,
+        controller: ControllerKind,
+        seed: u64,
+        duration: Option<f64>,
+    ) -> RunSpec {
         let mut spec = match *self {
             Cell::Pair(gs, gc) => RunSpec::new(scenario, gs, gc, seed),
-            Cell::Links(l) => {
-                let mut spec = RunSpec::new(scenario, 1.0, 1.0, seed).with_links(NetworkLinks {
-                    sensor: l.sensor,
-                    actuator: l.actuator,
-                });
-                spec.controller = Some(ControllerOverrides {
-                    delay_compensation: Some(l.delay_compensation),
-                    ..ControllerOverrides::default()
-                });
-                spec
-            }
+            Cell::Links(l) => RunSpec::new(scenario, 1.0, 1.0, seed).with_links(NetworkLinks {
+                sensor: l.sensor,
+                actuator: l.actuator,
+            }),
         };
+        let mut overrides = ControllerOverrides::default();
+        if controller != ControllerKind::Aic {
+            overrides.kind = Some(controller);
+        }
+        // Delay compensation is AIC's: a baseline refuses the field, and
+        // handles delay (or not) by its own law.
+        if let (Cell::Links(l), true) = (self, controller.is_aic()) {
+            overrides.delay_compensation = Some(l.delay_compensation);
+        }
+        if overrides != ControllerOverrides::default() {
+            spec.controller = Some(overrides);
+        }
         spec.duration = duration;
         spec
     }
@@ -135,18 +155,35 @@ impl SweepSpec {
             record: false,
             links: Vec::new(),
             plants: Vec::new(),
+            controllers: Vec::new(),
         }
     }
 
+    /// The controllers each cell runs: `controllers`, or AIC alone.
+    pub fn controller_kinds(&self) -> Vec<ControllerKind> {
+        if self.controllers.is_empty() {
+            vec![ControllerKind::Aic]
+        } else {
+            self.controllers.clone()
+        }
+    }
+
+    /// Whether the sweep runs a controller other than AIC (then its table,
+    /// page and recording name the controller of each row and line).
+    pub fn compares_controllers(&self) -> bool {
+        self.controllers.iter().any(|&k| k != ControllerKind::Aic)
+    }
+
     /// The runs of `specs` (what [`Self::run_specs`] gave) as queued, each
-    /// with its cell's network condition.
+    /// with its cell's network condition (its controller is in its spec).
     pub fn queued_runs(&self, specs: &[RunSpec]) -> Vec<SweepRun> {
         let cells = self.cells();
+        let per_cell = self.reps.max(1) * self.controller_kinds().len();
         specs
             .iter()
             .enumerate()
             .map(|(i, spec)| {
-                let cell = cells.get((i / self.reps.max(1)) % cells.len().max(1));
+                let cell = cells.get((i / per_cell) % cells.len().max(1));
                 SweepRun::queued(spec, cell.and_then(Cell::network))
             })
             .collect()
@@ -191,8 +228,21 @@ impl SweepSpec {
         Ok(())
     }
 
-    /// The grid's run specs, scenario-major, then pair, then seed; checked,
-    /// a bad value named by its place in the sweep spec. Scenarios are presets.
+    fn check_controllers(&self) -> Result<(), FieldError> {
+        for (i, k) in self.controllers.iter().enumerate() {
+            if self.controllers[..i].contains(k) {
+                return Err(FieldError::new(
+                    format!("controllers[{i}]"),
+                    format!("`{k}` is named twice"),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The grid's run specs, scenario-major, then cell (pair or network
+    /// condition), then controller, then seed; checked, a bad value named by
+    /// its place in the sweep spec. Scenarios are presets.
     pub fn run_specs(&self) -> Result<Vec<RunSpec>, FieldError> {
         self.run_specs_among(&[])
     }
@@ -213,7 +263,9 @@ impl SweepSpec {
             ));
         }
         self.check_links()?;
+        self.check_controllers()?;
         let cells = self.cells();
+        let controllers = self.controller_kinds();
         if self.reps == 0 {
             return Err(FieldError::new("reps", "must be ≥ 1"));
         }
@@ -241,6 +293,7 @@ impl SweepSpec {
             .scenarios
             .len()
             .saturating_mul(cells.len())
+            .saturating_mul(controllers.len())
             .saturating_mul(self.reps);
         if total > MAX_SWEEP_RUNS {
             return Err(FieldError::new(
@@ -251,22 +304,28 @@ impl SweepSpec {
         let mut specs = Vec::with_capacity(total);
         for (si, scenario) in self.scenarios.iter().enumerate() {
             for (ci, cell) in cells.iter().enumerate() {
-                for rep in 0..self.reps as u64 {
-                    let spec = cell.spec(scenario, self.first_seed + rep, self.duration);
-                    spec.resolve_among(models).map_err(|e| {
-                        let field = match (e.field.as_str(), cell) {
-                            ("scenario", _) => format!("scenarios[{si}]"),
-                            ("gamma_s", Cell::Pair(..)) => format!("pairs[{ci}][0]"),
-                            ("gamma_c", Cell::Pair(..)) => format!("pairs[{ci}][1]"),
-                            (other, Cell::Links(_)) => match other.strip_prefix("links.") {
-                                Some(rest) => format!("links[{ci}].{rest}"),
-                                None => other.to_string(),
-                            },
-                            (other, _) => other.to_string(),
-                        };
-                        e.at(field)
-                    })?;
-                    specs.push(spec);
+                for (ki, &controller) in controllers.iter().enumerate() {
+                    for rep in 0..self.reps as u64 {
+                        let seed = self.first_seed + rep;
+                        let spec = cell.spec(scenario, controller, seed, self.duration);
+                        spec.resolve_among(models).map_err(|e| {
+                            let field = match (e.field.as_str(), cell) {
+                                ("scenario", _) => format!("scenarios[{si}]"),
+                                // The kind is the sweep's `controllers[ki]`
+                                // (`vsm_droop` on a plant that is not a vsm).
+                                ("controller.kind", _) => format!("controllers[{ki}]"),
+                                ("gamma_s", Cell::Pair(..)) => format!("pairs[{ci}][0]"),
+                                ("gamma_c", Cell::Pair(..)) => format!("pairs[{ci}][1]"),
+                                (other, Cell::Links(_)) => match other.strip_prefix("links.") {
+                                    Some(rest) => format!("links[{ci}].{rest}"),
+                                    None => other.to_string(),
+                                },
+                                (other, _) => other.to_string(),
+                            };
+                            e.at(field)
+                        })?;
+                        specs.push(spec);
+                    }
                 }
             }
         }
