@@ -281,7 +281,12 @@ pub fn build_law(
         q: &c.q,
         r: &c.r,
         u_max: c.u_max.as_ref().unwrap_or(&default_u_max),
-        gamma_c: c.gamma_c,
+        // A held command is not a zero one: a law that plans for lost
+        // commands acting as zero plans for none when the actuator holds.
+        gamma_c: match run.links.actuator.on_loss() {
+            crate::link::OnLoss::Zero => c.gamma_c,
+            crate::link::OnLoss::Hold => 1.0,
+        },
         model,
         vsm: match &sc.plant {
             crate::plants::PlantModel::Vsm(p) => Some(p.clone()),

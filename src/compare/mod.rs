@@ -17,8 +17,9 @@
 //!
 //! The score is the PCTE NRMSE for a tracking system and the last-quarter
 //! |ω − 50| (Hz) for the VSM. A run that diverged, or whose score is not a
-//! number, scores at least [`DIVERGED_SCORE`]: it is counted (and loses to
-//! any run that finished near the reference), never dropped.
+//! number, scores at least [`DIVERGED_SCORE`] and at least the worst score
+//! of any run that finished on the same system and network: it is counted,
+//! never dropped, and does no better than any run that did not diverge.
 //!
 //! Runs that are the same by construction are run once: on a network
 //! without actuator loss (`γ̄_c = 1`, no jitter) a lost command never
@@ -336,6 +337,12 @@ pub fn run_compare(
     if options.seeds == 0 {
         return Err(CompareError::NoSeeds);
     }
+    let Some(end_seed) = options.first_seed.checked_add(options.seeds) else {
+        return Err(CompareError::Catalog(FieldError::new(
+            "first_seed",
+            "first_seed + seeds must fit in 64 bits",
+        )));
+    };
     let started = Instant::now();
     let mut catalog = PlantCatalog::presets();
     let mut systems: Vec<String> = DEFAULT_SYSTEMS.iter().map(|s| s.to_string()).collect();
@@ -374,7 +381,7 @@ pub fn run_compare(
                     {
                         continue;
                     }
-                    for seed in options.first_seed..options.first_seed + options.seeds {
+                    for seed in options.first_seed..end_seed {
                         jobs.push(Job {
                             system: s,
                             network: n,
@@ -414,7 +421,7 @@ pub fn run_compare(
     for r in results {
         figures_of.push(r?);
     }
-    let mut bootstrap = crate::rng::stream(options.first_seed, crate::rng::Stream::Comparison);
+    score_diverged_runs_last(&jobs, &mut figures_of);
     let mut report_systems = Vec::new();
     for (s, system) in systems.iter().enumerate() {
         let mut cells = Vec::new();
@@ -444,6 +451,18 @@ pub fn run_compare(
                         continue;
                     }
                     synchronous |= runs.iter().any(|r| r.vsm.is_some());
+                    // A stream per cell: a cell's interval is the same whatever
+                    // else the grid runs.
+                    let mut bootstrap = crate::rng::stream(
+                        cell_seed(
+                            options.first_seed,
+                            system,
+                            &network.name,
+                            on_loss,
+                            controller,
+                        ),
+                        crate::rng::Stream::Comparison,
+                    );
                     let versus_aic = (controller != ControllerKind::Aic && aic.len() == runs.len())
                         .then(|| versus(&runs, &aic, &mut bootstrap));
                     cells.push(cell(&network.name, on_loss, controller, &runs, versus_aic));
@@ -472,6 +491,52 @@ pub fn run_compare(
     })
 }
 
+/// The seed of a cell's bootstrap: the comparison's first seed and the
+/// cell's names, hashed (FNV-1a, stable across platforms and releases).
+fn cell_seed(
+    first_seed: u64,
+    system: &str,
+    network: &str,
+    on_loss: OnLoss,
+    controller: ControllerKind,
+) -> u64 {
+    let mut hash: u64 = 0xcbf2_9ce4_8422_2325 ^ first_seed;
+    for part in [system, network, on_loss.name(), controller.name()] {
+        for byte in part.bytes().chain([0xff]) {
+            hash = (hash ^ u64::from(byte)).wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+    hash
+}
+
+/// A run that diverged, or has no finite score, scores no better than
+/// [`DIVERGED_SCORE`] and than the worst run that finished on the same
+/// system and network (any controller): it does no better than any run
+/// that did not diverge, and is still counted.
+fn score_diverged_runs_last(jobs: &[Job], figures: &mut [RunFigures]) {
+    let mut worst: std::collections::HashMap<(usize, usize), f64> = Default::default();
+    for (job, f) in jobs.iter().zip(figures.iter()) {
+        if f.finished && f.score.is_finite() {
+            let w = worst.entry((job.system, job.network)).or_insert(0.0);
+            *w = w.max(f.score);
+        }
+    }
+    for (job, f) in jobs.iter().zip(figures.iter_mut()) {
+        if !(f.finished && f.score.is_finite()) {
+            let floor = worst
+                .get(&(job.system, job.network))
+                .copied()
+                .unwrap_or(0.0)
+                .max(DIVERGED_SCORE);
+            f.score = if f.score.is_finite() {
+                f.score.max(floor)
+            } else {
+                floor
+            };
+        }
+    }
+}
+
 /// The figures of one run; `dt_s` and `duration_s` are the run's.
 fn figures(result: &crate::sim::RunResult, dt_s: f64, duration_s: f64) -> RunFigures {
     let finished = result.ending.outcome == Outcome::Finished;
@@ -484,11 +549,9 @@ fn figures(result: &crate::sim::RunResult, dt_s: f64, duration_s: f64) -> RunFig
         Some((final_dev, _, _)) => final_dev,
         None => m.tracking.pcte.nrmse,
     };
-    let score = match (finished, raw.is_finite()) {
-        (true, true) => raw,
-        (false, true) => raw.max(DIVERGED_SCORE),
-        (_, false) => DIVERGED_SCORE,
-    };
+    // A diverged run's floor is set once the grid has run
+    // ([`score_diverged_runs_last`]).
+    let score = if raw.is_finite() { raw } else { f64::NAN };
     RunFigures {
         finished,
         score,

@@ -24,7 +24,8 @@ pub struct MeanCi {
 }
 
 /// The two-sided 97.5 % quantile of Student's t with `df` degrees of
-/// freedom (tables of Abramowitz & Stegun 26.10; the normal's 1.96 beyond 120).
+/// freedom (tables of Abramowitz & Stegun 26.10; between the tabled 30,
+/// 40, 60, 120 the value of the band's lower end; the normal's 1.96 beyond 1000).
 pub fn t_975(df: usize) -> f64 {
     const TABLE: [f64; 30] = [
         12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
@@ -34,9 +35,12 @@ pub fn t_975(df: usize) -> f64 {
     match df {
         0 => f64::NAN,
         1..=30 => TABLE[df - 1],
-        31..=40 => 2.021,
-        41..=60 => 2.000,
-        61..=120 => 1.980,
+        // Each band takes the quantile at its lower end, so that the
+        // interval is never narrower than the table's.
+        31..=40 => 2.042,
+        41..=60 => 2.021,
+        61..=120 => 2.000,
+        121..=1000 => 1.980,
         _ => 1.960,
     }
 }
@@ -146,7 +150,8 @@ mod tests {
         assert!(one.lo.is_nan() && one.hi.is_nan());
         assert!(mean_ci95(&[]).mean.is_nan());
         assert_eq!(t_975(20), 2.086);
-        assert_eq!(t_975(1000), 1.96);
+        assert_eq!(t_975(35), 2.042);
+        assert_eq!(t_975(1001), 1.96);
     }
 
     #[test]

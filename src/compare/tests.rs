@@ -172,6 +172,14 @@ fn a_small_comparison_pairs_every_controller_with_aic() {
         burst(ControllerKind::Aic).score,
         burst(ControllerKind::AicHold).score
     );
+    // A cell's interval does not depend on what else the grid runs.
+    let mut simo_only = options.clone();
+    simo_only.systems = vec!["simo".into()];
+    let alone = run_compare(&simo_only, &|_, _| {}).unwrap();
+    assert_eq!(
+        serde_json::to_value(&alone.systems[0]).unwrap(),
+        serde_json::to_value(simo).unwrap()
+    );
     // The same options give the same report, bootstrap included.
     let again = run_compare(&options, &|_, _| {}).unwrap();
     assert_eq!(
@@ -189,6 +197,7 @@ fn the_network_grid_is_aic_networks_conditions_with_compensation_on() {
     }
     assert!(names.iter().all(|n| !n.contains("comp")), "{names:?}");
     let mut unique = names.clone();
+    unique.sort();
     unique.dedup();
     assert_eq!(unique.len(), names.len());
     // One system, one controller, one seed: the grid's cells and nothing more.
@@ -205,4 +214,39 @@ fn the_network_grid_is_aic_networks_conditions_with_compensation_on() {
     options.systems = vec!["pendulum_on_mars".into()];
     let e = run_compare(&options, &|_, _| {}).unwrap_err().to_string();
     assert!(e.contains("pendulum_on_mars"), "{e}");
+}
+
+#[test]
+fn a_diverged_run_scores_below_every_run_that_finished() {
+    let figure = |finished, score| RunFigures {
+        finished,
+        score,
+        ote_nrmse: 0.0,
+        ote_pcc: 0.0,
+        pcte_nrmse: 0.0,
+        pcte_pcc: 0.0,
+        settle_s: 0.0,
+        effort: 0.0,
+        vsm: None,
+    };
+    let job = |system, network| Job {
+        system,
+        network,
+        on_loss: OnLoss::Zero,
+        controller: ControllerKind::Pid,
+        seed: 0,
+    };
+    let jobs = [job(0, 0), job(0, 0), job(0, 0), job(0, 1), job(1, 0)];
+    // On system 0, network 0 a run finished at 2.97: a diverged run there
+    // scores 2.97, not the 1 it would below that; elsewhere the floor is 1.
+    let mut figures = [
+        figure(true, 2.97),
+        figure(false, 0.2),
+        figure(false, f64::NAN),
+        figure(false, 0.3),
+        figure(true, 0.01),
+    ];
+    score_diverged_runs_last(&jobs, &mut figures);
+    let scores: Vec<f64> = figures.iter().map(|f| f.score).collect();
+    assert_eq!(scores, [2.97, 2.97, 2.97, 1.0, 0.01]);
 }

@@ -135,8 +135,9 @@ pub struct LawContext<'a> {
     pub q: &'a [f64],
     pub r: &'a [f64],
     pub u_max: &'a UMax,
-    /// The actuator link's mean delivery probability (a law that expects a
-    /// command to be lost may plan for it; none of today's do).
+    /// The probability that a command acts, zero acting otherwise: the
+    /// actuator link's mean delivery probability, or 1 when the actuator
+    /// holds its last command (`lqr_kf` plans its gain for it).
     pub gamma_c: f64,
     /// The true model, where the controller side knows it (presets, the
     /// suite, catalog plants); `None` for an advertised model.

@@ -61,6 +61,9 @@ pub struct Recorder {
     pub(super) signals: Signals,
     /// `g` of truth steps not yet matched with a controller step, and vice versa.
     g_pending: Pending,
+    /// The controller sends no estimate of `g` (a baseline): the true `g`
+    /// has nothing to be paired with and is not kept.
+    no_g_estimate: bool,
     g_hat_pending: Pending,
     /// Samples refused for their shape.
     bad_payloads: u64,
@@ -104,6 +107,7 @@ impl Recorder {
             path: path.to_path_buf(),
             signals: Signals::new(&names)?,
             g_pending: Pending::default(),
+            no_g_estimate: false,
             g_hat_pending: Pending::default(),
             bad_payloads: 0,
             path_segment: Vec::new(),
@@ -210,7 +214,9 @@ impl Recorder {
                 self.log_strip(s.step)?;
             }
         }
-        self.g_pending.push(s.step, s.g);
+        if !self.no_g_estimate {
+            self.g_pending.push(s.step, s.g);
+        }
         self.match_alignment();
         self.flush(false)
     }
@@ -231,7 +237,12 @@ impl Recorder {
         }
         self.last_controller_step = Some(step);
         self.controller_steps += 1;
-        if !s.g_hat.is_empty() {
+        if s.g_hat.is_empty() {
+            self.no_g_estimate = true;
+            while self.g_pending.front().is_some() {
+                self.g_pending.pop_front();
+            }
+        } else {
             self.g_hat_pending.push(step, s.g_hat);
         }
         self.match_alignment();

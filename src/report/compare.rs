@@ -22,7 +22,7 @@ pub fn compare(out: &mut impl Write, r: &CompareReport) -> io::Result<()> {
         out,
         "AIC against the baselines on the same links — seeds {}–{} per cell, paired by seed (95 % intervals: t for means, paired bootstrap of {} resamples for differences; a diverged run scores ≥ {})",
         r.first_seed,
-        r.first_seed + r.seeds - 1,
+        r.first_seed.saturating_add(r.seeds).saturating_sub(1),
         r.bootstrap_resamples,
         crate::compare::DIVERGED_SCORE
     )?;
