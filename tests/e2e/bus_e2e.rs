@@ -146,6 +146,8 @@ fn every_controller_kind_over_the_bus_equals_its_in_process_run() {
         ("simo", ControllerKind::OracleFl),
         ("vsm", ControllerKind::VsmDroop),
         ("mimo", ControllerKind::AicHold),
+        // A suite model: the controller side knows it as the plant describes it.
+        ("vanderpol", ControllerKind::LqrKf),
     ]
     .into_iter()
     .enumerate()
@@ -159,9 +161,17 @@ fn every_controller_kind_over_the_bus_equals_its_in_process_run() {
     let out = run_controller(port, &prefix, &paths, Duration::from_secs(240));
     let runs = out["runs"].as_array().unwrap();
     assert_eq!(runs.len(), specs.len());
+    let catalog = aic_cosim::model::PlantCatalog::presets().with_suite();
     for (spec, run) in specs.iter().zip(runs) {
-        assert_equals_in_process(spec, run);
         assert_eq!(run["outcome"], "finished", "{run}");
+        let (_, reference) = catalog.simulate(spec).unwrap();
+        assert_eq!(
+            run["digest"].as_str().unwrap(),
+            reference.trajectory.digest(),
+            "{} with {:?}: states differ",
+            spec.scenario,
+            spec.controller
+        );
     }
 }
 

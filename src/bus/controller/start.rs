@@ -31,6 +31,8 @@ use crate::sim::{build_law, SimError};
 struct PlantChoice {
     candidates: Vec<String>,
     resolved: ResolvedRun,
+    /// The model as the chosen plants describe it.
+    advertised: ModelInfo,
 }
 
 impl ControllerService {
@@ -75,14 +77,17 @@ impl ControllerService {
         let claim = self.claim_id(run_id)?;
         let run = claim.run.clone();
         let choice = self.choose_plant(&spec, preset, among).await?;
-        let controller =
-            build_law(&choice.resolved, known_model(&choice.resolved)).map_err(|e| match e {
-                SimError::Config(e) if !e.field.starts_with("controller") => {
-                    FieldError::new(format!("controller.{}", e.field), e.reason)
-                }
-                SimError::Config(e) => e,
-                other => FieldError::new("controller", other.to_string()),
-            })?;
+        let controller = build_law(
+            &choice.resolved,
+            known_model(&choice.resolved, &choice.advertised),
+        )
+        .map_err(|e| match e {
+            SimError::Config(e) if !e.field.starts_with("controller") => {
+                FieldError::new(format!("controller.{}", e.field), e.reason)
+            }
+            SimError::Config(e) => e,
+            other => FieldError::new("controller", other.to_string()),
+        })?;
         // Every observer hears of the run before the plant does: no step goes unseen.
         let watchers = self.tell_starting(&run, &spec, &choice.resolved, record)?;
         let requested = async {
@@ -139,6 +144,7 @@ impl ControllerService {
                 Ok(PlantChoice {
                     candidates: vec![p.clone()],
                     resolved: resolve(model)?,
+                    advertised: model.clone(),
                 })
             }
             Some(p) => Err(StartError::PlantNotAlive(p.clone())),
@@ -156,6 +162,7 @@ impl ControllerService {
                 Ok(PlantChoice {
                     candidates,
                     resolved: resolve(&model)?,
+                    advertised: model,
                 })
             }
         }
@@ -356,13 +363,15 @@ impl ControllerService {
 }
 
 /// The plant's model as the controller side knows it, for the model-based
-/// baselines: a preset's own, or a model of the unseen-plant suite by name;
-/// `None` for a model only a plant service has.
-fn known_model(run: &ResolvedRun) -> Option<Arc<dyn Plant>> {
+/// baselines: a preset's own, or a model of the unseen-plant suite when the
+/// plant describes it exactly as the suite does (another model under a
+/// suite name is not the suite's); `None` for a model only a plant has.
+fn known_model(run: &ResolvedRun, advertised: &ModelInfo) -> Option<Arc<dyn Plant>> {
     run.scenario.plant.shared_simulator().or_else(|| {
         PlantCatalog::presets()
             .with_suite()
             .entry(&run.scenario.name)
+            .filter(|e| e.model == *advertised)
             .map(|e| e.plant.clone())
     })
 }
