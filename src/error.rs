@@ -1,6 +1,8 @@
 //! The one shape of a field-level rejection, [`FieldError`]: a controller
 //! config, a run spec, a sweep spec, a plant's run reply and REST's
-//! `invalid_field` answers all name the offending field and say why.
+//! `invalid_field` answers all name the offending field and say why; and
+//! the rule for a name that becomes a chunk of a bus key ([`check_chunk`]),
+//! which the core checks too (a served controller kind).
 
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
@@ -30,4 +32,37 @@ impl FieldError {
             reason: self.reason,
         }
     }
+}
+
+/// A name that cannot be a chunk of a bus key (a run id, a plant id, a
+/// served controller kind): what it names, and why.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("`{value}` is not a valid {what}: {reason}")]
+pub struct KeyError {
+    pub what: &'static str,
+    pub value: String,
+    pub reason: &'static str,
+}
+
+/// Checks one chunk of a key: non-empty, and none of the characters that
+/// zenoh key expressions reserve (`/ * $ ? #`) or whitespace.
+pub fn check_chunk(what: &'static str, value: &str) -> Result<(), KeyError> {
+    let err = |reason| KeyError {
+        what,
+        value: value.to_string(),
+        reason,
+    };
+    if value.is_empty() {
+        return Err(err("empty"));
+    }
+    if value.len() > 128 {
+        return Err(err("longer than 128 characters"));
+    }
+    if value
+        .chars()
+        .any(|c| matches!(c, '/' | '*' | '$' | '?' | '#') || c.is_whitespace())
+    {
+        return Err(err("contains one of / * $ ? # or whitespace"));
+    }
+    Ok(())
 }

@@ -293,8 +293,23 @@ pub fn build_law(
             _ => None,
         },
     };
+    let kind = match &run.kind {
+        crate::control::KindName::Built(kind) => *kind,
+        crate::control::KindName::Served(name) => {
+            return Err(SimError::Config(FieldError::new(
+                "controller.kind",
+                format!(
+                    "`{name}` is no built-in controller ({}): a controller service on the bus \
+                     serves it, so it runs only over the bus (`aic up`, `POST /runs`)",
+                    crate::control::ControllerKind::ALL
+                        .map(|k| k.name())
+                        .join(", ")
+                ),
+            )))
+        }
+    };
     let mut weights = stream(run.spec.seed, Stream::ControllerWeights);
-    Ok(crate::control::build(run.kind, c, &ctx, &mut weights)?)
+    Ok(crate::control::build(kind, c, &ctx, &mut weights)?)
 }
 
 /// Runs a resolved spec in process on `plant` (which must have the run's

@@ -208,11 +208,14 @@ impl From<crate::bus::controller::StartError> for ApiError {
             S::UnknownModel { .. } | S::NoPlantWithModel { .. } => {
                 ApiError::invalid("scenario", e.to_string())
             }
+            S::NoServedKind { .. } => ApiError::invalid("controller.kind", e.to_string()),
             // Retrying later will do: runs end and free their plants.
             S::Busy(_) => ApiError::Unavailable(e.to_string()),
             S::Duplicate(_) => ApiError::Conflict(e.to_string()),
             S::Observer { .. } => ApiError::Internal(e.to_string()),
-            S::Bus(_) | S::PlantFailed { .. } => ApiError::Unavailable(e.to_string()),
+            S::Bus(_) | S::PlantFailed { .. } | S::LawFailed { .. } => {
+                ApiError::Unavailable(e.to_string())
+            }
         }
     }
 }

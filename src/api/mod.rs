@@ -81,6 +81,7 @@ pub fn app(state: AppState) -> Router {
         .route("/runs/{id}/view", get(viewer::view_run))
         .route("/scenarios", get(list_scenarios))
         .route("/plants", get(list_plants))
+        .route("/controllers", get(list_controllers))
         .route(
             "/sweeps",
             post(sweeps::create_sweep).get(sweeps::list_sweeps),
@@ -631,6 +632,28 @@ async fn list_plants(State(state): State<AppState>) -> Result<Json<PlantList>, A
         .await
         .map_err(|e| ApiError::Unavailable(e.to_string()))?;
     Ok(Json(PlantList { plants }))
+}
+
+/// The answer to `GET /controllers`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct ControllerList {
+    /// The kinds this service's own laws are, which `controller.kind` may name.
+    pub built_in: Vec<crate::control::ControllerKind>,
+    /// Every controller service on the bus that serves kinds of its own,
+    /// with them: a run that names one goes to the first (by id) that serves it.
+    pub served: Vec<crate::bus::messages::KindsReply>,
+}
+
+async fn list_controllers(State(state): State<AppState>) -> Result<Json<ControllerList>, ApiError> {
+    let served = state
+        .controller
+        .served_kinds()
+        .await
+        .map_err(|e| ApiError::Unavailable(e.to_string()))?;
+    Ok(Json(ControllerList {
+        built_in: crate::control::ControllerKind::ALL.to_vec(),
+        served,
+    }))
 }
 
 async fn healthz(State(state): State<AppState>) -> (StatusCode, Json<Health>) {

@@ -16,7 +16,9 @@ use serde_json::{json, Map, Value};
 use super::error::ErrorBody;
 use super::sweeps::{SweepCreated, SweepList, SweepSpec, SweepView};
 use super::sweeps::{MAX_CONCURRENT, MAX_SWEEP_RUNS};
-use super::{Health, PlantList, RunCreated, RunList, RunView, ScenarioList, StopAccepted};
+use super::{
+    ControllerList, Health, PlantList, RunCreated, RunList, RunView, ScenarioList, StopAccepted,
+};
 use crate::scenario::{RunSpec, MAX_STEPS, SCENARIO_NAMES};
 
 /// A documented route.
@@ -100,6 +102,14 @@ pub const ROUTES: &[Route] = &[
         summary: "The alive plant services: their models and load (active runs, capacity)",
         body: None,
         ok: (200, Some("PlantList"), "application/json"),
+        errors: &[503],
+    },
+    Route {
+        method: "get",
+        path: "/controllers",
+        summary: "The controller kinds a run may name: the built-in laws, and the kinds controller services on the bus serve (a user's own, e.g. from the Python controller kit)",
+        body: None,
+        ok: (200, Some("ControllerList"), "application/json"),
         errors: &[503],
     },
     Route {
@@ -309,6 +319,7 @@ pub fn document() -> Value {
     add::<SweepList>(&mut generator, "SweepList", &mut inline);
     add::<Health>(&mut generator, "Health", &mut inline);
     add::<PlantList>(&mut generator, "PlantList", &mut inline);
+    add::<ControllerList>(&mut generator, "ControllerList", &mut inline);
     add::<ScenarioList>(&mut generator, "ScenarioList", &mut inline);
     add::<ErrorBody>(&mut generator, "ErrorBody", &mut inline);
     let mut schemas: Map<String, Value> = generator.take_definitions(true).into_iter().collect();

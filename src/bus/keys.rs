@@ -2,40 +2,9 @@
 //! (default `aic`). Every key is built here, so a prefix or a layout change is
 //! one edit.
 
-use thiserror::Error;
+pub use crate::error::{check_chunk, KeyError};
 
 pub const DEFAULT_PREFIX: &str = "aic";
-
-#[derive(Debug, Clone, PartialEq, Eq, Error)]
-#[error("`{value}` is not a valid {what}: {reason}")]
-pub struct KeyError {
-    pub what: &'static str,
-    pub value: String,
-    pub reason: &'static str,
-}
-
-/// Checks one chunk of a key: non-empty, and none of the characters that
-/// zenoh key expressions reserve (`/ * $ ? #`) or whitespace.
-pub fn check_chunk(what: &'static str, value: &str) -> Result<(), KeyError> {
-    let err = |reason| KeyError {
-        what,
-        value: value.to_string(),
-        reason,
-    };
-    if value.is_empty() {
-        return Err(err("empty"));
-    }
-    if value.len() > 128 {
-        return Err(err("longer than 128 characters"));
-    }
-    if value
-        .chars()
-        .any(|c| matches!(c, '/' | '*' | '$' | '?' | '#') || c.is_whitespace())
-    {
-        return Err(err("contains one of / * $ ? # or whitespace"));
-    }
-    Ok(())
-}
 
 /// Builds every key of one deployment.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -98,6 +67,18 @@ impl KeySpace {
     pub fn alive_controller(&self, id: &str) -> String {
         format!("{}/alive/controller/{id}", self.prefix)
     }
+    /// A served controller's kinds (a queryable): the laws it offers.
+    pub fn controller_kinds(&self, id: &str) -> String {
+        format!("{}/controllers/{id}/kinds", self.prefix)
+    }
+    /// Every served controller's kinds.
+    pub fn all_controller_kinds(&self) -> String {
+        format!("{}/controllers/*/kinds", self.prefix)
+    }
+    /// A served controller's runs (a queryable): a run's law handed to it.
+    pub fn controller_runs(&self, id: &str) -> String {
+        format!("{}/controllers/{id}/runs", self.prefix)
+    }
     /// Every plant's liveliness token.
     pub fn alive_plants(&self) -> String {
         format!("{}/alive/plant/*", self.prefix)
@@ -127,6 +108,9 @@ mod tests {
         assert_eq!(k.status("r7"), "aic/runs/r7/status");
         assert_eq!(k.alive_plant("p1"), "aic/alive/plant/p1");
         assert_eq!(k.alive_controller("c"), "aic/alive/controller/c");
+        assert_eq!(k.controller_kinds("c"), "aic/controllers/c/kinds");
+        assert_eq!(k.all_controller_kinds(), "aic/controllers/*/kinds");
+        assert_eq!(k.controller_runs("c"), "aic/controllers/c/runs");
         assert_eq!(
             k.plant_of_alive_key("aic/alive/plant/p1").as_deref(),
             Some("p1")

@@ -374,6 +374,58 @@ impl RunReply {
     }
 }
 
+/// served controller → controller service, the reply on
+/// `…/controllers/{id}/kinds`: the laws a controller service on the bus
+/// offers (a user's own, e.g. the Python controller kit's).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct KindsReply {
+    #[serde(default = "version")]
+    pub v: u32,
+    pub controller: String,
+    pub kinds: Vec<ServedKind>,
+}
+
+/// One law a controller service serves.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct ServedKind {
+    /// What a run spec names in `controller.kind`.
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+}
+
+/// controller service → served controller, the query payload on
+/// `…/controllers/{id}/runs`: a run whose law it serves, with what a law
+/// may know of the run (never the plant's `f` or `g`). Once it replies
+/// accepted (a [`RunReply`]), it has declared its subscriber on the run's
+/// `sensor` key; it puts the run's `command` frames and ends the run's
+/// law at a final `status` event (from either side). A law that fails puts
+/// a status event `from: controller`, `state: failed` with the reason.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct LawRequest {
+    #[serde(default = "version")]
+    pub v: u32,
+    pub run: String,
+    pub kind: String,
+    /// The plant that will take the run, and its model's name.
+    pub plant: String,
+    pub model: String,
+    pub n_x: usize,
+    pub n_u: usize,
+    pub dt_s: f64,
+    pub steps: u64,
+    pub x0: Vec<f64>,
+    pub reference: crate::reference::ReferenceSpec,
+    pub state_bound: f64,
+    /// The diagonal weights the run's cost is in (the model's, or the spec's).
+    pub q: Vec<f64>,
+    pub r: Vec<f64>,
+    /// The command bound: one for every input, one per input, or none.
+    pub u_max: Option<crate::aic::UMax>,
+    /// The run spec as given.
+    pub spec: RunSpec,
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum CodecError {
     #[error("malformed payload: {0}")]
@@ -416,6 +468,8 @@ pub fn schemas() -> Vec<(&'static str, schemars::Schema)> {
         ("load_reply", schemars::schema_for!(LoadReply)),
         ("run_request", schemars::schema_for!(RunRequest)),
         ("run_reply", schemars::schema_for!(RunReply)),
+        ("kinds_reply", schemars::schema_for!(KindsReply)),
+        ("law_request", schemars::schema_for!(LawRequest)),
         ("run_spec", schemars::schema_for!(RunSpec)),
     ]
 }

@@ -322,7 +322,7 @@ pub fn compare_spec(
     let mut spec = RunSpec::new(system, 1.0, 1.0, seed).with_links(links);
     if controller != ControllerKind::Aic {
         spec.controller = Some(ControllerOverrides {
-            kind: Some(controller),
+            kind: Some(controller.into()),
             ..Default::default()
         });
     }

@@ -95,7 +95,7 @@ fn a_baseline_refuses_aics_parameters_and_the_droop_law_other_plants() {
     let spec: RunSpec =
         serde_json::from_str(r#"{"scenario":"simo","controller":{"kind":"pid","q":[2,1]}}"#)
             .unwrap();
-    assert_eq!(spec.resolve().unwrap().kind, ControllerKind::Pid);
+    assert_eq!(spec.resolve().unwrap().kind, ControllerKind::Pid.into());
     let spec: RunSpec =
         serde_json::from_str(r#"{"scenario":"mimo","controller":{"kind":"vsm_droop"}}"#).unwrap();
     assert_eq!(spec.resolve().unwrap_err().field, "controller.kind");
@@ -127,7 +127,7 @@ fn an_aic_run_named_aic_is_the_run_without_a_kind() {
     );
     let mut spec = RunSpec::new("simo", 0.9, 0.9, 2);
     spec.controller = Some(ControllerOverrides {
-        kind: Some(ControllerKind::Aic),
+        kind: Some(ControllerKind::Aic.into()),
         ..Default::default()
     });
     let named = crate::sim::simulate(&spec.resolve().unwrap()).unwrap();

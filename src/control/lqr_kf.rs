@@ -864,8 +864,10 @@ pub(super) mod tests {
         }
     }
 
-    /// `ẍ = u`.
-    pub(in crate::control) struct DoubleIntegrator;
+    /// `ẍ = b u`.
+    pub(in crate::control) struct DoubleIntegrator {
+        pub b: f64,
+    }
     impl Plant for DoubleIntegrator {
         fn n_x(&self) -> usize {
             2
@@ -879,7 +881,7 @@ pub(super) mod tests {
         }
         fn g(&self, _t: f64, _x: &[f64], out: &mut [f64]) {
             out[0] = 0.0;
-            out[1] = 1.0;
+            out[1] = self.b;
         }
     }
 
@@ -1055,7 +1057,7 @@ pub(super) mod tests {
             r: vec![1.0],
             u_max: UMax::One(1e9),
             dt_s: 1e-3,
-            model: Arc::new(DoubleIntegrator),
+            model: Arc::new(DoubleIntegrator { b: 1.0 }),
         };
         let law = LqrKf::new(&setup.context()).unwrap();
         let k = law.gain();
@@ -1155,18 +1157,20 @@ pub(super) mod tests {
         assert_eq!(bad.step_sample(t, Some(too_old)), &u_lost[..]);
     }
 
-    #[test]
-    fn a_late_sample_is_fused_at_its_step_and_rolled_forward() {
+    /// A law on the SIMO preset sends three commands (a sample, then two
+    /// lost); at step 3 the state of step 1 arrives, off the model by 0.2:
+    /// the law must act on it rolled forward through the commands it sent
+    /// (within `tolerance` of the true model's RK4), and take the same
+    /// sample again, not newer than the one used, as lost.
+    pub(in crate::control) fn late_sample_rolls_forward(law: &mut dyn ControlLaw, tolerance: f64) {
         let (setup, _) = Setup::of_preset("simo");
         let dt = setup.dt_s;
-        let mut law = LqrKf::new(&setup.context()).unwrap();
         let sent = [
             law.step_sample(0.0, Some(Sample::fresh(&setup.x0)))
                 .to_vec(),
             law.step_sample(dt, None).to_vec(),
             law.step_sample(2.0 * dt, None).to_vec(),
         ];
-        // At step 3 the state of step 1 arrives, off the model by 0.2.
         let y = [0.6, 0.3];
         law.step_sample(
             3.0 * dt,
@@ -1183,9 +1187,12 @@ pub(super) mod tests {
         let tel = law.telemetry();
         assert!(!tel.estimated);
         for (got, want) in tel.x_s.iter().zip(&expected) {
-            assert!((got - want).abs() < 5e-4, "{:?} vs {expected:?}", tel.x_s);
+            assert!(
+                (got - want).abs() < tolerance,
+                "{:?} vs {expected:?}",
+                tel.x_s
+            );
         }
-        // The same sample again is not newer than the one fused: lost.
         law.step_sample(
             4.0 * dt,
             Some(Sample {
@@ -1194,6 +1201,13 @@ pub(super) mod tests {
             }),
         );
         assert!(law.telemetry().estimated);
+    }
+
+    #[test]
+    fn a_late_sample_is_fused_at_its_step_and_rolled_forward() {
+        let (setup, _) = Setup::of_preset("simo");
+        // The filter fuses it with its own estimate: near the roll-forward, not on it.
+        late_sample_rolls_forward(&mut LqrKf::new(&setup.context()).unwrap(), 5e-4);
     }
 
     #[test]

@@ -102,6 +102,106 @@ impl std::fmt::Display for ControllerKind {
     }
 }
 
+impl std::str::FromStr for ControllerKind {
+    type Err = ();
+    fn from_str(name: &str) -> Result<Self, ()> {
+        Self::ALL.into_iter().find(|k| k.name() == name).ok_or(())
+    }
+}
+
+/// The kind a run spec names: a built-in law, or one a controller service
+/// on the bus serves (`"my_mpc"`: the run goes to the service that offers
+/// it, see `bus::controller`). Written as the one name either way.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub enum KindName {
+    Built(ControllerKind),
+    /// A name no built-in law has, checked as a key chunk (the served
+    /// controller's keys carry it).
+    Served(String),
+}
+
+impl Default for KindName {
+    fn default() -> Self {
+        KindName::Built(ControllerKind::Aic)
+    }
+}
+
+impl KindName {
+    /// The built-in name, or a served kind's name once it is a valid key chunk.
+    pub fn parse(name: &str) -> Result<Self, String> {
+        if let Ok(kind) = name.parse::<ControllerKind>() {
+            return Ok(KindName::Built(kind));
+        }
+        crate::error::check_chunk("controller kind", name).map_err(|e| e.to_string())?;
+        Ok(KindName::Served(name.to_string()))
+    }
+    pub fn name(&self) -> &str {
+        match self {
+            KindName::Built(k) => k.name(),
+            KindName::Served(name) => name,
+        }
+    }
+    /// The built-in law, `None` for a served kind.
+    pub fn built(&self) -> Option<ControllerKind> {
+        match self {
+            KindName::Built(k) => Some(*k),
+            KindName::Served(_) => None,
+        }
+    }
+    /// Whether the law is AIC's (and takes its overrides).
+    pub fn is_aic(&self) -> bool {
+        self.built().is_some_and(ControllerKind::is_aic)
+    }
+}
+
+impl From<ControllerKind> for KindName {
+    fn from(kind: ControllerKind) -> Self {
+        KindName::Built(kind)
+    }
+}
+
+impl std::fmt::Display for KindName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl Serialize for KindName {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.name())
+    }
+}
+
+impl<'de> Deserialize<'de> for KindName {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let name = String::deserialize(d)?;
+        KindName::parse(&name).map_err(serde::de::Error::custom)
+    }
+}
+
+impl schemars::JsonSchema for KindName {
+    fn schema_name() -> std::borrow::Cow<'static, str> {
+        "KindName".into()
+    }
+    fn json_schema(generator: &mut schemars::SchemaGenerator) -> schemars::Schema {
+        let built = generator.subschema_for::<ControllerKind>();
+        schemars::json_schema!({
+            "description": "A built-in controller, or a kind a controller service on the bus serves.",
+            "anyOf": [
+                built,
+                {
+                    "description": "A kind no built-in law has, served by a controller service on the \
+                                    bus (a key chunk: no `/ * $ ? #` or whitespace)",
+                    "type": "string",
+                    "minLength": 1,
+                    "maxLength": 128,
+                    "pattern": "^[^/*$?#\\s]+$",
+                },
+            ],
+        })
+    }
+}
+
 /// One controller of a run: per step, what crossed the sensor link in, the
 /// command out.
 pub trait ControlLaw: Send {

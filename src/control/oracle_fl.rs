@@ -504,7 +504,9 @@ impl ControlLaw for OracleFl {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::control::lqr_kf::tests::{closed_loop, DoubleIntegrator, Scalar, Setup};
+    use crate::control::lqr_kf::tests::{
+        closed_loop, late_sample_rolls_forward, DoubleIntegrator, Scalar, Setup,
+    };
     use crate::plants::Simo;
     use crate::reference::SignalSpec;
 
@@ -554,7 +556,12 @@ mod tests {
         // ẍ = u, x_d = 0, Q = I, R = 1: a = 0, c = 1, ρ = 1, so κ = 1,
         // μ = 1: ë + 2ė + e = 0. At x = [1, 0]: u = −1; at [0, 1]: ė = 1,
         // u = −2. The velocity's own row alone (λ = 1) would ask 0 and −1.
-        let setup = constant_setup(Arc::new(DoubleIntegrator), &[0.0, 0.0], &[1.0, 1.0], &[1.0]);
+        let setup = constant_setup(
+            Arc::new(DoubleIntegrator { b: 1.0 }),
+            &[0.0, 0.0],
+            &[1.0, 1.0],
+            &[1.0],
+        );
         let mut law = OracleFl::new(&setup.context()).unwrap();
         let u = law.step_sample(0.0, Some(Sample::fresh(&[1.0, 0.0])))[0];
         assert!((u + 1.0).abs() < 1e-5, "{u}");
@@ -567,7 +574,12 @@ mod tests {
     fn a_chain_whose_lower_state_is_free_gets_the_butterworth_pair() {
         // q₂ = 0: no weighted state carries ẋ₁, so ω = (b² q₁/r)^{1/4} = 1,
         // ë + √2 ė + e = 0: at [0, 1] u = −√2.
-        let setup = constant_setup(Arc::new(DoubleIntegrator), &[0.0, 0.0], &[1.0, 0.0], &[1.0]);
+        let setup = constant_setup(
+            Arc::new(DoubleIntegrator { b: 1.0 }),
+            &[0.0, 0.0],
+            &[1.0, 0.0],
+            &[1.0],
+        );
         let mut law = OracleFl::new(&setup.context()).unwrap();
         let u = law.step_sample(0.0, Some(Sample::fresh(&[0.0, 1.0])))[0];
         assert!((u + std::f64::consts::SQRT_2).abs() < 1e-5, "{u}");
@@ -618,40 +630,8 @@ mod tests {
     #[test]
     fn a_late_sample_is_rolled_forward_through_the_commands_sent() {
         let (setup, _) = Setup::of_preset("simo");
-        let dt = setup.dt_s;
-        let mut law = OracleFl::new(&setup.context()).unwrap();
-        let mut sent = vec![law
-            .step_sample(0.0, Some(Sample::fresh(&setup.x0)))
-            .to_vec()];
-        sent.push(law.step_sample(dt, None).to_vec());
-        sent.push(law.step_sample(2.0 * dt, None).to_vec());
-        let y = [0.6, 0.3];
-        law.step_sample(
-            3.0 * dt,
-            Some(Sample {
-                x: &y,
-                age_steps: 2,
-            }),
-        );
-        let mut expected = y.to_vec();
-        let mut rk4 = Rk4::new(2, 1);
-        for (j, u) in sent.iter().enumerate().skip(1) {
-            rk4.step(&Simo, j as f64 * dt, dt, &mut expected, u);
-        }
-        let tel = law.telemetry();
-        assert!(!tel.estimated);
-        for (got, want) in tel.x_s.iter().zip(&expected) {
-            assert!((got - want).abs() < 1e-14, "{:?} vs {expected:?}", tel.x_s);
-        }
-        // Not newer than the sample used: lost.
-        law.step_sample(
-            4.0 * dt,
-            Some(Sample {
-                x: &y,
-                age_steps: 3,
-            }),
-        );
-        assert!(law.telemetry().estimated);
+        // The true model's predictor: the roll-forward itself.
+        late_sample_rolls_forward(&mut OracleFl::new(&setup.context()).unwrap(), 1e-14);
     }
 
     #[test]

@@ -497,29 +497,10 @@ pub(crate) mod tests {
     use std::sync::Arc;
 
     use super::*;
+    // `ẋ₁ = x₂`, `ẋ₂ = b u`: the chain the gain rule is derived on.
+    use crate::control::lqr_kf::tests::DoubleIntegrator;
     use crate::plants::{Rk4, VsmParams};
     use crate::reference::SignalSpec;
-
-    /// `ẋ₁ = x₂`, `ẋ₂ = b u`: the chain the gain rule is derived on.
-    pub(crate) struct DoubleIntegrator {
-        pub b: f64,
-    }
-    impl Plant for DoubleIntegrator {
-        fn n_x(&self) -> usize {
-            2
-        }
-        fn n_u(&self) -> usize {
-            1
-        }
-        fn f(&self, _t: f64, x: &[f64], out: &mut [f64]) {
-            out[0] = x[1];
-            out[1] = 0.0;
-        }
-        fn g(&self, _t: f64, _x: &[f64], out: &mut [f64]) {
-            out[0] = 0.0;
-            out[1] = self.b;
-        }
-    }
 
     /// `ẋ = b u`: a first-order loop.
     struct Integrator {

@@ -244,6 +244,8 @@ pub struct EntityNames {
     pub inputs: Vec<String>,
     /// Critic weight labels `w[i,j]`, one per quadratic monomial `e_i e_j`.
     pub critic_weights: Vec<String>,
+    /// The run's controller (AIC unless told otherwise, [`Self::with_kind`]).
+    pub kind: crate::control::KindName,
 }
 
 impl EntityNames {
@@ -266,6 +268,29 @@ impl EntityNames {
             states,
             inputs: (1..=n_u).map(|j| format!("u{j}")).collect(),
             critic_weights,
+            kind: Default::default(),
+        }
+    }
+
+    /// The names of a run of `kind`.
+    pub fn with_kind(mut self, kind: crate::control::KindName) -> Self {
+        self.kind = kind;
+        self
+    }
+
+    /// Whether the run's law learns (AIC's kinds): what its learning tab
+    /// and value surface show exists.
+    pub fn learns(&self) -> bool {
+        self.kind.is_aic()
+    }
+
+    /// The recording's application id: the scenario's for AIC, with the
+    /// kind for any other controller, so that the viewer keeps one layout
+    /// per controller and never shows a PID run AIC's empty panels.
+    pub fn application_id(&self) -> String {
+        match self.kind == crate::control::KindName::default() {
+            true => application_id(&self.scenario),
+            false => format!("{}-{}", application_id(&self.scenario), self.kind),
         }
     }
 

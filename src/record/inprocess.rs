@@ -241,6 +241,7 @@ impl SimRecorder {
             total_steps: run.steps as u64,
             spec_json: serde_json::to_string_pretty(&run.spec).unwrap_or_default(),
             resolved_json: serde_json::to_string_pretty(&run.values()).unwrap_or_default(),
+            kind: run.kind.clone(),
         };
         let (n_x, n_u) = (meta.n_x, meta.n_u);
         // Opened here, so that a file that cannot be made fails the call;
@@ -404,6 +405,7 @@ mod tests {
             total_steps: 3,
             spec_json: "{}".into(),
             resolved_json: String::new(),
+            kind: Default::default(),
         };
         let mut recorder = Recorder::open(&dir.join("b.rrd"), meta).unwrap();
         let truth = |step| TruthView {

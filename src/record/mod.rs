@@ -93,6 +93,9 @@ pub struct RecordingMeta {
     /// What the spec resolved to ([`crate::scenario::ResolvedValues`]) as
     /// JSON, shown below the spec; empty to leave it out.
     pub resolved_json: String,
+    /// The run's controller: the dashboard shows what it has (a law that
+    /// does not learn has no learning tab and no value surface).
+    pub kind: crate::control::KindName,
 }
 
 /// The plant side of one step: the shared per-step record of the loop.

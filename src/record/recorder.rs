@@ -98,7 +98,8 @@ impl Recorder {
     /// blueprint and the styles follow with [`Self::write_preamble`],
     /// which the in-process recorder leaves to its own thread.
     pub(crate) fn open(path: &Path, meta: RecordingMeta) -> Result<Self, RecordError> {
-        let names = EntityNames::new(&meta.scenario, meta.n_x, meta.n_u);
+        let names =
+            EntityNames::new(&meta.scenario, meta.n_x, meta.n_u).with_kind(meta.kind.clone());
         let rec = open_rrd(path, &names.dashboard().application_id, &meta.run)?;
         let surface_every = (meta.total_steps / VALUE_SURFACE_SNAPSHOTS).max(1);
         let recorder = Self {

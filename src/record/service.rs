@@ -74,6 +74,7 @@ impl RunObserver for Recording {
             total_steps: start.total_steps(),
             spec_json: serde_json::to_string_pretty(start.spec)?,
             resolved_json: serde_json::to_string_pretty(&start.resolved.values())?,
+            kind: start.resolved.kind.clone(),
         };
         let path = self.runs_dir.join(start.run).join("recording.rrd");
         Ok(Some(Arc::new(RunRecorder::start(meta, path)?)))
@@ -248,6 +249,7 @@ mod tests {
             total_steps: 2,
             spec_json: "{}".into(),
             resolved_json: String::new(),
+            kind: Default::default(),
         };
         let recorder = RunRecorder::start(meta, dir.join("bad.rrd")).unwrap();
         let step = |step, x: &'static [f64]| TruthView {

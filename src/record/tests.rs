@@ -265,6 +265,7 @@ fn a_sample_of_the_wrong_shape_is_refused_not_recorded() {
         total_steps: 3,
         spec_json: "{}".into(),
         resolved_json: String::new(),
+        kind: Default::default(),
     };
     let mut r = Recorder::create(&dir.join("s.rrd"), meta).unwrap();
     let short = TruthSample {
@@ -435,6 +436,50 @@ fn the_blueprint_is_encoded_once_and_goes_first_in_every_recording() {
 }
 
 #[test]
+fn a_law_that_does_not_learn_gets_a_dashboard_without_learning_under_its_own_id() {
+    use crate::control::{ControllerKind, KindName};
+    let tabs = |names: &EntityNames| -> Vec<(String, Vec<String>)> {
+        names
+            .dashboard()
+            .tabs
+            .iter()
+            .map(|t| {
+                (
+                    t.name.clone(),
+                    t.panels.iter().map(|p| p.name().to_string()).collect(),
+                )
+            })
+            .collect()
+    };
+    let aic = EntityNames::new("mimo", 2, 2);
+    let held = EntityNames::new("mimo", 2, 2).with_kind(ControllerKind::AicHold.into());
+    let pid = EntityNames::new("mimo", 2, 2).with_kind(ControllerKind::Pid.into());
+    let served = EntityNames::new("mimo", 2, 2).with_kind(KindName::parse("my_mpc").unwrap());
+    assert_eq!(aic.dashboard().application_id, "aic-cosim-mimo");
+    assert_eq!(held.dashboard().application_id, "aic-cosim-mimo-aic_hold");
+    assert_eq!(pid.dashboard().application_id, "aic-cosim-mimo-pid");
+    assert_eq!(served.dashboard().application_id, "aic-cosim-mimo-my_mpc");
+    assert_eq!(tabs(&held), tabs(&aic), "aic_hold learns as AIC does");
+    for other in [&pid, &served] {
+        let (shown, all) = (tabs(other), tabs(&aic));
+        assert!(!shown.iter().any(|(t, _)| t == "Learning"), "{shown:?}");
+        let panels: Vec<&String> = shown.iter().flat_map(|(_, p)| p).collect();
+        assert!(
+            !panels.iter().any(|p| p.contains("Value surface")),
+            "{panels:?}"
+        );
+        assert!(
+            panels.iter().any(|p| p.contains("Error trajectory")),
+            "{panels:?}"
+        );
+        // Everything else is AIC's layout.
+        assert_eq!(shown[0], all[0]);
+        assert_eq!(shown[1], all[1]);
+        assert_eq!(shown.last(), all.last());
+    }
+}
+
+#[test]
 fn a_blueprint_after_the_data_is_refused() {
     let dir = std::env::temp_dir().join(format!("aic-rec-bp-late-{}", std::process::id()));
     let path = dir.join("late.rrd");
@@ -463,6 +508,7 @@ fn alignment_pairs_steps_whatever_the_order() {
         total_steps: 3,
         spec_json: "{}".into(),
         resolved_json: String::new(),
+        kind: Default::default(),
     };
     let mut r = Recorder::create(&dir.join("a.rrd"), meta).unwrap();
     let g = [0.0, 1.0];
@@ -540,6 +586,7 @@ fn a_vsm_run_is_summarised_in_its_own_terms() {
         total_steps: 1000,
         spec_json: "{}".into(),
         resolved_json: String::new(),
+        kind: Default::default(),
     };
     let end = RunEnd {
         outcome: Outcome::Finished,

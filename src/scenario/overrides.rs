@@ -6,17 +6,19 @@
 use serde::{Deserialize, Serialize};
 
 use crate::aic::{AicConfig, Preview, UMax};
-use crate::control::ControllerKind;
+use crate::control::KindName;
 
 /// Controller parameters a run may change; everything else comes from the preset.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default, schemars::JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ControllerOverrides {
-    /// Which controller runs: `aic` when absent. The baselines take only
-    /// `q`, `r` and `u_max` of the fields below (their gains follow from
-    /// them by the rule each documents); the rest are AIC's.
+    /// Which controller runs: `aic` when absent; a name no built-in law has
+    /// goes to the controller service on the bus that offers it. The
+    /// baselines (and served kinds) take only `q`, `r` and `u_max` of the
+    /// fields below (the built-in ones' gains follow from them by the rule
+    /// each documents); the rest are AIC's.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub kind: Option<ControllerKind>,
+    pub kind: Option<KindName>,
     pub actor_hidden: Option<usize>,
     pub identifier_hidden: Option<usize>,
     pub a_c: Option<Vec<f64>>,

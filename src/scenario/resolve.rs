@@ -11,7 +11,7 @@ use super::presets::{scenario, vsm_with, Scenario, SCENARIO_NAMES};
 use super::resolved::{ResolvedRun, SpecError};
 use super::spec::{NetworkLinks, RunSpec, MAX_STEPS};
 use crate::aic::AicConfig;
-use crate::control::ControllerKind;
+use crate::control::{ControllerKind, KindName};
 use crate::error::FieldError;
 use crate::link::LinkSpec;
 use crate::model::catalog::PlantCatalog;
@@ -215,27 +215,32 @@ impl RunSpec {
         let kind = self
             .controller
             .as_ref()
-            .and_then(|o| o.kind)
+            .and_then(|o| o.kind.clone())
             .unwrap_or_default();
         if let Some(o) = &self.controller {
             if let (false, Some(field)) = (kind.is_aic(), o.first_aic_only_field()) {
+                let takes = match kind {
+                    KindName::Built(_) => "(its gains follow from them)",
+                    KindName::Served(_) => "(a controller service serves it and is told those)",
+                };
                 return Err(FieldError::new(
                     format!("controller.{field}"),
                     format!(
-                        "is a parameter of AIC; `{kind}` takes only `q`, `r` and `u_max` \
-                         (its gains follow from them)"
+                        "is a parameter of AIC; `{kind}` takes only `q`, `r` and `u_max` {takes}"
                     ),
                 ));
             }
             o.apply(&mut controller);
         }
-        if kind == ControllerKind::VsmDroop && !matches!(sc.plant, PlantModel::Vsm(_)) {
+        if kind == KindName::Built(ControllerKind::VsmDroop)
+            && !matches!(sc.plant, PlantModel::Vsm(_))
+        {
             return Err(FieldError::new(
                 "controller.kind",
                 format!("`vsm_droop` is the VSM's law; `{}` is not a vsm", sc.name),
             ));
         }
-        controller.hold_on_loss = kind == ControllerKind::AicHold;
+        controller.hold_on_loss = kind == KindName::Built(ControllerKind::AicHold);
         controller
             .validate()
             .map_err(|e| FieldError::new(format!("controller.{}", e.field), e.reason))?;
@@ -382,6 +387,41 @@ mod tests {
             assert_eq!(err.field, field, "{json}: {err}");
         }
         assert!(serde_json::from_str::<RunSpec>(r#"{"scenario":"simo","gama_s":1}"#).is_err());
+    }
+
+    #[test]
+    fn a_kind_no_built_in_law_has_is_a_served_one_and_takes_no_aic_parameter() {
+        let spec: RunSpec =
+            serde_json::from_str(r#"{"scenario":"simo","controller":{"kind":"my_mpc"}}"#).unwrap();
+        let run = spec.resolve().unwrap();
+        assert_eq!(run.kind, KindName::Served("my_mpc".into()));
+        assert_eq!(
+            serde_json::to_value(run.values()).unwrap()["controller_kind"],
+            "my_mpc"
+        );
+        let built: RunSpec =
+            serde_json::from_str(r#"{"scenario":"simo","controller":{"kind":"pid"}}"#).unwrap();
+        assert_eq!(built.resolve().unwrap().kind, ControllerKind::Pid.into());
+        // It runs only where a controller service serves it.
+        let err = crate::sim::simulate(&run).err().unwrap().to_string();
+        assert!(
+            err.contains("controller.kind") && err.contains("over the bus"),
+            "{err}"
+        );
+        let spec: RunSpec =
+            serde_json::from_str(r#"{"scenario":"simo","controller":{"kind":"my_mpc","rho":0.5}}"#)
+                .unwrap();
+        let err = spec.resolve().unwrap_err();
+        assert_eq!(err.field, "controller.rho", "{err}");
+        assert!(err.reason.contains("controller service"), "{err}");
+        // A name that cannot be a key chunk is refused where it is read.
+        for bad in ["a/b", "", "my mpc", "k*"] {
+            let json = format!(r#"{{"scenario":"simo","controller":{{"kind":"{bad}"}}}}"#);
+            let err = serde_json::from_str::<RunSpec>(&json)
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains("controller kind"), "{bad}: {err}");
+        }
     }
 
     #[test]

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use super::presets::Scenario;
 use super::spec::{NetworkLinks, RunSpec};
 use crate::aic::AicConfig;
-use crate::control::ControllerKind;
+use crate::control::{ControllerKind, KindName};
 use crate::error::FieldError;
 use crate::plants::{PlantModel, VsmParams};
 use crate::reference::ReferenceSpec;
@@ -54,12 +54,12 @@ pub struct ResolvedValues {
     pub parameters: RunParameters,
     /// Which controller ran; `aic` when absent.
     #[serde(default, skip_serializing_if = "is_aic")]
-    pub controller_kind: ControllerKind,
+    pub controller_kind: KindName,
     pub controller: AicConfig,
 }
 
-fn is_aic(kind: &ControllerKind) -> bool {
-    *kind == ControllerKind::Aic
+fn is_aic(kind: &KindName) -> bool {
+    *kind == KindName::Built(ControllerKind::Aic)
 }
 
 /// A checked run: the spec, its scenario with the run's step and horizon, and
@@ -70,8 +70,9 @@ pub struct ResolvedRun {
     pub links: NetworkLinks,
     pub scenario: Scenario,
     /// Which controller runs (`controller` is AIC's configuration, kept
-    /// for every kind: the baselines read its `q`, `r` and `u_max`).
-    pub kind: ControllerKind,
+    /// for every kind: the baselines and a served kind read its `q`, `r`
+    /// and `u_max`).
+    pub kind: KindName,
     pub controller: AicConfig,
     pub steps: usize,
 }
@@ -97,7 +98,7 @@ impl ResolvedRun {
     pub fn values(&self) -> ResolvedValues {
         ResolvedValues {
             parameters: self.parameters(),
-            controller_kind: self.kind,
+            controller_kind: self.kind.clone(),
             controller: self.controller.clone(),
         }
     }

@@ -118,7 +118,11 @@ mod tests {
         ];
         let specs = spec.run_specs().unwrap();
         assert_eq!(specs.len(), 2 * 3 * 2);
-        let kind = |s: &RunSpec| s.controller.as_ref().and_then(|c| c.kind);
+        let kind = |s: &RunSpec| {
+            s.controller
+                .as_ref()
+                .and_then(|c| c.kind.as_ref().and_then(crate::control::KindName::built))
+        };
         // Cell, then controller, then seed; AIC's kind left absent.
         let got: Vec<_> = specs.iter().map(|s| (s.gamma_s, kind(s), s.seed)).collect();
         let (aic, pid, lqr) = (None, Some(ControllerKind::Pid), Some(ControllerKind::LqrKf));
@@ -176,13 +180,13 @@ mod tests {
         let hold = specs[0].controller.clone().unwrap();
         assert_eq!(
             (hold.kind, hold.delay_compensation),
-            (Some(ControllerKind::AicHold), Some(false))
+            (Some(ControllerKind::AicHold.into()), Some(false))
         );
         let pid = specs[2].controller.clone().unwrap();
         assert_eq!(
             pid,
             ControllerOverrides {
-                kind: Some(ControllerKind::Pid),
+                kind: Some(ControllerKind::Pid.into()),
                 ..ControllerOverrides::default()
             }
         );

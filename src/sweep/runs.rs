@@ -90,7 +90,7 @@ impl SweepRun {
             controller: spec
                 .controller
                 .as_ref()
-                .and_then(|c| c.kind)
+                .and_then(|c| c.kind.as_ref().and_then(crate::control::KindName::built))
                 .unwrap_or_default(),
             seed: spec.seed,
             id: None,

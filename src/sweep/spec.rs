@@ -121,7 +121,7 @@ impl Cell<'_> {
         };
         let mut overrides = ControllerOverrides::default();
         if controller != ControllerKind::Aic {
-            overrides.kind = Some(controller);
+            overrides.kind = Some(controller.into());
         }
         // Delay compensation is AIC's: a baseline refuses the field, and
         // handles delay (or not) by its own law.

@@ -14,6 +14,7 @@ mod bus_realtime;
 mod multihost;
 mod own_plant;
 mod plant_load;
+mod python_controller;
 mod python_plant;
 mod recording;
 mod router;

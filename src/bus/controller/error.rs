@@ -40,8 +40,26 @@ pub enum StartError {
         #[source]
         source: ObserverError,
     },
+    /// A kind no built-in law has, and no controller service on the bus offers.
+    #[error(
+        "no controller service on prefix `{prefix}` serves kind `{kind}` (the built-in ones \
+         are {built}; served: {served})"
+    )]
+    NoServedKind {
+        kind: String,
+        prefix: String,
+        built: String,
+        served: String,
+    },
     #[error(transparent)]
     Bus(#[from] BusError),
+    /// The bus failed while handing the run's law to the controller
+    /// service that serves its kind.
+    #[error("{source}")]
+    LawFailed {
+        controller: String,
+        source: BusError,
+    },
     /// The bus failed while asking `plant` to take the run (it went away,
     /// or did not answer in time).
     #[error("{source}")]

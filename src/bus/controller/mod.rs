@@ -9,13 +9,15 @@
 //! The parts, in the order a run meets them: the service and its run ids
 //! ([`service`]), what it asks the plants ([`plants`]), a run's start in its
 //! steps — resolve, choose the plant, tell the observers, declare the keys,
-//! request ([`start`], failing with a [`StartError`]) — the steps of a run in
+//! request ([`start`], failing with a [`StartError`]), a law another
+//! controller service serves ([`served`]) — the steps of a run in
 //! the bus's callbacks ([`steps`]), the task that watches a run to its end
 //! ([`watch`]), and the handle whoever started it holds ([`handle`]).
 
 mod error;
 mod handle;
 mod plants;
+mod served;
 mod service;
 mod start;
 mod steps;

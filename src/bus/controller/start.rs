@@ -13,18 +13,26 @@ use zenoh::qos::CongestionControl;
 
 use super::error::StartError;
 use super::handle::RunHandle;
+use super::served::ServedSteps;
 use super::service::{ControllerService, IdClaim};
-use super::steps::{SensorSide, TruthSide, Watchers};
-use super::watch::{drive_run, FifoSub, RunChannels, RunKeys, RunTask};
+use super::steps::{RunLaw, SensorSide, TruthSide, Watchers};
+use super::watch::{drive_run, FifoSub, LawServer, RunChannels, RunKeys, RunTask};
 use crate::bus::messages::{encode, ModelInfo, RunReply, RunRequest, VERSION};
 use crate::bus::session::BusError;
-use crate::control::ControlLaw;
+use crate::control::{ControlLaw, KindName};
 use crate::error::FieldError;
 use crate::model::PlantCatalog;
 use crate::observe::{lock, RunIdTaken, RunStart, RunWatcher};
 use crate::plants::Plant;
 use crate::scenario::{scenario, ResolvedRun, RunSpec};
 use crate::sim::{build_law, SimError};
+
+/// Where a run's law is: built here, or served by the controller service
+/// of this id.
+enum LawChoice {
+    Local(Box<dyn ControlLaw>),
+    Served(String),
+}
 
 /// The plants that may take a run, in the order to ask them, and the run as
 /// resolved against their model.
@@ -77,23 +85,53 @@ impl ControllerService {
         let claim = self.claim_id(run_id)?;
         let run = claim.run.clone();
         let choice = self.choose_plant(&spec, preset, among).await?;
-        let controller = build_law(
-            &choice.resolved,
-            known_model(&choice.resolved, &choice.advertised),
-        )
-        .map_err(|e| match e {
-            SimError::Config(e) if !e.field.starts_with("controller") => {
-                FieldError::new(format!("controller.{}", e.field), e.reason)
-            }
-            SimError::Config(e) => e,
-            other => FieldError::new("controller", other.to_string()),
-        })?;
+        let law = match &choice.resolved.kind {
+            KindName::Built(_) => LawChoice::Local(
+                build_law(
+                    &choice.resolved,
+                    known_model(&choice.resolved, &choice.advertised),
+                )
+                .map_err(|e| match e {
+                    SimError::Config(e) if !e.field.starts_with("controller") => {
+                        FieldError::new(format!("controller.{}", e.field), e.reason)
+                    }
+                    SimError::Config(e) => e,
+                    other => FieldError::new("controller", other.to_string()),
+                })?,
+            ),
+            KindName::Served(kind) => LawChoice::Served(self.server_of(kind).await?),
+        };
         // Every observer hears of the run before the plant does: no step goes unseen.
         let watchers = self.tell_starting(&run, &spec, &choice.resolved, record)?;
         let requested = async {
-            let keys = self
-                .declare_run_keys(&run, controller, &choice.resolved, &watchers)
+            let server = match &law {
+                LawChoice::Served(server) => Some(server.clone()),
+                LawChoice::Local(_) => None,
+            };
+            let mut keys = self
+                .declare_run_keys(&run, law, &choice.resolved, &watchers)
                 .await?;
+            if let Some(server) = server {
+                // Its liveliness first: a server gone mid-run ends the run.
+                keys.law_alive = Some(LawServer {
+                    id: server.clone(),
+                    alive: self
+                        .session
+                        .liveliness()
+                        .declare_subscriber(self.keys.alive_controller(&server))
+                        .await
+                        .map_err(BusError::from)?,
+                    control: self
+                        .session
+                        .declare_publisher(self.keys.control(&run))
+                        .congestion_control(CongestionControl::Block)
+                        .await
+                        .map_err(BusError::from)?,
+                });
+                let plant = &choice.candidates[0];
+                self.hand_over(&server, &run, plant, &choice.resolved, &choice.advertised)
+                    .await?;
+            }
             let (plant, plant_alive) = self.request(&run, &spec, &choice).await?;
             let steps_done = keys.steps_done.clone();
             Ok::<_, StartError>((plant, (keys.with_plant(plant_alive), steps_done)))
@@ -211,7 +249,7 @@ impl ControllerService {
     async fn declare_run_keys(
         &self,
         run: &str,
-        controller: Box<dyn ControlLaw>,
+        law: LawChoice,
         resolved: &ResolvedRun,
         watchers: &Watchers,
     ) -> Result<RunKeys, BusError> {
@@ -223,15 +261,21 @@ impl ControllerService {
                 .map_err(BusError::from)
         };
         let steps_done = Arc::new(AtomicU64::new(0));
-        let publishers = (
-            publisher(k.command(run)).await?,
-            publisher(k.telemetry(run)).await?,
-        );
+        let (law, served) = match law {
+            LawChoice::Local(law) => (
+                RunLaw::Local {
+                    law,
+                    command: publisher(k.command(run)).await?,
+                },
+                false,
+            ),
+            LawChoice::Served(_) => (RunLaw::Served(Box::new(ServedSteps::new(resolved))), true),
+        };
         let sensor_side = Arc::new(Mutex::new(SensorSide::new(
-            controller,
+            law,
             resolved,
             run,
-            publishers,
+            publisher(k.telemetry(run)).await?,
             steps_done.clone(),
             self.counters.clone(),
             watchers.clone(),
@@ -243,7 +287,20 @@ impl ControllerService {
             watchers.clone(),
         ));
         let (sensor, truth) = (sensor_side.clone(), truth_side.clone());
+        let command_in = match served {
+            true => {
+                let side = sensor_side.clone();
+                Some(
+                    s.declare_subscriber(k.command(run))
+                        .callback(move |sample| lock(&side).on_command(&sample))
+                        .await?,
+                )
+            }
+            false => None,
+        };
         Ok(RunKeys {
+            command_in,
+            law_alive: None,
             sensor: s
                 .declare_subscriber(k.sensor(run))
                 .callback(move |sample| lock(&sensor).on_frame(&sample))

@@ -1,7 +1,9 @@
 //! A run's steps on the controller side, in zenoh's receive callbacks: the
-//! sensor callback steps the AIC and publishes its command and telemetry;
-//! the truth callback keeps the plant's side of the trajectory. Both tell
-//! the run's watchers each step; neither waits on anything.
+//! sensor callback steps the run's law and publishes its command and
+//! telemetry (for a law served by another controller service, the command
+//! callback pairs the law's command with the sensor frame it answered,
+//! [`super::served`]); the truth callback keeps the plant's side of the
+//! trajectory. Each tells the run's watchers each step; none waits on anything.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -9,6 +11,7 @@ use std::sync::{Arc, Mutex};
 use zenoh::pubsub::Publisher;
 use zenoh::Wait;
 
+use super::served::{ServedStep, ServedSteps};
 use super::service::ControllerCounters;
 use crate::bus::messages::{
     decode, encode, CommandFrame, SensorFrame, TelemetryFrame, TruthFrame, VERSION,
@@ -31,9 +34,21 @@ impl Watchers {
     }
 }
 
+/// Where a run's commands come from.
+pub(super) enum RunLaw {
+    /// A law of this service's, stepped in the sensor callback; its
+    /// commands go out on the run's `command` key.
+    Local {
+        law: Box<dyn ControlLaw>,
+        command: Publisher<'static>,
+    },
+    /// A law another controller service serves: it puts the commands.
+    Served(Box<ServedSteps>),
+}
+
 /// The controller side of one run's steps, driven from the sensor callback.
 pub(super) struct SensorSide {
-    controller: Box<dyn ControlLaw>,
+    law: RunLaw,
     n_x: usize,
     end_of_step: EndOfStep,
     run: String,
@@ -45,7 +60,6 @@ pub(super) struct SensorSide {
     pub(super) last_frame: std::time::Instant,
     /// The run is over: late frames are ignored.
     pub(super) closed: bool,
-    command: Publisher<'static>,
     telemetry: Publisher<'static>,
     steps_done: Arc<AtomicU64>,
     counters: Arc<ControllerCounters>,
@@ -53,20 +67,20 @@ pub(super) struct SensorSide {
 }
 
 impl SensorSide {
-    /// The controller side of run `run` of `resolved`, publishing on
-    /// `command` and `telemetry`, counting its steps in `steps_done`.
+    /// The controller side of run `run` of `resolved`, its commands from
+    /// `law`, publishing on `telemetry`, counting its steps in `steps_done`.
     pub fn new(
-        controller: Box<dyn ControlLaw>,
+        law: RunLaw,
         resolved: &ResolvedRun,
         run: &str,
-        (command, telemetry): (Publisher<'static>, Publisher<'static>),
+        telemetry: Publisher<'static>,
         steps_done: Arc<AtomicU64>,
         counters: Arc<ControllerCounters>,
         watchers: Watchers,
     ) -> Self {
         let (n_x, n_u) = (resolved.scenario.x0.len(), resolved.controller.n_u);
         Self {
-            controller,
+            law,
             n_x,
             end_of_step: EndOfStep::new(resolved.scenario.state_bound),
             run: run.to_string(),
@@ -77,7 +91,6 @@ impl SensorSide {
             failure: None,
             last_frame: std::time::Instant::now(),
             closed: false,
-            command,
             telemetry,
             steps_done,
             counters,
@@ -121,11 +134,18 @@ impl SensorSide {
             }
             sample = None;
         }
-        let u = self.controller.step_sample(frame.t, sample);
+        let (law, command) = match &mut self.law {
+            RunLaw::Local { law, command } => (law, command),
+            RunLaw::Served(steps) => {
+                steps.sensor(frame.step, frame.t, sample);
+                return self.tell_served();
+            }
+        };
+        let u = law.step_sample(frame.t, sample);
         // The end-of-step rule, as in process: a non-finite command ends the
         // run before it acts; the plant is told so in place of the command.
         let diverged = self.end_of_step.command(u);
-        let command = CommandFrame {
+        let command_frame = CommandFrame {
             v: VERSION,
             run: self.run.clone(),
             step: frame.step,
@@ -136,20 +156,20 @@ impl SensorSide {
             },
             diverged,
         };
-        if let Err(e) = self.command.put(encode(&command)).wait() {
+        if let Err(e) = command.put(encode(&command_frame)).wait() {
             self.failure = Some(format!("publishing the command failed: {e}"));
             return;
         }
-        if command.diverged.is_some() {
+        if command_frame.diverged.is_some() {
             // The run ends here: nothing after this step is the controller's.
             self.closed = true;
             self.steps_done.store(self.next_step, Ordering::Relaxed);
             return;
         }
-        let tel = self.controller.telemetry();
-        self.commands.extend_from_slice(&command.u);
+        let tel = law.telemetry();
+        self.commands.extend_from_slice(&command_frame.u);
         // Only a law with an estimate of `g` (AIC's `ĝ`) has one to keep.
-        if tel.g_hat.len() == self.n_x * command.u.len() {
+        if tel.g_hat.len() == self.n_x * command_frame.u.len() {
             self.g_hats.extend_from_slice(tel.g_hat);
         }
         self.watchers
@@ -157,6 +177,64 @@ impl SensorSide {
         let telemetry = TelemetryFrame::new(&self.run, frame.step, frame.t, &tel);
         let _ = self.telemetry.put(encode(&telemetry)).wait();
         self.steps_done.store(self.next_step, Ordering::Relaxed);
+    }
+
+    /// A command frame of a served law (the command callback).
+    pub fn on_command(&mut self, sample: &zenoh::sample::Sample) {
+        if self.failure.is_some() || self.closed {
+            return;
+        }
+        let RunLaw::Served(steps) = &mut self.law else {
+            return;
+        };
+        let taken = match decode::<CommandFrame>(&sample.payload().to_bytes()) {
+            Ok(f) if f.run == self.run => steps.command(f),
+            _ => false,
+        };
+        if !taken {
+            self.bad += 1;
+            self.counters.bad_payloads.fetch_add(1, Ordering::Relaxed);
+            return;
+        }
+        self.tell_served();
+    }
+
+    /// Tells the steps of a served law whose sample and command are both in.
+    fn tell_served(&mut self) {
+        let RunLaw::Served(steps) = &mut self.law else {
+            return;
+        };
+        let (run, watchers, telemetry) = (&self.run, &self.watchers, &self.telemetry);
+        let (commands, steps_done) = (&mut self.commands, &self.steps_done);
+        let mut closed = false;
+        while !closed
+            && steps
+                .next_paired(
+                    |ServedStep {
+                         step,
+                         t_s,
+                         age_steps,
+                         command,
+                         signals,
+                     }| {
+                        if command.diverged.is_some() {
+                            // The plant ends the run at this step, before the command acts.
+                            closed = true;
+                            steps_done.store(step + 1, Ordering::Relaxed);
+                            return;
+                        }
+                        commands.extend_from_slice(&command.u);
+                        let mut tel = signals.telemetry();
+                        tel.sample_age_steps = age_steps;
+                        watchers.each(|w| w.telemetry(step, t_s, &tel));
+                        let frame = TelemetryFrame::new(run, step, t_s, &tel);
+                        let _ = telemetry.put(encode(&frame)).wait();
+                        steps_done.store(step + 1, Ordering::Relaxed);
+                    },
+                )
+                .is_some()
+        {}
+        self.closed |= closed;
     }
 }
 

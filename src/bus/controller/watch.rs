@@ -13,7 +13,9 @@ use zenoh::sample::SampleKind;
 
 use super::service::{ControllerCounters, Runs};
 use super::steps::{SensorSide, TruthSide, Watchers};
-use crate::bus::messages::{decode, encode, Side, StatusEvent, VERSION};
+use crate::bus::messages::{
+    decode, encode, ControlCommand, ControlEvent, Side, StatusEvent, VERSION,
+};
 use crate::observe::lock;
 use crate::run::{Ending, Outcome, Phase, RunReport};
 use crate::sim::RunMetrics;
@@ -25,6 +27,10 @@ pub(super) type FifoSub =
 /// but the chosen plant's liveliness.
 pub(super) struct RunKeys {
     pub sensor: zenoh::pubsub::Subscriber<()>,
+    /// A served law's commands, as its controller service puts them.
+    pub command_in: Option<zenoh::pubsub::Subscriber<()>>,
+    /// The controller service that serves the run's law.
+    pub law_alive: Option<LawServer>,
     pub sensor_side: Arc<Mutex<SensorSide>>,
     pub truth: zenoh::pubsub::Subscriber<()>,
     pub truth_side: Arc<TruthSide>,
@@ -38,6 +44,8 @@ impl RunKeys {
     pub fn with_plant(self, plant_alive: FifoSub) -> RunChannels {
         RunChannels {
             sensor: self.sensor,
+            command_in: self.command_in,
+            law_alive: self.law_alive,
             sensor_side: self.sensor_side,
             truth: self.truth,
             truth_side: self.truth_side,
@@ -48,9 +56,45 @@ impl RunKeys {
     }
 }
 
+/// The controller service that serves a run's law: its id, its liveliness,
+/// and the run's `control` key, to stop the plant when the law fails.
+pub(super) struct LawServer {
+    pub id: String,
+    pub alive: FifoSub,
+    pub control: zenoh::pubsub::Publisher<'static>,
+}
+
+impl LawServer {
+    async fn gone(server: Option<&LawServer>) -> Option<String> {
+        let server = server?;
+        while let Ok(s) = server.alive.recv_async().await {
+            if s.kind() == SampleKind::Delete {
+                return Some(format!(
+                    "controller service `{}`, which serves the run's law, disappeared \
+                     (its liveliness token is gone)",
+                    server.id
+                ));
+            }
+        }
+        std::future::pending().await
+    }
+
+    /// Asks the plant to stop the run whose law has failed.
+    async fn stop_plant(&self, run: &str) {
+        let event = ControlEvent {
+            v: VERSION,
+            run: run.to_string(),
+            command: ControlCommand::Stop,
+        };
+        let _ = self.control.put(encode(&event)).await;
+    }
+}
+
 /// Every key of a run the task that watches it uses.
 pub(super) struct RunChannels {
     sensor: zenoh::pubsub::Subscriber<()>,
+    command_in: Option<zenoh::pubsub::Subscriber<()>>,
+    law_alive: Option<LawServer>,
     sensor_side: Arc<Mutex<SensorSide>>,
     truth: zenoh::pubsub::Subscriber<()>,
     truth_side: Arc<TruthSide>,
@@ -97,6 +141,7 @@ pub(super) async fn drive_run(ch: RunChannels, task: RunTask) {
     let watched = watch_run(&ch, &task).await;
     // No step after this one is the run's.
     drop(ch.sensor);
+    drop(ch.command_in);
     drop(ch.truth);
     let report = report_of(&ch.sensor_side, &ch.truth_side, &task, watched);
     let event = StatusEvent {
@@ -155,11 +200,29 @@ async fn watch_run(ch: &RunChannels, task: &RunTask) -> Watched {
                         truth.awaited_steps.store(s.steps, Ordering::Release);
                         watched.plant_final = Some(s);
                     }
+                    // Only a served law's service speaks for the controller
+                    // side besides this one, which has not ended yet.
+                    Ok(s) if s.from == Side::Controller
+                        && s.state.is_final()
+                        && ch.law_alive.is_some()
+                        && watched.plant_final.is_none() => {
+                        let server = ch.law_alive.as_ref().map_or("", |l| l.id.as_str());
+                        break Some(format!(
+                            "controller service `{server}` ended the run's law ({}): {}",
+                            s.state,
+                            s.reason.as_deref().unwrap_or("no reason given")
+                        ));
+                    }
                     Ok(_) => {}
                     Err(_) => {
                         watched.bad += 1;
                         task.counters.bad_payloads.fetch_add(1, Ordering::Relaxed);
                     }
+                }
+            }
+            Some(gone) = LawServer::gone(ch.law_alive.as_ref()) => {
+                if watched.plant_final.is_none() {
+                    break Some(gone);
                 }
             }
             sample = ch.plant_alive.recv_async() => {
@@ -178,6 +241,10 @@ async fn watch_run(ch: &RunChannels, task: &RunTask) -> Watched {
             }
         }
     };
+    if let (Some(server), Some(_), None) = (&ch.law_alive, &failure, &watched.plant_final) {
+        // The plant would otherwise wait out its command timeouts.
+        server.stop_plant(&task.run).await;
+    }
     watched.failure = failure;
     watched
 }

@@ -4,9 +4,7 @@
 //! part of the run and the signals they draw.
 
 use super::super::PALETTE;
-use super::{
-    application_id, lines, series, Dashboard, EntityNames, Panel, Series, SeriesId, Tab, GREY,
-};
+use super::{lines, series, Dashboard, EntityNames, Panel, Series, SeriesId, Tab, GREY};
 
 impl EntityNames {
     /// The run dashboard of this scenario.
@@ -20,14 +18,20 @@ impl EntityNames {
                 name: "Control and links".into(),
                 panels: self.control_panels(),
             },
-            Tab {
+        ];
+        if self.learns() {
+            tabs.push(Tab {
                 name: "Learning".into(),
                 panels: self.learning_panels(),
-            },
-        ];
+            });
+        }
         if self.states.len() >= 2 {
             tabs.push(Tab {
-                name: "Error plane and value".into(),
+                name: match self.learns() {
+                    true => "Error plane and value",
+                    false => "Error plane",
+                }
+                .into(),
                 panels: self.plane_panels(),
             });
         }
@@ -37,7 +41,7 @@ impl EntityNames {
         });
         Dashboard {
             name: self.scenario.clone(),
-            application_id: application_id(&self.scenario),
+            application_id: self.application_id(),
             tabs,
         }
     }
@@ -239,18 +243,20 @@ impl EntityNames {
         ]
     }
 
-    /// The error plane's path and the value surface (shown for two states or more).
+    /// The error plane's path and, for a law that learns one, the value
+    /// surface (shown for two states or more).
     fn plane_panels(&self) -> Vec<Panel> {
-        vec![
-            Panel::Spatial2d {
-                name: "Error trajectory (e₁, e₂)".into(),
-                origin: self.error_plane(),
-            },
-            Panel::Spatial3d {
+        let mut panels = vec![Panel::Spatial2d {
+            name: "Error trajectory (e₁, e₂)".into(),
+            origin: self.error_plane(),
+        }];
+        if self.learns() {
+            panels.push(Panel::Spatial3d {
                 name: "Value surface V̂ over (e₁, e₂)".into(),
                 origin: self.value_surface(),
-            },
-        ]
+            });
+        }
+        panels
     }
 
     /// The run's summary, its final metrics and its events.
