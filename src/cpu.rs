@@ -2,8 +2,11 @@
 //! `aic bench --sweep` to say where a sweep's time goes: a [`CpuSample`] of a
 //! process before and after a measurement, and the [`CpuDelta`] between them
 //! — user and system seconds of the whole process (threads that ended
-//! included), and the busiest of its threads alive at both samples. A thread
-//! whose CPU time is close to the wall time of the measurement is the bound.
+//! included), the busiest of its threads alive at both samples, and those
+//! threads' context switches. A thread whose CPU time is close to the wall
+//! time of the measurement is the bound; voluntary context switches count
+//! the times a thread went to sleep and had to be woken, the kernel's work
+//! a frame on the bus costs beyond its bytes.
 //!
 //! Elsewhere than Linux there is no `/proc`: a sample is `None` and the bench
 //! reports no CPU figures.
@@ -71,21 +74,68 @@ pub fn parse_stat(line: &str) -> Option<(String, CpuTime)> {
     ))
 }
 
+/// A thread's context switches so far, from its `/proc/…/status`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ContextSwitches {
+    /// `voluntary_ctxt_switches`: the thread gave up its core to wait (on a
+    /// socket, a lock, a condition), so each is one wake-up later.
+    pub voluntary: u64,
+    /// `nonvoluntary_ctxt_switches`: the scheduler took the core from it.
+    pub involuntary: u64,
+}
+
+impl ContextSwitches {
+    fn minus(self, before: Self) -> Self {
+        Self {
+            voluntary: self.voluntary.saturating_sub(before.voluntary),
+            involuntary: self.involuntary.saturating_sub(before.involuntary),
+        }
+    }
+    fn plus(self, other: Self) -> Self {
+        Self {
+            voluntary: self.voluntary + other.voluntary,
+            involuntary: self.involuntary + other.involuntary,
+        }
+    }
+}
+
+/// The context switches in the text of a `/proc/…/status` file, one
+/// `Name:\tvalue` a line; `None` unless both counts are there. Only a
+/// thread's own file (`task/{tid}/status`) counts that thread alone: a
+/// process's counts its main thread's.
+pub fn parse_status(text: &str) -> Option<ContextSwitches> {
+    let count = |name: &str| {
+        text.lines().find_map(|line| {
+            let (key, value) = line.split_once(':')?;
+            (key == name).then(|| value.trim().parse::<u64>().ok())?
+        })
+    };
+    Some(ContextSwitches {
+        voluntary: count("voluntary_ctxt_switches")?,
+        involuntary: count("nonvoluntary_ctxt_switches")?,
+    })
+}
+
 /// One process's CPU time at an instant, and each of its threads'.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct CpuSample {
     pub process: CpuTime,
     /// Per thread id: its name and CPU time.
     pub threads: BTreeMap<u32, (String, CpuTime)>,
+    /// Per thread id: its context switches so far (the threads whose
+    /// `status` could be read).
+    pub switches: BTreeMap<u32, ContextSwitches>,
 }
 
 impl CpuSample {
-    /// Reads `/proc/{pid}/stat` and every `/proc/{pid}/task/*/stat`; `None`
-    /// when the process's own line cannot be read (no `/proc`, or it is gone).
+    /// Reads `/proc/{pid}/stat` and every `/proc/{pid}/task/*/stat` and
+    /// `status`; `None` when the process's own line cannot be read (no
+    /// `/proc`, or it is gone).
     pub fn of(pid: u32) -> Option<Self> {
         let read = |path: String| std::fs::read_to_string(path).ok();
         let (_, process) = parse_stat(&read(format!("/proc/{pid}/stat"))?)?;
         let mut threads = BTreeMap::new();
+        let mut switches = BTreeMap::new();
         if let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) {
             for task in tasks.filter_map(Result::ok) {
                 let Some(tid) = task.file_name().to_str().and_then(|s| s.parse().ok()) else {
@@ -97,9 +147,18 @@ impl CpuSample {
                         threads.insert(tid, thread);
                     }
                 }
+                if let Some(status) = read(format!("/proc/{pid}/task/{tid}/status")) {
+                    if let Some(counts) = parse_status(&status) {
+                        switches.insert(tid, counts);
+                    }
+                }
             }
         }
-        Some(Self { process, threads })
+        Some(Self {
+            process,
+            threads,
+            switches,
+        })
     }
 
     /// This process.
@@ -117,9 +176,17 @@ impl CpuSample {
                 Some((name.clone(), now.minus(*then).total_s()))
             })
             .max_by(|a, b| a.1.total_cmp(&b.1));
+        // A thread that ended took its counts with it, and one born since
+        // has no start to count from: only threads in both samples add up.
+        let switches = self
+            .switches
+            .iter()
+            .filter_map(|(tid, now)| Some(now.minus(*before.switches.get(tid)?)))
+            .reduce(ContextSwitches::plus);
         CpuDelta {
             process: self.process.minus(before.process),
             busiest_thread: busiest,
+            switches,
         }
     }
 }
@@ -130,6 +197,9 @@ pub struct CpuDelta {
     pub process: CpuTime,
     /// The thread (alive at both samples) that spent the most, with its seconds.
     pub busiest_thread: Option<(String, f64)>,
+    /// The context switches of the threads alive at both samples, summed;
+    /// `None` when no thread's `status` was read at both.
+    pub switches: Option<ContextSwitches>,
 }
 
 impl CpuDelta {
@@ -143,6 +213,10 @@ impl CpuDelta {
                 .iter()
                 .filter_map(|d| d.busiest_thread.clone())
                 .max_by(|a, b| a.1.total_cmp(&b.1)),
+            switches: deltas
+                .iter()
+                .filter_map(|d| d.switches)
+                .reduce(ContextSwitches::plus),
         }
     }
 }
@@ -238,8 +312,45 @@ mod tests {
     }
 
     #[test]
+    fn the_context_switches_of_a_status_file() {
+        // The lines around them as Linux writes them, trimmed.
+        let status = "Name:\trx-0\nState:\tS (sleeping)\nTgid:\t4242\n\
+            Cpus_allowed_list:\t0-1\nvoluntary_ctxt_switches:\t1500\n\
+            nonvoluntary_ctxt_switches:\t 37\n";
+        assert_eq!(
+            parse_status(status),
+            Some(ContextSwitches {
+                voluntary: 1500,
+                involuntary: 37
+            })
+        );
+        // `nonvoluntary_…` is not read for `voluntary_…`, whichever comes first.
+        let swapped = "nonvoluntary_ctxt_switches:\t2\nvoluntary_ctxt_switches:\t9\n";
+        assert_eq!(
+            parse_status(swapped),
+            Some(ContextSwitches {
+                voluntary: 9,
+                involuntary: 2
+            })
+        );
+        assert_eq!(parse_status("voluntary_ctxt_switches:\t9\n"), None);
+        assert_eq!(
+            parse_status("voluntary_ctxt_switches:\tmany\nnonvoluntary_ctxt_switches:\t1\n"),
+            None
+        );
+        if cfg!(target_os = "linux") {
+            let me = std::fs::read_to_string("/proc/thread-self/status").unwrap();
+            assert!(parse_status(&me).is_some(), "{me}");
+        }
+    }
+
+    #[test]
     fn deltas_keep_the_busiest_thread_alive_at_both_samples() {
         let t = |user_s, sys_s| CpuTime { user_s, sys_s };
+        let cs = |voluntary, involuntary| ContextSwitches {
+            voluntary,
+            involuntary,
+        };
         let before = CpuSample {
             process: t(1.0, 0.5),
             threads: [
@@ -247,6 +358,8 @@ mod tests {
                 (2, ("rx".into(), t(0.5, 0.5))),
             ]
             .into(),
+            // Thread 4 ends before the second sample.
+            switches: [(1, cs(10, 1)), (2, cs(100, 5)), (4, cs(7, 7))].into(),
         };
         let after = CpuSample {
             process: t(4.0, 1.5),
@@ -257,19 +370,33 @@ mod tests {
                 (3, ("new".into(), t(9.0, 0.0))),
             ]
             .into(),
+            switches: [(1, cs(12, 1)), (2, cs(400, 25)), (3, cs(50, 50))].into(),
         };
         let d = after.since(&before);
         assert_eq!(d.process, t(3.0, 1.0));
         assert_eq!(d.busiest_thread, Some(("rx".into(), 2.0)));
+        // Threads 1 and 2: 2 + 300 voluntary, 0 + 20 involuntary.
+        assert_eq!(d.switches, Some(cs(302, 20)));
+        // No thread in both samples: nothing to count.
+        let unread = CpuSample {
+            switches: BTreeMap::new(),
+            ..before.clone()
+        };
+        assert_eq!(after.since(&unread).switches, None);
         let other = CpuDelta {
             process: t(1.0, 1.0),
             busiest_thread: Some(("tokio".into(), 2.5)),
+            switches: Some(cs(8, 2)),
         };
-        let both = CpuDelta::combine(&[d, other]);
+        let blind = CpuDelta::default();
+        let both = CpuDelta::combine(&[d, other, blind]);
         assert_eq!(both.process, t(4.0, 2.0));
         assert_eq!(both.busiest_thread, Some(("tokio".into(), 2.5)));
+        assert_eq!(both.switches, Some(cs(310, 22)));
+        assert_eq!(CpuDelta::combine(&[CpuDelta::default()]).switches, None);
         if cfg!(target_os = "linux") {
-            assert!(CpuSample::of_self().is_some_and(|s| !s.threads.is_empty()));
+            assert!(CpuSample::of_self()
+                .is_some_and(|s| !s.threads.is_empty() && !s.switches.is_empty()));
         }
     }
 }

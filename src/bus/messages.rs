@@ -7,6 +7,7 @@ use schemars::JsonSchema;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
+use super::traffic::TrafficCounts;
 use crate::aic::{Sample, Telemetry};
 use crate::error::FieldError;
 pub use crate::run::{LoopStats, Phase};
@@ -296,6 +297,12 @@ pub struct LoadReply {
     /// Runs it takes at once (`--capacity`); `null`: no limit.
     #[serde(default)]
     pub capacity: Option<u64>,
+    /// Messages and payload bytes the plant service put (`sent`: sensor,
+    /// truth, status) and received (`received`: command, control) on its
+    /// runs' keys since it started, per key. Absent from plants that do not
+    /// count (older ones, the Python kit).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub traffic: Option<TrafficCounts>,
 }
 
 impl LoadReply {
@@ -514,6 +521,7 @@ mod tests {
             plant: "p".into(),
             active_runs,
             capacity,
+            traffic: None,
         };
         assert!(load(1, Some(2)).has_room() && !load(2, Some(2)).has_room());
         assert!(load(100, None).has_room());
@@ -523,7 +531,16 @@ mod tests {
         assert!(load(0, None).fill() < load(1, None).fill());
         // Old plants' replies without a capacity still read.
         let old: LoadReply = decode(br#"{"v":1,"plant":"p","active_runs":2}"#).unwrap();
-        assert_eq!(old.capacity, None);
+        assert_eq!((old.capacity, old.traffic), (None, None));
+        let json = String::from_utf8(encode(&load(0, None))).unwrap();
+        assert!(!json.contains("traffic"), "{json}");
+        // A plant that counts: its counts come back as they went.
+        let mut counting = load(1, Some(2));
+        let mut traffic = TrafficCounts::default();
+        traffic.sent.sensor.messages = 2500;
+        traffic.received.command.bytes = 120_000;
+        counting.traffic = Some(traffic);
+        assert_eq!(decode::<LoadReply>(&encode(&counting)).unwrap(), counting);
     }
 
     #[test]

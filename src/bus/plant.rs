@@ -19,6 +19,7 @@ use super::messages::{
     RunReply, RunRequest, SensorFrame, Side, StatusEvent, TruthFrame, VERSION,
 };
 use super::session::BusError;
+use super::traffic::{FrameKey, Traffic};
 use crate::error::FieldError;
 use crate::model::PlantCatalog;
 use crate::observe::lock;
@@ -54,6 +55,9 @@ pub struct PlantCounters {
     pub bad_payloads: AtomicU64,
     pub runs_started: AtomicU64,
     pub runs_rejected: AtomicU64,
+    /// What its runs put (sensor, truth, status) and received (command,
+    /// control), per key; its load reply tells them.
+    pub traffic: Traffic,
 }
 
 /// The models a plant service of the presets advertises.
@@ -122,6 +126,7 @@ pub async fn serve_catalog(
                     plant: id.clone(),
                     active_runs: running(&active) as u64,
                     capacity: options.capacity.map(|c| c as u64),
+                    traffic: Some(counters.traffic.counts()),
                 };
                 if let Err(e) = query.reply(query.key_expr().clone(), encode(&load)).await {
                     tracing::warn!("load reply failed: {e}");
@@ -233,7 +238,7 @@ async fn start_run(
             );
         }
     }
-    let channels = match RunChannels::declare(session, keys, &run).await {
+    let channels = match RunChannels::declare(session, keys, &run, counters.clone()).await {
         Ok(c) => c,
         Err(e) => {
             return rejection(
@@ -259,6 +264,7 @@ struct RunChannels {
     truth: zenoh::pubsub::Publisher<'static>,
     status: zenoh::pubsub::Publisher<'static>,
     ended: Arc<AtomicBool>,
+    counters: Arc<PlantCounters>,
 }
 
 impl RunChannels {
@@ -266,10 +272,45 @@ impl RunChannels {
     /// before: whoever sees the status may start a run with the same id.
     fn end(&self, final_status: Vec<u8>) {
         self.ended.store(true, Ordering::Release);
-        let _ = self.status.put(final_status).wait();
+        let _ = self.put_status(final_status);
     }
 
-    async fn declare(session: &Session, keys: &KeySpace, run: &str) -> Result<Self, BusError> {
+    fn put_sensor(&self, frame: Vec<u8>) -> zenoh::Result<()> {
+        self.put(&self.sensor, FrameKey::Sensor, frame)
+    }
+    fn put_truth(&self, frame: Vec<u8>) -> zenoh::Result<()> {
+        self.put(&self.truth, FrameKey::Truth, frame)
+    }
+    fn put_status(&self, event: Vec<u8>) -> zenoh::Result<()> {
+        self.put(&self.status, FrameKey::Status, event)
+    }
+
+    /// Puts `payload` with `publisher`, the run's `key`, counted once zenoh
+    /// took it. A zenoh put completes without waiting on anything async (its
+    /// `.await` is `ready(wait())`), so both loops use this.
+    fn put(
+        &self,
+        publisher: &zenoh::pubsub::Publisher<'static>,
+        key: FrameKey,
+        payload: Vec<u8>,
+    ) -> zenoh::Result<()> {
+        let bytes = payload.len();
+        publisher.put(payload).wait()?;
+        self.counters.traffic.sent(key, bytes);
+        Ok(())
+    }
+
+    /// Counts a sample that came on the run's `key` (command or control).
+    fn received(&self, key: FrameKey, sample: &zenoh::sample::Sample) {
+        self.counters.traffic.received(key, sample.payload().len());
+    }
+
+    async fn declare(
+        session: &Session,
+        keys: &KeySpace,
+        run: &str,
+        counters: Arc<PlantCounters>,
+    ) -> Result<Self, BusError> {
         let publisher = |key: String| async move {
             session
                 .declare_publisher(key)
@@ -284,6 +325,7 @@ impl RunChannels {
             truth: publisher(keys.truth(run)).await?,
             status: publisher(keys.status(run)).await?,
             ended: Arc::default(),
+            counters,
         })
     }
 }
@@ -395,19 +437,13 @@ impl<'a> PlantLoop<'a> {
 
     /// Publishes the last step's truth frame, then this step's sensor frame
     /// (drawing the sensor link). The truth waits in zenoh's batch and leaves
-    /// with the express sensor frame in one write. A zenoh put completes
-    /// without waiting on anything async (its `.await` is `ready(wait())`),
-    /// so both loops use this.
+    /// with the express sensor frame in one write. Both loops use this.
     fn publish_step(&mut self, ch: &RunChannels) -> Result<(), End> {
         if let Some(truth) = self.pending_truth.take() {
-            ch.truth
-                .put(truth)
-                .wait()
+            ch.put_truth(truth)
                 .map_err(|e| publish_failed("truth", e))?;
         }
-        ch.sensor
-            .put(self.sensor_frame())
-            .wait()
+        ch.put_sensor(self.sensor_frame())
             .map_err(|e| publish_failed("sensor", e))
     }
 
@@ -556,7 +592,7 @@ async fn run_plant(
         return;
     }
     let mut lp = PlantLoop::new(&run, plant.as_ref(), options, run_id);
-    let _ = ch.status.put(lp.status(Phase::Running, None, None)).await;
+    let _ = ch.put_status(lp.status(Phase::Running, None, None));
     let timeout = tokio::time::sleep(options.command_timeout);
     tokio::pin!(timeout);
     let end = loop {
@@ -573,12 +609,14 @@ async fn run_plant(
             tokio::select! {
                 sample = ch.commands.recv_async() => {
                     let Ok(sample) = sample else { break Wait::Missing };
+                    ch.received(FrameKey::Command, &sample);
                     if let Some(wait) = lp.command_of(&sample.payload().to_bytes()) {
                         break wait;
                     }
                 }
                 sample = ch.control.recv_async() => {
                     let Ok(sample) = sample else { break Wait::Missing };
+                    ch.received(FrameKey::Control, &sample);
                     if lp.is_stop(&sample.payload().to_bytes()) {
                         break Wait::Stop;
                     }
@@ -600,7 +638,7 @@ async fn run_plant(
         }
     };
     let end = match lp.pending_truth.take() {
-        Some(truth) => match ch.truth.put(truth).await {
+        Some(truth) => match ch.put_truth(truth) {
             Err(e) if end.outcome == Outcome::Finished => publish_failed("truth", e),
             _ => end,
         },
@@ -629,7 +667,7 @@ fn realtime_run(
     cancel: &AtomicBool,
 ) {
     let mut lp = PlantLoop::new(&run, plant, options, run_id);
-    let _ = ch.status.put(lp.status(Phase::Running, None, None)).wait();
+    let _ = ch.put_status(lp.status(Phase::Running, None, None));
     let step_period = Duration::from_secs_f64(run.scenario.dt_s);
     let started = Instant::now();
     let end = loop {
@@ -651,6 +689,7 @@ fn realtime_run(
         let deadline = started + step_period * (k as u32 + 1);
         let mut wait = Wait::Missing;
         while let Ok(Some(sample)) = ch.control.try_recv() {
+            ch.received(FrameKey::Control, &sample);
             if lp.is_stop(&sample.payload().to_bytes()) {
                 wait = Wait::Stop;
             }
@@ -658,6 +697,7 @@ fn realtime_run(
         if !matches!(wait, Wait::Stop) {
             // Ok(None): the deadline passed; Err: the subscriber is gone.
             while let Ok(Some(sample)) = ch.commands.recv_deadline(deadline) {
+                ch.received(FrameKey::Command, &sample);
                 if let Some(command) = lp.command_of(&sample.payload().to_bytes()) {
                     wait = command;
                     break;
@@ -672,7 +712,7 @@ fn realtime_run(
         precise_sleep_until(deadline);
     };
     if let Some(truth) = lp.pending_truth.take() {
-        let _ = ch.truth.put(truth).wait();
+        let _ = ch.put_truth(truth);
     }
     ch.end(lp.final_status(end));
 }

@@ -30,7 +30,7 @@ pub use run::{
 };
 pub use sweep_bench::{
     CpuSpent, RouterRound, SweepBench, SweepBenchReport, SweepMeasure, SweepProfile, SweepTargets,
-    ThreadLoad,
+    SweepTraffic, ThreadLoad, TrafficPerStep,
 };
 
 use crate::scenario::Scenario;

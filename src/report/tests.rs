@@ -365,11 +365,24 @@ fn bus_bench_keeps_its_keys() {
 
 #[test]
 fn sweep_bench_keeps_its_keys() {
+    use crate::bus::messages::Side;
+    use crate::bus::traffic::{Direction, FrameKey};
     let thread = Some(ThreadLoad {
         name: "rx-0".into(),
         cpu_s: 30.0,
         busy: 0.5,
     });
+    let sensor = |side, direction| TrafficPerStep {
+        key: FrameKey::Sensor,
+        side,
+        direction,
+        messages_per_step: 1.0,
+        bytes_per_step: 118.0,
+    };
+    let traffic = vec![
+        sensor(Side::Plant, Direction::Sent),
+        sensor(Side::Controller, Direction::Received),
+    ];
     let report = SweepBenchReport {
         sweep: SweepBench {
             cores: 2,
@@ -386,6 +399,9 @@ fn sweep_bench_keeps_its_keys() {
             wall_s: vec![62.5, 50.0],
             in_process_runs_per_s: 16.0,
             in_process_threads: 2,
+            one_process_runs_per_s: 2.0,
+            traffic: vec![traffic.clone(), traffic.clone()],
+            one_process_traffic: traffic,
             profile: Some(SweepProfile {
                 plant_cpu_s: vec![40.0, 45.0],
                 plant_sys_s: vec![15.0, 17.0],
@@ -399,6 +415,26 @@ fn sweep_bench_keeps_its_keys() {
                 in_process_machine_busy: Some(0.99),
                 controller_busiest: vec![thread.clone(), thread.clone()],
                 plant_busiest: vec![thread.clone(), None],
+                plant_user_us_per_step: vec![20.0, 22.0],
+                plant_sys_us_per_step: vec![12.0, 13.6],
+                controller_user_us_per_step: vec![28.0, 24.0],
+                controller_sys_us_per_step: vec![20.0, 16.0],
+                plant_wakeups_per_step: vec![3.0, 3.5],
+                plant_preemptions_per_step: vec![0.1, 0.2],
+                controller_wakeups_per_step: vec![4.0, 4.5],
+                controller_preemptions_per_step: vec![0.2, 0.3],
+                one_process_cpu_s: 40.0,
+                one_process_sys_s: 12.0,
+                one_process_cpu_s_per_run: 0.8,
+                one_process_user_us_per_step: 22.4,
+                one_process_sys_us_per_step: 9.6,
+                one_process_wakeups_per_step: 1.5,
+                one_process_preemptions_per_step: 0.1,
+                one_process_cpu_utilisation: 0.8,
+                one_process_machine_busy: 1.0,
+                one_process_busiest: thread.clone(),
+                in_process_user_us_per_step: Some(4.6),
+                in_process_sys_us_per_step: Some(0.2),
             }),
             repeats: 5,
             lockstep_steps: 5000,
@@ -430,6 +466,9 @@ fn sweep_bench_keeps_its_keys() {
         "wall_s",
         "in_process_runs_per_s",
         "in_process_threads",
+        "one_process_runs_per_s",
+        "traffic",
+        "one_process_traffic",
         "profile",
         "repeats",
         "lockstep_steps",
@@ -451,9 +490,38 @@ fn sweep_bench_keeps_its_keys() {
             "sweep.profile.machine_busy",
             "sweep.profile.controller_busiest[].name",
             "sweep.profile.plant_busiest[].busy",
+            "sweep.profile.plant_user_us_per_step",
+            "sweep.profile.plant_sys_us_per_step",
+            "sweep.profile.controller_user_us_per_step",
+            "sweep.profile.controller_sys_us_per_step",
+            "sweep.profile.plant_wakeups_per_step",
+            "sweep.profile.plant_preemptions_per_step",
+            "sweep.profile.controller_wakeups_per_step",
+            "sweep.profile.controller_preemptions_per_step",
+            "sweep.profile.one_process_cpu_s",
+            "sweep.profile.one_process_user_us_per_step",
+            "sweep.profile.one_process_sys_us_per_step",
+            "sweep.profile.one_process_wakeups_per_step",
+            "sweep.profile.one_process_preemptions_per_step",
+            "sweep.profile.one_process_busiest.name",
+            "sweep.profile.in_process_user_us_per_step",
+            "sweep.profile.in_process_sys_us_per_step",
+            "sweep.traffic[][].key",
+            "sweep.traffic[][].side",
+            "sweep.traffic[][].direction",
+            "sweep.traffic[][].messages_per_step",
+            "sweep.traffic[][].bytes_per_step",
+            "sweep.one_process_traffic[].bytes_per_step",
             "sweep.targets.router_over_direct",
             "sweep.targets.two_plants_over_one",
         ],
+    );
+    // Scripts match the keys, sides and directions by these names.
+    let doc = serde_json::to_value(&report).unwrap();
+    let first = &doc["sweep"]["traffic"][0][0];
+    assert_eq!(
+        (&first["key"], &first["side"], &first["direction"]),
+        (&"sensor".into(), &"plant".into(), &"sent".into())
     );
 }
 

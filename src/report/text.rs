@@ -6,8 +6,10 @@ use std::io::{self, Write};
 
 use super::{
     BenchReport, BusRound, ControllerRunsReport, CpuSpent, RealtimeBench, RouterRound, SweepBench,
-    SweepMeasure, ThreadLoad,
+    SweepMeasure, ThreadLoad, TrafficPerStep,
 };
+use crate::bus::messages::Side;
+use crate::bus::traffic::Direction;
 use crate::demo::DemoRun;
 use crate::jobs::SimulateOutcome;
 
@@ -289,6 +291,46 @@ fn met(ok: bool) -> &'static str {
     }
 }
 
+/// A figure per step, readable whether it is a frame every step or a
+/// status event every few thousand.
+fn per_step(v: f64) -> String {
+    if v == 0.0 {
+        "0".into()
+    } else if v.abs() >= 0.1 {
+        format!("{v:.2}")
+    } else {
+        format!("{v:.1e}")
+    }
+}
+
+/// The indented line of a setup's traffic: per key, who counted it which way.
+fn traffic_line(out: &mut impl Write, traffic: &[TrafficPerStep]) -> io::Result<()> {
+    if traffic.is_empty() {
+        return Ok(());
+    }
+    let mut line = String::from("    per step on the bus, messages (payload bytes):");
+    let mut key = None;
+    for t in traffic {
+        let who = match (t.side, t.direction) {
+            (Side::Plant, Direction::Sent) => "plants sent",
+            (Side::Plant, Direction::Received) => "plants received",
+            (Side::Controller, Direction::Sent) => "controller sent",
+            (Side::Controller, Direction::Received) => "controller received",
+        };
+        let sep = match key.replace(t.key) {
+            None => format!(" {}", t.key.as_str()),
+            Some(k) if k != t.key => format!("; {}", t.key.as_str()),
+            Some(_) => ",".into(),
+        };
+        line += &format!(
+            "{sep} {who} {} ({} B)",
+            per_step(t.messages_per_step),
+            per_step(t.bytes_per_step)
+        );
+    }
+    writeln!(out, "{line}")
+}
+
 /// `aic bench --sweep`.
 pub fn sweep_bench(out: &mut impl Write, b: &SweepBench) -> io::Result<()> {
     writeln!(
@@ -301,6 +343,13 @@ pub fn sweep_bench(out: &mut impl Write, b: &SweepBench) -> io::Result<()> {
         "  in process (no bus, {} threads): {:8.2} runs/s",
         b.in_process_threads, b.in_process_runs_per_s
     )?;
+    writeln!(
+        out,
+        "  over the bus in one process (plant and controller services on one session): {:8.2} runs/s, {:.2}× in process",
+        b.one_process_runs_per_s,
+        b.one_process_runs_per_s / b.in_process_runs_per_s
+    )?;
+    traffic_line(out, &b.one_process_traffic)?;
     for (i, plants) in b.plants.iter().enumerate() {
         writeln!(
             out,
@@ -312,6 +361,7 @@ pub fn sweep_bench(out: &mut impl Write, b: &SweepBench) -> io::Result<()> {
             b.plants[0],
             at(&b.over_in_process, i)
         )?;
+        traffic_line(out, b.traffic.get(i).map_or(&[], Vec::as_slice))?;
     }
     if let Some(p) = &b.profile {
         writeln!(
@@ -338,12 +388,48 @@ pub fn sweep_bench(out: &mut impl Write, b: &SweepBench) -> io::Result<()> {
                 thread(p.controller_busiest.get(i).unwrap_or(&None)),
                 thread(p.plant_busiest.get(i).unwrap_or(&None)),
             )?;
+            writeln!(
+                out,
+                "    per step: plants {:.1} µs user + {:.1} µs kernel, {} wake-ups ({} preempted); controller process {:.1} µs user + {:.1} µs kernel, {} wake-ups ({} preempted)",
+                at(&p.plant_user_us_per_step, i),
+                at(&p.plant_sys_us_per_step, i),
+                per_step(at(&p.plant_wakeups_per_step, i)),
+                per_step(at(&p.plant_preemptions_per_step, i)),
+                at(&p.controller_user_us_per_step, i),
+                at(&p.controller_sys_us_per_step, i),
+                per_step(at(&p.controller_wakeups_per_step, i)),
+                per_step(at(&p.controller_preemptions_per_step, i)),
+            )?;
         }
+        writeln!(
+            out,
+            "  one process: {:.1} s ({:.1} system); {:.3} s per run; {:.0} % of the cores (the machine {:.0} % busy); busiest thread {}",
+            p.one_process_cpu_s,
+            p.one_process_sys_s,
+            p.one_process_cpu_s_per_run,
+            100.0 * p.one_process_cpu_utilisation,
+            100.0 * p.one_process_machine_busy,
+            thread(&p.one_process_busiest),
+        )?;
+        writeln!(
+            out,
+            "    per step: {:.1} µs user + {:.1} µs kernel, {} wake-ups ({} preempted)",
+            p.one_process_user_us_per_step,
+            p.one_process_sys_us_per_step,
+            per_step(p.one_process_wakeups_per_step),
+            per_step(p.one_process_preemptions_per_step),
+        )?;
         if let Some(per_run) = p.in_process_cpu_s_per_run {
             let busy = p.in_process_machine_busy.map_or(String::new(), |b| {
                 format!(" (the machine {:.0} % busy)", 100.0 * b)
             });
-            writeln!(out, "  in process: {per_run:.3} s per run{busy}")?;
+            let per_step = match (p.in_process_user_us_per_step, p.in_process_sys_us_per_step) {
+                (Some(user), Some(sys)) => {
+                    format!("; per step {user:.1} µs user + {sys:.1} µs kernel")
+                }
+                _ => String::new(),
+            };
+            writeln!(out, "  in process: {per_run:.3} s per run{busy}{per_step}")?;
         }
     }
     writeln!(
@@ -388,4 +474,60 @@ pub fn table_progress(out: &mut impl Write, done: usize, total: usize) -> io::Re
         writeln!(out)?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bus::traffic::FrameKey;
+
+    #[test]
+    fn per_step_figures_stay_readable_however_rare() {
+        assert_eq!(per_step(0.0), "0");
+        assert_eq!(per_step(1.0), "1.00");
+        assert_eq!(per_step(308.8217), "308.82");
+        // Two status events per run of 25 000 steps.
+        assert_eq!(per_step(8e-5), "8.0e-5");
+    }
+
+    #[test]
+    fn the_traffic_line_groups_each_key() {
+        let t = |key, side, direction, messages_per_step, bytes_per_step| TrafficPerStep {
+            key,
+            side,
+            direction,
+            messages_per_step,
+            bytes_per_step,
+        };
+        let traffic = [
+            t(FrameKey::Sensor, Side::Plant, Direction::Sent, 1.0, 101.0),
+            t(
+                FrameKey::Sensor,
+                Side::Controller,
+                Direction::Received,
+                1.0,
+                101.0,
+            ),
+            t(FrameKey::Status, Side::Plant, Direction::Sent, 8e-5, 0.03),
+        ];
+        let mut out = Vec::new();
+        traffic_line(&mut out, &traffic).unwrap();
+        assert_eq!(
+            String::from_utf8(out).unwrap(),
+            "    per step on the bus, messages (payload bytes): sensor plants sent 1.00 (101.00 B), \
+             controller received 1.00 (101.00 B); status plants sent 8.0e-5 (3.0e-2 B)\n"
+        );
+        let mut none = Vec::new();
+        traffic_line(&mut none, &[]).unwrap();
+        assert!(none.is_empty());
+    }
+
+    #[test]
+    fn tmp_render() {
+        let text = std::fs::read_to_string("/tmp/sweep_ab_after.json").unwrap();
+        let r: crate::report::SweepBenchReport = serde_json::from_str(&text).unwrap();
+        let mut out = Vec::new();
+        sweep_bench(&mut out, &r.sweep).unwrap();
+        println!("{}", String::from_utf8(out).unwrap());
+    }
 }

@@ -130,6 +130,31 @@ async fn runs_go_to_the_least_loaded_plant_and_full_plants_refuse() {
         "{:?}",
         report.reason
     );
+    // Its load reply counts what it put and received on the runs' keys: the
+    // stopped run's frames, the finished run's 500 steps, the one stop.
+    let traffic = controller
+        .load(&freed)
+        .await
+        .unwrap()
+        .traffic
+        .expect("a Rust plant counts its traffic");
+    let (sent, received) = (traffic.sent, traffic.received);
+    assert!(
+        sent.sensor.messages >= 500 && sent.truth.messages >= 500,
+        "{traffic:?}"
+    );
+    assert!(sent.sensor.bytes > 20 * sent.sensor.messages, "{traffic:?}");
+    assert!(received.command.messages >= 500, "{traffic:?}");
+    assert_eq!(received.control.messages, 1, "{traffic:?}");
+    // A plant puts no commands; the controller put the stop.
+    assert_eq!(
+        sent.command.messages + sent.telemetry.messages,
+        0,
+        "{traffic:?}"
+    );
+    let ours = controller.counters.traffic.counts();
+    assert_eq!(ours.sent.control.messages, 1, "{ours:?}");
+    assert!(ours.sent.command.messages >= 500, "{ours:?}");
     stop_and_wait(&controller, second).await;
 }
 

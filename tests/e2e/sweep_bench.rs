@@ -1,6 +1,7 @@
 //! `aic bench --sweep` at a tiny scale against the real `aic` binary: plant
-//! processes (`aic plant`), an `aic router` and a plant as its client, driven
-//! by the sweep machinery of `POST /sweeps` in this process. This checks that
+//! processes (`aic plant`), the plant service in this process, an `aic
+//! router` and a plant as its client, driven by the sweep machinery of
+//! `POST /sweeps` in this process. This checks that
 //! the bench measures what it says and reports it in its shape; how fast a
 //! sweep is on a machine is the bench's to measure, not the test's.
 
@@ -8,6 +9,9 @@ use std::path::Path;
 
 use aic_cosim::bench::bus::BusBenchError;
 use aic_cosim::bench::sweep::{bench_sweep, SweepBenchOptions};
+use aic_cosim::bus::messages::Side;
+use aic_cosim::bus::traffic::{Direction, FrameKey};
+use aic_cosim::report::TrafficPerStep;
 use aic_cosim::sweep::SweepSpec;
 
 const AIC: &str = env!("CARGO_BIN_EXE_aic");
@@ -40,8 +44,8 @@ async fn a_tiny_sweep_bench_reports_every_figure() {
     .await
     .expect("the bench ends within 5 minutes")
     .unwrap();
-    // In process, then each plant count; then the one router round.
-    assert_eq!(lines.len(), 4, "{lines:#?}");
+    // In process, in one process, then each plant count; then the one router round.
+    assert_eq!(lines.len(), 5, "{lines:#?}");
 
     let b = &report.sweep;
     assert_eq!(b.plants, [1, 2]);
@@ -62,6 +66,7 @@ async fn a_tiny_sweep_bench_reports_every_figure() {
     }
     for (name, v) in [
         ("in_process_runs_per_s", b.in_process_runs_per_s),
+        ("one_process_runs_per_s", b.one_process_runs_per_s),
         ("router_steps_per_s", b.router_steps_per_s),
         ("direct_steps_per_s", b.direct_steps_per_s),
         ("router_over_direct", b.router_over_direct),
@@ -94,6 +99,76 @@ async fn a_tiny_sweep_bench_reports_every_figure() {
     // Four runs of 500 steps in process may all fit in one 10 ms tick.
     let in_process = p.in_process_cpu_s_per_run.expect("in-process CPU");
     assert!(in_process.is_finite() && in_process >= 0.0, "{in_process}");
+    // Per step: CPU of each side and the wake-ups of their threads (every
+    // step sleeps and wakes a thread on each side at least once).
+    for i in 0..2 {
+        for (name, v) in [
+            ("plant_user_us_per_step", p.plant_user_us_per_step[i]),
+            (
+                "controller_user_us_per_step",
+                p.controller_user_us_per_step[i],
+            ),
+            ("plant_wakeups_per_step", p.plant_wakeups_per_step[i]),
+            (
+                "controller_wakeups_per_step",
+                p.controller_wakeups_per_step[i],
+            ),
+        ] {
+            finite_positive(name, v);
+        }
+        for v in [
+            p.plant_sys_us_per_step[i],
+            p.controller_sys_us_per_step[i],
+            p.plant_preemptions_per_step[i],
+            p.controller_preemptions_per_step[i],
+        ] {
+            assert!(v.is_finite() && v >= 0.0, "{v}");
+        }
+    }
+    finite_positive("one_process_cpu_s", p.one_process_cpu_s);
+    finite_positive(
+        "one_process_user_us_per_step",
+        p.one_process_user_us_per_step,
+    );
+    finite_positive(
+        "one_process_wakeups_per_step",
+        p.one_process_wakeups_per_step,
+    );
+    assert!(p.one_process_busiest.is_some());
+
+    // What crossed the bus: each step's sensor frame and command, counted
+    // by both sides; a truth frame per step; a status event or two per run.
+    let find = |traffic: &[TrafficPerStep], key, side, direction| {
+        traffic
+            .iter()
+            .find(|t| (t.key, t.side, t.direction) == (key, side, direction))
+            .map(|t| (t.messages_per_step, t.bytes_per_step))
+            .unwrap_or_else(|| panic!("{key:?} {side:?} {direction:?} in {traffic:?}"))
+    };
+    assert_eq!(b.traffic.len(), 2);
+    for traffic in b.traffic.iter().chain([&b.one_process_traffic]) {
+        for (key, from, to) in [
+            (FrameKey::Sensor, Side::Plant, Side::Controller),
+            (FrameKey::Truth, Side::Plant, Side::Controller),
+            (FrameKey::Command, Side::Controller, Side::Plant),
+        ] {
+            let (sent, sent_bytes) = find(traffic, key, from, Direction::Sent);
+            let (received, received_bytes) = find(traffic, key, to, Direction::Received);
+            // Every step's frame, and no more: a lockstep run loses none.
+            assert_eq!((sent, received), (1.0, 1.0), "{key:?} in {traffic:?}");
+            assert_eq!(sent_bytes, received_bytes, "{key:?} in {traffic:?}");
+            assert!(sent_bytes > 20.0, "{key:?}: {sent_bytes} B");
+        }
+        let (status, _) = find(traffic, FrameKey::Status, Side::Plant, Direction::Sent);
+        // Two (running, then finished) per run of 500 steps.
+        assert_eq!(status, 2.0 / 500.0, "{traffic:?}");
+        find(
+            traffic,
+            FrameKey::Telemetry,
+            Side::Controller,
+            Direction::Sent,
+        );
+    }
 
     // The document scripts read.
     let doc = serde_json::to_value(&report).unwrap();
@@ -103,6 +178,8 @@ async fn a_tiny_sweep_bench_reports_every_figure() {
         "over_one",
         "router_over_direct",
         "cores",
+        "one_process_runs_per_s",
+        "traffic",
         "profile",
     ] {
         assert!(doc["sweep"].get(key).is_some(), "sweep.{key} in {doc}");

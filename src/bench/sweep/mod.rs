@@ -4,14 +4,16 @@
 //! Each sweep round runs the grid (by default the paper's: SIMO and MIMO ×
 //! five dropout pairs × seeds 0–4, 50 lockstep runs, unrecorded) first in this
 //! process ([`InProcess`](crate::sweep::InProcess), `aic table`'s executor, on every core: the bound
-//! without a bus), then over the bus with 1, 2 and 4 plant processes — `aic
-//! plant` children of the `aic` binary, each its own process, listening on
-//! tcp loopback, and this process's peer session connected to each of them,
-//! with an in-process controller service driving the grid through the sweep
-//! machinery of `POST /sweeps` ([`Sweep::run`](crate::sweeps::Sweep::run) over
-//! [`OverTheBus`](crate::sweeps::OverTheBus)). Each
-//! setup is fresh (its own processes, session and key prefix) and gone before
-//! the next starts.
+//! without a bus), then over the bus in one process — the plant service on
+//! the controller service's own zenoh session, as `aic up` runs them: the
+//! bus's code without a socket or a second process — and with 1, 2 and 4
+//! plant processes — `aic plant` children of the `aic` binary, each its own
+//! process, listening on tcp loopback, and this process's peer session
+//! connected to each of them. Over the bus a controller service in this
+//! process drives the grid through the sweep machinery of `POST /sweeps`
+//! ([`Sweep::run`](crate::sweeps::Sweep::run) over
+//! [`OverTheBus`](crate::sweeps::OverTheBus)). Each setup is fresh (its own
+//! processes, session and key prefix) and gone before the next starts.
 //!
 //! Over the bus the sweep runs [`BENCH_CONCURRENT`] runs at once, and each
 //! plant process takes an even share of them (`aic plant --capacity`), so
@@ -22,8 +24,11 @@
 //! Around each bus sweep the CPU time (user + system) of every plant process
 //! and of this process (the controller service, zenoh, the sweep's threads)
 //! is read from `/proc` ([`crate::bench::cpu`]), with the busiest thread of
-//! each side: that says whether the cores are full, and which process or
-//! thread is the bound.
+//! each side and the context switches of its threads: that says whether the
+//! cores are full, which process or thread is the bound, and how often a
+//! step wakes a thread. The services' traffic counters
+//! ([`crate::bus::traffic`]; a plant process's through its load reply) say
+//! what each step put on the bus, per key.
 //!
 //! Then one lockstep run (SIMO at (0.8, 0.7), 5 s) through a zenoh router —
 //! an `aic router` child, the plant an `aic plant --mode client` child, this
@@ -40,13 +45,13 @@ mod summary;
 
 use std::path::Path;
 
-use setups::{bus_sweep, in_process_sweep, lockstep_spec, Setup};
+use setups::{bus_sweep, in_process_sweep, lockstep_spec, one_process_sweep, Setup};
 pub use summary::{over_first, summarise, SweepGrid, SweepRound};
 
 use crate::bench::bus::BusBenchError;
 use crate::report::{text, SweepBenchReport};
 // Where these types were before they became the report's.
-pub use crate::report::{CpuSpent, RouterRound, SweepMeasure};
+pub use crate::report::{CpuSpent, RouterRound, SweepMeasure, SweepTraffic};
 use crate::sweep::{SweepSpec, MAX_CONCURRENT};
 
 /// The plant process counts of `aic bench --sweep`.
@@ -73,7 +78,8 @@ pub struct SweepBenchOptions {
     /// (its `record` and `plants` are ignored: the bench's runs are
     /// unrecorded, on its own plants).
     pub grid: SweepSpec,
-    /// Rounds of the sweeps (the in-process one and one per plant count); at least one.
+    /// Rounds of the sweeps (in process, in one process over the bus, and
+    /// one per plant count); at least one.
     pub sweep_rounds: usize,
     /// Rounds of the router-against-peer-to-peer comparison; at least one.
     pub repeats: usize,
@@ -154,6 +160,14 @@ async fn sweep_rounds(
             &in_process,
             cores,
         ));
+        let one_process = one_process_sweep(&options.grid, round).await?;
+        progress(&text::sweep_measure(
+            round,
+            "over the bus in one process",
+            runs,
+            &one_process,
+            cores,
+        ));
         let mut over_bus = Vec::with_capacity(options.plants.len());
         for &count in &options.plants {
             let m = bus_sweep(aic_exe, &options.grid, count, round).await?;
@@ -163,6 +177,7 @@ async fn sweep_rounds(
         }
         sweeps.push(SweepRound {
             in_process,
+            one_process,
             over_bus,
         });
     }

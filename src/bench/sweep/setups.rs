@@ -1,7 +1,9 @@
 //! The setups `aic bench --sweep` measures, each fresh and gone before the
-//! next starts: the grid in this process, the grid over the bus with so many
-//! plant processes (with the CPU each side spent), and one plant process
-//! linked directly or through a router for the router comparison.
+//! next starts: the grid in this process, the grid over the bus with the
+//! plant service on this process's session or in so many plant processes
+//! (with the CPU each side spent and what each put on the bus and
+//! received), and one plant process linked directly or through a router for
+//! the router comparison.
 
 use std::path::Path;
 use std::sync::Arc;
@@ -16,8 +18,10 @@ use crate::bench::cpu::{CpuDelta, CpuSample, MachineSample};
 use crate::bus::bench::pingpong_per_s;
 use crate::bus::controller::ControllerService;
 use crate::bus::keys::KeySpace;
+use crate::bus::plant::{serve_plant, PlantOptions};
 use crate::bus::session::BusConfig;
-use crate::report::{CpuSpent, SweepMeasure};
+use crate::bus::traffic::TrafficCounts;
+use crate::report::{CpuSpent, SweepMeasure, SweepTraffic};
 use crate::scenario::RunSpec;
 use crate::sweep::{Executor, InProcess, SweepSpec, MAX_CONCURRENT};
 use crate::sweeps::{OverTheBus, Sweep, Sweeps};
@@ -28,6 +32,7 @@ fn spent(d: CpuDelta) -> CpuSpent {
         cpu_s: d.process.total_s(),
         sys_s: d.process.sys_s,
         busiest_thread: d.busiest_thread,
+        switches: d.switches,
     }
 }
 
@@ -86,10 +91,11 @@ pub(super) async fn in_process_sweep(
     Ok(SweepMeasure {
         wall_s,
         // The runs' threads come and go within the sweep: no thread alive
-        // at both samples did its work.
+        // at both samples did its work, or its switching.
         controller_cpu: before.zip(after).map(|(b, a)| {
             spent(CpuDelta {
                 busiest_thread: None,
+                switches: None,
                 ..a.since(&b)
             })
         }),
@@ -97,6 +103,7 @@ pub(super) async fn in_process_sweep(
         machine_busy: machine_before
             .zip(machine_after)
             .map(|(b, a)| a.busy_since(&b)),
+        traffic: None,
     })
 }
 
@@ -175,39 +182,136 @@ pub(super) async fn bus_sweep(
     };
     let session = open_session(&config).await?;
     let keys = KeySpace::new(&prefix)?;
-    let controller = controller_seeing(&session, &keys, count).await?;
+    let pids: Vec<u32> = plants.iter().map(BenchProcess::pid).collect();
+    let setup = format!("{count} plant process(es)");
+    let measured = match controller_seeing(&session, &keys, count).await {
+        Ok(controller) => measured_sweep(&controller, grid, ids, &pids, setup).await,
+        Err(e) => Err(e),
+    };
+    let _ = session.close().await;
+    drop(plants);
+    measured
+}
+
+/// How long the plant service of the one-process setup may take to stop
+/// once its runs are done (it aborts any left).
+const PLANT_STOP: Duration = Duration::from_secs(5);
+
+/// The grid over the bus with the plant service on this process's own
+/// session, as `aic up` runs it: plant and controller services share one
+/// zenoh session and one runtime, and a frame goes from one to the other
+/// without a socket.
+pub(super) async fn one_process_sweep(
+    grid: &SweepSpec,
+    round: usize,
+) -> Result<SweepMeasure, BusBenchError> {
+    let prefix = prefix(&format!("sweep{round}-1process"));
+    // On loopback only: zenoh's peer default listens on every interface,
+    // and this session has nobody to talk to.
+    let listen = format!("tcp/127.0.0.1:{}", free_port()?);
+    let session = open_session(&BusConfig::loopback(Some(listen), None)).await?;
+    let keys = KeySpace::new(&prefix)?;
+    let id = "bench-plant-1".to_string();
+    let options = PlantOptions {
+        capacity: Some(grid.max_concurrent),
+        ..PlantOptions::default()
+    };
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let mut plant = tokio::spawn(serve_plant(
+        session.clone(),
+        keys.clone(),
+        id.clone(),
+        options,
+        Arc::default(),
+        async move {
+            let _ = stopped.await;
+        },
+    ));
+    let measured = match controller_seeing(&session, &keys, 1).await {
+        Ok(controller) => {
+            measured_sweep(&controller, grid, vec![id], &[], "one process".into()).await
+        }
+        Err(e) => Err(e),
+    };
+    let _ = stop.send(());
+    let ended = tokio::time::timeout(PLANT_STOP, &mut plant).await;
+    if ended.is_err() {
+        plant.abort();
+    }
+    let _ = session.close().await;
+    let measure = measured?;
+    match ended {
+        Ok(served) => served?.map(|()| measure).map_err(BusBenchError::from),
+        // Every run had ended; a service that is slow to stop costs no figure.
+        Err(_) => Ok(measure),
+    }
+}
+
+/// Both sides' traffic counts at an instant: the controller service's, and
+/// the plant services' summed from their load replies (`None` when one does
+/// not count).
+async fn traffic_now(
+    controller: &ControllerService,
+    plants: &[String],
+) -> Result<(TrafficCounts, Option<TrafficCounts>), BusBenchError> {
+    let mut sum = Some(TrafficCounts::default());
+    for plant in plants {
+        let counted = controller.load(plant).await?.traffic;
+        sum = sum.zip(counted).map(|(s, c)| s.plus(&c));
+    }
+    Ok((controller.counters.traffic.counts(), sum))
+}
+
+/// `grid` over the bus through `controller` on the plant services `plants`,
+/// with the CPU of this process and of the plant processes `plant_pids`
+/// (none: the plants are in this process) and both sides' traffic around it.
+async fn measured_sweep(
+    controller: &Arc<ControllerService>,
+    grid: &SweepSpec,
+    plants: Vec<String>,
+    plant_pids: &[u32],
+    setup: String,
+) -> Result<SweepMeasure, BusBenchError> {
     let mut grid = grid.clone();
-    (grid.record, grid.plants) = (false, ids.clone());
+    (grid.record, grid.plants) = (false, plants.clone());
     let (sweep, specs) = Sweeps::default().create(grid, Vec::new())?;
     let executor = OverTheBus {
         runtime: tokio::runtime::Handle::current(),
         controller: controller.clone(),
         record: false,
-        plants: ids,
+        plants: plants.clone(),
     };
-    let pids: Vec<u32> = plants.iter().map(BenchProcess::pid).collect();
     let sample = || {
-        let plants: Option<Vec<CpuSample>> = pids.iter().map(|&p| CpuSample::of(p)).collect();
+        let plants: Option<Vec<CpuSample>> = plant_pids.iter().map(|&p| CpuSample::of(p)).collect();
         (CpuSample::of_self(), plants, MachineSample::now())
     };
-    let (self_before, plants_before, machine_before) = sample();
-    let setup = format!("{count} plant process(es)");
-    let wall_s = timed_sweep(sweep, specs, executor, setup).await;
-    let (self_after, plants_after, machine_after) = sample();
-    drop(controller);
-    let _ = session.close().await;
-    drop(plants);
-    let plant_cpu = plants_before.zip(plants_after).map(|(before, after)| {
-        let deltas: Vec<CpuDelta> = after.iter().zip(&before).map(|(a, b)| a.since(b)).collect();
-        spent(CpuDelta::combine(&deltas))
-    });
+    // The load queries stay outside the CPU samples: no part of a step.
+    let (controller_before, plants_before) = traffic_now(controller, &plants).await?;
+    let (self_before, cpu_before, machine_before) = sample();
+    let wall_s = timed_sweep(sweep, specs, executor, setup).await?;
+    let (self_after, cpu_after, machine_after) = sample();
+    let (controller_after, plants_after) = traffic_now(controller, &plants).await?;
+    let plant_cpu = match plant_pids {
+        [] => None,
+        _ => cpu_before.zip(cpu_after).map(|(before, after)| {
+            let deltas: Vec<CpuDelta> =
+                after.iter().zip(&before).map(|(a, b)| a.since(b)).collect();
+            spent(CpuDelta::combine(&deltas))
+        }),
+    };
     Ok(SweepMeasure {
-        wall_s: wall_s?,
+        wall_s,
         controller_cpu: self_before.zip(self_after).map(|(b, a)| spent(a.since(&b))),
         plant_cpu,
         machine_busy: machine_before
             .zip(machine_after)
             .map(|(b, a)| a.busy_since(&b)),
+        traffic: Some(SweepTraffic {
+            controller: controller_after.since(&controller_before),
+            plants: plants_before
+                .zip(plants_after)
+                .map(|(before, after)| after.since(&before)),
+        }),
     })
 }
 

@@ -4,16 +4,22 @@
 //! never compared.
 
 use super::{TARGET_ROUTER_OVER_DIRECT, TARGET_TWO_PLANTS_OVER_ONE};
-use crate::bench::cpu::USER_HZ;
+use crate::bench::cpu::{ContextSwitches, USER_HZ};
 use crate::bench::median;
+use crate::bus::messages::Side;
+use crate::bus::traffic::{Direction, FrameKey};
 use crate::report::{
     CpuSpent, RouterRound, SweepBench, SweepMeasure, SweepProfile, SweepTargets, ThreadLoad,
+    TrafficPerStep,
 };
 
-/// One round of sweeps: the grid in process, then with each plant count.
+/// One round of sweeps: the grid in process, over the bus in one process,
+/// then with each plant count.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SweepRound {
     pub in_process: SweepMeasure,
+    /// The plant service on this process's session.
+    pub one_process: SweepMeasure,
     /// In the order of [`super::SweepBenchOptions::plants`].
     pub over_bus: Vec<SweepMeasure>,
 }
@@ -27,6 +33,11 @@ pub fn over_first(values: &[f64]) -> Vec<f64> {
 /// `Some` when finite (the median of no samples is NaN).
 fn finite(v: f64) -> Option<f64> {
     v.is_finite().then_some(v)
+}
+
+/// The median over `rounds` of one figure.
+fn median_over(rounds: &[SweepRound], figure: impl Fn(&SweepRound) -> f64) -> f64 {
+    median(&mut rounds.iter().map(figure).collect::<Vec<_>>())
 }
 
 /// The median over `rounds` of one figure per plant count.
@@ -109,7 +120,12 @@ pub fn summarise(
                 .collect::<Vec<_>>(),
         ),
         in_process_threads: grid.in_process_threads,
-        profile: profile(sweeps, n, runs as f64, grid.cores),
+        one_process_runs_per_s: median_over(sweeps, |r| rate(&r.one_process)),
+        traffic: (0..n)
+            .map(|i| traffic_per_step(sweeps, |r| &r.over_bus[i], steps))
+            .collect(),
+        one_process_traffic: traffic_per_step(sweeps, |r| &r.one_process, steps),
+        profile: profile(sweeps, n, grid),
         repeats: routers.len(),
         lockstep_steps: grid.lockstep_steps,
         router_steps_per_s: over_rounds(&|r| r.router_steps_per_s),
@@ -129,8 +145,57 @@ pub fn summarise(
     }
 }
 
+/// Each key's messages and bytes per step (over `steps`) of the sweeps
+/// `measure` picks from each round, as each side counted them each way: the
+/// median over the rounds that have the side's counts, the counts no round
+/// saw left out.
+fn traffic_per_step(
+    sweeps: &[SweepRound],
+    measure: impl Fn(&SweepRound) -> &SweepMeasure,
+    steps: u64,
+) -> Vec<TrafficPerStep> {
+    let steps = steps.max(1) as f64;
+    let mut figures = Vec::new();
+    for key in FrameKey::ALL {
+        for side in [Side::Plant, Side::Controller] {
+            for direction in [Direction::Sent, Direction::Received] {
+                let counts: Vec<_> = sweeps
+                    .iter()
+                    .filter_map(|r| {
+                        let traffic = measure(r).traffic.as_ref()?;
+                        let counted = match side {
+                            Side::Plant => traffic.plants.as_ref()?,
+                            Side::Controller => &traffic.controller,
+                        };
+                        Some(counted.of(direction).get(key))
+                    })
+                    .collect();
+                if counts.iter().all(|c| c.messages == 0) {
+                    continue;
+                }
+                let per_step = |of: fn(&crate::bus::traffic::Count) -> u64| {
+                    median(
+                        &mut counts
+                            .iter()
+                            .map(|c| of(c) as f64 / steps)
+                            .collect::<Vec<_>>(),
+                    )
+                };
+                figures.push(TrafficPerStep {
+                    key,
+                    side,
+                    direction,
+                    messages_per_step: per_step(|c| c.messages),
+                    bytes_per_step: per_step(|c| c.bytes),
+                });
+            }
+        }
+    }
+    figures
+}
+
 /// One side of a sweep: the plant processes or this one.
-type Side = fn(&SweepMeasure) -> &Option<CpuSpent>;
+type CpuSide = fn(&SweepMeasure) -> &Option<CpuSpent>;
 
 fn controller(m: &SweepMeasure) -> &Option<CpuSpent> {
     &m.controller_cpu
@@ -140,48 +205,76 @@ fn plant(m: &SweepMeasure) -> &Option<CpuSpent> {
     &m.plant_cpu
 }
 
-fn cpu(m: &SweepMeasure, side: Side) -> f64 {
+fn cpu(m: &SweepMeasure, side: CpuSide) -> f64 {
     side(m).as_ref().map_or(0.0, |d| d.cpu_s)
 }
 
-fn sys(m: &SweepMeasure, side: Side) -> f64 {
+fn sys(m: &SweepMeasure, side: CpuSide) -> f64 {
     side(m).as_ref().map_or(0.0, |d| d.sys_s)
 }
 
-/// Where the CPU went over the first `n` plant counts' sweeps of `runs`
-/// runs on `cores` cores; `None` unless every sweep over the bus has its
-/// CPU figures (no `/proc`).
-fn profile(sweeps: &[SweepRound], n: usize, runs: f64, cores: usize) -> Option<SweepProfile> {
+fn user(m: &SweepMeasure, side: CpuSide) -> f64 {
+    cpu(m, side) - sys(m, side)
+}
+
+fn switches(m: &SweepMeasure, side: CpuSide) -> ContextSwitches {
+    side(m)
+        .as_ref()
+        .and_then(|d| d.switches)
+        .unwrap_or_default()
+}
+
+/// Whether `side` of `m` has every CPU figure `/proc` gives.
+fn measured(m: &SweepMeasure, side: CpuSide) -> bool {
+    side(m).as_ref().is_some_and(|d| d.switches.is_some()) && m.machine_busy.is_some()
+}
+
+/// `side`'s busiest thread over `m`.
+fn busiest(m: &SweepMeasure, side: CpuSide) -> Option<ThreadLoad> {
+    let (name, cpu_s) = side(m).as_ref()?.busiest_thread.clone()?;
+    Some(ThreadLoad {
+        name,
+        cpu_s,
+        busy: cpu_s / m.wall_s,
+    })
+}
+
+/// Where the CPU went over the first `n` plant counts' sweeps and the
+/// one-process sweep of `grid`; `None` unless every sweep over the bus has
+/// its CPU figures (no `/proc`).
+fn profile(sweeps: &[SweepRound], n: usize, grid: SweepGrid) -> Option<SweepProfile> {
     let complete = sweeps.iter().all(|r| {
-        r.over_bus.iter().all(|m| {
-            m.controller_cpu.is_some() && m.plant_cpu.is_some() && m.machine_busy.is_some()
-        })
+        measured(&r.one_process, controller)
+            && r.over_bus
+                .iter()
+                .all(|m| measured(m, controller) && measured(m, plant))
     });
     if !complete {
         return None;
     }
+    let (runs, cores) = (grid.runs as f64, grid.cores);
+    // Per step: µs of CPU, and switches.
+    let steps = grid.steps.max(1) as f64;
+    let us = 1e6 / steps;
     let both = |m: &SweepMeasure| cpu(m, plant) + cpu(m, controller);
     // The busiest thread of the last round: a name has no median.
-    let busiest = |side: Side| -> Vec<Option<ThreadLoad>> {
+    let busiest_per_count = |side: CpuSide| -> Vec<Option<ThreadLoad>> {
         (0..n)
-            .map(|i| {
-                let m = &sweeps.last()?.over_bus[i];
-                let (name, cpu_s) = side(m).as_ref()?.busiest_thread.clone()?;
-                Some(ThreadLoad {
-                    name,
-                    cpu_s,
-                    busy: cpu_s / m.wall_s,
-                })
-            })
+            .map(|i| busiest(&sweeps.last()?.over_bus[i], side))
             .collect()
     };
-    let in_process_cpu_s_per_run = median(
-        &mut sweeps
-            .iter()
-            .filter_map(|r| r.in_process.controller_cpu.as_ref())
-            .map(|d| d.cpu_s / runs)
-            .collect::<Vec<_>>(),
-    );
+    let in_process = |figure: &dyn Fn(&CpuSpent) -> f64| {
+        finite(median(
+            &mut sweeps
+                .iter()
+                .filter_map(|r| r.in_process.controller_cpu.as_ref())
+                .map(figure)
+                .collect::<Vec<_>>(),
+        ))
+    };
+    fn one(r: &SweepRound) -> &SweepMeasure {
+        &r.one_process
+    }
     Some(SweepProfile {
         plant_cpu_s: per_count(sweeps, n, |r, i| cpu(&r.over_bus[i], plant)),
         plant_sys_s: per_count(sweeps, n, |r, i| sys(&r.over_bus[i], plant)),
@@ -197,7 +290,7 @@ fn profile(sweeps: &[SweepRound], n: usize, runs: f64, cores: usize) -> Option<S
             let m = &r.over_bus[i];
             both(m) / (m.wall_s * cores as f64)
         }),
-        in_process_cpu_s_per_run: finite(in_process_cpu_s_per_run),
+        in_process_cpu_s_per_run: in_process(&|d| d.cpu_s / runs),
         machine_busy: per_count(sweeps, n, |r, i| r.over_bus[i].machine_busy.unwrap_or(0.0)),
         in_process_machine_busy: finite(median(
             &mut sweeps
@@ -205,26 +298,101 @@ fn profile(sweeps: &[SweepRound], n: usize, runs: f64, cores: usize) -> Option<S
                 .filter_map(|r| r.in_process.machine_busy)
                 .collect::<Vec<_>>(),
         )),
-        controller_busiest: busiest(controller),
-        plant_busiest: busiest(plant),
+        controller_busiest: busiest_per_count(controller),
+        plant_busiest: busiest_per_count(plant),
+        plant_user_us_per_step: per_count(sweeps, n, |r, i| us * user(&r.over_bus[i], plant)),
+        plant_sys_us_per_step: per_count(sweeps, n, |r, i| us * sys(&r.over_bus[i], plant)),
+        controller_user_us_per_step: per_count(sweeps, n, |r, i| {
+            us * user(&r.over_bus[i], controller)
+        }),
+        controller_sys_us_per_step: per_count(sweeps, n, |r, i| {
+            us * sys(&r.over_bus[i], controller)
+        }),
+        plant_wakeups_per_step: per_count(sweeps, n, |r, i| {
+            switches(&r.over_bus[i], plant).voluntary as f64 / steps
+        }),
+        plant_preemptions_per_step: per_count(sweeps, n, |r, i| {
+            switches(&r.over_bus[i], plant).involuntary as f64 / steps
+        }),
+        controller_wakeups_per_step: per_count(sweeps, n, |r, i| {
+            switches(&r.over_bus[i], controller).voluntary as f64 / steps
+        }),
+        controller_preemptions_per_step: per_count(sweeps, n, |r, i| {
+            switches(&r.over_bus[i], controller).involuntary as f64 / steps
+        }),
+        one_process_cpu_s: median_over(sweeps, |r| cpu(one(r), controller)),
+        one_process_sys_s: median_over(sweeps, |r| sys(one(r), controller)),
+        one_process_cpu_s_per_run: median_over(sweeps, |r| cpu(one(r), controller) / runs),
+        one_process_user_us_per_step: median_over(sweeps, |r| us * user(one(r), controller)),
+        one_process_sys_us_per_step: median_over(sweeps, |r| us * sys(one(r), controller)),
+        one_process_wakeups_per_step: median_over(sweeps, |r| {
+            switches(one(r), controller).voluntary as f64 / steps
+        }),
+        one_process_preemptions_per_step: median_over(sweeps, |r| {
+            switches(one(r), controller).involuntary as f64 / steps
+        }),
+        one_process_cpu_utilisation: median_over(sweeps, |r| {
+            cpu(one(r), controller) / (one(r).wall_s * cores as f64)
+        }),
+        one_process_machine_busy: median_over(sweeps, |r| one(r).machine_busy.unwrap_or(0.0)),
+        one_process_busiest: sweeps.last().and_then(|r| busiest(one(r), controller)),
+        in_process_user_us_per_step: in_process(&|d| d.cpu_s - d.sys_s).map(|s| us * s),
+        in_process_sys_us_per_step: in_process(&|d| d.sys_s).map(|s| us * s),
     })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::bus::traffic::{Count, TrafficCounts};
+    use crate::report::SweepTraffic;
 
+    /// A quarter of each side's CPU in the kernel, half of it on its
+    /// busiest thread; 1000 wake-ups and 100 preemptions per CPU second.
     fn measure(wall_s: f64, controller_s: f64, plant_s: f64) -> SweepMeasure {
         let delta = |total: f64, thread: &str| CpuSpent {
             cpu_s: total,
             sys_s: 0.25 * total,
             busiest_thread: Some((thread.into(), 0.5 * total)),
+            switches: Some(ContextSwitches {
+                voluntary: (1000.0 * total) as u64,
+                involuntary: (100.0 * total) as u64,
+            }),
         };
         SweepMeasure {
             wall_s,
             controller_cpu: Some(delta(controller_s, "rx-0")),
             plant_cpu: Some(delta(plant_s, "tokio")),
             machine_busy: Some(0.125 * wall_s),
+            traffic: None,
+        }
+    }
+
+    /// `m` over the bus with the plant service in this process.
+    fn in_one_process(m: SweepMeasure) -> SweepMeasure {
+        SweepMeasure {
+            plant_cpu: None,
+            ..m
+        }
+    }
+
+    /// `m` with a sensor frame of `sensor_bytes` and a command of 50 bytes
+    /// each of the grid's 10 000 steps, counted by both sides.
+    fn with_traffic(m: SweepMeasure, sensor_bytes: u64) -> SweepMeasure {
+        let frames = |bytes| Count {
+            messages: 10_000,
+            bytes: 10_000 * bytes,
+        };
+        let (mut plants, mut controller) = (TrafficCounts::default(), TrafficCounts::default());
+        (plants.sent.sensor, controller.received.sensor) =
+            (frames(sensor_bytes), frames(sensor_bytes));
+        (controller.sent.command, plants.received.command) = (frames(50), frames(50));
+        SweepMeasure {
+            traffic: Some(SweepTraffic {
+                controller,
+                plants: Some(plants),
+            }),
+            ..m
         }
     }
 
@@ -251,18 +419,33 @@ mod tests {
         let sweeps = [
             SweepRound {
                 in_process: measure(1.0, 2.0, 0.0),
+                // 5 runs/s.
+                one_process: with_traffic(in_one_process(measure(2.0, 3.0, 0.0)), 100),
                 // 1 plant: 10 s (1 run/s); 2 plants: 5 s (2 runs/s): 2×.
-                over_bus: vec![measure(10.0, 8.0, 4.0), measure(5.0, 6.0, 4.0)],
+                over_bus: vec![
+                    with_traffic(measure(10.0, 8.0, 4.0), 100),
+                    measure(5.0, 6.0, 4.0),
+                ],
             },
             SweepRound {
                 in_process: measure(2.0, 2.0, 0.0),
+                // 2.5 runs/s.
+                one_process: with_traffic(in_one_process(measure(4.0, 4.0, 0.0)), 100),
                 // 0.5 and 2/3 runs/s: 4/3×.
-                over_bus: vec![measure(20.0, 10.0, 6.0), measure(15.0, 8.0, 8.0)],
+                over_bus: vec![
+                    with_traffic(measure(20.0, 10.0, 6.0), 120),
+                    measure(15.0, 8.0, 8.0),
+                ],
             },
             SweepRound {
                 in_process: measure(4.0, 4.0, 0.0),
+                // 2 runs/s.
+                one_process: in_one_process(measure(5.0, 2.0, 0.0)),
                 // 1.25 and 1.25 runs/s: 1×.
-                over_bus: vec![measure(8.0, 12.0, 2.0), measure(8.0, 9.0, 7.0)],
+                over_bus: vec![
+                    with_traffic(measure(8.0, 12.0, 2.0), 110),
+                    measure(8.0, 9.0, 7.0),
+                ],
             },
         ];
         let routers = [
@@ -344,11 +527,96 @@ mod tests {
             ("tokio", 3.5, 0.4375)
         );
 
+        // Per step of the 10 000: a quarter of the CPU in the kernel; of
+        // 1 plant user {3, 4.5, 1.5} s, kernel {1, 1.5, 0.5}; of 2 plants
+        // user {3, 6, 5.25} s, kernel {1, 2, 1.75}.
+        assert_eq!(p.plant_user_us_per_step, [300.0, 525.0]);
+        assert_eq!(p.plant_sys_us_per_step, [100.0, 175.0]);
+        // The controller: user {6, 7.5, 9} and {4.5, 6, 6.75} s.
+        assert_eq!(p.controller_user_us_per_step, [750.0, 600.0]);
+        assert_eq!(p.controller_sys_us_per_step, [250.0, 200.0]);
+        // 1000 wake-ups and 100 preemptions a CPU second: medians of 4 and 7 s, 10 and 8 s.
+        assert_eq!(p.plant_wakeups_per_step, [0.4, 0.7]);
+        assert_eq!(p.plant_preemptions_per_step, [0.04, 0.07]);
+        assert_eq!(p.controller_wakeups_per_step, [1.0, 0.8]);
+        assert_eq!(p.controller_preemptions_per_step, [0.1, 0.08]);
+        // In process: user {1.5, 1.5, 3} s, kernel {0.5, 0.5, 1} s.
+        assert_eq!(p.in_process_user_us_per_step, Some(150.0));
+        assert_eq!(p.in_process_sys_us_per_step, Some(50.0));
+
+        // In one process: walls {2, 4, 5} s, CPU {3, 4, 2} s, on 2 cores.
+        assert_eq!(s.one_process_runs_per_s, 2.5);
+        assert_eq!((p.one_process_cpu_s, p.one_process_sys_s), (3.0, 0.75));
+        assert!((p.one_process_cpu_s_per_run - 0.3).abs() < 1e-12);
+        assert_eq!(p.one_process_user_us_per_step, 225.0);
+        assert_eq!(p.one_process_sys_us_per_step, 75.0);
+        assert_eq!(p.one_process_wakeups_per_step, 0.3);
+        assert_eq!(p.one_process_preemptions_per_step, 0.03);
+        // {0.75, 0.5, 0.2} of the cores, the machine {0.25, 0.5, 0.625} busy.
+        assert_eq!(p.one_process_cpu_utilisation, 0.5);
+        assert_eq!(p.one_process_machine_busy, 0.5);
+        // The last round's: half of 2 s over 5 s.
+        let one = p.one_process_busiest.as_ref().unwrap();
+        assert_eq!((one.name.as_str(), one.cpu_s, one.busy), ("rx-0", 1.0, 0.2));
+
+        // Traffic: a sensor frame each step of {100, 120, 110} bytes with 1
+        // plant, a 50-byte command; by key, then the plants' count before
+        // the controller's.
+        let entry = |t: &TrafficPerStep| {
+            (
+                t.key,
+                t.side,
+                t.direction,
+                t.messages_per_step,
+                t.bytes_per_step,
+            )
+        };
+        let one_plant: Vec<_> = s.traffic[0].iter().map(entry).collect();
+        assert_eq!(
+            one_plant,
+            [
+                (FrameKey::Sensor, Side::Plant, Direction::Sent, 1.0, 110.0),
+                (
+                    FrameKey::Sensor,
+                    Side::Controller,
+                    Direction::Received,
+                    1.0,
+                    110.0
+                ),
+                (
+                    FrameKey::Command,
+                    Side::Plant,
+                    Direction::Received,
+                    1.0,
+                    50.0
+                ),
+                (
+                    FrameKey::Command,
+                    Side::Controller,
+                    Direction::Sent,
+                    1.0,
+                    50.0
+                ),
+            ]
+        );
+        // Not counted with 2 plants; in one process two rounds of three.
+        assert!(s.traffic[1].is_empty());
+        assert_eq!(s.one_process_traffic.len(), 4);
+        assert_eq!(s.one_process_traffic[0].bytes_per_step, 100.0);
+
         // Without /proc there is no profile, and the rest is the same.
         let mut blind = sweeps.clone();
         blind[1].over_bus[0].plant_cpu = None;
         let s2 = summarise(&blind, &routers, &[1, 2], GRID);
         assert!(s2.profile.is_none());
         assert_eq!(s2.runs_per_s, s.runs_per_s);
+        // Nor without the threads' context switches.
+        let mut unswitched = sweeps.clone();
+        if let Some(cpu) = &mut unswitched[0].one_process.controller_cpu {
+            cpu.switches = None;
+        }
+        assert!(summarise(&unswitched, &routers, &[1, 2], GRID)
+            .profile
+            .is_none());
     }
 }

@@ -17,6 +17,7 @@ use super::handle::RunHandle;
 use crate::bus::keys::{check_chunk, KeySpace};
 use crate::bus::messages::{encode, ControlCommand, ControlEvent, VERSION};
 use crate::bus::session::BusError;
+use crate::bus::traffic::{FrameKey, Traffic};
 use crate::error::FieldError;
 use crate::observe::{lock, RunObserver};
 
@@ -28,6 +29,9 @@ pub const QUERY_TIMEOUT: Duration = Duration::from_secs(5);
 pub struct ControllerCounters {
     pub bad_payloads: AtomicU64,
     pub runs_started: AtomicU64,
+    /// What its runs put (command, telemetry, status, control) and received
+    /// (sensor, truth, status; a served law's commands), per key.
+    pub traffic: Traffic,
 }
 
 /// The runs of a service that have not ended, by id: `None` while a run is
@@ -89,16 +93,18 @@ impl ControllerService {
 
     /// Asks the plant to stop a run.
     pub async fn stop_run(&self, run: &str) -> Result<(), BusError> {
-        let event = ControlEvent {
+        let event = encode(&ControlEvent {
             v: VERSION,
             run: run.to_string(),
             command: ControlCommand::Stop,
-        };
-        Ok(self
-            .session
-            .put(self.keys.control(run), encode(&event))
+        });
+        let bytes = event.len();
+        self.session
+            .put(self.keys.control(run), event)
             .congestion_control(CongestionControl::Block)
-            .await?)
+            .await?;
+        self.counters.traffic.sent(FrameKey::Control, bytes);
+        Ok(())
     }
 
     /// Takes the run id `run_id` (or the next `{id}-{n}`) for a run about to

@@ -16,6 +16,7 @@ use super::service::ControllerCounters;
 use crate::bus::messages::{
     decode, encode, CommandFrame, SensorFrame, TelemetryFrame, TruthFrame, VERSION,
 };
+use crate::bus::traffic::FrameKey;
 use crate::control::ControlLaw;
 use crate::observe::{lock, RunWatcher};
 use crate::run::EndOfStep;
@@ -99,6 +100,8 @@ impl SensorSide {
     }
 
     pub fn on_frame(&mut self, sample: &zenoh::sample::Sample) {
+        let bytes = sample.payload().len();
+        self.counters.traffic.received(FrameKey::Sensor, bytes);
         if self.failure.is_some() || self.closed {
             return;
         }
@@ -156,10 +159,13 @@ impl SensorSide {
             },
             diverged,
         };
-        if let Err(e) = command.put(encode(&command_frame)).wait() {
+        let payload = encode(&command_frame);
+        let bytes = payload.len();
+        if let Err(e) = command.put(payload).wait() {
             self.failure = Some(format!("publishing the command failed: {e}"));
             return;
         }
+        self.counters.traffic.sent(FrameKey::Command, bytes);
         if command_frame.diverged.is_some() {
             // The run ends here: nothing after this step is the controller's.
             self.closed = true;
@@ -175,12 +181,14 @@ impl SensorSide {
         self.watchers
             .each(|w| w.telemetry(frame.step, frame.t, &tel));
         let telemetry = TelemetryFrame::new(&self.run, frame.step, frame.t, &tel);
-        let _ = self.telemetry.put(encode(&telemetry)).wait();
+        put_telemetry(&self.telemetry, &self.counters, encode(&telemetry));
         self.steps_done.store(self.next_step, Ordering::Relaxed);
     }
 
     /// A command frame of a served law (the command callback).
     pub fn on_command(&mut self, sample: &zenoh::sample::Sample) {
+        let bytes = sample.payload().len();
+        self.counters.traffic.received(FrameKey::Command, bytes);
         if self.failure.is_some() || self.closed {
             return;
         }
@@ -205,6 +213,7 @@ impl SensorSide {
             return;
         };
         let (run, watchers, telemetry) = (&self.run, &self.watchers, &self.telemetry);
+        let counters = &self.counters;
         let (commands, steps_done) = (&mut self.commands, &self.steps_done);
         let mut closed = false;
         while !closed
@@ -228,13 +237,22 @@ impl SensorSide {
                         tel.sample_age_steps = age_steps;
                         watchers.each(|w| w.telemetry(step, t_s, &tel));
                         let frame = TelemetryFrame::new(run, step, t_s, &tel);
-                        let _ = telemetry.put(encode(&frame)).wait();
+                        put_telemetry(telemetry, counters, encode(&frame));
                         steps_done.store(step + 1, Ordering::Relaxed);
                     },
                 )
                 .is_some()
         {}
         self.closed |= closed;
+    }
+}
+
+/// Puts a telemetry frame, counted once zenoh took it. A lost one costs the
+/// recorder a step's internals, not the run: no failure.
+fn put_telemetry(publisher: &Publisher<'static>, counters: &ControllerCounters, frame: Vec<u8>) {
+    let bytes = frame.len();
+    if publisher.put(frame).wait().is_ok() {
+        counters.traffic.sent(FrameKey::Telemetry, bytes);
     }
 }
 
@@ -276,6 +294,8 @@ impl TruthSide {
     }
 
     pub fn on_frame(&self, sample: &zenoh::sample::Sample) {
+        let bytes = sample.payload().len();
+        self.counters.traffic.received(FrameKey::Truth, bytes);
         let mut trajectory = lock(&self.trajectory);
         match decode::<TruthFrame>(&sample.payload().to_bytes()) {
             Ok(f)

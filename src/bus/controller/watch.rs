@@ -16,6 +16,7 @@ use super::steps::{SensorSide, TruthSide, Watchers};
 use crate::bus::messages::{
     decode, encode, ControlCommand, ControlEvent, Side, StatusEvent, VERSION,
 };
+use crate::bus::traffic::FrameKey;
 use crate::observe::lock;
 use crate::run::{Ending, Outcome, Phase, RunReport};
 use crate::sim::RunMetrics;
@@ -80,13 +81,16 @@ impl LawServer {
     }
 
     /// Asks the plant to stop the run whose law has failed.
-    async fn stop_plant(&self, run: &str) {
-        let event = ControlEvent {
+    async fn stop_plant(&self, run: &str, counters: &ControllerCounters) {
+        let event = encode(&ControlEvent {
             v: VERSION,
             run: run.to_string(),
             command: ControlCommand::Stop,
-        };
-        let _ = self.control.put(encode(&event)).await;
+        });
+        let bytes = event.len();
+        if self.control.put(event).await.is_ok() {
+            counters.traffic.sent(FrameKey::Control, bytes);
+        }
     }
 }
 
@@ -156,7 +160,11 @@ pub(super) async fn drive_run(ch: RunChannels, task: RunTask) {
         stats: report.plant_stats,
         links: report.links,
     };
-    let _ = ch.status.put(encode(&event)).await;
+    let event = encode(&event);
+    let bytes = event.len();
+    if ch.status.put(event).await.is_ok() {
+        task.counters.traffic.sent(FrameKey::Status, bytes);
+    }
     tracing::info!(run = %task.run, steps = report.steps, outcome = %report.outcome, "controller run ended");
     let RunTask {
         run,
@@ -194,6 +202,7 @@ async fn watch_run(ch: &RunChannels, task: &RunTask) -> Watched {
             _ = truth.complete.notified() => {}
             sample = ch.status_in.recv_async() => {
                 let Ok(sample) = sample else { break None };
+                task.counters.traffic.received(FrameKey::Status, sample.payload().len());
                 match decode::<StatusEvent>(&sample.payload().to_bytes()) {
                     Ok(s) if s.from == Side::Plant && s.state.is_final() => {
                         grace_until = Some(tokio::time::Instant::now() + TRUTH_GRACE);
@@ -243,7 +252,7 @@ async fn watch_run(ch: &RunChannels, task: &RunTask) -> Watched {
     };
     if let (Some(server), Some(_), None) = (&ch.law_alive, &failure, &watched.plant_final) {
         // The plant would otherwise wait out its command timeouts.
-        server.stop_plant(&task.run).await;
+        server.stop_plant(&task.run, &task.counters).await;
     }
     watched.failure = failure;
     watched
