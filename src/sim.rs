@@ -124,6 +124,10 @@ impl<'p> PlantRunner<'p> {
     pub fn x(&self) -> &[f64] {
         &self.x
     }
+    /// The command the actuator applied at the last step (zeros before the first).
+    pub fn u_applied(&self) -> &[f64] {
+        &self.u_applied
+    }
 
     /// What the sensor link delivers to the controller this step: the
     /// freshest sample that arrived, with its age, or `None` (lost, or
@@ -287,6 +291,7 @@ pub fn build_law(
             crate::link::OnLoss::Zero => c.gamma_c,
             crate::link::OnLoss::Hold => 1.0,
         },
+        actuator_delay_steps: c.actuator_delay_steps,
         model,
         vsm: match &sc.plant {
             crate::plants::PlantModel::Vsm(p) => Some(p.clone()),
@@ -390,6 +395,9 @@ pub fn run_loop(
                 observer.on_step(&truth, Some(&tel));
             }
             None => observer.on_step(&truth, None),
+        }
+        if let Some(c) = controller.as_deref_mut() {
+            c.acknowledge(truth.step, truth.u_applied);
         }
         if let Some(reason) = end_of_step.state(runner.x()) {
             ending = Ending::diverged(reason);

@@ -35,6 +35,14 @@ pub struct SensorFrame {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub measured_step: Option<u64>,
     pub x: Option<Vec<f64>>,
+    /// The actuator's acknowledgement: the command it applied at step
+    /// `step − 1` (the one sent, an older one a delay let through, zero or
+    /// the held one when none arrived). In every frame after the first,
+    /// whether or not `x` was lost; absent from plants that do not
+    /// acknowledge, and then a law that models the plant (`lqr_kf`)
+    /// predicts with the command it sent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub u_applied_last_step: Option<Vec<f64>>,
 }
 
 impl SensorFrame {
@@ -507,6 +515,7 @@ mod tests {
             t: 0.003,
             measured_step: None,
             x: Some(xs.to_vec()),
+            u_applied_last_step: Some(vec![xs[0], -xs[1]]),
         };
         let back: SensorFrame = decode(&encode(&frame)).unwrap();
         let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
@@ -596,6 +605,7 @@ mod tests {
             t: 0.0,
             measured_step: None,
             x: None,
+            u_applied_last_step: None,
         };
         assert_eq!(
             String::from_utf8(encode(&frame)).unwrap(),

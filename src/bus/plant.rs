@@ -421,6 +421,7 @@ impl<'a> PlantLoop<'a> {
     fn sensor_frame(&mut self) -> Vec<u8> {
         let step = self.runner.step() as u64;
         let t = self.runner.t_s();
+        let u_applied_last_step = (step > 0).then(|| self.runner.u_applied().to_vec());
         let sample = self.runner.sense();
         let frame = SensorFrame {
             v: VERSION,
@@ -431,6 +432,7 @@ impl<'a> PlantLoop<'a> {
                 .filter(|s| s.age_steps > 0)
                 .map(|s| step - s.age_steps),
             x: sample.map(|s| s.x.to_vec()),
+            u_applied_last_step,
         };
         encode(&frame)
     }

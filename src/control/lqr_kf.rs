@@ -69,16 +69,35 @@
 //!
 //! # Which command the plant applied
 //!
-//! With an acknowledged actuator link (TCP-like, Schenato et al.,
+//! The actuator link is acknowledged (TCP-like, Schenato et al.,
 //! "Foundations of control and estimation over lossy networks", Proc. IEEE
-//! 95(1), 2007) the estimator knows whether each command arrived; with a
-//! UDP-like one it does not and the separation principle fails. The step
-//! interface ([`ControlLaw::step_sample`]) carries no acknowledgement, so
-//! this law predicts with the command it sent, as if every command
-//! arrived. An acknowledgement would plug in at the command history
-//! (`History::set_u`): overwrite the entry of the acknowledged step with
-//! the applied command (0 for a lost one, what the simulator applies) and
-//! re-roll the estimate from that step, the path a late sample takes.
+//! 95(1), 2007): after each step the plant tells which command it applied
+//! ([`ControlLaw::acknowledge`]; over the bus on the next sensor frame,
+//! which crosses even when its sample is lost). The filter predicts with the
+//! command it sent, and when the acknowledgement names another (zero or the
+//! held command for a lost one, an older one a delay let through) it
+//! predicts that step again from its posterior with the command applied, and
+//! keeps that command in its history (a late sample re-rolls with it). With
+//! the acknowledgement the estimation error does not depend on the commands
+//! lost, which is what makes the `γ̄_c` Riccati above the optimal gain of the
+//! TCP-like case. A plant that does not acknowledge (an older one, a plant
+//! service that leaves the field out) leaves the filter predicting with the
+//! command sent, as if every command arrived. An acknowledgement of any but
+//! the last step, or of another length, is ignored.
+//!
+//! # A delayed actuator
+//!
+//! A command sent at step `k` over an actuator link that delays it `d`
+//! steps ([`LawContext::actuator_delay_steps`]) acts at `k + d`. The law
+//! then regulates the state it will act on: the estimate of step `k` rolled
+//! forward over the `d` commands already in flight (sent at `k − d … k −
+//! 1`, each expected to arrive; zero before any can have), with the model's
+//! RK4 — a Smith predictor on the model — and linearises at the reference
+//! of `k + d`. The filter's own prediction of step `k` uses the command
+//! expected to act then (the one sent at `k − d`) until the acknowledgement
+//! says which one did. The signals show that acting state and the reference
+//! of its step. Without delay this is the estimate and the present
+//! reference, as above.
 //!
 //! # A late sample
 //!
@@ -155,6 +174,19 @@ pub struct LqrKf {
     signals: LawSignals,
     steps_taken: u64,
     freshest_measured: Option<u64>,
+    /// The last step's posterior (after its sample, before its prediction)
+    /// and time: where an acknowledgement predicts from again.
+    posterior_x: DVector<f64>,
+    posterior_p: DMatrix<f64>,
+    last_t_s: f64,
+    /// The steps a command takes to act (module doc, "A delayed actuator").
+    actuator_delay_steps: u64,
+    /// The commands sent, per step (a ring as long as the history): those
+    /// still in flight act over the next `actuator_delay_steps` steps.
+    sent: Vec<f64>,
+    /// The state the command of this step acts on: the estimate rolled
+    /// forward over the commands in flight.
+    x_acting: Vec<f64>,
 }
 
 impl LqrKf {
@@ -192,6 +224,14 @@ impl LqrKf {
             signals: LawSignals::new(n_x, n_u),
             steps_taken: 0,
             freshest_measured: None,
+            posterior_x: DVector::zeros(n_x),
+            posterior_p: DMatrix::zeros(n_x, n_x),
+            last_t_s: 0.0,
+            // A delay longer than the history cannot be rolled over; the
+            // run spec's validation keeps links within it.
+            actuator_delay_steps: u64::from(ctx.actuator_delay_steps).min(MAX_SAMPLE_AGE_STEPS),
+            sent: vec![0.0; (MAX_SAMPLE_AGE_STEPS as usize + 1) * n_u],
+            x_acting: vec![0.0; n_x],
             model,
         };
         law.linearise_along_reference(0.0);
@@ -282,6 +322,41 @@ impl LqrKf {
     }
 }
 
+impl LqrKf {
+    /// The command the actuator is expected to apply at step `j`, into
+    /// `u_roll`: the one sent `d` steps before (the one sent at `j` without
+    /// delay), zero before any can have arrived.
+    fn expected_applied(&mut self, j: u64) {
+        match j.checked_sub(self.actuator_delay_steps) {
+            Some(sent_at) => {
+                let (slot, n_u) = (self.history.slot(sent_at), self.u.len());
+                self.u_roll
+                    .copy_from_slice(&self.sent[slot * n_u..(slot + 1) * n_u]);
+            }
+            None => self.u_roll.fill(0.0),
+        }
+    }
+
+    /// `x_acting`: the estimate of step `k` (at `t_s`) rolled forward over
+    /// the `d` commands in flight, each as the actuator is expected to
+    /// apply it (a Smith predictor on the model); the estimate itself
+    /// without delay.
+    fn roll_to_acting_state(&mut self, t_s: f64, k: u64) {
+        self.x_acting.copy_from_slice(self.kalman.x.as_slice());
+        for i in 0..self.actuator_delay_steps {
+            self.expected_applied(k + i);
+            let t_i = t_s + i as f64 * self.dt_s;
+            self.rk4.step(
+                self.model.as_ref(),
+                t_i,
+                self.dt_s,
+                &mut self.x_acting,
+                &self.u_roll,
+            );
+        }
+    }
+}
+
 impl ControlLaw for LqrKf {
     fn step_sample(&mut self, t_s: f64, sample: Option<Sample<'_>>) -> &[f64] {
         let k = self.steps_taken;
@@ -300,11 +375,15 @@ impl ControlLaw for LqrKf {
             self.freshest_measured = Some(k - s.age_steps);
         }
 
-        self.linearise_along_reference(t_s);
+        // The command acts `d` steps on: at that step's state and reference.
+        let delay = self.actuator_delay_steps;
+        let acting_t_s = t_s + delay as f64 * self.dt_s;
+        self.roll_to_acting_state(t_s, k);
+        self.linearise_along_reference(acting_t_s);
         let d = &self.discretisation;
         self.riccati.follow(&d.a, &d.b, RICCATI_ITERATIONS_PER_STEP);
         let estimated = !fused;
-        self.signals.x_s.copy_from_slice(self.kalman.x.as_slice());
+        self.signals.x_s.copy_from_slice(&self.x_acting);
         self.signals.estimated = estimated;
         for j in 0..self.n_x {
             self.signals.e[j] = self.signals.x_s[j] - self.signals.x_d[j];
@@ -317,11 +396,33 @@ impl ControlLaw for LqrKf {
         self.signals.u.copy_from_slice(&self.u);
         self.signals.stage_cost(&self.q, &self.r);
 
-        self.history.set_u(k, &self.u);
-        self.u_roll.copy_from_slice(&self.u);
+        let n_u = self.u.len();
+        let slot = self.history.slot(k);
+        self.sent[slot * n_u..(slot + 1) * n_u].copy_from_slice(&self.u);
+        self.expected_applied(k);
+        self.history.set_u(k, &self.u_roll);
+        self.posterior_x.copy_from(&self.kalman.x);
+        self.posterior_p.copy_from(&self.kalman.p);
+        self.last_t_s = t_s;
         self.predict(t_s);
         self.steps_taken += 1;
         &self.u
+    }
+
+    fn acknowledge(&mut self, step: u64, u_applied: &[f64]) {
+        let last = self.steps_taken.checked_sub(1);
+        if last != Some(step)
+            || u_applied.len() != self.u.len()
+            || !u_applied.iter().all(|u| u.is_finite())
+            || u_applied == self.history.u(step)
+        {
+            return;
+        }
+        self.history.set_u(step, u_applied);
+        self.kalman.x.copy_from(&self.posterior_x);
+        self.kalman.p.copy_from(&self.posterior_p);
+        self.u_roll.copy_from_slice(u_applied);
+        self.predict(self.last_t_s);
     }
 
     fn telemetry(&mut self) -> Telemetry<'_> {
@@ -335,6 +436,7 @@ impl ControlLaw for LqrKf {
         self.kalman.p.fill_with_identity();
         self.kalman.p *= self.kalman.process_variance;
         self.u.fill(0.0);
+        self.sent.fill(0.0);
         self.signals = LawSignals::new(self.n_x, self.u.len());
         self.steps_taken = 0;
         self.freshest_measured = None;
@@ -826,8 +928,8 @@ impl History {
         &self.u[s * self.n_u..(s + 1) * self.n_u]
     }
 
-    /// Where an actuator acknowledgement would write the applied command
-    /// (module doc, "Which command the plant applied").
+    /// The command of `step`: the one sent, or the one the actuator
+    /// acknowledged (module doc, "Which command the plant applied").
     fn set_u(&mut self, step: u64, u: &[f64]) {
         let s = self.slot(step);
         self.u[s * self.n_u..(s + 1) * self.n_u].copy_from_slice(u);
@@ -922,6 +1024,7 @@ pub(super) mod tests {
                 r: &self.r,
                 u_max: &self.u_max,
                 gamma_c: 1.0,
+                actuator_delay_steps: 0,
                 model: Some(self.model.clone()),
                 vsm: None,
             }
@@ -931,8 +1034,8 @@ pub(super) mod tests {
     /// The NRMSE of a closed loop on `setup`'s model for `steps` steps,
     /// each sensor sample lost with probability `sensor_loss` and each
     /// command with `actuator_loss` (Bernoulli, seeded; the plant then
-    /// applies 0, as the simulator does). Returns the NRMSE and the mean
-    /// wall time per control step (ns).
+    /// applies 0 and acknowledges it, as the simulator does). Returns the
+    /// NRMSE and the mean wall time per control step (ns).
     pub(in crate::control) fn closed_loop(
         law: &mut dyn ControlLaw,
         setup: &Setup,
@@ -960,6 +1063,7 @@ pub(super) mod tests {
             if uniform(actuator.next_u64()) < actuator_loss {
                 u.fill(0.0);
             }
+            law.acknowledge(k as u64, &u);
             setup.reference.value_into(t, &mut x_d);
             ys.extend_from_slice(&x);
             ds.extend_from_slice(&x_d);
@@ -1126,6 +1230,211 @@ pub(super) mod tests {
         }
         // The uncertainty grows while no sample arrives.
         assert!(law.covariance()[(0, 0)] > sigma_before);
+    }
+
+    #[test]
+    fn an_acknowledged_command_is_the_one_the_filter_predicts_with() {
+        let (setup, _) = Setup::of_preset("simo");
+        let t = setup.dt_s;
+        // Step 0's posterior (its sample fused) is what step 1 predicts from.
+        // Near the reference, where the command is not saturated.
+        let mut x_near = vec![0.0; 2];
+        setup.reference.value_into(0.0, &mut x_near);
+        x_near[0] += 0.01;
+        let first_step = |law: &mut LqrKf| {
+            let u0 = law.step_sample(0.0, Some(Sample::fresh(&x_near))).to_vec();
+            (u0, law.telemetry().x_s.to_vec())
+        };
+        let predicted = |x: &[f64], u: &[f64]| {
+            let mut x = x.to_vec();
+            Rk4::new(2, 1).step(&Simo, 0.0, t, &mut x, u);
+            x
+        };
+        let mut unacked = LqrKf::new(&setup.context()).unwrap();
+        let (u0, posterior) = first_step(&mut unacked);
+        let u_max = 15.7;
+        assert!(u0[0].abs() > 1e-3 && u0[0].abs() < u_max, "{u0:?}");
+        // The command sent, acknowledged or not: the same prediction, to the bit.
+        let mut acked_as_sent = LqrKf::new(&setup.context()).unwrap();
+        first_step(&mut acked_as_sent);
+        acked_as_sent.acknowledge(0, &u0);
+        let sent = unacked.step_sample(t, None).to_vec();
+        assert_eq!(acked_as_sent.step_sample(t, None), &sent[..]);
+        assert_eq!(unacked.telemetry().x_s, &predicted(&posterior, &u0)[..]);
+        // A lost command the plant replaced by zero: predicted with zero.
+        let mut zeroed = LqrKf::new(&setup.context()).unwrap();
+        first_step(&mut zeroed);
+        zeroed.acknowledge(0, &[0.0]);
+        let after_zero = zeroed.step_sample(t, None).to_vec();
+        assert_eq!(zeroed.telemetry().x_s, &predicted(&posterior, &[0.0])[..]);
+        assert_ne!(after_zero, sent);
+        // Any other step's acknowledgement, a wrong length or a non-finite
+        // entry: ignored.
+        for (step, u) in [(1, &[0.0][..]), (0, &[0.0, 0.0]), (0, &[f64::NAN])] {
+            let mut law = LqrKf::new(&setup.context()).unwrap();
+            first_step(&mut law);
+            law.acknowledge(step, u);
+            assert_eq!(law.step_sample(t, None), &sent[..], "{step} {u:?}");
+        }
+        // A late sample re-rolls with the applied command, not the sent one.
+        let late = |acknowledged: Option<&[f64]>| {
+            let mut law = LqrKf::new(&setup.context()).unwrap();
+            first_step(&mut law);
+            if let Some(u) = acknowledged {
+                law.acknowledge(0, u);
+            }
+            law.step_sample(t, None);
+            let x1 = [x_near[0] + 0.001, x_near[1]];
+            law.step_sample(
+                2.0 * t,
+                Some(Sample {
+                    x: &x1,
+                    age_steps: 1,
+                }),
+            );
+            law.telemetry().x_s.to_vec()
+        };
+        assert_ne!(late(Some(&[0.0])), late(None));
+        assert_eq!(late(Some(&u0)), late(None));
+    }
+
+    /// A law whose actuator does not acknowledge: every call but that one.
+    struct Unacknowledged(LqrKf);
+
+    impl ControlLaw for Unacknowledged {
+        fn step_sample(&mut self, t_s: f64, sample: Option<Sample<'_>>) -> &[f64] {
+            self.0.step_sample(t_s, sample)
+        }
+        fn telemetry(&mut self) -> Telemetry<'_> {
+            self.0.telemetry()
+        }
+        fn reset(&mut self) {
+            self.0.reset()
+        }
+        fn kind(&self) -> ControllerKind {
+            self.0.kind()
+        }
+    }
+
+    /// The RMS error of `law`'s estimate against the true state over the
+    /// steps whose sample was lost, in a closed loop on `setup`'s model with
+    /// Bernoulli losses (the plant applying zero for a lost command and
+    /// acknowledging what it applied; `law` may ignore it).
+    fn estimation_error_on_lost_samples(
+        law: &mut dyn ControlLaw,
+        setup: &Setup,
+        steps: usize,
+        (sensor_loss, actuator_loss): (f64, f64),
+        seed: u64,
+    ) -> f64 {
+        let plant = setup.model.as_ref();
+        let (n_x, n_u) = (plant.n_x(), plant.n_u());
+        let mut sensor = stream(seed, Stream::SensorLink);
+        let mut actuator = stream(seed, Stream::ActuatorLink);
+        let mut rk4 = Rk4::new(n_x, n_u);
+        let (mut x, mut u) = (setup.x0.clone(), vec![0.0; n_u]);
+        let (mut squares, mut count) = (0.0, 0usize);
+        for k in 0..steps {
+            let t = k as f64 * setup.dt_s;
+            let arrived = uniform(sensor.next_u64()) >= sensor_loss;
+            u.copy_from_slice(law.step_sample(t, arrived.then(|| Sample::fresh(&x))));
+            if !arrived {
+                let x_s = law.telemetry().x_s;
+                squares += x_s
+                    .iter()
+                    .zip(&x)
+                    .map(|(e, x)| (e - x).powi(2))
+                    .sum::<f64>();
+                count += n_x;
+            }
+            if uniform(actuator.next_u64()) < actuator_loss {
+                u.fill(0.0);
+            }
+            law.acknowledge(k as u64, &u);
+            rk4.step(plant, t, setup.dt_s, &mut x, &u);
+        }
+        (squares / count.max(1) as f64).sqrt()
+    }
+
+    #[test]
+    fn an_acknowledged_actuator_keeps_the_estimate_closer_over_lost_samples() {
+        // The filter's model is the plant: acknowledged, a lost sample's
+        // estimate is the plant's own RK4 step on the same command. Seen:
+        // exactly 0 against SIMO 3.05e-3 and MIMO 1.17e-3 unacknowledged.
+        for name in ["simo", "mimo"] {
+            let (setup, sc) = Setup::of_preset(name);
+            let steps = (sc.duration_s / sc.dt_s).round() as usize;
+            let losses = (0.5, 0.4);
+            let mut acked = LqrKf::new(&setup.context()).unwrap();
+            let mut unacked = Unacknowledged(LqrKf::new(&setup.context()).unwrap());
+            let with = estimation_error_on_lost_samples(&mut acked, &setup, steps, losses, 3);
+            let without = estimation_error_on_lost_samples(&mut unacked, &setup, steps, losses, 3);
+            eprintln!(
+                "lqr_kf {name} at {losses:?}: estimate RMS error on lost samples \
+                 {with:.2e} acknowledged, {without:.2e} not"
+            );
+            assert!(with < 0.01 * without, "{name}: {with} vs {without}");
+        }
+    }
+
+    /// The NRMSE of a closed loop on `setup`'s model whose actuator applies
+    /// each command `delay` steps after it was sent (zero before the first
+    /// arrives) and acknowledges it; every sample arrives fresh.
+    fn closed_loop_with_actuator_delay(
+        law: &mut dyn ControlLaw,
+        setup: &Setup,
+        steps: usize,
+        delay: usize,
+    ) -> f64 {
+        let plant = setup.model.as_ref();
+        let (n_x, n_u) = (plant.n_x(), plant.n_u());
+        let mut rk4 = Rk4::new(n_x, n_u);
+        let mut x = setup.x0.clone();
+        let mut x_d = vec![0.0; n_x];
+        let mut sent: Vec<Vec<f64>> = Vec::with_capacity(steps);
+        let (mut ys, mut ds) = (Vec::new(), Vec::new());
+        for k in 0..steps {
+            let t = k as f64 * setup.dt_s;
+            sent.push(law.step_sample(t, Some(Sample::fresh(&x))).to_vec());
+            let applied = match k.checked_sub(delay) {
+                Some(j) => sent[j].clone(),
+                None => vec![0.0; n_u],
+            };
+            law.acknowledge(k as u64, &applied);
+            setup.reference.value_into(t, &mut x_d);
+            ys.extend_from_slice(&x);
+            ds.extend_from_slice(&x_d);
+            rk4.step(plant, t, setup.dt_s, &mut x, &applied);
+        }
+        crate::metrics::nrmse(&ys, &ds, n_x)
+    }
+
+    #[test]
+    fn a_law_told_the_actuator_delay_acts_on_the_state_its_command_will_meet() {
+        // Seen: SIMO 0.0213 told against 0.0803 not (0.0211 without
+        // delay); MIMO 0.0092 against 0.0169 (0.0068).
+        for name in ["simo", "mimo"] {
+            let (setup, sc) = Setup::of_preset(name);
+            let steps = (sc.duration_s / sc.dt_s).round() as usize;
+            let delay = 20;
+            let mut told_ctx = setup.context();
+            told_ctx.actuator_delay_steps = delay as u32;
+            let mut told = LqrKf::new(&told_ctx).unwrap();
+            let mut untold = LqrKf::new(&setup.context()).unwrap();
+            let with = closed_loop_with_actuator_delay(&mut told, &setup, steps, delay);
+            let without = closed_loop_with_actuator_delay(&mut untold, &setup, steps, delay);
+            let mut prompt = LqrKf::new(&setup.context()).unwrap();
+            let undelayed = closed_loop_with_actuator_delay(&mut prompt, &setup, steps, 0);
+            eprintln!(
+                "lqr_kf {name}, actuator delayed {delay} steps: NRMSE {with:.4} told, \
+                 {without:.4} not; {undelayed:.4} without delay"
+            );
+            assert!(
+                with < 1.5 * undelayed,
+                "{name}: {with} vs {undelayed} without delay"
+            );
+            assert!(with < 0.7 * without, "{name}: {with} vs {without} untold");
+        }
     }
 
     #[test]

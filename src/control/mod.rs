@@ -213,6 +213,14 @@ pub trait ControlLaw: Send {
     /// What the law shows of itself after the last step. Fields a law does
     /// not have are empty slices (`g_hat`, `critic_weights`, …) or zero.
     fn telemetry(&mut self) -> Telemetry<'_>;
+    /// The actuator's acknowledgement of step `step`: the command it applied
+    /// then (the one sent, an older one a delay let through, zero or the
+    /// held one when nothing arrived). It comes after the step and before
+    /// the next one, in process from the simulator and over the bus on the
+    /// next sensor frame (`u_applied_last_step`), so both run the same law.
+    /// Only a law that models the plant uses it (`lqr_kf`'s filter); the
+    /// rest keep this default, which ignores it.
+    fn acknowledge(&mut self, _step: u64, _u_applied: &[f64]) {}
     /// Back to the state it was built in: the same steps give the same
     /// commands again.
     fn reset(&mut self);
@@ -239,6 +247,9 @@ pub struct LawContext<'a> {
     /// actuator link's mean delivery probability, or 1 when the actuator
     /// holds its last command (`lqr_kf` plans its gain for it).
     pub gamma_c: f64,
+    /// The steps a command takes to act, as the actuator link is known to
+    /// delay it (the run's assumed actuator delay; 0 without delay).
+    pub actuator_delay_steps: u32,
     /// The true model, where the controller side knows it (presets, the
     /// suite, catalog plants); `None` for an advertised model.
     pub model: Option<Arc<dyn Plant>>,

@@ -545,6 +545,7 @@ pub(crate) mod tests {
                 r: &self.r,
                 u_max: &self.u_max,
                 gamma_c: 1.0,
+                actuator_delay_steps: 0,
                 model: self.model.clone(),
                 vsm: self.vsm.clone(),
             }

@@ -130,7 +130,8 @@ fn assert_equals_in_process(spec: &RunSpec, run: &Value) -> aic_cosim::sim::RunR
 }
 
 /// Every controller kind over the bus, with the actuator holding its last
-/// command on a loss: the same steps as in process, to the bit.
+/// command on a loss (zeroing it for one `lqr_kf` run): the same steps as in
+/// process, to the bit, the actuator's acknowledgements included.
 #[test]
 fn every_controller_kind_over_the_bus_equals_its_in_process_run() {
     use aic_cosim::compare::compare_spec;
@@ -141,18 +142,20 @@ fn every_controller_kind_over_the_bus_equals_its_in_process_run() {
     let _plant = start_plant(port, &prefix, &[]);
     let links = NetworkLinks::bernoulli(0.8, 0.7);
     let specs: Vec<RunSpec> = [
-        ("simo", ControllerKind::Pid),
-        ("mimo", ControllerKind::LqrKf),
-        ("simo", ControllerKind::OracleFl),
-        ("vsm", ControllerKind::VsmDroop),
-        ("mimo", ControllerKind::AicHold),
+        ("simo", ControllerKind::Pid, OnLoss::Hold),
+        // The filter re-predicts with what the actuator acknowledged it
+        // applied: the held command here, zero on the suite model below.
+        ("mimo", ControllerKind::LqrKf, OnLoss::Hold),
+        ("simo", ControllerKind::OracleFl, OnLoss::Hold),
+        ("vsm", ControllerKind::VsmDroop, OnLoss::Hold),
+        ("mimo", ControllerKind::AicHold, OnLoss::Hold),
         // A suite model: the controller side knows it as the plant describes it.
-        ("vanderpol", ControllerKind::LqrKf),
+        ("vanderpol", ControllerKind::LqrKf, OnLoss::Zero),
     ]
     .into_iter()
     .enumerate()
-    .map(|(i, (system, kind))| {
-        let mut s = compare_spec(system, links, OnLoss::Hold, kind, 11 + i as u64);
+    .map(|(i, (system, kind, on_loss))| {
+        let mut s = compare_spec(system, links, on_loss, kind, 11 + i as u64);
         s.duration = Some(3.0);
         s
     })

@@ -279,6 +279,7 @@ async fn sensor_frames_of_the_wrong_size_are_counted_and_taken_as_lost() {
             t: step as f64 * 0.01,
             measured_step: None,
             x: Some(vec![1.0, 2.0, 3.0]),
+            u_applied_last_step: None,
         };
         session
             .put(keys.sensor("w1"), encode(&frame))

@@ -183,6 +183,9 @@ class _Run:
         sensor_lost = not self.sensor_link.send(k, x)
         sample = self.sensor_link.receive(k)
         frame: dict[str, Any] = {"run": self.id, "step": k, "t": t, "x": None}
+        if k > 0:
+            # The actuator's acknowledgement of the last step's command (what it applied).
+            frame["u_applied_last_step"] = list(self.last_applied)
         if sample is not None:
             measured, frame["x"] = sample
             if measured < k:

@@ -144,6 +144,11 @@ impl SensorSide {
                 return self.tell_served();
             }
         };
+        if let (Some(last), Some(u_applied)) =
+            (frame.step.checked_sub(1), &frame.u_applied_last_step)
+        {
+            law.acknowledge(last, u_applied);
+        }
         let u = law.step_sample(frame.t, sample);
         // The end-of-step rule, as in process: a non-finite command ends the
         // run before it acts; the plant is told so in place of the command.
