@@ -90,10 +90,19 @@ async fn a_python_controller_s_commands_are_applied_by_the_rust_plant_to_the_bit
         keys.prefix(),
         &["--id", SERVER],
     );
-    let served_kinds = timeout(WAIT, controller.served_kinds())
-        .await
-        .unwrap()
-        .unwrap();
+    // The Python service declares its queryable some time after it starts:
+    // ask until it answers.
+    let served_kinds = timeout(WAIT, async {
+        loop {
+            let kinds = controller.served_kinds().await.unwrap();
+            if !kinds.is_empty() {
+                break kinds;
+            }
+            tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+        }
+    })
+    .await
+    .expect("the Python controller announces its kinds");
     assert_eq!(served_kinds.len(), 1, "{served_kinds:?}");
     assert_eq!(served_kinds[0].controller, SERVER);
     assert_eq!(served_kinds[0].kinds[0].name, "my_mpc");
