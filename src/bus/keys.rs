@@ -2,6 +2,7 @@
 //! (default `aic`). Every key is built here, so a prefix or a layout change is
 //! one edit.
 
+use super::traffic::FrameKey;
 pub use crate::error::{check_chunk, KeyError};
 
 pub const DEFAULT_PREFIX: &str = "aic";
@@ -43,23 +44,28 @@ impl KeySpace {
     pub fn runs(&self, plant_id: &str) -> String {
         format!("{}/plants/{plant_id}/runs", self.prefix)
     }
+    /// `{prefix}/runs/{run}/{key}`: one of a run's keys (the names
+    /// [`FrameKey`] counts traffic under).
+    pub fn run_key(&self, run: &str, key: FrameKey) -> String {
+        format!("{}/runs/{run}/{}", self.prefix, key.as_str())
+    }
     pub fn sensor(&self, run: &str) -> String {
-        format!("{}/runs/{run}/sensor", self.prefix)
+        self.run_key(run, FrameKey::Sensor)
     }
     pub fn command(&self, run: &str) -> String {
-        format!("{}/runs/{run}/command", self.prefix)
+        self.run_key(run, FrameKey::Command)
     }
     pub fn truth(&self, run: &str) -> String {
-        format!("{}/runs/{run}/truth", self.prefix)
+        self.run_key(run, FrameKey::Truth)
     }
     pub fn telemetry(&self, run: &str) -> String {
-        format!("{}/runs/{run}/telemetry", self.prefix)
+        self.run_key(run, FrameKey::Telemetry)
     }
     pub fn control(&self, run: &str) -> String {
-        format!("{}/runs/{run}/control", self.prefix)
+        self.run_key(run, FrameKey::Control)
     }
     pub fn status(&self, run: &str) -> String {
-        format!("{}/runs/{run}/status", self.prefix)
+        self.run_key(run, FrameKey::Status)
     }
     pub fn alive_plant(&self, id: &str) -> String {
         format!("{}/alive/plant/{id}", self.prefix)

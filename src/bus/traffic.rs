@@ -41,7 +41,8 @@ impl FrameKey {
         FrameKey::Control,
     ];
 
-    /// Its name on the bus (the last chunk of `…/runs/{run}/{key}`).
+    /// Its name on the bus: the last chunk of `…/runs/{run}/{key}`
+    /// ([`KeySpace::run_key`](super::keys::KeySpace::run_key) builds the key from it).
     pub fn as_str(self) -> &'static str {
         match self {
             FrameKey::Sensor => "sensor",
