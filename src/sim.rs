@@ -58,10 +58,28 @@ impl SentRing {
     }
 }
 
+/// The plant a [`PlantRunner`] steps: borrowed for a loop that owns it
+/// (in process), or shared for a runner that outlives its caller's borrow
+/// (a plant service stepping many runs on one task).
+enum PlantRef<'p> {
+    Borrowed(&'p dyn Plant),
+    Shared(Arc<dyn Plant>),
+}
+
+impl<'p> std::ops::Deref for PlantRef<'p> {
+    type Target = dyn Plant + 'p;
+    fn deref(&self) -> &Self::Target {
+        match self {
+            Self::Borrowed(plant) => *plant,
+            Self::Shared(plant) => plant.as_ref(),
+        }
+    }
+}
+
 /// The plant side of one run: state, integrator and both links.
 pub struct PlantRunner<'p> {
-    plant: &'p dyn Plant,
-    reference: &'p ReferenceSpec,
+    plant: PlantRef<'p>,
+    reference: std::borrow::Cow<'p, ReferenceSpec>,
     x: Vec<f64>,
     x_d: Vec<f64>,
     rk4: Rk4,
@@ -82,6 +100,21 @@ pub struct PlantRunner<'p> {
     actuator_on_loss: OnLoss,
 }
 
+impl PlantRunner<'static> {
+    /// A runner that owns what it steps (the same steps as [`PlantRunner::new`]).
+    pub fn shared(
+        plant: Arc<dyn Plant>,
+        reference: ReferenceSpec,
+        x0: &[f64],
+        dt_s: f64,
+        links: NetworkLinks,
+        seed: u64,
+    ) -> Self {
+        let reference = std::borrow::Cow::Owned(reference);
+        PlantRunner::build(PlantRef::Shared(plant), reference, x0, dt_s, links, seed)
+    }
+}
+
 impl<'p> PlantRunner<'p> {
     pub fn new(
         plant: &'p dyn Plant,
@@ -91,20 +124,33 @@ impl<'p> PlantRunner<'p> {
         links: NetworkLinks,
         seed: u64,
     ) -> Self {
+        let reference = std::borrow::Cow::Borrowed(reference);
+        Self::build(PlantRef::Borrowed(plant), reference, x0, dt_s, links, seed)
+    }
+
+    fn build(
+        plant: PlantRef<'p>,
+        reference: std::borrow::Cow<'p, ReferenceSpec>,
+        x0: &[f64],
+        dt_s: f64,
+        links: NetworkLinks,
+        seed: u64,
+    ) -> Self {
+        let (n_x, n_u) = (plant.n_x(), plant.n_u());
         Self {
             plant,
             reference,
             x: x0.to_vec(),
             x_d: vec![0.0; x0.len()],
-            rk4: Rk4::new(plant.n_x(), plant.n_u()),
+            rk4: Rk4::new(n_x, n_u),
             sensor_link: Link::sensor(links.sensor, seed),
             actuator_link: Link::actuator(links.actuator, seed),
-            sensor_sent: SentRing::new(&links.sensor, plant.n_x()),
-            actuator_sent: SentRing::new(&links.actuator, plant.n_u()),
+            sensor_sent: SentRing::new(&links.sensor, n_x),
+            actuator_sent: SentRing::new(&links.actuator, n_u),
             dt_s,
             step: 0,
-            u_applied: vec![0.0; plant.n_u()],
-            g: vec![0.0; plant.n_x() * plant.n_u()],
+            u_applied: vec![0.0; n_u],
+            g: vec![0.0; n_x * n_u],
             x_before: x0.to_vec(),
             sensor_delivery: None,
             sensor_sample: x0.to_vec(),
@@ -177,7 +223,7 @@ impl<'p> PlantRunner<'p> {
         self.plant.g(t_s, &self.x, &mut self.g);
         self.x_before.copy_from_slice(&self.x);
         self.rk4
-            .step(self.plant, t_s, self.dt_s, &mut self.x, &self.u_applied);
+            .step(&*self.plant, t_s, self.dt_s, &mut self.x, &self.u_applied);
         self.step += 1;
         TruthView {
             step: k,

@@ -44,6 +44,15 @@ impl KeySpace {
     pub fn runs(&self, plant_id: &str) -> String {
         format!("{}/plants/{plant_id}/runs", self.prefix)
     }
+    /// The sensor batches a plant sends for the runs of batch `batch` (one
+    /// controller's runs stepped together).
+    pub fn batch_sensor(&self, plant_id: &str, batch: &str) -> String {
+        format!("{}/plants/{plant_id}/batches/{batch}/sensor", self.prefix)
+    }
+    /// The command batches that answer them.
+    pub fn batch_command(&self, plant_id: &str, batch: &str) -> String {
+        format!("{}/plants/{plant_id}/batches/{batch}/command", self.prefix)
+    }
     /// `{prefix}/runs/{run}/{key}`: one of a run's keys (the names
     /// [`FrameKey`] counts traffic under).
     pub fn run_key(&self, run: &str, key: FrameKey) -> String {
@@ -110,6 +119,14 @@ mod tests {
         assert_eq!(k.command("r7"), "aic/runs/r7/command");
         assert_eq!(k.truth("r7"), "aic/runs/r7/truth");
         assert_eq!(k.telemetry("r7"), "aic/runs/r7/telemetry");
+        assert_eq!(
+            k.batch_sensor("p1", "c1"),
+            "aic/plants/p1/batches/c1/sensor"
+        );
+        assert_eq!(
+            k.batch_command("p1", "c1"),
+            "aic/plants/p1/batches/c1/command"
+        );
         assert_eq!(k.control("r7"), "aic/runs/r7/control");
         assert_eq!(k.status("r7"), "aic/runs/r7/status");
         assert_eq!(k.alive_plant("p1"), "aic/alive/plant/p1");

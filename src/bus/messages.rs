@@ -1,5 +1,6 @@
 //! Every message on the bus (DESIGN §5), named by its direction of travel,
-//! with the one codec (JSON via serde_json, `"v": 1`). serde_json writes an f64
+//! with the one codec (JSON via serde_json, `"v": 1`, or `"v": 2` for the
+//! blocks and batches contract 2 added). serde_json writes an f64
 //! so that it reads back to the same bits, which is what makes a bus run
 //! reproduce the in-process run exactly.
 
@@ -14,12 +15,27 @@ pub use crate::run::{LoopStats, Phase};
 use crate::scenario::{RunParameters, RunSpec};
 use crate::sim::{LinksStats, RunMetrics, TruthView};
 
-/// The version every message carries in `"v"`.
+/// The version the messages of contract 1 carry in `"v"` (every per-step
+/// frame, every event and query), unchanged so that a peer of contract 1
+/// reads them.
 pub const VERSION: u32 = 1;
+
+/// The newest contract this side speaks, and the `"v"` of the messages it
+/// added: [`TruthBlock`], [`TelemetryBlock`], [`SensorBatch`] and
+/// [`CommandBatch`]. A side sends them only to a peer that said it reads
+/// them ([`RunRequest::contract`]); it reads both versions.
+pub const CONTRACT_VERSION: u32 = 2;
 
 fn version() -> u32 {
     VERSION
 }
+
+/// At most this many frames go in one [`TruthBlock`] or [`TelemetryBlock`].
+pub const BLOCK_STEPS: usize = 64;
+
+/// A block goes out at the latest this long after its first frame was made
+/// (with the next step), so a live viewer lags by no more than that.
+pub const BLOCK_AGE: std::time::Duration = std::time::Duration::from_millis(20);
 
 /// plant → controller, one per step: the sample the sensor link delivers
 /// at this step, or `null` when none does (lost, or nothing new due).
@@ -230,6 +246,60 @@ impl TelemetryFrame {
     }
 }
 
+/// plant → recorder (contract 2), on the run's `truth` key: the truth
+/// frames of consecutive steps, in order, at most [`BLOCK_STEPS`] of them
+/// and sent at the latest [`BLOCK_AGE`] after the first was made; the last
+/// block of a run goes before the plant's final status.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct TruthBlock {
+    pub v: u32,
+    pub run: String,
+    pub frames: Vec<TruthFrame>,
+}
+
+/// controller → recorder (contract 2), on the run's `telemetry` key: the
+/// telemetry frames of consecutive steps, blocked as [`TruthBlock`]'s.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct TelemetryBlock {
+    pub v: u32,
+    pub run: String,
+    pub frames: Vec<TelemetryFrame>,
+}
+
+/// plant → controller (contract 2), on `…/plants/{plant}/batches/{batch}/sensor`:
+/// the sensor frames of one step of each of the runs of one controller
+/// that asked for the batch ([`RunRequest::batch`]), stepped together.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct SensorBatch {
+    pub v: u32,
+    pub frames: Vec<SensorFrame>,
+}
+
+/// controller → plant (contract 2), on `…/plants/{plant}/batches/{batch}/command`:
+/// the answers to the frames of a [`SensorBatch`], one per run, each as it
+/// would travel alone.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct CommandBatch {
+    pub v: u32,
+    pub frames: Vec<CommandFrame>,
+}
+
+/// A payload on a run's `truth` key: one frame (contract 1) or a block.
+pub fn decode_truth(bytes: &[u8]) -> Result<Vec<TruthFrame>, CodecError> {
+    match version_of(bytes)? {
+        VERSION => Ok(vec![serde_json::from_slice(bytes)?]),
+        _ => Ok(serde_json::from_slice::<TruthBlock>(bytes)?.frames),
+    }
+}
+
+/// A payload on a run's `telemetry` key: one frame (contract 1) or a block.
+pub fn decode_telemetry(bytes: &[u8]) -> Result<Vec<TelemetryFrame>, CodecError> {
+    match version_of(bytes)? {
+        VERSION => Ok(vec![serde_json::from_slice(bytes)?]),
+        _ => Ok(serde_json::from_slice::<TelemetryBlock>(bytes)?.frames),
+    }
+}
+
 /// controller → plant, an event.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
@@ -343,6 +413,26 @@ pub struct RunRequest {
     /// older controllers.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub resolved: Option<RunParameters>,
+    /// The newest contract the controller reads: 2 lets the plant send the
+    /// run's truth in [`TruthBlock`]s. Absent: 1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub contract: Option<u32>,
+    /// A lockstep run whose law this controller steps itself may be stepped
+    /// with the controller's other runs on this plant: the plant sends its
+    /// sensor frames in [`SensorBatch`]es on
+    /// `…/plants/{plant}/batches/{batch}/sensor` and reads its commands from
+    /// [`CommandBatch`]es on `…/command` (one wake-up a round instead of one
+    /// a step). A plant that does not batch uses the run's own keys, which
+    /// the controller reads too. Absent: the run's own keys.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub batch: Option<String>,
+}
+
+impl RunRequest {
+    /// Whether the controller reads the messages of contract 2.
+    pub fn reads_contract_2(&self) -> bool {
+        self.contract.is_some_and(|c| c >= CONTRACT_VERSION)
+    }
 }
 
 /// plant → controller, the reply to a [`RunRequest`].
@@ -445,7 +535,7 @@ pub struct LawRequest {
 pub enum CodecError {
     #[error("malformed payload: {0}")]
     Malformed(#[from] serde_json::Error),
-    #[error("payload has version {found}, this side speaks {VERSION}")]
+    #[error("payload has version {found}, this side speaks {VERSION} to {CONTRACT_VERSION}")]
     WrongVersion { found: u64 },
     #[error("payload has no version field `v`")]
     NoVersion,
@@ -461,13 +551,19 @@ struct Envelope {
     v: Option<u64>,
 }
 
-/// Parses a message, refusing any version but [`VERSION`].
-pub fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, CodecError> {
+/// The `"v"` of a payload, when this side speaks it.
+fn version_of(bytes: &[u8]) -> Result<u32, CodecError> {
     match serde_json::from_slice::<Envelope>(bytes)?.v {
-        Some(v) if v == VERSION as u64 => Ok(serde_json::from_slice(bytes)?),
+        Some(v) if (VERSION as u64..=CONTRACT_VERSION as u64).contains(&v) => Ok(v as u32),
         Some(found) => Err(CodecError::WrongVersion { found }),
         None => Err(CodecError::NoVersion),
     }
+}
+
+/// Parses a message, refusing a version this side does not speak.
+pub fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, CodecError> {
+    version_of(bytes)?;
+    Ok(serde_json::from_slice(bytes)?)
 }
 
 /// Every message type with its schema file name, for `schemas/`.
@@ -477,6 +573,10 @@ pub fn schemas() -> Vec<(&'static str, schemars::Schema)> {
         ("command_frame", schemars::schema_for!(CommandFrame)),
         ("truth_frame", schemars::schema_for!(TruthFrame)),
         ("telemetry_frame", schemars::schema_for!(TelemetryFrame)),
+        ("truth_block", schemars::schema_for!(TruthBlock)),
+        ("telemetry_block", schemars::schema_for!(TelemetryBlock)),
+        ("sensor_batch", schemars::schema_for!(SensorBatch)),
+        ("command_batch", schemars::schema_for!(CommandBatch)),
         ("control_event", schemars::schema_for!(ControlEvent)),
         ("status_event", schemars::schema_for!(StatusEvent)),
         ("models_reply", schemars::schema_for!(ModelsReply)),
@@ -591,8 +691,11 @@ mod tests {
         let run = request.spec.resolve().unwrap();
         let new = RunRequest {
             resolved: Some(run.parameters()),
-            ..request
+            contract: Some(CONTRACT_VERSION),
+            batch: Some("c1".into()),
+            ..request.clone()
         };
+        assert!(new.reads_contract_2() && !request.reads_contract_2());
         assert_eq!(decode::<RunRequest>(&encode(&new)).unwrap(), new);
     }
 
@@ -616,8 +719,8 @@ mod tests {
     #[test]
     fn wrong_versions_and_garbage_are_refused() {
         assert!(matches!(
-            decode::<CommandFrame>(br#"{"v":2,"run":"r","step":0,"u":[1]}"#),
-            Err(CodecError::WrongVersion { found: 2 })
+            decode::<CommandFrame>(br#"{"v":3,"run":"r","step":0,"u":[1]}"#),
+            Err(CodecError::WrongVersion { found: 3 })
         ));
         assert!(matches!(
             decode::<CommandFrame>(br#"{"run":"r","step":0,"u":[1]}"#),
@@ -632,5 +735,71 @@ mod tests {
             Err(CodecError::Malformed(_))
         ));
         assert!(decode::<CommandFrame>(br#"{"v":1,"run":"r","step":0,"u":[1.5]}"#).is_ok());
+    }
+
+    fn truth_frame(step: u64) -> TruthFrame {
+        TruthFrame {
+            v: VERSION,
+            run: "r".into(),
+            step,
+            t: step as f64 * 0.01,
+            x: vec![0.1 + step as f64, -2.5e-7],
+            x_d: vec![1.0 / 3.0, 0.0],
+            u_applied: vec![0.7],
+            sensor_dropped: step == 1,
+            actuator_dropped: false,
+            command_missing: false,
+            g: vec![1.0, 0.25],
+            sensor_lost: None,
+            actuator_lost: None,
+            sensor_delay_steps: 0,
+            actuator_delay_steps: 0,
+        }
+    }
+
+    #[test]
+    fn the_truth_key_reads_one_frame_or_a_block_of_them() {
+        let single = encode(&truth_frame(4));
+        assert_eq!(decode_truth(&single).unwrap(), vec![truth_frame(4)]);
+        let frames: Vec<_> = (0..3).map(truth_frame).collect();
+        let block = encode(&TruthBlock {
+            v: CONTRACT_VERSION,
+            run: "r".into(),
+            frames: frames.clone(),
+        });
+        assert_eq!(decode_truth(&block).unwrap(), frames);
+        // A block's `v` is 2; a frame of 2 is read as a block, and is not one.
+        let not_a_block = String::from_utf8(single)
+            .unwrap()
+            .replace(r#""v":1"#, r#""v":2"#);
+        assert!(matches!(
+            decode_truth(not_a_block.as_bytes()),
+            Err(CodecError::Malformed(_))
+        ));
+        assert!(matches!(
+            decode_truth(br#"{"v":3,"run":"r","frames":[]}"#),
+            Err(CodecError::WrongVersion { found: 3 })
+        ));
+    }
+
+    #[test]
+    fn batches_carry_the_frames_as_they_travel_alone() {
+        let command = CommandFrame {
+            v: VERSION,
+            run: "r".into(),
+            step: 7,
+            u: vec![0.5, -1.0 / 7.0],
+            diverged: None,
+        };
+        let batch = CommandBatch {
+            v: CONTRACT_VERSION,
+            frames: vec![command.clone()],
+        };
+        let json = String::from_utf8(encode(&batch)).unwrap();
+        assert!(
+            json.contains(&String::from_utf8(encode(&command)).unwrap()),
+            "{json}"
+        );
+        assert_eq!(decode::<CommandBatch>(json.as_bytes()).unwrap(), batch);
     }
 }

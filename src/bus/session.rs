@@ -139,7 +139,7 @@ pub struct BusConfig {
 /// 16 runs no faster (2.1–2.4×), so they keep their own threads.
 pub const ZENOH_RUNTIME: &str = "(rx: (worker_threads: 1))";
 
-const EXPRESS_KEYS: &str = r#"[{key_exprs: ["**/runs/*/sensor", "**/runs/*/command", "**/bench/**"], config: {express: true}}]"#;
+const EXPRESS_KEYS: &str = r#"[{key_exprs: ["**/runs/*/sensor", "**/runs/*/command", "**/batches/*/sensor", "**/batches/*/command", "**/bench/**"], config: {express: true}}]"#;
 
 /// `connect/timeout_ms` unless a config file sets it: wait for every
 /// endpoint to connect, however long (zenoh's default for peers and routers;

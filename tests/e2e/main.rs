@@ -6,6 +6,7 @@
 mod support;
 
 mod api_e2e;
+mod batches;
 mod browser;
 mod bus_bench;
 mod bus_e2e;

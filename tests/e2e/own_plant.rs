@@ -188,6 +188,8 @@ async fn suite_models_over_the_bus_repeat_the_catalog_in_process() {
         run: "mismatch".into(),
         spec,
         resolved: Some(resolved),
+        contract: None,
+        batch: None,
     };
     let replies = embedded
         .session

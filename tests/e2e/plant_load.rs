@@ -131,7 +131,8 @@ async fn runs_go_to_the_least_loaded_plant_and_full_plants_refuse() {
         report.reason
     );
     // Its load reply counts what it put and received on the runs' keys: the
-    // stopped run's frames, the finished run's 500 steps, the one stop.
+    // stopped run's frames, the finished run's 500 steps (its truth in
+    // blocks of at most 64), the one stop.
     let traffic = controller
         .load(&freed)
         .await
@@ -139,8 +140,10 @@ async fn runs_go_to_the_least_loaded_plant_and_full_plants_refuse() {
         .traffic
         .expect("a Rust plant counts its traffic");
     let (sent, received) = (traffic.sent, traffic.received);
+    assert!(sent.sensor.messages >= 500, "{traffic:?}");
+    let blocks = aic_cosim::bus::messages::BLOCK_STEPS as u64;
     assert!(
-        sent.sensor.messages >= 500 && sent.truth.messages >= 500,
+        (500 / blocks..500).contains(&sent.truth.messages),
         "{traffic:?}"
     );
     assert!(sent.sensor.bytes > 20 * sent.sensor.messages, "{traffic:?}");

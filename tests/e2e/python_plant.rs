@@ -328,9 +328,11 @@ fn the_kits_random_streams_are_the_rust_streams() {
     assert_eq!(lines[3], expected.join(","));
 }
 
-/// The installed kit speaks this side's bus contract: its `CONTRACT_VERSION`
-/// (the `"v"` of its messages) is `bus::messages::VERSION`, its package
-/// version says so, and it is the installed package, not the source folder.
+/// The installed kit speaks a bus contract this side reads: its
+/// `CONTRACT_VERSION` (the `"v"` of its messages) is `bus::messages::VERSION`,
+/// contract 1 (this side speaks 1 and 2, and sends 2's blocks and batches
+/// only to a peer that asks for them), its package version says so, and it
+/// is the installed package, not the source folder.
 /// (Its own unit tests run in CI's pytest stage, against the installed
 /// package: `pytest services/python/tests`.)
 #[test]
@@ -351,6 +353,7 @@ fn the_kits_contract_version_is_the_rusts() {
     let lines: Vec<&str> = out.lines().collect();
     let v = aic_cosim::bus::messages::VERSION;
     assert_eq!(lines[0], format!("{v} {v}"));
+    assert!(v < aic_cosim::bus::messages::CONTRACT_VERSION);
     assert!(lines[1].ends_with(&format!("+contract.{v}")), "{out}");
     let source = Path::new(env!("CARGO_MANIFEST_DIR")).join("services/python");
     assert!(!Path::new(lines[2]).starts_with(&source), "{out}");

@@ -136,8 +136,10 @@ async fn a_tiny_sweep_bench_reports_every_figure() {
     );
     assert!(p.one_process_busiest.is_some());
 
-    // What crossed the bus: each step's sensor frame and command, counted
-    // by both sides; a truth frame per step; a status event or two per run.
+    // What crossed the bus, counted by both sides: the sensor frames and
+    // commands in batches (at most one message a step, fewer with runs at
+    // once), the truth in blocks of up to 64 steps, a status event or two
+    // per run; no telemetry, which nobody subscribed to.
     let find = |traffic: &[TrafficPerStep], key, side, direction| {
         traffic
             .iter()
@@ -147,26 +149,28 @@ async fn a_tiny_sweep_bench_reports_every_figure() {
     };
     assert_eq!(b.traffic.len(), 2);
     for traffic in b.traffic.iter().chain([&b.one_process_traffic]) {
-        for (key, from, to) in [
-            (FrameKey::Sensor, Side::Plant, Side::Controller),
-            (FrameKey::Truth, Side::Plant, Side::Controller),
-            (FrameKey::Command, Side::Controller, Side::Plant),
+        for (key, from, to, most) in [
+            (FrameKey::Sensor, Side::Plant, Side::Controller, 1.0),
+            (FrameKey::Truth, Side::Plant, Side::Controller, 0.1),
+            (FrameKey::Command, Side::Controller, Side::Plant, 1.0),
         ] {
             let (sent, sent_bytes) = find(traffic, key, from, Direction::Sent);
             let (received, received_bytes) = find(traffic, key, to, Direction::Received);
-            // Every step's frame, and no more: a lockstep run loses none.
-            assert_eq!((sent, received), (1.0, 1.0), "{key:?} in {traffic:?}");
+            // A lockstep run loses none: what one side put, the other read.
+            assert_eq!(sent, received, "{key:?} in {traffic:?}");
+            assert!(sent > 0.0 && sent <= most, "{key:?} in {traffic:?}");
             assert_eq!(sent_bytes, received_bytes, "{key:?} in {traffic:?}");
+            // Every step's frame is in them.
             assert!(sent_bytes > 20.0, "{key:?}: {sent_bytes} B");
         }
         let (status, _) = find(traffic, FrameKey::Status, Side::Plant, Direction::Sent);
         // Two (running, then finished) per run of 500 steps.
         assert_eq!(status, 2.0 / 500.0, "{traffic:?}");
-        find(
-            traffic,
-            FrameKey::Telemetry,
-            Side::Controller,
-            Direction::Sent,
+        assert!(
+            traffic
+                .iter()
+                .all(|t| t.key != FrameKey::Telemetry || t.messages_per_step == 0.0),
+            "{traffic:?}"
         );
     }
 

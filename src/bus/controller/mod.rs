@@ -11,9 +11,10 @@
 //! steps — resolve, choose the plant, tell the observers, declare the keys,
 //! request ([`start`], failing with a [`StartError`]), a law another
 //! controller service serves ([`served`]) — the steps of a run in
-//! the bus's callbacks ([`steps`]), the task that watches a run to its end
+//! the bus's callbacks ([`steps`]; a plant's batch of them, [`batches`]), the task that watches a run to its end
 //! ([`watch`]), and the handle whoever started it holds ([`handle`]).
 
+mod batches;
 mod error;
 mod handle;
 mod plants;

@@ -12,6 +12,7 @@ use std::time::Duration;
 use zenoh::qos::CongestionControl;
 use zenoh::Session;
 
+use super::batches::BatchLink;
 use super::error::StartError;
 use super::handle::RunHandle;
 use crate::bus::keys::{check_chunk, KeySpace};
@@ -47,6 +48,8 @@ pub struct ControllerService {
     next_run: AtomicU64,
     pub counters: Arc<ControllerCounters>,
     pub(super) observers: Vec<Arc<dyn RunObserver>>,
+    /// Its batches on each plant that batches its runs, by plant id and lane.
+    pub(super) batches: Mutex<HashMap<(String, usize), Arc<BatchLink>>>,
     _token: zenoh::liveliness::LivelinessToken,
 }
 
@@ -73,12 +76,18 @@ impl ControllerService {
             next_run: AtomicU64::new(first_run_number),
             counters: Arc::default(),
             observers,
+            batches: Mutex::default(),
             _token: token,
         }))
     }
 
     pub fn id(&self) -> &str {
         &self.id
+    }
+
+    /// The session it speaks on.
+    pub fn session(&self) -> &Session {
+        &self.session
     }
 
     /// The key space it speaks.

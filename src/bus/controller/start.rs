@@ -5,26 +5,27 @@
 //! task that watches it ([`super::watch`]). A step that fails tells the
 //! observers that heard of the run that it never started.
 
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 use tokio::sync::watch;
 use zenoh::qos::CongestionControl;
 
+use super::batches::BatchMembership;
 use super::error::StartError;
 use super::handle::RunHandle;
 use super::served::ServedSteps;
 use super::service::{ControllerService, IdClaim};
-use super::steps::{RunLaw, SensorSide, TruthSide, Watchers};
+use super::steps::{RunLaw, SensorSide, TelemetryOut, TruthSide, Watchers};
 use super::watch::{drive_run, FifoSub, LawServer, RunChannels, RunKeys, RunTask};
-use crate::bus::messages::{encode, ModelInfo, RunReply, RunRequest, VERSION};
+use crate::bus::messages::{encode, ModelInfo, RunReply, RunRequest, CONTRACT_VERSION, VERSION};
 use crate::bus::session::BusError;
 use crate::control::{ControlLaw, KindName};
 use crate::error::FieldError;
 use crate::model::PlantCatalog;
 use crate::observe::{lock, RunIdTaken, RunStart, RunWatcher};
 use crate::plants::Plant;
-use crate::scenario::{scenario, ResolvedRun, RunSpec};
+use crate::scenario::{scenario, Mode, ResolvedRun, RunSpec};
 use crate::sim::{build_law, SimError};
 
 /// Where a run's law is: built here, or served by the controller service
@@ -108,6 +109,7 @@ impl ControllerService {
                 LawChoice::Served(server) => Some(server.clone()),
                 LawChoice::Local(_) => None,
             };
+            let served = server.is_some();
             let mut keys = self
                 .declare_run_keys(&run, law, &choice.resolved, &watchers)
                 .await?;
@@ -132,9 +134,12 @@ impl ControllerService {
                 self.hand_over(&server, &run, plant, &choice.resolved, &choice.advertised)
                     .await?;
             }
-            let (plant, plant_alive) = self.request(&run, &spec, &choice).await?;
+            // A lockstep run of a law of this service's steps in its plant's batch.
+            let batched = (!served && choice.resolved.spec.mode == Mode::Lockstep)
+                .then_some(&keys.sensor_side);
+            let (plant, plant_alive, batch) = self.request(&run, &spec, &choice, batched).await?;
             let steps_done = keys.steps_done.clone();
-            Ok::<_, StartError>((plant, (keys.with_plant(plant_alive), steps_done)))
+            Ok::<_, StartError>((plant, (keys.with_plant(plant_alive, batch), steps_done)))
         };
         let (plant, channels) = match requested.await {
             Ok(accepted) => accepted,
@@ -271,11 +276,24 @@ impl ControllerService {
             ),
             LawChoice::Served(_) => (RunLaw::Served(Box::new(ServedSteps::new(resolved))), true),
         };
+        let telemetry = publisher(k.telemetry(run)).await?;
+        let matched = Arc::new(AtomicBool::new(false));
+        let listener_flag = matched.clone();
+        telemetry
+            .matching_listener()
+            .callback(move |status| listener_flag.store(status.matching(), Ordering::Relaxed))
+            .background()
+            .await?;
+        // The listener speaks of changes: the status at its start is read once.
+        matched.store(
+            telemetry.matching_status().await?.matching(),
+            Ordering::Relaxed,
+        );
         let sensor_side = Arc::new(Mutex::new(SensorSide::new(
             law,
             resolved,
             run,
-            publisher(k.telemetry(run)).await?,
+            TelemetryOut::new(telemetry, matched),
             steps_done.clone(),
             self.counters.clone(),
             watchers.clone(),
@@ -320,12 +338,15 @@ impl ControllerService {
     /// Asks the candidate plants, the least loaded first, to take the run;
     /// one that refuses for its load (a race with another controller) passes
     /// the run to the next. The plant that took it, and its liveliness.
+    /// A run whose steps are `batched` joins the candidate's batch first
+    /// (and leaves it when the candidate refuses).
     async fn request(
         &self,
         run: &str,
         spec: &RunSpec,
         choice: &PlantChoice,
-    ) -> Result<(String, FifoSub), StartError> {
+        batched: Option<&Arc<Mutex<SensorSide>>>,
+    ) -> Result<(String, FifoSub, Option<BatchMembership>), StartError> {
         let mut refusals = Vec::new();
         for plant in &choice.candidates {
             let plant_alive = self
@@ -334,8 +355,18 @@ impl ControllerService {
                 .declare_subscriber(self.keys.alive_plant(plant))
                 .await
                 .map_err(BusError::from)?;
-            match self.request_run(plant, run, &choice.resolved).await {
-                Ok(()) => return Ok((plant.clone(), plant_alive)),
+            let (batch, asked) = match batched {
+                Some(side) => {
+                    let (membership, name) = self.join_batch(plant, run, side).await?;
+                    (Some(membership), Some(name))
+                }
+                None => (None, None),
+            };
+            match self
+                .request_run(plant, run, &choice.resolved, asked.as_deref())
+                .await
+            {
+                Ok(()) => return Ok((plant.clone(), plant_alive, batch)),
                 Err(StartError::Rejected(e)) if e.field == "plant" && spec.plant.is_none() => {
                     refusals.push(format!("{plant}: {}", e.reason));
                 }
@@ -354,18 +385,22 @@ impl ControllerService {
         })
     }
 
-    /// Sends the run request to the plant and reads its answer.
+    /// Sends the run request to the plant (asking for batch `batch`, if
+    /// any) and reads its answer.
     async fn request_run(
         &self,
         plant: &str,
         run: &str,
         resolved: &ResolvedRun,
+        batch: Option<&str>,
     ) -> Result<(), StartError> {
         let request = RunRequest {
             v: VERSION,
             run: run.to_string(),
             spec: resolved.spec.clone(),
             resolved: Some(resolved.parameters()),
+            contract: Some(CONTRACT_VERSION),
+            batch: batch.map(str::to_string),
         };
         let answer: RunReply = self
             .query_plant(

@@ -5,8 +5,9 @@
 //! [`super::served`]); the truth callback keeps the plant's side of the
 //! trajectory. Each tells the run's watchers each step; none waits on anything.
 
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
+use std::time::Instant;
 
 use zenoh::pubsub::Publisher;
 use zenoh::Wait;
@@ -14,7 +15,8 @@ use zenoh::Wait;
 use super::served::{ServedStep, ServedSteps};
 use super::service::ControllerCounters;
 use crate::bus::messages::{
-    decode, encode, CommandFrame, SensorFrame, TelemetryFrame, TruthFrame, VERSION,
+    decode, decode_truth, encode, CommandFrame, SensorFrame, TelemetryBlock, TelemetryFrame,
+    BLOCK_AGE, BLOCK_STEPS, CONTRACT_VERSION, VERSION,
 };
 use crate::bus::traffic::FrameKey;
 use crate::control::ControlLaw;
@@ -61,7 +63,7 @@ pub(super) struct SensorSide {
     pub(super) last_frame: std::time::Instant,
     /// The run is over: late frames are ignored.
     pub(super) closed: bool,
-    telemetry: Publisher<'static>,
+    telemetry: TelemetryOut,
     steps_done: Arc<AtomicU64>,
     counters: Arc<ControllerCounters>,
     watchers: Watchers,
@@ -69,12 +71,12 @@ pub(super) struct SensorSide {
 
 impl SensorSide {
     /// The controller side of run `run` of `resolved`, its commands from
-    /// `law`, publishing on `telemetry`, counting its steps in `steps_done`.
+    /// `law`, its telemetry to `telemetry`, counting its steps in `steps_done`.
     pub fn new(
         law: RunLaw,
         resolved: &ResolvedRun,
         run: &str,
-        telemetry: Publisher<'static>,
+        telemetry: TelemetryOut,
         steps_done: Arc<AtomicU64>,
         counters: Arc<ControllerCounters>,
         watchers: Watchers,
@@ -99,22 +101,66 @@ impl SensorSide {
         }
     }
 
+    /// A sensor frame on the run's own key: its command goes out on the
+    /// run's own `command` key.
     pub fn on_frame(&mut self, sample: &zenoh::sample::Sample) {
         let bytes = sample.payload().len();
         self.counters.traffic.received(FrameKey::Sensor, bytes);
-        if self.failure.is_some() || self.closed {
+        let Some(frame) = self.take_frame(decode::<SensorFrame>(&sample.payload().to_bytes()).ok())
+        else {
+            return;
+        };
+        let Some(command_frame) = self.answer(&frame) else {
+            return;
+        };
+        let RunLaw::Local { command, .. } = &self.law else {
+            return;
+        };
+        let payload = encode(&command_frame);
+        let bytes = payload.len();
+        if let Err(e) = command.put(payload).wait() {
+            self.failure = Some(format!("publishing the command failed: {e}"));
             return;
         }
-        let frame = match decode::<SensorFrame>(&sample.payload().to_bytes()) {
-            Ok(f) if f.run == self.run && f.step == self.next_step => f,
+        self.counters.traffic.sent(FrameKey::Command, bytes);
+        self.after_answer(&frame, &command_frame);
+    }
+
+    /// A sensor frame that came in its plant's batch: the command to send
+    /// back in the batch's answer, if the frame takes one. Once the answer
+    /// is out, [`Self::after_answer`].
+    pub fn on_batched(&mut self, frame: SensorFrame) -> Option<(SensorFrame, CommandFrame)> {
+        let frame = self.take_frame(Some(frame))?;
+        let command = self.answer(&frame)?;
+        Some((frame, command))
+    }
+
+    /// Publishing a batch's answer failed: the run has failed.
+    pub fn answer_lost(&mut self, e: &str) {
+        self.failure = Some(format!("publishing the command batch failed: {e}"));
+    }
+
+    /// The frame if it is this run's next one; anything else is counted bad.
+    fn take_frame(&mut self, frame: Option<SensorFrame>) -> Option<SensorFrame> {
+        if self.failure.is_some() || self.closed {
+            return None;
+        }
+        let frame = match frame {
+            Some(f) if f.run == self.run && f.step == self.next_step => f,
             _ => {
                 self.bad += 1;
                 self.counters.bad_payloads.fetch_add(1, Ordering::Relaxed);
-                return;
+                return None;
             }
         };
         self.next_step += 1;
         self.last_frame = std::time::Instant::now();
+        Some(frame)
+    }
+
+    /// Steps the law on a frame: the command to send (a local law's), or
+    /// `None` (a served law's service answers).
+    fn answer(&mut self, frame: &SensorFrame) -> Option<CommandFrame> {
         if frame.measured_step.is_some_and(|m| m > frame.step) {
             // A sample from the future breaks the contract: counted, and the
             // step goes on as if it was lost.
@@ -137,11 +183,12 @@ impl SensorSide {
             }
             sample = None;
         }
-        let (law, command) = match &mut self.law {
-            RunLaw::Local { law, command } => (law, command),
+        let law = match &mut self.law {
+            RunLaw::Local { law, .. } => law,
             RunLaw::Served(steps) => {
                 steps.sensor(frame.step, frame.t, sample);
-                return self.tell_served();
+                self.tell_served();
+                return None;
             }
         };
         if let (Some(last), Some(u_applied)) =
@@ -153,7 +200,7 @@ impl SensorSide {
         // The end-of-step rule, as in process: a non-finite command ends the
         // run before it acts; the plant is told so in place of the command.
         let diverged = self.end_of_step.command(u);
-        let command_frame = CommandFrame {
+        Some(CommandFrame {
             v: VERSION,
             run: self.run.clone(),
             step: frame.step,
@@ -163,20 +210,23 @@ impl SensorSide {
                 u.to_vec()
             },
             diverged,
-        };
-        let payload = encode(&command_frame);
-        let bytes = payload.len();
-        if let Err(e) = command.put(payload).wait() {
-            self.failure = Some(format!("publishing the command failed: {e}"));
-            return;
-        }
-        self.counters.traffic.sent(FrameKey::Command, bytes);
+        })
+    }
+
+    /// What a step keeps and tells once its command is out (off the loop's
+    /// critical path): the command, `ĝ`, the watchers' telemetry and the
+    /// telemetry frames.
+    pub fn after_answer(&mut self, frame: &SensorFrame, command_frame: &CommandFrame) {
         if command_frame.diverged.is_some() {
             // The run ends here: nothing after this step is the controller's.
             self.closed = true;
+            self.flush_telemetry();
             self.steps_done.store(self.next_step, Ordering::Relaxed);
             return;
         }
+        let RunLaw::Local { law, .. } = &mut self.law else {
+            return;
+        };
         let tel = law.telemetry();
         self.commands.extend_from_slice(&command_frame.u);
         // Only a law with an estimate of `g` (AIC's `ĝ`) has one to keep.
@@ -185,9 +235,14 @@ impl SensorSide {
         }
         self.watchers
             .each(|w| w.telemetry(frame.step, frame.t, &tel));
-        let telemetry = TelemetryFrame::new(&self.run, frame.step, frame.t, &tel);
-        put_telemetry(&self.telemetry, &self.counters, encode(&telemetry));
+        self.telemetry
+            .keep(&self.run, frame.step, frame.t, &tel, &self.counters);
         self.steps_done.store(self.next_step, Ordering::Relaxed);
+    }
+
+    /// Puts the telemetry frames kept so far (the run's end).
+    pub fn flush_telemetry(&mut self) {
+        self.telemetry.flush(&self.run, &self.counters);
     }
 
     /// A command frame of a served law (the command callback).
@@ -217,7 +272,7 @@ impl SensorSide {
         let RunLaw::Served(steps) = &mut self.law else {
             return;
         };
-        let (run, watchers, telemetry) = (&self.run, &self.watchers, &self.telemetry);
+        let (run, watchers, telemetry) = (&self.run, &self.watchers, &mut self.telemetry);
         let counters = &self.counters;
         let (commands, steps_done) = (&mut self.commands, &self.steps_done);
         let mut closed = false;
@@ -241,23 +296,80 @@ impl SensorSide {
                         let mut tel = signals.telemetry();
                         tel.sample_age_steps = age_steps;
                         watchers.each(|w| w.telemetry(step, t_s, &tel));
-                        let frame = TelemetryFrame::new(run, step, t_s, &tel);
-                        put_telemetry(telemetry, counters, encode(&frame));
+                        telemetry.keep(run, step, t_s, &tel, counters);
                         steps_done.store(step + 1, Ordering::Relaxed);
                     },
                 )
                 .is_some()
         {}
         self.closed |= closed;
+        if closed {
+            self.flush_telemetry();
+        }
     }
 }
 
-/// Puts a telemetry frame, counted once zenoh took it. A lost one costs the
-/// recorder a step's internals, not the run: no failure.
-fn put_telemetry(publisher: &Publisher<'static>, counters: &ControllerCounters, frame: Vec<u8>) {
-    let bytes = frame.len();
-    if publisher.put(frame).wait().is_ok() {
-        counters.traffic.sent(FrameKey::Telemetry, bytes);
+/// A run's telemetry frames on the bus: made only while a subscriber
+/// matches the run's `telemetry` key (nobody pays for frames nobody reads),
+/// and put in [`TelemetryBlock`]s.
+pub(super) struct TelemetryOut {
+    publisher: Publisher<'static>,
+    /// Whether a subscriber matches, kept by the publisher's matching listener.
+    matched: Arc<AtomicBool>,
+    pending: Vec<TelemetryFrame>,
+    /// When the first pending frame was made.
+    since: Instant,
+}
+
+impl TelemetryOut {
+    /// Telemetry on `publisher`, made while `matched` holds.
+    pub fn new(publisher: Publisher<'static>, matched: Arc<AtomicBool>) -> Self {
+        Self {
+            publisher,
+            matched,
+            pending: Vec::new(),
+            since: Instant::now(),
+        }
+    }
+
+    /// Keeps a step's telemetry frame when someone listens, and puts the
+    /// block when it is full or [`BLOCK_AGE`] old.
+    fn keep(
+        &mut self,
+        run: &str,
+        step: u64,
+        t_s: f64,
+        tel: &crate::aic::Telemetry<'_>,
+        counters: &ControllerCounters,
+    ) {
+        if !self.matched.load(Ordering::Relaxed) {
+            self.pending.clear();
+            return;
+        }
+        if self.pending.is_empty() {
+            self.since = Instant::now();
+        }
+        self.pending.push(TelemetryFrame::new(run, step, t_s, tel));
+        if self.pending.len() >= BLOCK_STEPS || self.since.elapsed() >= BLOCK_AGE {
+            self.flush(run, counters);
+        }
+    }
+
+    /// Puts the frames kept so far, counted once zenoh took them. A lost
+    /// block costs a viewer some steps' internals, not the run: no failure.
+    fn flush(&mut self, run: &str, counters: &ControllerCounters) {
+        if self.pending.is_empty() {
+            return;
+        }
+        let payload = encode(&TelemetryBlock {
+            v: CONTRACT_VERSION,
+            run: run.to_string(),
+            frames: std::mem::take(&mut self.pending),
+        });
+        let bytes = payload.len();
+        if self.publisher.put(payload).wait().is_ok() {
+            counters.traffic.sent(FrameKey::Telemetry, bytes);
+        }
     }
 }
 
@@ -298,30 +410,35 @@ impl TruthSide {
         }
     }
 
+    /// A payload on the run's `truth` key: one frame or a block, each
+    /// frame taken when it is the next step's and fits the model.
     pub fn on_frame(&self, sample: &zenoh::sample::Sample) {
         let bytes = sample.payload().len();
         self.counters.traffic.received(FrameKey::Truth, bytes);
+        let Ok(frames) = decode_truth(&sample.payload().to_bytes()) else {
+            self.bad.fetch_add(1, Ordering::Relaxed);
+            self.counters.bad_payloads.fetch_add(1, Ordering::Relaxed);
+            return;
+        };
         let mut trajectory = lock(&self.trajectory);
-        match decode::<TruthFrame>(&sample.payload().to_bytes()) {
-            Ok(f)
-                if f.run == self.run
-                    && f.step == trajectory.steps() as u64
-                    && f.x.len() == self.n_x
-                    && f.x_d.len() == self.n_x
-                    && f.u_applied.len() == self.n_u
-                    && f.g.len() == self.n_x * self.n_u =>
+        for f in &frames {
+            if f.run == self.run
+                && f.step == trajectory.steps() as u64
+                && f.x.len() == self.n_x
+                && f.x_d.len() == self.n_x
+                && f.u_applied.len() == self.n_u
+                && f.g.len() == self.n_x * self.n_u
             {
                 let step = f.view();
                 trajectory.push_truth(&step);
                 self.watchers.each(|w| w.truth(&step));
-                if trajectory.steps() as u64 >= self.awaited_steps.load(Ordering::Acquire) {
-                    self.complete.notify_one();
-                }
-            }
-            _ => {
+            } else {
                 self.bad.fetch_add(1, Ordering::Relaxed);
                 self.counters.bad_payloads.fetch_add(1, Ordering::Relaxed);
             }
+        }
+        if trajectory.steps() as u64 >= self.awaited_steps.load(Ordering::Acquire) {
+            self.complete.notify_one();
         }
     }
 

@@ -11,6 +11,7 @@ use std::time::Duration;
 use tokio::sync::watch;
 use zenoh::sample::SampleKind;
 
+use super::batches::BatchMembership;
 use super::service::{ControllerCounters, Runs};
 use super::steps::{SensorSide, TruthSide, Watchers};
 use crate::bus::messages::{
@@ -42,9 +43,10 @@ pub(super) struct RunKeys {
 }
 
 impl RunKeys {
-    pub fn with_plant(self, plant_alive: FifoSub) -> RunChannels {
+    pub fn with_plant(self, plant_alive: FifoSub, batch: Option<BatchMembership>) -> RunChannels {
         RunChannels {
             sensor: self.sensor,
+            batch,
             command_in: self.command_in,
             law_alive: self.law_alive,
             sensor_side: self.sensor_side,
@@ -97,6 +99,8 @@ impl LawServer {
 /// Every key of a run the task that watches it uses.
 pub(super) struct RunChannels {
     sensor: zenoh::pubsub::Subscriber<()>,
+    /// Its place in its plant's batch, when the plant batches it.
+    batch: Option<BatchMembership>,
     command_in: Option<zenoh::pubsub::Subscriber<()>>,
     law_alive: Option<LawServer>,
     sensor_side: Arc<Mutex<SensorSide>>,
@@ -145,8 +149,10 @@ pub(super) async fn drive_run(ch: RunChannels, task: RunTask) {
     let watched = watch_run(&ch, &task).await;
     // No step after this one is the run's.
     drop(ch.sensor);
+    drop(ch.batch);
     drop(ch.command_in);
     drop(ch.truth);
+    lock(&ch.sensor_side).flush_telemetry();
     let report = report_of(&ch.sensor_side, &ch.truth_side, &task, watched);
     let event = StatusEvent {
         v: VERSION,
