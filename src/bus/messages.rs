@@ -553,6 +553,14 @@ struct Envelope {
 
 /// The `"v"` of a payload, when this side speaks it.
 fn version_of(bytes: &[u8]) -> Result<u32, CodecError> {
+    // Every encoder of this side writes `"v"` first: read it there instead
+    // of parsing the whole payload twice (a block is 20 kB of numbers).
+    if let [b'{', b'"', b'v', b'"', b':', digit @ b'0'..=b'9', b',', ..] = bytes {
+        let v = u32::from(digit - b'0');
+        if (VERSION..=CONTRACT_VERSION).contains(&v) {
+            return Ok(v);
+        }
+    }
     match serde_json::from_slice::<Envelope>(bytes)?.v {
         Some(v) if (VERSION as u64..=CONTRACT_VERSION as u64).contains(&v) => Ok(v as u32),
         Some(found) => Err(CodecError::WrongVersion { found }),
@@ -560,10 +568,24 @@ fn version_of(bytes: &[u8]) -> Result<u32, CodecError> {
     }
 }
 
-/// Parses a message, refusing a version this side does not speak.
+/// Parses a message of contract 1 (`"v": 1`), refusing any other version.
 pub fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, CodecError> {
-    version_of(bytes)?;
-    Ok(serde_json::from_slice(bytes)?)
+    decode_version(bytes, VERSION)
+}
+
+/// Parses a message contract 2 added (`"v": 2`: a block or a batch),
+/// refusing any other version.
+pub fn decode_v2<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, CodecError> {
+    decode_version(bytes, CONTRACT_VERSION)
+}
+
+fn decode_version<T: DeserializeOwned>(bytes: &[u8], version: u32) -> Result<T, CodecError> {
+    match version_of(bytes)? {
+        v if v == version => Ok(serde_json::from_slice(bytes)?),
+        found => Err(CodecError::WrongVersion {
+            found: found.into(),
+        }),
+    }
 }
 
 /// Every message type with its schema file name, for `schemas/`.
@@ -735,6 +757,15 @@ mod tests {
             Err(CodecError::Malformed(_))
         ));
         assert!(decode::<CommandFrame>(br#"{"v":1,"run":"r","step":0,"u":[1.5]}"#).is_ok());
+        // A frame of contract 1 is `"v": 1` whoever sends it; a batch is 2.
+        assert!(matches!(
+            decode::<CommandFrame>(br#"{"v":2,"run":"r","step":0,"u":[1]}"#),
+            Err(CodecError::WrongVersion { found: 2 })
+        ));
+        assert!(matches!(
+            decode_v2::<CommandBatch>(br#"{"v":1,"frames":[]}"#),
+            Err(CodecError::WrongVersion { found: 1 })
+        ));
     }
 
     fn truth_frame(step: u64) -> TruthFrame {
@@ -754,6 +785,25 @@ mod tests {
             actuator_lost: None,
             sensor_delay_steps: 0,
             actuator_delay_steps: 0,
+        }
+    }
+
+    #[test]
+    fn the_version_reads_the_same_first_or_anywhere() {
+        for (payload, v) in [
+            (&br#"{"v":1,"run":"r"}"#[..], Some(1)),
+            (br#"{"v":2,"run":"r"}"#, Some(2)),
+            (br#"{"run":"r","v":2}"#, Some(2)),
+            (br#"{ "v": 1, "run": "r"}"#, Some(1)),
+            (br#"{"v":3,"run":"r"}"#, None),
+            (br#"{"v":12,"run":"r"}"#, None),
+        ] {
+            assert_eq!(
+                version_of(payload).ok(),
+                v,
+                "{}",
+                String::from_utf8_lossy(payload)
+            );
         }
     }
 
@@ -800,6 +850,6 @@ mod tests {
             json.contains(&String::from_utf8(encode(&command)).unwrap()),
             "{json}"
         );
-        assert_eq!(decode::<CommandBatch>(json.as_bytes()).unwrap(), batch);
+        assert_eq!(decode_v2::<CommandBatch>(json.as_bytes()).unwrap(), batch);
     }
 }

@@ -82,9 +82,20 @@ async fn garbage_payloads_are_counted_and_change_nothing() {
         br#"{"v":1}"#,
         b"",
     ];
+    // The run's steps cross in its plant's batch (the controller `c1`'s first,
+    // `c1-0`); its own command key has no reader on the plant's side.
+    let (batch_command, batch_sensor) = (
+        keys.batch_command("p1", "c1-0"),
+        keys.batch_sensor("p1", "c1-0"),
+    );
     for i in 0..1000 {
         let payload = garbage[i % garbage.len()].to_vec();
-        for key in [keys.command("g1"), keys.sensor("g1")] {
+        for key in [
+            keys.command("g1"),
+            keys.sensor("g1"),
+            batch_command.clone(),
+            batch_sensor.clone(),
+        ] {
             vandal
                 .put(key, payload.clone())
                 .congestion_control(CongestionControl::Block)
@@ -127,17 +138,24 @@ async fn garbage_payloads_are_counted_and_change_nothing() {
         bits(&reference.u[..steps]),
         "garbage changed the commands"
     );
-    let plant_bad = report.plant_stats.unwrap().bad_payloads;
+    // The plant service counts the bad batches and the bad run requests; the
+    // controller the bad frames on the run's own key (in the run's report)
+    // and the bad batches (in its service's counters).
+    let plant_bad = counters.bad_payloads.load(Ordering::Relaxed);
     assert!(
-        plant_bad >= 1000,
-        "the plant counted {plant_bad} bad commands of 1000"
+        plant_bad >= 1000 + 250,
+        "the plant counted {plant_bad} bad payloads of 1250"
     );
     assert!(
         report.bad_payloads >= 1000,
         "the controller counted {} bad frames of 1000",
         report.bad_payloads
     );
-    assert!(counters.bad_payloads.load(Ordering::Relaxed) >= 250);
+    let controller_bad = controller.counters.bad_payloads.load(Ordering::Relaxed);
+    assert!(
+        controller_bad >= 2000,
+        "the controller counted {controller_bad} of 2000"
+    );
     // Still serving: a second run starts and finishes.
     let mut short = RunSpec::new("vsm", 1.0, 1.0, 1);
     short.duration = Some(0.5);

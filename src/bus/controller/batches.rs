@@ -13,7 +13,7 @@ use zenoh::Wait as _;
 
 use super::service::{ControllerCounters, ControllerService};
 use super::steps::SensorSide;
-use crate::bus::messages::{decode, encode, CommandFrame, SensorBatch, CONTRACT_VERSION};
+use crate::bus::messages::{decode_v2, encode, CommandFrame, SensorBatch, CONTRACT_VERSION};
 use crate::bus::session::BusError;
 use crate::bus::traffic::FrameKey;
 use crate::observe::lock;
@@ -134,7 +134,7 @@ fn on_sensor_batch(
 ) {
     let payload = sample.payload().to_bytes();
     counters.traffic.received(FrameKey::Sensor, payload.len());
-    let Ok(batch) = decode::<SensorBatch>(&payload) else {
+    let Ok(batch) = decode_v2::<SensorBatch>(&payload) else {
         counters
             .bad_payloads
             .fetch_add(1, std::sync::atomic::Ordering::Relaxed);

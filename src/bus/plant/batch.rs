@@ -1,28 +1,37 @@
-//! The runs of one controller stepped together (contract 2): one task steps
-//! every run of the batch that has its command, then sends the next step's
-//! sensor frames of all of them in one [`SensorBatch`] and reads their
-//! commands from one [`CommandBatch`]. Across processes that is one wake-up
-//! of each side a round instead of one a step; each run keeps its own
-//! command deadline, statistics, truth, status and control keys, and steps
-//! exactly as it would alone ([`PlantLoop`]).
+//! The runs of one controller stepped together (contract 2): every run of
+//! the batch that has its command is stepped, then the next step's sensor
+//! frames of all of them go in one [`SensorBatch`], and their commands come
+//! back in one [`CommandBatch`]. The batch steps in the command key's zenoh
+//! callback, on the thread that read the batch: no hop to another task, so
+//! across processes a round wakes one thread a side instead of one a step
+//! and a task. Each run keeps its own command deadline, statistics, truth,
+//! status and control keys, and steps exactly as it would alone
+//! ([`PlantLoop`]).
 
-use std::sync::Arc;
-use std::time::Instant;
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, Weak};
+use std::time::{Duration, Instant};
 
-use tokio::sync::{mpsc, oneshot};
+use tokio::sync::oneshot;
+use zenoh::bytes::ZBytes;
 use zenoh::qos::CongestionControl;
 use zenoh::{Session, Wait as _};
 
-use super::steps::{publish_failed, FifoSub, PlantCounters, PlantLoop, RunChannels, Wait};
+use super::steps::{publish_failed, ControlSink, PlantCounters, PlantLoop, RunChannels, Wait};
 use crate::bus::keys::KeySpace;
-use crate::bus::messages::{decode, encode, CommandBatch, SensorBatch, CONTRACT_VERSION};
+use crate::bus::messages::{decode_v2, encode, CommandBatch, SensorBatch, CONTRACT_VERSION};
 use crate::bus::session::BusError;
 use crate::bus::traffic::FrameKey;
-use crate::run::{Ending, Outcome};
-use std::sync::atomic::Ordering;
+use crate::observe::lock;
+use crate::run::Ending;
 
-/// How often the batch's task yields to the runtime.
-const YIELD_EVERY_ROUNDS: usize = 16;
+/// At most this many events are handled on the thread that delivered the
+/// first: a controller in this same session answers inside our own `put`,
+/// so a run would otherwise go to its end inside one callback, and the
+/// thread it was delivered on never gets back to its own work. The rest go
+/// on on a task of the service's runtime.
+const INLINE_EVENTS: usize = 16;
 
 /// One run of a batch: its plant side and its keys.
 pub(super) struct Member {
@@ -56,121 +65,168 @@ impl Member {
     }
 }
 
-/// A batch of the plant service: its task, and how runs join it and hear
-/// their control events.
+/// What happens to a batch.
+enum Event {
+    Join(Box<Member>),
+    Commands(ZBytes),
+    Control(String, Vec<u8>),
+    /// The clock: commands past their deadline are missing.
+    Tick,
+}
+
+/// A batch's state and the events not yet handled. Whoever delivers an
+/// event handles the queue unless another thread (or this one, further up
+/// its stack) already does; that one then handles it too.
+struct Shared {
+    group: Mutex<Group>,
+    inbox: Mutex<VecDeque<Event>>,
+    busy: AtomicBool,
+    runtime: tokio::runtime::Handle,
+}
+
+impl Shared {
+    fn deliver(self: &Arc<Self>, event: Event) {
+        lock(&self.inbox).push_back(event);
+        self.drain();
+    }
+
+    fn drain(self: &Arc<Self>) {
+        let mut handled = 0;
+        loop {
+            if self.busy.swap(true, Ordering::AcqRel) {
+                return;
+            }
+            loop {
+                // Not in the loop's condition: its guard would live through
+                // the body, where a controller in this process delivers again.
+                let next = lock(&self.inbox).pop_front();
+                let Some(event) = next else { break };
+                lock(&self.group).handle(event);
+                handled += 1;
+                if handled >= INLINE_EVENTS {
+                    self.busy.store(false, Ordering::Release);
+                    let shared = self.clone();
+                    self.runtime.spawn(async move { shared.drain() });
+                    return;
+                }
+            }
+            self.busy.store(false, Ordering::Release);
+            // An event that came after the queue looked empty, and before
+            // `busy` was let go, has nobody else to handle it.
+            if lock(&self.inbox).is_empty() {
+                return;
+            }
+        }
+    }
+}
+
+/// A batch of the plant service: its command key and its clock.
 pub(super) struct Batch {
-    joins: mpsc::UnboundedSender<Member>,
-    /// `(run, payload)` of a control event on a member's `control` key.
-    pub control: mpsc::UnboundedSender<(String, Vec<u8>)>,
-    task: tokio::task::JoinHandle<()>,
+    shared: Arc<Shared>,
+    _commands: zenoh::pubsub::Subscriber<()>,
+    clock: tokio::task::JoinHandle<()>,
 }
 
 impl Drop for Batch {
     fn drop(&mut self) {
-        self.task.abort();
+        self.clock.abort();
     }
 }
 
 impl Batch {
-    /// Declares batch `batch`'s keys on plant `plant` and starts its task.
+    /// Declares batch `batch`'s keys on plant `plant`; its clock ticks every
+    /// tenth of `command_timeout` (a missing command is declared at most
+    /// that late).
     pub async fn declare(
         session: &Session,
         keys: &KeySpace,
         plant: &str,
         batch: &str,
         counters: Arc<PlantCounters>,
+        command_timeout: Duration,
     ) -> Result<Self, BusError> {
-        let commands = session
-            .declare_subscriber(keys.batch_command(plant, batch))
-            .await?;
         let sensor = session
             .declare_publisher(keys.batch_sensor(plant, batch))
             .congestion_control(CongestionControl::Block)
             .await?;
-        let (joins, joins_rx) = mpsc::unbounded_channel();
-        let (control, control_rx) = mpsc::unbounded_channel();
-        let group = Group {
-            members: Vec::new(),
-            sensor,
-            counters,
-            rounds_since_yield: 0,
-        };
-        let task = tokio::spawn(group.run(commands, joins_rx, control_rx));
+        let shared = Arc::new(Shared {
+            group: Mutex::new(Group {
+                members: Vec::new(),
+                sensor,
+                counters,
+            }),
+            inbox: Mutex::default(),
+            busy: AtomicBool::new(false),
+            runtime: tokio::runtime::Handle::current(),
+        });
+        let to_batch = Arc::downgrade(&shared);
+        let commands = session
+            .declare_subscriber(keys.batch_command(plant, batch))
+            .callback(move |sample| {
+                if let Some(shared) = to_batch.upgrade() {
+                    shared.deliver(Event::Commands(sample.payload().clone()));
+                }
+            })
+            .await?;
+        let ticking = Arc::downgrade(&shared);
+        let clock = tokio::spawn(async move {
+            let mut tick =
+                tokio::time::interval((command_timeout / 10).max(Duration::from_millis(1)));
+            tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+            loop {
+                tick.tick().await;
+                match ticking.upgrade() {
+                    Some(shared) => shared.deliver(Event::Tick),
+                    None => break,
+                }
+            }
+        });
         Ok(Self {
-            joins,
-            control,
-            task,
+            shared,
+            _commands: commands,
+            clock,
         })
     }
 
-    /// Whether its task still runs (it ends only if it panicked).
+    /// Whether its clock still runs (it stops only if it panicked).
     pub fn is_alive(&self) -> bool {
-        !self.task.is_finished()
+        !self.clock.is_finished()
     }
 
-    /// Hands a run to the batch; `false` when the batch's task is gone.
-    pub fn join(&self, member: Member) -> bool {
-        self.joins.send(member).is_ok()
+    /// Where a member's control events go (it holds the batch weakly: a
+    /// member's keys are the batch's own).
+    pub fn control_sink(&self) -> ControlSink {
+        let shared: Weak<Shared> = Arc::downgrade(&self.shared);
+        Arc::new(move |run, payload| {
+            if let Some(shared) = shared.upgrade() {
+                shared.deliver(Event::Control(run, payload));
+            }
+        })
+    }
+
+    /// Hands a run to the batch.
+    pub fn join(&self, member: Member) {
+        self.shared.deliver(Event::Join(Box::new(member)));
     }
 }
 
-/// The batch's task's state.
+/// A batch's state.
 struct Group {
     members: Vec<Member>,
     sensor: zenoh::pubsub::Publisher<'static>,
     counters: Arc<PlantCounters>,
-    rounds_since_yield: usize,
 }
 
 impl Group {
-    async fn run(
-        mut self,
-        commands: FifoSub,
-        mut joins: mpsc::UnboundedReceiver<Member>,
-        mut control: mpsc::UnboundedReceiver<(String, Vec<u8>)>,
-    ) {
-        loop {
-            self.settle();
-            let deadline = self
-                .members
-                .iter()
-                .filter(|m| m.waits())
-                .filter_map(|m| m.awaiting.map(|(_, due)| due))
-                .min();
-            let due = async {
-                match deadline {
-                    Some(due) => tokio::time::sleep_until(due.into()).await,
-                    None => std::future::pending().await,
-                }
-            };
-            tokio::select! {
-                member = joins.recv() => match member {
-                    Some(member) => self.join(member),
-                    None => break,
-                },
-                sample = commands.recv_async() => match sample {
-                    Ok(sample) => self.on_commands(&sample),
-                    Err(_) => break,
-                },
-                event = control.recv() => {
-                    if let Some((run, payload)) = event {
-                        self.on_control(&run, &payload);
-                    }
-                }
-                _ = due => self.on_deadline(Instant::now()),
-            }
-            // A controller in this same session answers inside our own
-            // `put`: yield now and then (see `single::run_plant`), every 16
-            // rounds (a yield costs a syscall; each round reads the queue).
-            if self.rounds_since_yield >= YIELD_EVERY_ROUNDS {
-                self.rounds_since_yield = 0;
-                tokio::task::yield_now().await;
-            }
+    /// An event, then the round it completes.
+    fn handle(&mut self, event: Event) {
+        match event {
+            Event::Join(member) => self.join(*member),
+            Event::Commands(payload) => self.on_commands(&payload.to_bytes()),
+            Event::Control(run, payload) => self.on_control(&run, &payload),
+            Event::Tick => self.on_deadline(Instant::now()),
         }
-        for mut member in self.members.drain(..) {
-            let end = Ending::new(Outcome::Stopped, "the plant service is shutting down");
-            member.lp.finish(&member.ch, end);
-        }
+        self.settle();
     }
 
     fn join(&mut self, member: Member) {
@@ -181,12 +237,11 @@ impl Group {
     }
 
     /// A command batch: each frame to the member it answers.
-    fn on_commands(&mut self, sample: &zenoh::sample::Sample) {
-        let payload = sample.payload().to_bytes();
+    fn on_commands(&mut self, payload: &[u8]) {
         self.counters
             .traffic
             .received(FrameKey::Command, payload.len());
-        let Ok(batch) = decode::<CommandBatch>(&payload) else {
+        let Ok(batch) = decode_v2::<CommandBatch>(payload) else {
             self.counters.bad_payloads.fetch_add(1, Ordering::Relaxed);
             return;
         };
@@ -244,7 +299,7 @@ impl Group {
                 Ok(()) if member.lp.runner.step() == member.lp.total_steps => {
                     Some(Ending::FINISHED)
                 }
-                Ok(()) => member.lp.publish_truth(&member.ch, false).err(),
+                Ok(()) => None,
             };
             match end {
                 Some(end) => {
@@ -276,11 +331,24 @@ impl Group {
             return;
         }
         self.counters.traffic.sent(FrameKey::Sensor, bytes);
-        self.rounds_since_yield += 1;
         let sent = Instant::now();
         let due = sent + self.members[0].lp.command_timeout();
         for member in &mut self.members {
             member.awaiting = Some((sent, due));
+        }
+        // The truth that is due goes while the controller steps the laws:
+        // off the round's critical path. A run that cannot publish it ends
+        // here (its frame of this round is answered to nobody).
+        let mut i = 0;
+        while i < self.members.len() {
+            let member = &mut self.members[i];
+            match member.lp.publish_truth(&member.ch, false) {
+                Ok(()) => i += 1,
+                Err(end) => {
+                    let mut member = self.members.remove(i);
+                    member.lp.finish(&member.ch, end);
+                }
+            }
         }
     }
 }

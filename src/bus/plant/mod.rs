@@ -243,7 +243,7 @@ async fn start_run(
         _ => None,
     };
     let reads = match batch {
-        Some(batch) => Reads::Batch(&batch.control),
+        Some(batch) => Reads::Batch(batch.control_sink()),
         None => Reads::Own,
     };
     let channels = match RunChannels::declare(session, keys, &run, counters.clone(), reads).await {
@@ -271,9 +271,7 @@ async fn start_run(
             );
             let lp = PlantLoop::new(&resolved, runner, options, run.clone(), true);
             let (member, gone) = Member::new(lp, channels);
-            if !batch.join(member) {
-                return rejection(&run, "batch", "the batch's task is gone");
-            }
+            batch.join(member);
             tokio::spawn(async move {
                 let _ = gone.await;
             })
@@ -313,6 +311,7 @@ async fn batch_of<'b>(
             service.id,
             name,
             service.counters.clone(),
+            service.options.command_timeout,
         )
         .await?;
         batches.insert(name.to_string(), batch);

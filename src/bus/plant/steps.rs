@@ -59,13 +59,15 @@ pub struct PlantCounters {
 pub(super) type FifoSub =
     zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
 
+/// Where a batched run's control events go, as `(run, payload)`.
+pub(super) type ControlSink = Arc<dyn Fn(String, Vec<u8>) + Send + Sync>;
+
 /// Where a run's commands and control events come from.
-pub(super) enum Reads<'a> {
+pub(super) enum Reads {
     /// Its own `command` and `control` keys, read by its loop.
     Own,
-    /// Its batch's command key; its `control` events go to the batch's task
-    /// as `(run, payload)`.
-    Batch(&'a tokio::sync::mpsc::UnboundedSender<(String, Vec<u8>)>),
+    /// Its batch's command key; its `control` events go to the sink.
+    Batch(ControlSink),
 }
 
 /// The run's own command and control keys, for a run with a loop of its own.
@@ -135,7 +137,7 @@ impl RunChannels {
         keys: &KeySpace,
         run: &str,
         counters: Arc<PlantCounters>,
-        reads: Reads<'_>,
+        reads: Reads,
     ) -> Result<Self, BusError> {
         let publisher = |key: String| async move {
             session
@@ -154,7 +156,7 @@ impl RunChannels {
                 Some(publisher(keys.sensor(run)).await?),
             ),
             Reads::Batch(to_batch) => {
-                let (to_batch, run_id) = (to_batch.clone(), run.to_string());
+                let run_id = run.to_string();
                 let traffic_counters = counters.clone();
                 let control = session
                     .declare_subscriber(keys.control(run))
@@ -163,7 +165,7 @@ impl RunChannels {
                         traffic_counters
                             .traffic
                             .received(FrameKey::Control, payload.len());
-                        let _ = to_batch.send((run_id.clone(), payload));
+                        to_batch(run_id.clone(), payload);
                     })
                     .await?;
                 (None, Some(control), None)
