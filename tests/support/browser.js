@@ -148,7 +148,10 @@ async function openViewer(browser, viewUrl, rrdPath, canvasMs) {
     // not the recording's.
     const response = await r.response().catch(() => null);
     const body = response ? await response.body().catch(() => null) : null;
-    seen.rrd_finished = { bytes: body ? body.length : -1, at_ms };
+    // Chromium keeps at most 10 MB of one response for `body()`: a longer
+    // live recording is counted from the chunks the network domain reported
+    // (their decoded lengths), all in by the time the request finished.
+    seen.rrd_finished = { bytes: body ? body.length : seen.rrd_received, at_ms, counted: !body };
   });
   // What reached the browser of the recording, chunk by chunk, to tell a
   // stream the service did not end from one the viewer did not finish reading.
