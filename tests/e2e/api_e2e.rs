@@ -195,3 +195,45 @@ fn a_sweep_cut_short_by_a_restart_resumes() {
     }
     std::fs::remove_dir_all(&root).ok();
 }
+
+/// The API beside a batch of lockstep runs in one process answers at once:
+/// a batch's rounds, once a controller in the same process answers inside
+/// the plant's put, go on a blocking thread, not a runtime worker (whose
+/// long polls kept the runtime from its sockets: with eight runs the health
+/// check took 0.25–0.4 s, and schemathesis's requests timed out on CI).
+#[test]
+fn the_api_answers_at_once_while_runs_step_in_the_same_process() {
+    let _calm = support::heavy_blocking();
+    let prefix = unique_prefix("busy");
+    let runs = std::env::temp_dir().join(format!("aic-api-{prefix}"));
+    let (_service, addr) = start_up(&runs, &prefix);
+    let ids: Vec<String> = (1..=8)
+        .map(|seed| {
+            post_run(
+                &addr,
+                &format!(r#"{{"scenario": "mimo", "seed": {seed}, "duration": 600}}"#),
+            )
+        })
+        .collect();
+    for id in &ids {
+        wait_state(&addr, id, |r| r["steps"].as_u64().unwrap_or(0) > 500);
+    }
+    let mut slowest = Duration::ZERO;
+    for _ in 0..40 {
+        let asked = std::time::Instant::now();
+        let (status, _) = http(&addr, "GET", "/healthz", None);
+        assert_eq!(status, 200);
+        slowest = slowest.max(asked.elapsed());
+        std::thread::sleep(Duration::from_millis(25));
+    }
+    // Still stepping: the figure is of a busy service.
+    for id in &ids {
+        let (_, run) = http_json(&addr, "GET", &format!("/runs/{id}"), None);
+        assert_eq!(run["state"], "running", "{run}");
+    }
+    assert!(
+        slowest < Duration::from_millis(250),
+        "the slowest of 40 health checks took {slowest:?} while 8 runs stepped"
+    );
+    std::fs::remove_dir_all(&runs).ok();
+}

@@ -30,7 +30,10 @@ use crate::run::Ending;
 /// first: a controller in this same session answers inside our own `put`,
 /// so a run would otherwise go to its end inside one callback, and the
 /// thread it was delivered on never gets back to its own work. The rest go
-/// on on a task of the service's runtime.
+/// on on a blocking thread of the service's runtime, until the queue is
+/// empty: on a worker, polls that long keep the runtime from its I/O (it
+/// looks for events once every 61 polls), and the REST API beside it
+/// answered in 0.25–0.4 s instead of 5–8 ms with eight runs going.
 const INLINE_EVENTS: usize = 16;
 
 /// One run of a batch: its plant side and its keys.
@@ -87,10 +90,12 @@ struct Shared {
 impl Shared {
     fn deliver(self: &Arc<Self>, event: Event) {
         lock(&self.inbox).push_back(event);
-        self.drain();
+        self.drain(INLINE_EVENTS);
     }
 
-    fn drain(self: &Arc<Self>) {
+    /// Handles the queue, at most `limit` events here before the rest go to
+    /// a blocking thread.
+    fn drain(self: &Arc<Self>, limit: usize) {
         let mut handled = 0;
         loop {
             if self.busy.swap(true, Ordering::AcqRel) {
@@ -103,10 +108,11 @@ impl Shared {
                 let Some(event) = next else { break };
                 lock(&self.group).handle(event);
                 handled += 1;
-                if handled >= INLINE_EVENTS {
+                if handled >= limit {
                     self.busy.store(false, Ordering::Release);
                     let shared = self.clone();
-                    self.runtime.spawn(async move { shared.drain() });
+                    self.runtime
+                        .spawn_blocking(move || shared.drain(usize::MAX));
                     return;
                 }
             }
