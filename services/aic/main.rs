@@ -175,13 +175,22 @@ async fn cmd_demo(a: DemoArgs) -> Result<()> {
 
 async fn cmd_up(a: UpArgs) -> Result<()> {
     jobs::init_logging("info");
+    // Before any service starts: an API that would be open off loopback is refused.
+    let tokens = a.access.tokens_for(a.http)?;
     let (config, keys) = (a.bus.config(), a.bus.keys()?);
     let (plant_id, controller_id) = (&a.plant_id, &a.controller_id);
     let catalog = ModelSet::catalog(&a.models);
     let runs_dir = Some(a.runs_dir);
     let embedded =
         start_embedded_with(&config, keys, plant_id, controller_id, runs_dir, catalog).await?;
-    serve_rest(a.http, &embedded.controller, ctrl_c(), print_listening).await?;
+    serve_rest(
+        a.http,
+        &embedded.controller,
+        tokens,
+        ctrl_c(),
+        print_listening,
+    )
+    .await?;
     Ok(embedded.shutdown().await?)
 }
 
@@ -195,10 +204,14 @@ async fn cmd_plant(a: PlantArgs) -> Result<()> {
 
 async fn cmd_controller(a: ControllerArgs) -> Result<()> {
     jobs::init_logging("info");
+    let http = match a.http {
+        Some(addr) => Some((addr, a.access.tokens_for(addr)?)),
+        None => None,
+    };
     let session = a.bus.config().open().await?;
     let stack = start_controller(session, a.bus.keys()?, &a.id, Some(a.runs_dir)).await?;
     if a.run.is_empty() {
-        return Ok(jobs::serve_controller(&stack, a.http, ctrl_c(), print_listening).await?);
+        return Ok(jobs::serve_controller(&stack, http, ctrl_c(), print_listening).await?);
     }
     let wait_plant = Duration::from_secs_f64(a.wait_plant_s);
     let report = jobs::run_spec_files(&stack.service, &a.run, wait_plant).await?;

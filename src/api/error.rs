@@ -13,7 +13,7 @@ use serde::Serialize;
 #[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize, JsonSchema)]
 pub struct ErrorBody {
     /// A stable code: `malformed_json`, `invalid_field`, `not_found`,
-    /// `forbidden`, `method_not_allowed`, `conflict`, `payload_too_large`,
+    /// `unauthorized`, `forbidden`, `method_not_allowed`, `conflict`, `payload_too_large`,
     /// `unsupported_media_type`, `bad_request`, `unavailable`, `internal`.
     pub error: String,
     /// The offending field of the request body, or query or path parameter,
@@ -37,7 +37,11 @@ pub enum ApiError {
     BadRequest(String),
     #[error("{0}")]
     NotFound(String),
-    /// A form post of the web page sent from another site.
+    /// No token, or one the API does not know, where one is needed.
+    #[error("{0}")]
+    Unauthorized(String),
+    /// A form post of the web page sent from another site, or a `read`
+    /// token where an `operate` one is needed.
     #[error("{0}")]
     Forbidden(String),
     /// The route exists, the method does not; the router adds `Allow`.
@@ -72,6 +76,7 @@ impl ApiError {
             ApiError::InvalidField { .. } => StatusCode::UNPROCESSABLE_ENTITY,
             ApiError::BadRequest(_) => StatusCode::BAD_REQUEST,
             ApiError::NotFound(_) => StatusCode::NOT_FOUND,
+            ApiError::Unauthorized(_) => StatusCode::UNAUTHORIZED,
             ApiError::Forbidden(_) => StatusCode::FORBIDDEN,
             ApiError::MethodNotAllowed(_) => StatusCode::METHOD_NOT_ALLOWED,
             ApiError::Conflict(_) => StatusCode::CONFLICT,
@@ -90,6 +95,7 @@ impl ApiError {
             }
             ApiError::BadRequest(d) => ("bad_request", None, d.clone()),
             ApiError::NotFound(d) => ("not_found", None, d.clone()),
+            ApiError::Unauthorized(d) => ("unauthorized", None, d.clone()),
             ApiError::Forbidden(d) => ("forbidden", None, d.clone()),
             ApiError::MethodNotAllowed(d) => ("method_not_allowed", None, d.clone()),
             ApiError::Conflict(d) => ("conflict", None, d.clone()),
@@ -111,7 +117,14 @@ impl IntoResponse for ApiError {
         if let ApiError::Internal(d) = &self {
             tracing::error!(detail = %d, "internal error answering a request");
         }
-        (self.status(), axum::Json(self.body())).into_response()
+        let mut response = (self.status(), axum::Json(self.body())).into_response();
+        if let ApiError::Unauthorized(_) = &self {
+            response.headers_mut().insert(
+                header::WWW_AUTHENTICATE,
+                HeaderValue::from_static("Bearer realm=\"aic-cosim\""),
+            );
+        }
+        response
     }
 }
 

@@ -9,6 +9,7 @@
 //! name the offending field; an unknown route is a JSON 404, a method a route
 //! lacks a JSON 405 with `Allow`; [`error::json_errors`] catches the rest.
 
+pub mod auth;
 pub mod error;
 pub mod openapi;
 pub mod page;
@@ -47,6 +48,8 @@ pub struct AppState {
     pub live: Arc<LiveRuns>,
     runs_dir: Option<std::path::PathBuf>,
     pub sweeps: Arc<Sweeps>,
+    /// The tokens it takes; `None`: open to whoever reaches it.
+    pub tokens: Option<Arc<auth::Tokens>>,
 }
 
 impl AppState {
@@ -61,7 +64,14 @@ impl AppState {
             controller: stack.service.clone(),
             live: stack.live.clone(),
             runs_dir: stack.runs_dir.clone(),
+            tokens: None,
         }
+    }
+
+    /// The API taking only `tokens` (`None`: open).
+    pub fn with_tokens(mut self, tokens: Option<Arc<auth::Tokens>>) -> Self {
+        self.tokens = tokens;
+        self
     }
     fn runs_dir(&self) -> Result<&std::path::Path, ApiError> {
         self.runs_dir.as_deref().ok_or_else(|| {
@@ -103,6 +113,8 @@ pub fn app(state: AppState) -> Router {
         .route("/ui/runs", post(page::start_run))
         .route("/ui/sweeps", post(page::start_sweep))
         .route("/ui/runs/{id}/stop", post(page::stop_run))
+        .route("/ui/signin", post(page::sign_in))
+        .route("/ui/signout", post(page::sign_out))
         // After every route: it is set on the routes registered so far.
         .method_not_allowed_fallback(|method: Method, uri: Uri| async move {
             ApiError::MethodNotAllowed(format!(
@@ -111,6 +123,10 @@ pub fn app(state: AppState) -> Router {
             ))
         })
         .fallback(|| async { ApiError::NotFound("no such endpoint; see GET /openapi.json".into()) })
+        .layer(axum::middleware::from_fn_with_state(
+            state.clone(),
+            auth::require,
+        ))
         .layer(axum::middleware::map_response(error::json_errors))
         .with_state(state)
 }
@@ -614,8 +630,8 @@ pub(crate) async fn list_scenarios(State(state): State<AppState>) -> Json<Scenar
     })
 }
 
-async fn openapi_json() -> Json<serde_json::Value> {
-    Json(openapi::document())
+async fn openapi_json(State(state): State<AppState>) -> Json<serde_json::Value> {
+    Json(openapi::document_with(state.tokens.is_some()))
 }
 
 /// The answer to `GET /plants`.

@@ -13,6 +13,7 @@ use schemars::generate::SchemaSettings;
 use schemars::{JsonSchema, SchemaGenerator};
 use serde_json::{json, Map, Value};
 
+use super::auth;
 use super::error::ErrorBody;
 use super::sweeps::{SweepCreated, SweepList, SweepSpec, SweepView};
 use super::sweeps::{MAX_CONCURRENT, MAX_SWEEP_RUNS};
@@ -177,6 +178,8 @@ fn reason(status: u16) -> &'static str {
         201 => "Created",
         202 => "Accepted",
         400 => "Malformed request: the body is not JSON, or a parameter cannot be decoded",
+        401 => "No token, or one this API does not take (`WWW-Authenticate: Bearer`)",
+        403 => "A `read` token where this takes an `operate` one",
         404 => "Not found",
         409 => "Conflict with the run's state",
         413 => "The body is larger than the server takes",
@@ -295,8 +298,16 @@ fn schema_ref(name: &str) -> Value {
     json!({ "$ref": format!("#/components/schemas/{name}") })
 }
 
-/// The whole document.
+/// The whole document, as `schemas/openapi.json` holds it: an API open to
+/// whoever reaches it (loopback, no `--tokens`).
 pub fn document() -> Value {
+    document_with(false)
+}
+
+/// The document of an API that takes tokens (`secured`): its security
+/// schemes, and per operation the `security` it needs (none for the public
+/// ones) with its 401, and 403 where a `read` token is not enough.
+pub fn document_with(secured: bool) -> Value {
     let mut settings = SchemaSettings::draft2020_12();
     settings.definitions_path = "/components/schemas".into();
     let mut generator = SchemaGenerator::new(settings);
@@ -374,6 +385,30 @@ pub fn document() -> Value {
                 json!({ "description": reason(*e), "content": { "application/json": { "schema": schema } } }),
             );
         }
+        if secured {
+            let method = r.method.to_uppercase().parse().expect("a route's method");
+            match auth::needed(&method, r.path) {
+                None => {
+                    op.insert("security".into(), json!([]));
+                }
+                Some(role) => {
+                    op.insert(
+                        "security".into(),
+                        json!([{ "bearer": [] }, { "cookie": [] }]),
+                    );
+                    let mut refusals = vec![401];
+                    if role == auth::Role::Operate {
+                        refusals.push(403);
+                    }
+                    for e in refusals {
+                        responses.insert(
+                            e.to_string(),
+                            json!({ "description": reason(e), "content": { "application/json": { "schema": schema_ref("ErrorBody") } } }),
+                        );
+                    }
+                }
+            }
+        }
         op.insert("responses".into(), Value::Object(responses));
         let entry = paths
             .entry(r.path.to_string())
@@ -382,6 +417,22 @@ pub fn document() -> Value {
             .as_object_mut()
             .expect("paths are objects")
             .insert(r.method.to_string(), Value::Object(op));
+    }
+    let mut components = json!({ "schemas": schemas });
+    if secured {
+        components["securitySchemes"] = json!({
+            "bearer": {
+                "type": "http",
+                "scheme": "bearer",
+                "description": "A token of the API's `--tokens` file: `read` for every GET, `operate` also for what starts or stops runs and sweeps."
+            },
+            "cookie": {
+                "type": "apiKey",
+                "in": "cookie",
+                "name": auth::COOKIE,
+                "description": "The same token, as the web page's sign-in form sets it (HttpOnly, SameSite=Strict)."
+            }
+        });
     }
     json!({
         "openapi": "3.1.0",
@@ -392,7 +443,7 @@ pub fn document() -> Value {
         },
         "jsonSchemaDialect": "https://json-schema.org/draft/2020-12/schema",
         "paths": paths,
-        "components": { "schemas": schemas },
+        "components": components,
     })
 }
 

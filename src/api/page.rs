@@ -13,10 +13,12 @@ use std::fmt::Write as _;
 
 use axum::body::Bytes;
 use axum::extract::State;
-use axum::http::{header, HeaderMap};
+use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::{Html, IntoResponse, Redirect, Response};
+use axum::Extension;
 use serde_json::{Map, Value};
 
+use super::auth::{self, Access};
 use super::{ApiError, ApiJson, ApiPath, ApiQuery, AppState, Paging, RunView};
 use crate::control::ControllerKind;
 use crate::sweep::{SweepState, SweepView};
@@ -74,9 +76,77 @@ fn num(v: f64, digits: usize) -> String {
     }
 }
 
-/// `GET /`: the forms, and the live part framed below them.
-pub async fn index(State(state): State<AppState>) -> Html<String> {
-    Html(index_page(&state, None).await)
+/// `GET /`: the forms, and the live part framed below them; the sign-in
+/// form alone to a browser without a token, when the API takes tokens.
+pub async fn index(
+    State(state): State<AppState>,
+    access: Option<Extension<Access>>,
+) -> Html<String> {
+    match access.map(|Extension(a)| a) {
+        Some(Access::Anonymous) => Html(sign_in_page(None)),
+        _ => Html(index_page(&state, None).await),
+    }
+}
+
+/// The page of a browser that has not signed in: the form and nothing of the service.
+fn sign_in_page(error: Option<&str>) -> String {
+    let mut body = String::from("<h1>aic-cosim</h1>");
+    if let Some(e) = error {
+        let _ = write!(body, "<div class=\"error\" role=\"alert\">{}</div>", esc(e));
+    }
+    body += "<form id=\"sign-in\" method=\"post\" action=\"/ui/signin\"><fieldset>\
+             <legend>Sign in</legend><p class=\"note\">This service takes a token of its \
+             <code>--tokens</code> file: <code>read</code> to watch, <code>operate</code> \
+             also to start and stop runs and sweeps.</p>\
+             <label>token <input type=\"password\" name=\"token\" autocomplete=\"current-password\" required></label>\
+             <button type=\"submit\">Sign in</button></fieldset></form>";
+    page("aic-cosim: sign in", &body)
+}
+
+/// `POST /ui/signin`: a valid token becomes the `HttpOnly; SameSite=Strict`
+/// cookie the API reads, and the browser goes to the page; another is the
+/// form again under 401.
+pub async fn sign_in(State(state): State<AppState>, headers: HeaderMap, body: Bytes) -> Response {
+    if let Err(e) = same_site(&headers) {
+        return (e.status(), Html(sign_in_page(Some(&e.to_string())))).into_response();
+    }
+    let token = form_urlencoded::parse(&body)
+        .find(|(k, _)| k == "token")
+        .map(|(_, v)| v.into_owned())
+        .unwrap_or_default();
+    let Some(tokens) = &state.tokens else {
+        return Redirect::to("/").into_response();
+    };
+    if tokens.role_of(token.trim()).is_none() {
+        return (
+            StatusCode::UNAUTHORIZED,
+            Html(sign_in_page(Some("That is not a token of this service."))),
+        )
+            .into_response();
+    }
+    let cookie = format!(
+        "{}={}; Path=/; HttpOnly; SameSite=Strict",
+        auth::COOKIE,
+        token.trim()
+    );
+    let mut response = Redirect::to("/").into_response();
+    if let Ok(value) = HeaderValue::from_str(&cookie) {
+        response.headers_mut().insert(header::SET_COOKIE, value);
+    }
+    response
+}
+
+/// `POST /ui/signout`: the cookie is cleared.
+pub async fn sign_out(headers: HeaderMap) -> Response {
+    if let Err(e) = same_site(&headers) {
+        return e.into_response();
+    }
+    let mut response = Redirect::to("/").into_response();
+    response.headers_mut().insert(
+        header::SET_COOKIE,
+        HeaderValue::from_static("aic_token=; Path=/; HttpOnly; SameSite=Strict; Max-Age=0"),
+    );
+    response
 }
 
 async fn index_page(state: &AppState, error: Option<&ApiError>) -> String {
@@ -85,9 +155,14 @@ async fn index_page(state: &AppState, error: Option<&ApiError>) -> String {
     let _ = write!(
         body,
         "<h1>aic-cosim</h1><p class=\"note\">controller service <code>{}</code> on key \
-         prefix <code>{}</code> · <a href=\"/openapi.json\">REST API</a> (what this page shows)</p>",
+         prefix <code>{}</code> · <a href=\"/openapi.json\">REST API</a> (what this page shows){}</p>",
         esc(state.controller.id()),
-        esc(&prefix)
+        esc(&prefix),
+        if state.tokens.is_some() {
+            " <form class=\"inline\" method=\"post\" action=\"/ui/signout\"><button type=\"submit\">sign out</button></form>"
+        } else {
+            ""
+        }
     );
     if let Some(e) = error {
         let _ = write!(

@@ -15,6 +15,7 @@ use crate::wiring::{start_controller, start_embedded, Embedded};
 
 struct Harness {
     router: Router,
+    state: AppState,
     dir: std::path::PathBuf,
     /// Kept for its services' lifetime.
     _embedded: Option<Embedded>,
@@ -37,8 +38,10 @@ async fn harness(name: &str, with_plant: bool) -> Harness {
         let embedded = start_embedded(&BusConfig::default(), keys, "p1", "c1", Some(dir.clone()))
             .await
             .unwrap();
+        let state = AppState::new(&embedded.controller);
         return Harness {
-            router: app(AppState::new(&embedded.controller)),
+            router: app(state.clone()),
+            state,
             dir,
             _embedded: Some(embedded),
         };
@@ -47,8 +50,10 @@ async fn harness(name: &str, with_plant: bool) -> Harness {
     let controller = start_controller(session, keys, "c1", Some(dir.clone()))
         .await
         .unwrap();
+    let state = AppState::new(&controller);
     Harness {
-        router: app(AppState::new(&controller)),
+        router: app(state.clone()),
+        state,
         dir,
         _embedded: None,
     }
@@ -1328,4 +1333,219 @@ async fn two_starts_with_one_run_id_refuse_one_and_keep_the_others_files() {
     assert!(folder.join("recording.rrd").exists());
     let (_, run) = call_json(&h.router, Method::GET, "/runs/c1-1", None).await;
     assert_eq!(run["state"], "finished", "{run}");
+}
+
+const READ_TOKEN: &str = "read-token-0123456789abcdef";
+const OPERATE_TOKEN: &str = "operate-token-0123456789abcdef";
+
+/// The harness's API taking a `read` and an `operate` token.
+fn secured(h: &Harness) -> Router {
+    // A second router over the same controller, with tokens: what `aic up --tokens` serves.
+    let tokens = auth::Tokens::parse(
+        &format!("read {READ_TOKEN}\noperate {OPERATE_TOKEN}\n"),
+        std::path::Path::new("test.tokens"),
+    )
+    .unwrap();
+    app(h
+        .state
+        .clone()
+        .with_tokens(Some(std::sync::Arc::new(tokens))))
+}
+
+fn with_token(method: Method, uri: &str, token: &str, body: Option<&str>) -> Request<Body> {
+    Request::builder()
+        .method(method)
+        .uri(uri)
+        .header(header::AUTHORIZATION, format!("Bearer {token}"))
+        .header("content-type", "application/json")
+        .body(body.map_or_else(Body::empty, |b| Body::from(b.to_string())))
+        .unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_operation_takes_its_token_and_documents_its_refusals() {
+    let h = harness("tokens", false).await;
+    let router = secured(&h);
+    let (status, doc) = call_json(&router, Method::GET, "/openapi.json", None).await;
+    assert_eq!(status, StatusCode::OK, "the description is public");
+    assert_eq!(
+        doc["components"]["securitySchemes"]["bearer"]["scheme"],
+        "bearer"
+    );
+    for route in openapi::ROUTES {
+        let uri = route.path.replace("{id}", "nope");
+        let method = Method::from_bytes(route.method.to_uppercase().as_bytes()).unwrap();
+        let body = route.body.map(|_| "{}");
+        let op = &doc["paths"][route.path][route.method];
+        let what = format!("{method} {uri}");
+        match auth::needed(&method, route.path) {
+            None => {
+                assert_eq!(op["security"], json!([]), "{what}");
+                let (status, _) = call(&router, method.clone(), &uri, body).await;
+                assert_ne!(status, StatusCode::UNAUTHORIZED, "{what} is public");
+            }
+            Some(role) => {
+                assert!(op["responses"]["401"].is_object(), "{what} documents 401");
+                let (headers, no_token) = rejected(
+                    &router,
+                    request(method.clone(), &uri),
+                    StatusCode::UNAUTHORIZED,
+                    "unauthorized",
+                )
+                .await;
+                assert_eq!(
+                    headers.get(header::WWW_AUTHENTICATE).unwrap(),
+                    "Bearer realm=\"aic-cosim\"",
+                    "{what}"
+                );
+                assert!(
+                    no_token["detail"].as_str().unwrap().contains("Bearer"),
+                    "{what}"
+                );
+                let wrong = "wrong-token-0123456789abcdef";
+                let (_, wrong_body) = rejected(
+                    &router,
+                    with_token(method.clone(), &uri, wrong, body),
+                    StatusCode::UNAUTHORIZED,
+                    "unauthorized",
+                )
+                .await;
+                assert!(
+                    !wrong_body.to_string().contains(wrong),
+                    "{what} quotes no token"
+                );
+                let read = send(&router, with_token(method.clone(), &uri, READ_TOKEN, body))
+                    .await
+                    .0;
+                let operate = send(
+                    &router,
+                    with_token(method.clone(), &uri, OPERATE_TOKEN, body),
+                )
+                .await
+                .0;
+                assert!(
+                    ![StatusCode::UNAUTHORIZED, StatusCode::FORBIDDEN].contains(&operate),
+                    "{what}: an operate token may do everything, got {operate}"
+                );
+                if role == auth::Role::Operate {
+                    assert_eq!(read, StatusCode::FORBIDDEN, "{what} with a read token");
+                    assert!(op["responses"]["403"].is_object(), "{what} documents 403");
+                    rejected(
+                        &router,
+                        with_token(method.clone(), &uri, READ_TOKEN, body),
+                        StatusCode::FORBIDDEN,
+                        "forbidden",
+                    )
+                    .await;
+                } else {
+                    assert_eq!(read, operate, "{what}: a read token reads");
+                    assert!(op["responses"]["403"].is_null(), "{what} has no 403");
+                }
+            }
+        }
+    }
+    // Without tokens, the served description is the checked-in one: no security.
+    let (_, open) = call_json(&h.router, Method::GET, "/openapi.json", None).await;
+    assert_eq!(open, openapi::document());
+    assert!(open["components"]["securitySchemes"].is_null());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_page_signs_a_browser_in_with_a_cookie_the_recordings_take() {
+    let h = harness("signin", false).await;
+    let router = secured(&h);
+    let page = |cookie: Option<&str>| {
+        let mut b = Request::builder().method(Method::GET).uri("/");
+        if let Some(c) = cookie {
+            b = b.header(header::COOKIE, c);
+        }
+        b.body(Body::empty()).unwrap()
+    };
+    let (status, _, bytes) = send(&router, page(None)).await;
+    let html = String::from_utf8_lossy(&bytes);
+    assert_eq!(status, StatusCode::OK);
+    assert!(html.contains("id=\"sign-in\""), "{html}");
+    assert!(
+        !html.contains("start-run"),
+        "nothing of the service before signing in"
+    );
+
+    let form = |token: &str| {
+        Request::builder()
+            .method(Method::POST)
+            .uri("/ui/signin")
+            .header("content-type", "application/x-www-form-urlencoded")
+            .header("sec-fetch-site", "same-origin")
+            .body(Body::from(format!("token={token}")))
+            .unwrap()
+    };
+    let (status, headers, bytes) = send(&router, form("not-a-token-0123456789")).await;
+    assert_eq!(status, StatusCode::UNAUTHORIZED);
+    assert!(headers.get(header::SET_COOKIE).is_none());
+    assert!(String::from_utf8_lossy(&bytes).contains("not a token of this service"));
+
+    let (status, headers, _) = send(&router, form(READ_TOKEN)).await;
+    assert_eq!(status, StatusCode::SEE_OTHER);
+    let cookie = headers
+        .get(header::SET_COOKIE)
+        .unwrap()
+        .to_str()
+        .unwrap()
+        .to_string();
+    assert!(
+        cookie.contains("HttpOnly") && cookie.contains("SameSite=Strict"),
+        "{cookie}"
+    );
+    let pair = cookie.split(';').next().unwrap().to_string();
+    assert_eq!(pair, format!("{}={READ_TOKEN}", auth::COOKIE));
+
+    let (status, _, bytes) = send(&router, page(Some(&pair))).await;
+    assert_eq!(status, StatusCode::OK);
+    let html = String::from_utf8_lossy(&bytes);
+    assert!(
+        html.contains("start-run") && html.contains("sign out"),
+        "{html}"
+    );
+    // The cookie opens what the hosted viewer fetches: a run's page and recording.
+    let cookied = |uri: &str| {
+        Request::builder()
+            .method(Method::GET)
+            .uri(uri)
+            .header(header::COOKIE, &pair)
+            .body(Body::empty())
+            .unwrap()
+    };
+    let (status, _, _) = send(&router, cookied("/runs/nope/recording.rrd")).await;
+    assert_eq!(
+        status,
+        StatusCode::NOT_FOUND,
+        "past the door, to the run that is not there"
+    );
+    let (status, _, _) = send(&router, cookied("/runs")).await;
+    assert_eq!(status, StatusCode::OK);
+    // A read token's cookie still cannot start a run from the page.
+    let start = Request::builder()
+        .method(Method::POST)
+        .uri("/ui/runs")
+        .header(header::COOKIE, &pair)
+        .header("content-type", "application/x-www-form-urlencoded")
+        .header("sec-fetch-site", "same-origin")
+        .body(Body::from("scenario=simo&gamma_s=1&gamma_c=1&seed=0"))
+        .unwrap();
+    assert_eq!(send(&router, start).await.0, StatusCode::FORBIDDEN);
+
+    let out = Request::builder()
+        .method(Method::POST)
+        .uri("/ui/signout")
+        .header("sec-fetch-site", "same-origin")
+        .body(Body::empty())
+        .unwrap();
+    let (status, headers, _) = send(&router, out).await;
+    assert_eq!(status, StatusCode::SEE_OTHER);
+    assert!(headers
+        .get(header::SET_COOKIE)
+        .unwrap()
+        .to_str()
+        .unwrap()
+        .contains("Max-Age=0"));
 }

@@ -30,7 +30,7 @@ pub use grids::{run_network, run_table, CompareArgs, FamilyArgs, SuiteArgs, Tabl
 pub use schemas::write_schemas;
 pub use serve::{
     run_plant, run_router, run_spec_files, serve_controller, serve_rest, BusArgs, ControllerArgs,
-    ModelSet, PlantArgs, RouterArgs, UpArgs,
+    ModelSet, PlantArgs, RestAccessArgs, RouterArgs, UpArgs,
 };
 pub use simulate::{run_simulate, SimulateArgs, SimulateJob, SimulateOutcome};
 
@@ -71,6 +71,14 @@ pub enum JobError {
     },
     #[error("serving the REST API")]
     Serve(#[source] std::io::Error),
+    #[error(transparent)]
+    Tokens(#[from] crate::api::auth::TokensError),
+    #[error(
+        "the REST API on {0} would answer anyone who reaches it: give --tokens FILE \
+         (lines `read TOKEN` / `operate TOKEN`), or --insecure to serve it open anyway \
+         (a loopback address needs neither)"
+    )]
+    OpenRest(SocketAddr),
     #[error(transparent)]
     Bus(#[from] BusError),
     #[error(transparent)]

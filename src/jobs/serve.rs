@@ -14,6 +14,7 @@ use std::time::Duration;
 use zenoh::Session;
 
 use super::{read_spec, JobError};
+use crate::api::auth::{load_tokens, Tokens};
 use crate::bus::controller::ControllerService;
 use crate::bus::keys::KeyError;
 use crate::bus::plant::{serve_catalog, PlantCounters, PlantOptions};
@@ -108,6 +109,8 @@ pub struct UpArgs {
     /// The REST API's address (loopback unless told otherwise).
     #[arg(long, default_value = "127.0.0.1:8080")]
     pub http: SocketAddr,
+    #[command(flatten)]
+    pub access: RestAccessArgs,
     #[arg(long, default_value = "plant-1")]
     pub plant_id: String,
     #[arg(long, default_value = "controller-1")]
@@ -175,6 +178,32 @@ impl PlantArgs {
     }
 }
 
+/// Who may use the REST API.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct RestAccessArgs {
+    /// The REST API takes only these tokens: a file of lines `read TOKEN` or
+    /// `operate TOKEN` (at least 16 characters each; `#` comments), sent as
+    /// `Authorization: Bearer TOKEN` or through the web page's sign-in form.
+    #[arg(long, value_name = "FILE")]
+    pub tokens: Option<PathBuf>,
+    /// Serve the REST API without tokens on an address other than loopback
+    /// (refused otherwise).
+    #[arg(long)]
+    pub insecure: bool,
+}
+
+impl RestAccessArgs {
+    /// The tokens the API on `addr` takes; an API off loopback without
+    /// tokens is refused unless `--insecure`.
+    pub fn tokens_for(&self, addr: SocketAddr) -> Result<Option<Arc<Tokens>>, JobError> {
+        let tokens = load_tokens(self.tokens.as_deref())?;
+        if tokens.is_none() && !addr.ip().is_loopback() && !self.insecure {
+            return Err(JobError::OpenRest(addr));
+        }
+        Ok(tokens)
+    }
+}
+
 #[derive(Debug, clap::Args)]
 pub struct ControllerArgs {
     #[command(flatten)]
@@ -187,6 +216,8 @@ pub struct ControllerArgs {
     /// Serve the REST API on this address (e.g. 127.0.0.1:8080).
     #[arg(long)]
     pub http: Option<SocketAddr>,
+    #[command(flatten)]
+    pub access: RestAccessArgs,
     /// A run spec (JSON file) to run; repeatable; all run concurrently.
     #[arg(long)]
     pub run: Vec<PathBuf>,
@@ -237,6 +268,7 @@ pub async fn run_plant(
 pub async fn serve_rest(
     addr: SocketAddr,
     controller: &ControllerStack,
+    tokens: Option<Arc<Tokens>>,
     shutdown: impl Future<Output = ()> + Send + 'static,
     on_listening: impl FnOnce(SocketAddr),
 ) -> Result<(), JobError> {
@@ -248,8 +280,15 @@ pub async fn serve_rest(
         controller = controller.service.id(),
         "REST API on http://{local}"
     );
+    match &tokens {
+        Some(t) => {
+            let (read, operate) = t.counts();
+            tracing::info!(read, operate, "the REST API takes tokens only");
+        }
+        None => tracing::info!("the REST API takes no tokens: open to whoever reaches it"),
+    }
     on_listening(local);
-    let state = crate::api::AppState::new(controller);
+    let state = crate::api::AppState::new(controller).with_tokens(tokens);
     // Sweeps a restart cut short go on where they were.
     crate::api::sweeps::resume_sweeps(&state);
     crate::api::serve(listener, state, shutdown)
@@ -261,12 +300,12 @@ pub async fn serve_rest(
 /// REST API when `http` is given.
 pub async fn serve_controller(
     controller: &ControllerStack,
-    http: Option<SocketAddr>,
+    http: Option<(SocketAddr, Option<Arc<Tokens>>)>,
     shutdown: impl Future<Output = ()> + Send + 'static,
     on_listening: impl FnOnce(SocketAddr),
 ) -> Result<(), JobError> {
     match http {
-        Some(addr) => serve_rest(addr, controller, shutdown, on_listening).await,
+        Some((addr, tokens)) => serve_rest(addr, controller, tokens, shutdown, on_listening).await,
         None => {
             tracing::info!(
                 controller = controller.service.id(),

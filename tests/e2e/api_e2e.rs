@@ -237,3 +237,46 @@ fn the_api_answers_at_once_while_runs_step_in_the_same_process() {
     );
     std::fs::remove_dir_all(&runs).ok();
 }
+
+/// Off loopback, `aic up` without tokens refuses to start, saying what to
+/// add; with a tokens file it serves, and a request without the token is 401.
+#[test]
+fn an_api_off_loopback_needs_tokens_or_insecure() {
+    let prefix = unique_prefix("open");
+    let runs = std::env::temp_dir().join(format!("aic-api-{prefix}"));
+    let refused = std::process::Command::new(env!("CARGO_BIN_EXE_aic"))
+        .args([
+            "up",
+            "--http",
+            "0.0.0.0:0",
+            "--prefix",
+            &prefix,
+            "--runs-dir",
+        ])
+        .arg(&runs)
+        .output()
+        .expect("running aic up");
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("would answer anyone")
+            && stderr.contains("--tokens FILE")
+            && stderr.contains("--insecure"),
+        "{stderr}"
+    );
+    assert!(!runs.exists(), "nothing started: no runs folder");
+
+    let token = "operate-token-for-the-e2e-test-0123";
+    std::fs::create_dir_all(&runs).unwrap();
+    let tokens = runs.join("tokens");
+    std::fs::write(&tokens, format!("operate {token}\n")).unwrap();
+    let (_service, addr) = support::start_up_with(
+        &runs.join("runs"),
+        &prefix,
+        &["--tokens", tokens.to_str().unwrap()],
+    );
+    let (status, body) = http_json(&addr, "GET", "/runs", None);
+    assert_eq!(status, 401, "{body}");
+    assert_eq!(body["error"], "unauthorized");
+    std::fs::remove_dir_all(&runs).ok();
+}

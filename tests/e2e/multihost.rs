@@ -304,7 +304,9 @@ fn sweep_over_hosts() {
     let http_addr = format!("{}:{HTTP_PORT}", lab.addr(CONTROLLER.1));
     let runs_dir_arg = runs_dir.display().to_string();
     let mut args = vec!["controller", "--id", "ctl", "--runs-dir", &runs_dir_arg];
-    args.extend_from_slice(&["--http", &http_addr]);
+    // Off loopback an API needs tokens; this lab is about losing a host,
+    // so it is served open (`--insecure`), as a lab behind its own link may be.
+    args.extend_from_slice(&["--http", &http_addr, "--insecure"]);
     args.extend_from_slice(&client);
     lab.start(CONTROLLER.0, &args);
     lab.wait_for_line(
