@@ -69,6 +69,18 @@ enum Command {
     /// A zenoh router and nothing else, for the services' `--mode client`
     /// (or peers) on other hosts to meet at, where there is no `zenohd`.
     Router(RouterArgs),
+    /// Writes a new tokens file for `--tokens` (fresh random tokens, one a
+    /// line with its role; readable by its owner only; never overwrites).
+    Tokens {
+        #[arg(long)]
+        out: PathBuf,
+        /// Tokens that may only read (every GET).
+        #[arg(long, default_value_t = 0)]
+        read: usize,
+        /// Tokens that may also start and stop runs and sweeps.
+        #[arg(long, default_value_t = 1)]
+        operate: usize,
+    },
     /// Writes the JSON Schema of every bus message, of RunSpec and of every `--json` output
     /// (in cli/), and the OpenAPI document, into a folder.
     Schemas {
@@ -120,6 +132,14 @@ fn run(command: Command) -> Result<()> {
             print_written(export_dashboards(&out).context("writing the dashboards")?)
         }
         Command::Scenarios => print_json(&aic_cosim::scenario::all_scenarios()),
+        Command::Tokens { out, read, operate } => {
+            jobs::write_tokens(&out, read, operate)?;
+            println!(
+                "wrote {} (operate: {operate}, read: {read}; readable by its owner only): give it to --tokens",
+                out.display()
+            );
+            Ok(())
+        }
     }
 }
 

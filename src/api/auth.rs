@@ -181,6 +181,24 @@ impl Tokens {
     }
 }
 
+/// Bytes of randomness in a token [`fresh_tokens_file`] makes (192 bits).
+pub const FRESH_TOKEN_BYTES: usize = 24;
+
+/// The text of a tokens file with `read` and `operate` fresh tokens, each
+/// [`FRESH_TOKEN_BYTES`] from the operating system's random source, in hex.
+pub fn fresh_tokens_file(read: usize, operate: usize) -> Result<String, getrandom::Error> {
+    let mut text = String::new();
+    for role in
+        std::iter::repeat_n(Role::Operate, operate).chain(std::iter::repeat_n(Role::Read, read))
+    {
+        let mut bytes = [0u8; FRESH_TOKEN_BYTES];
+        getrandom::fill(&mut bytes)?;
+        let hex: String = bytes.iter().map(|b| format!("{b:02x}")).collect();
+        text += &format!("{} {hex}\n", role.name());
+    }
+    Ok(text)
+}
+
 /// The token a request presents: the bearer token, else the sign-in cookie.
 pub fn presented(headers: &HeaderMap) -> Option<&str> {
     if let Some(value) = headers.get(header::AUTHORIZATION) {
@@ -309,6 +327,25 @@ mod tests {
         assert!(err(&format!("read {READ}\noperate {READ}"))
             .contains("line 2: this token is on an earlier line"));
         assert!(err("# nothing\n").contains("holds no token"));
+    }
+
+    #[test]
+    fn a_fresh_tokens_file_reads_back_with_its_roles_and_new_tokens() {
+        let text = fresh_tokens_file(2, 1).unwrap();
+        let tokens = Tokens::parse(&text, Path::new("fresh")).unwrap();
+        assert_eq!(tokens.counts(), (2, 1));
+        let lines: Vec<&str> = text.lines().collect();
+        assert!(
+            lines[0].starts_with("operate ") && lines[1].starts_with("read "),
+            "{text}"
+        );
+        assert_eq!(lines[0].len(), "operate ".len() + 2 * FRESH_TOKEN_BYTES);
+        let other = fresh_tokens_file(2, 1).unwrap();
+        assert!(
+            text.lines()
+                .all(|l| !other.contains(l.split(' ').nth(1).unwrap())),
+            "fresh each time"
+        );
     }
 
     #[test]

@@ -73,6 +73,12 @@ pub enum JobError {
     Serve(#[source] std::io::Error),
     #[error(transparent)]
     Tokens(#[from] crate::api::auth::TokensError),
+    #[error("{} exists: a tokens file is never overwritten (remove it, or give another --out)", .0.display())]
+    TokensExist(PathBuf),
+    #[error("--read and --operate ask for no token at all")]
+    NoTokens,
+    #[error("drawing random tokens from the operating system: {0}")]
+    Random(String),
     #[error(
         "the REST API on {0} would answer anyone who reaches it: give --tokens FILE \
          (lines `read TOKEN` / `operate TOKEN`), or --insecure to serve it open anyway \
@@ -112,6 +118,40 @@ pub fn init_logging(default: &str) {
         .try_init();
 }
 
+/// `aic tokens`: a new tokens file at `out` with `read` and `operate` fresh
+/// tokens, readable by its owner only; an existing file is kept as it is.
+pub fn write_tokens(out: &Path, read: usize, operate: usize) -> Result<(), JobError> {
+    if read + operate == 0 {
+        return Err(JobError::NoTokens);
+    }
+    if out.exists() {
+        return Err(JobError::TokensExist(out.to_path_buf()));
+    }
+    let text = crate::api::auth::fresh_tokens_file(read, operate)
+        .map_err(|e| JobError::Random(e.to_string()))?;
+    let write = |path: &Path| -> std::io::Result<()> {
+        let mut options = std::fs::OpenOptions::new();
+        options.write(true).create_new(true);
+        #[cfg(unix)]
+        std::os::unix::fs::OpenOptionsExt::mode(&mut options, 0o600);
+        let mut file = options.open(path)?;
+        std::io::Write::write_all(&mut file, text.as_bytes())?;
+        file.sync_all()
+    };
+    // Whole or not at all: written beside it, then linked into place (which,
+    // unlike a rename, fails if a file appeared there meanwhile).
+    let partial = out.with_extension(format!("partial-{}", std::process::id()));
+    let placed = write(&partial).and_then(|()| std::fs::hard_link(&partial, out));
+    let _ = std::fs::remove_file(&partial);
+    placed.map_err(|source| match source.kind() {
+        std::io::ErrorKind::AlreadyExists => JobError::TokensExist(out.to_path_buf()),
+        _ => JobError::Write {
+            path: out.to_path_buf(),
+            source,
+        },
+    })
+}
+
 /// A [`RunSpec`] from a JSON file.
 pub fn read_spec(path: &Path) -> Result<RunSpec, JobError> {
     let text = std::fs::read_to_string(path).map_err(|source| JobError::Read {
@@ -122,4 +162,44 @@ pub fn read_spec(path: &Path) -> Result<RunSpec, JobError> {
         path: path.to_path_buf(),
         source,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_tokens_file_is_written_whole_for_its_owner_and_never_overwritten() {
+        let dir = std::env::temp_dir().join(format!("aic-tokens-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let out = dir.join("lab.tokens");
+        let _ = std::fs::remove_file(&out);
+        write_tokens(&out, 1, 2).unwrap();
+        let tokens = crate::api::auth::Tokens::load(&out).unwrap();
+        assert_eq!(tokens.counts(), (1, 2));
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let mode = std::fs::metadata(&out).unwrap().permissions().mode();
+            assert_eq!(mode & 0o777, 0o600, "{mode:o}");
+        }
+        let before = std::fs::read(&out).unwrap();
+        let again = write_tokens(&out, 1, 0).unwrap_err().to_string();
+        assert!(again.contains("never overwritten"), "{again}");
+        assert_eq!(std::fs::read(&out).unwrap(), before, "kept as it was");
+        assert!(matches!(
+            write_tokens(&dir.join("none"), 0, 0),
+            Err(JobError::NoTokens)
+        ));
+        let left: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(
+            left,
+            [std::ffi::OsString::from("lab.tokens")],
+            "no partial file left"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }
