@@ -222,7 +222,7 @@ pub fn presented(headers: &HeaderMap) -> Option<&str> {
 pub fn needed(method: &Method, path: &str) -> Option<Role> {
     let public = matches!(
         path,
-        "/healthz" | "/openapi.json" | "/" | "/ui/signin" | "/ui/signout" | "/viewer" | "/viewer/"
+        "/healthz" | "/openapi.json" | "/" | "/ui/signin" | "/ui/signout" | "/viewer"
     ) || path.starts_with("/viewer/");
     if public {
         return None;
@@ -237,9 +237,11 @@ pub fn needed(method: &Method, path: &str) -> Option<Role> {
 /// 401 (with `WWW-Authenticate`), a `read` token where `operate` is needed
 /// 403; each request carries its [`Access`].
 pub async fn require(State(state): State<AppState>, mut req: Request, next: Next) -> Response {
+    let token = presented(req.headers());
+    let gave_token = token.is_some();
     let access = match &state.tokens {
         None => Access::Open,
-        Some(tokens) => match presented(req.headers()).and_then(|t| tokens.role_of(t)) {
+        Some(tokens) => match token.and_then(|t| tokens.role_of(t)) {
             Some(role) => Access::Signed(role),
             None => Access::Anonymous,
         },
@@ -259,9 +261,9 @@ pub async fn require(State(state): State<AppState>, mut req: Request, next: Next
                 .into_response()
             }
             Access::Anonymous => {
-                let detail = match presented(req.headers()) {
-                    Some(_) => "the token given is not one of this API's",
-                    None => "this API takes a token: `Authorization: Bearer TOKEN`",
+                let detail = match gave_token {
+                    true => "the token given is not one of this API's",
+                    false => "this API takes a token: `Authorization: Bearer TOKEN`",
                 };
                 return ApiError::Unauthorized(detail.into()).into_response();
             }

@@ -374,17 +374,9 @@ pub fn document_with(secured: bool) -> Value {
             status.to_string(),
             json!({ "description": reason(status), "content": content }),
         );
-        for e in r.errors {
-            let schema = if *e == 503 && r.path == "/healthz" {
-                schema_ref("Health")
-            } else {
-                schema_ref("ErrorBody")
-            };
-            responses.insert(
-                e.to_string(),
-                json!({ "description": reason(*e), "content": { "application/json": { "schema": schema } } }),
-            );
-        }
+        // An API with tokens also refuses a request without one (401) and,
+        // where `operate` is needed, one with a `read` token (403).
+        let mut errors = r.errors.to_vec();
         if secured {
             let method = r.method.to_uppercase().parse().expect("a route's method");
             match auth::needed(&method, r.path) {
@@ -396,18 +388,23 @@ pub fn document_with(secured: bool) -> Value {
                         "security".into(),
                         json!([{ "bearer": [] }, { "cookie": [] }]),
                     );
-                    let mut refusals = vec![401];
+                    errors.push(401);
                     if role == auth::Role::Operate {
-                        refusals.push(403);
-                    }
-                    for e in refusals {
-                        responses.insert(
-                            e.to_string(),
-                            json!({ "description": reason(e), "content": { "application/json": { "schema": schema_ref("ErrorBody") } } }),
-                        );
+                        errors.push(403);
                     }
                 }
             }
+        }
+        for e in errors {
+            let schema = if e == 503 && r.path == "/healthz" {
+                schema_ref("Health")
+            } else {
+                schema_ref("ErrorBody")
+            };
+            responses.insert(
+                e.to_string(),
+                json!({ "description": reason(e), "content": { "application/json": { "schema": schema } } }),
+            );
         }
         op.insert("responses".into(), Value::Object(responses));
         let entry = paths

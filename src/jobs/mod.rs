@@ -124,9 +124,6 @@ pub fn write_tokens(out: &Path, read: usize, operate: usize) -> Result<(), JobEr
     if read + operate == 0 {
         return Err(JobError::NoTokens);
     }
-    if out.exists() {
-        return Err(JobError::TokensExist(out.to_path_buf()));
-    }
     let text = crate::api::auth::fresh_tokens_file(read, operate)
         .map_err(|e| JobError::Random(e.to_string()))?;
     let write = |path: &Path| -> std::io::Result<()> {
@@ -139,7 +136,7 @@ pub fn write_tokens(out: &Path, read: usize, operate: usize) -> Result<(), JobEr
         file.sync_all()
     };
     // Whole or not at all: written beside it, then linked into place (which,
-    // unlike a rename, fails if a file appeared there meanwhile).
+    // unlike a rename, fails on a file already there: it is kept).
     let partial = out.with_extension(format!("partial-{}", std::process::id()));
     let placed = write(&partial).and_then(|()| std::fs::hard_link(&partial, out));
     let _ = std::fs::remove_file(&partial);
